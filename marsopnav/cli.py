@@ -410,6 +410,16 @@ def phase_curve_cmd(
     run_guarded(go)
 
 
+# Each later stage keeps its commands beside itself; this file only assembles them.
+from marsopnav.model.cli import register as _register_model  # noqa: E402
+from marsopnav.nav.cli import register as _register_nav  # noqa: E402
+from marsopnav.fidelity.cli import register as _register_fidelity  # noqa: E402
+
+_register_model(app)
+_register_nav(app)
+_register_fidelity(app)
+
+
 def main() -> None:
     """Entry point of the ``marsopnav`` script."""
     try:
