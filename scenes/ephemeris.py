@@ -42,15 +42,27 @@ class Epoch:
         return (self.tdb_jd1 - J2000_JD) + self.tdb_jd2
 
 
-def parse_utc(utc_iso: str) -> Epoch:
-    """Parse an ISO 8601 UTC instant (``2019-12-12T18:00:00``, optional fraction and ``Z``) into TDB."""
-    text = utc_iso.strip().removesuffix("Z").replace(" ", "T")
+def utc_datetime(utc_iso: str) -> _dt.datetime:
+    """The naive UTC ``datetime`` of an ISO 8601 instant (optional fraction, ``Z`` or a UTC offset)."""
+    text = str(utc_iso).strip().removesuffix("Z").replace(" ", "T")
     try:
         t = _dt.datetime.fromisoformat(text)
     except ValueError as exc:
         raise EphemerisError(f"epoch {utc_iso!r} is not an ISO 8601 UTC time such as 2019-12-12T18:00:00") from exc
     if t.tzinfo is not None:
         t = t.astimezone(_dt.timezone.utc).replace(tzinfo=None)
+    return t
+
+
+def utc_plus_seconds(utc_iso: str, seconds: float) -> str:
+    """ISO UTC string ``seconds`` after ``utc_iso``, to the microsecond (civil arithmetic: a leap second inside
+    the interval is not counted)."""
+    return (utc_datetime(utc_iso) + _dt.timedelta(seconds=float(seconds))).isoformat(timespec="microseconds")
+
+
+def parse_utc(utc_iso: str) -> Epoch:
+    """Parse an ISO 8601 UTC instant (``2019-12-12T18:00:00``, optional fraction and ``Z``) into TDB."""
+    t = utc_datetime(utc_iso)
     seconds = t.second + t.microsecond * 1e-6
     utc1, utc2 = erfa.dtf2d("UTC", t.year, t.month, t.day, t.hour, t.minute, seconds)
     tai1, tai2 = erfa.utctai(utc1, utc2)
