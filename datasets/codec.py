@@ -11,13 +11,15 @@ from __future__ import annotations
 import numpy as np
 import pyarrow as pa
 
+from marsopnav.scenes.errors import DataError
+
 CODEC_NAME = "shuffle-zstd"
 _ZSTD = pa.Codec("zstd", compression_level=3)
 DTYPES = {"uint8": np.uint8, "uint16": np.uint16, "float32": np.float32}
 _UINT = {1: np.uint8, 2: np.uint16, 4: np.uint32}
 
 
-class CodecError(ValueError):
+class CodecError(DataError, ValueError):
     """A blob that does not decode to the declared shape and dtype."""
 
 

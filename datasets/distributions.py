@@ -9,7 +9,11 @@ A spec is a TOML table with ``dist`` and its parameters:
 * ``{dist = "fixed", value = V}``.
 
 A bare number, string or list stands for ``fixed``. Drawing with ``size = 3`` gives three independent values
-(MRP components, for instance).
+(MRP components, for instance). Parameters are strict finite numbers.
+
+:meth:`support` lists the values a distribution's draws can reach at the extremes (both ends of an interval, every
+choice; for the untruncated side of a normal, ``mean +- SUPPORT_SIGMAS std``: a draw beyond happens about once in
+5e8), so a job checks its dispersions against each field's bounds before rendering anything.
 """
 
 from __future__ import annotations
@@ -17,11 +21,19 @@ from __future__ import annotations
 from typing import Annotated, Any, Literal, Optional, Union
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import Field, model_validator
+
+from marsopnav.renderer.config_schema import Strict
+
+#: Standard deviations of an untruncated normal that :meth:`Normal.support` treats as its reach.
+SUPPORT_SIGMAS = 6.0
 
 
-class _Dist(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+class _Dist(Strict):
+    def bounds(self) -> tuple[Optional[float], Optional[float]]:
+        """The smallest and largest value a draw can take (``None``: unbounded on that side)."""
+        pts = [float(x) for x in self.support()]
+        return min(pts), max(pts)
 
 
 class Normal(_Dist):
@@ -53,6 +65,14 @@ class Normal(_Dist):
             raise ValueError(f"normal({self.mean}, {self.std}) rarely falls in [{lo}, {hi}]")
         return x if size is not None else float(x[0])
 
+    def bounds(self):
+        return self.low, self.high
+
+    def support(self) -> list:
+        lo = self.mean - SUPPORT_SIGMAS * self.std if self.low is None else max(self.low, self.mean - SUPPORT_SIGMAS * self.std)
+        hi = self.mean + SUPPORT_SIGMAS * self.std if self.high is None else min(self.high, self.mean + SUPPORT_SIGMAS * self.std)
+        return [lo, self.mean, hi] if self.std > 0 else [self.mean]
+
 
 class _Interval(_Dist):
     @model_validator(mode="after")
@@ -60,6 +80,9 @@ class _Interval(_Dist):
         if self.low > self.high:
             raise ValueError(f"low = {self.low} is above high = {self.high}")
         return self
+
+    def support(self) -> list:
+        return [self.low, self.high]
 
 
 class Uniform(_Interval):
@@ -101,6 +124,9 @@ class Choice(_Dist):
             return self.values[int(idx)]
         return [self.values[int(i)] for i in np.atleast_1d(idx)]
 
+    def support(self) -> list:
+        return list(self.values)
+
 
 class Fixed(_Dist):
     dist: Literal["fixed"]
@@ -112,6 +138,9 @@ class Fixed(_Dist):
         if isinstance(self.value, list) and len(self.value) == int(np.prod(size)):
             return list(self.value)  # a fixed vector, e.g. an MRP
         return [self.value] * int(np.prod(size))
+
+    def support(self) -> list:
+        return [self.value]
 
 
 Distribution = Annotated[Union[Normal, Uniform, LogUniform, Choice, Fixed], Field(discriminator="dist")]

@@ -45,22 +45,20 @@ import json
 import tomllib
 from importlib import resources
 from pathlib import Path
-from typing import Any, Optional
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import Field, ValidationError, field_validator, model_validator
 
-from marsopnav.config import ConfigError, apply_overrides, format_validation_error, merge_tables, read_toml
+from marsopnav.renderer.config_load import RENDER_TABLES, apply_overrides, format_validation_error, merge_tables, read_toml
+from marsopnav.renderer.config_schema import ConfigError, Strict
 from marsopnav.renderer.variants import VariantUnavailable, resolve_variant
 
 from .distributions import Distribution, as_distribution_input
+from .sampling import check_job
+from .shards import SCHEMA_VERSION
 
-SCHEMA_VERSION = "1"
-RENDER_TABLES = ("scene", "camera", "render", "sensor", "optics")
+__all__ = ["SCHEMA_VERSION", "RENDER_TABLES", "JobSpec", "JobTable", "load_job", "preset_names"]
 ORBIT_KEYS = ("a_km", "e", "i_deg", "raan_deg", "argp_deg", "true_anomaly_deg")
-
-
-class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+_Strict = Strict
 
 
 class OrbitDispersion(_Strict):
@@ -78,46 +76,32 @@ class OrbitDispersion(_Strict):
     def _bare(cls, v):
         return as_distribution_input(v)
 
+    @field_validator(*ORBIT_KEYS)
+    @classmethod
+    def _numbers(cls, v, info):
+        for x in v.support():
+            if isinstance(x, bool) or not isinstance(x, (int, float)):
+                raise ValueError(f"job.orbit.{info.field_name} draws {x!r}: expected a number")
+        return v
+
     @field_validator("e")
     @classmethod
     def _bound_orbits(cls, v):
-        top = _support_max(v)
-        if top is not None and top >= 1.0:
-            raise ValueError(f"reaches e = {top} >= 1: the orbits would not be bound to Mars")
-        low = _support_min(v)
-        if low is not None and low < 0.0:
-            raise ValueError(f"reaches e = {low} < 0")
+        # Orbits outside the periapsis and apoapsis limits are redrawn (documented); these can never be bound.
+        lo, hi = v.bounds()
+        if hi is not None and hi >= 1.0:
+            raise ValueError(f"reaches e = {hi} >= 1: the orbits would not be bound to Mars")
+        if lo is not None and lo < 0.0:
+            raise ValueError(f"reaches e = {lo} < 0")
         return v
 
     @field_validator("a_km")
     @classmethod
     def _positive_a(cls, v):
-        top = _support_max(v)
-        if top is not None and top <= 0:
+        _, hi = v.bounds()
+        if hi is not None and hi <= 0:
             raise ValueError("semi-major axes must be positive")
         return v
-
-
-def _support_max(d) -> Optional[float]:
-    kind = d.dist
-    if kind == "uniform" or kind == "log-uniform":
-        return d.high
-    if kind == "fixed":
-        return float(d.value)
-    if kind == "choice":
-        return max(float(x) for x in d.values)
-    return d.high  # normal: bounded only when truncated
-
-
-def _support_min(d) -> Optional[float]:
-    kind = d.dist
-    if kind in ("uniform", "log-uniform"):
-        return d.low
-    if kind == "fixed":
-        return float(d.value)
-    if kind == "choice":
-        return min(float(x) for x in d.values)
-    return d.low
 
 
 class AttitudeSpec(_Strict):
@@ -230,34 +214,16 @@ class JobSpec:
         try:
             job = JobTable.model_validate(job_data)
         except ValidationError as exc:
-            raise ConfigError(format_validation_error(_prefix(exc, "job"), source)) from None
+            raise ConfigError(format_validation_error(exc, source, prefix=("job",))) from None
         base = {k: v for k, v in data.items() if k in RENDER_TABLES}
         spec = cls(job, base, source, base_dir or Path.cwd())
-        # Validate the base config and every dispersion key on the job's first sample.
-        from .sampling import sample_config
-
-        sample_config(spec, 0, 0)
+        check_job(spec)
         return spec
 
     @classmethod
     def from_json(cls, text: str, base_dir: Path | None = None) -> "JobSpec":
         d = json.loads(text)
         return cls(JobTable.model_validate(d["job"]), d["base"], "job", base_dir or Path.cwd())
-
-
-def _prefix(exc: ValidationError, head: str):
-    """Make the locations of a ValidationError start with ``head`` (for messages such as ``job.orbit.e``)."""
-
-    class Wrapped:
-        def errors(self):
-            out = []
-            for e in exc.errors():
-                e = dict(e)
-                e["loc"] = (head,) + tuple(e["loc"])
-                out.append(e)
-            return out
-
-    return Wrapped()
 
 
 def preset_names() -> list[str]:

@@ -24,6 +24,8 @@ from pathlib import Path
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from marsopnav.scenes.errors import DataError, UserInputError
+
 from .jobspec import JobSpec
 from .shards import (
     MANIFEST, PARTIAL_RE, SHARD_RE, ShardError, new_manifest, read_manifest, sha256_file, shard_files,
@@ -34,8 +36,12 @@ from .worker import init_process, render_shard, render_shard_task, shard_stats
 ENGINES = ("local", "ray")
 
 
-class RunError(RuntimeError):
-    """A job that cannot start or continue; the message says why and what to do."""
+class RunError(UserInputError):
+    """A job that cannot start as asked (a bad option or directory); the message says why and what to do."""
+
+
+class RunFailed(DataError):
+    """A job that failed while running (a shard write, a worker): finished shards are intact, resume completes it."""
 
 
 @dataclass
@@ -119,7 +125,7 @@ def _adopt(path: Path, spec: JobSpec) -> dict | None:
     except (pa.ArrowInvalid, KeyError):  # not a complete shard of this layout: render it again
         return None
     except OSError as exc:
-        raise RunError(f"cannot read {path}: {exc}; fix the storage and resume again") from None
+        raise RunFailed(f"cannot read {path}: {exc}; fix the storage and resume again") from None
     return {"file": path.name, "index": index, "rows": expected, "sha256": sha256_file(path),
             "bytes": path.stat().st_size, "stats": dict(shard_stats(rows), render_s=0.0)}
 
@@ -202,7 +208,7 @@ def _run_local(job_json, base_dir, todo, out, workers, threads, recycle_after, b
             pool.terminate()
             pool.join()
             if isinstance(exc, OSError):
-                raise RunError(f"writing a shard in {out} failed: {exc.strerror or exc}; finished shards are intact, "
+                raise RunFailed(f"writing a shard in {out} failed: {exc.strerror or exc}; finished shards are intact, "
                                "fix the cause and run again with --resume") from None
             raise
         finally:
@@ -239,9 +245,9 @@ def _run_ray(job_json, base_dir, todo, out, workers, threads, address, finished)
                     ray.cancel(p, force=True)
                 cause = exc.cause if hasattr(exc, "cause") else exc
                 if isinstance(cause, OSError):
-                    raise RunError(f"writing a shard in {out} failed: {cause.strerror or cause}; finished shards are "
+                    raise RunFailed(f"writing a shard in {out} failed: {cause.strerror or cause}; finished shards are "
                                    "intact, fix the cause and run again with --resume") from None
-                raise RunError(f"a Ray task failed: {cause}") from None
+                raise RunFailed(f"a Ray task failed: {cause}") from None
     finally:
         if started_here:
             ray.shutdown()

@@ -17,16 +17,21 @@ from __future__ import annotations
 
 import datetime as _dt
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 from pydantic import ValidationError
 
-from marsopnav.config import ConfigError, RenderImageConfig, SceneConfig, format_validation_error
+from marsopnav.renderer.config_load import format_validation_error, set_key
+from marsopnav.renderer.config_schema import ConfigError, RenderImageConfig, SceneConfig
 from marsopnav.scenes.constants import MARS_EQUATORIAL_RADIUS_KM
 from marsopnav.scenes.frames import dcm_from_mrp, dcm_look_at, mrp_from_dcm
 from marsopnav.scenes.orbits import OrbitalElements, propagate_kepler
 
 from .distributions import draw_value
+
+if TYPE_CHECKING:
+    from .jobspec import JobSpec
 
 ORBIT_STREAM, IMAGE_STREAM = 1, 2
 
@@ -81,14 +86,6 @@ def episode_orbit(spec, episode: int) -> EpisodeOrbit:
     )
 
 
-def _set_key(data: dict, dotted: str, value) -> None:
-    node = data
-    *parents, leaf = dotted.split(".")
-    for p in parents:
-        node = node.setdefault(p, {})
-    node[leaf] = value
-
-
 def epoch_plus(utc_iso: str, seconds: float) -> str:
     """ISO UTC string ``seconds`` after ``utc_iso`` (civil arithmetic; leap seconds inside a job are ignored)."""
     t = _dt.datetime.fromisoformat(utc_iso.strip().removesuffix("Z").replace(" ", "T"))
@@ -106,11 +103,12 @@ def plan_sample(spec, episode: int, index: int, orbit: EpisodeOrbit | None = Non
     r, v = r[0], v[0]
     rng = _rng(j.seed, IMAGE_STREAM, episode, index)
     off = np.asarray(draw_value(j.attitude.off_pointing_mrp, rng, size=3), dtype=float)
-    up = np.asarray(j.attitude.up, dtype=float)
-    z = -r / np.linalg.norm(r)
-    if np.linalg.norm(np.cross(up, z)) < 1e-6 * np.linalg.norm(up):
-        up = np.array([1.0, 0.0, 0.0])
-    dcm_true = dcm_from_mrp(off) @ dcm_look_at(r, np.zeros(3), up)
+    try:
+        dcm_nominal = dcm_look_at(r, np.zeros(3), np.asarray(j.attitude.up, dtype=float))
+    except ValueError as exc:  # the same rule as camera.up in a render config
+        raise ConfigError(f"{spec.source}: job.attitude.up = {list(j.attitude.up)} at episode {episode}, image {index} "
+                          f"(camera at {np.round(r, 1).tolist()} km): {exc}; choose another up direction") from None
+    dcm_true = dcm_from_mrp(off) @ dcm_nominal
     delta = rng.normal(0.0, np.radians(j.attitude.star_tracker_sigma_deg) / 4.0, 3)
     dcm_est = dcm_from_mrp(delta) @ dcm_true
 
@@ -127,10 +125,10 @@ def plan_sample(spec, episode: int, index: int, orbit: EpisodeOrbit | None = Non
     ep_rng = _rng(j.seed, IMAGE_STREAM + 1, episode)
     for key, dist in sorted(j.episode_dispersions.items()):
         drawn[key] = draw_value(dist, ep_rng)
-        _set_key(data, key, drawn[key])
+        set_key(data, key, drawn[key], f"job.episode_dispersions {key!r}")
     for key, dist in sorted(j.dispersions.items()):
         drawn[key] = draw_value(dist, rng)
-        _set_key(data, key, drawn[key])
+        set_key(data, key, drawn[key], f"job.dispersions {key!r}")
     render_seed = int(rng.integers(0, 2**31 - 1))
     data.setdefault("render", {})["seed"] = render_seed
     try:
@@ -146,8 +144,33 @@ def plan_sample(spec, episode: int, index: int, orbit: EpisodeOrbit | None = Non
 
 
 def sample_config(spec, episode: int, index: int) -> RenderImageConfig:
-    """The render config of one sample (used to validate a job up front)."""
+    """The render config of one sample."""
     return plan_sample(spec, episode, index).config
+
+
+def check_job(spec: "JobSpec") -> None:
+    """Validate a job before anything renders: the base config and every dispersion on the first sample, then each
+    dispersion at every extreme of its support (:meth:`Distribution.support`) against the field's own bounds and
+    type. :class:`ConfigError` names the dispersion, the value it can reach and what the field accepts."""
+    plan = plan_sample(spec, 0, 0)
+    data = plan.config.model_dump(mode="json", exclude_none=True)
+    for table in ("dispersions", "episode_dispersions"):
+        for key, dist in sorted(getattr(spec.job, table).items()):
+            for value in dist.support():
+                trial = _deepcopy(data)
+                set_key(trial, key, value, f"job.{table} {key!r}")
+                try:
+                    RenderImageConfig.model_validate(trial)
+                except ValidationError as exc:
+                    why = format_validation_error(exc).replace("\n", "; ")
+                    raise ConfigError(f"{spec.source}: job.{table} {key!r} = {_describe(dist)} can draw {value!r}, "
+                                      f"which the config rejects: {why}") from None
+
+
+def _describe(dist) -> str:
+    params = dist.model_dump(exclude_none=True)
+    kind = params.pop("dist")
+    return f"{kind}({', '.join(f'{k}={v!r}' for k, v in params.items())})"
 
 
 def sample_ids_of_shard(spec, shard: int) -> range:

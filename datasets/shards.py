@@ -27,9 +27,12 @@ import pyarrow.parquet as pq
 
 from marsopnav import __version__
 from marsopnav.renderer.imageio import atomic_path
+from marsopnav.scenes.errors import DataError
 
 from . import codec
-from .jobspec import SCHEMA_VERSION
+
+#: Version of the shard layout, written into every shard and manifest.
+SCHEMA_VERSION = "1"
 
 MANIFEST = "manifest.json"
 SHARD_RE = re.compile(r"^shard-(\d{5,})\.parquet$")
@@ -37,7 +40,7 @@ PARTIAL_RE = re.compile(r"^\.shard-\d{5,}\.parquet\.partial-\d+$")
 IMAGE_COLUMNS = ("image", "electrons")
 
 
-class ShardError(RuntimeError):
+class ShardError(DataError):
     """A shard or manifest that is missing, corrupt or belongs to another job."""
 
 

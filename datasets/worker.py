@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from marsopnav.config import build_setup
+from marsopnav.renderer.setup import build_setup
 
 from . import codec
 from .jobspec import JobSpec

@@ -10,6 +10,7 @@ import typer
 from rich.console import Console
 
 from marsopnav import __version__
+from marsopnav.scenes.errors import MarsOpNavError, UserInputError
 
 app = typer.Typer(
     add_completion=False,
@@ -23,8 +24,8 @@ out = Console()
 SET_HELP = "Override a config key with a TOML value, e.g. --set camera.fov_deg=30 (repeatable)."
 
 
-class UserError(Exception):
-    """A problem in the user's input: printed without a traceback, exit status 2."""
+class UserError(UserInputError):
+    """A problem in the user's options: printed without a traceback, exit status 2."""
 
 
 def _fail(message: str, code: int = 2) -> None:
@@ -33,34 +34,18 @@ def _fail(message: str, code: int = 2) -> None:
 
 
 def run_guarded(fn):
-    """Run ``fn`` turning the project's known errors into one clear message and a non-zero exit."""
-    from marsopnav.config import ConfigError
-    from marsopnav.datasets.runner import RunError
-    from marsopnav.datasets.shards import ShardError
-    from marsopnav.renderer.basilisk_camera import BasiliskError
-    from marsopnav.renderer.optics import OpticsError
-    from marsopnav.renderer.sensor import SensorError
-    from marsopnav.renderer.variants import VariantUnavailable
-    from marsopnav.scenes.albedo import AlbedoMapError
-    from marsopnav.scenes.ephemeris import EphemerisError
-    from marsopnav.scenes.spectra import SpectrumError
-    from marsopnav.scenes.topography import TopographyError
-
+    """Run ``fn`` turning the project's errors into one clear line and their exit status: any
+    :class:`MarsOpNavError` exits with its ``exit_code`` (2: the user's input, 1: data on disk, 3: the machine)."""
     from pydantic import ValidationError
 
-    from marsopnav.config import format_validation_error
+    from marsopnav.renderer.config_load import format_validation_error
 
     try:
         return fn()
-    except (ConfigError, UserError, SpectrumError, AlbedoMapError, EphemerisError, TopographyError, SensorError,
-            BasiliskError, OpticsError) as exc:
-        _fail(str(exc), 2)
-    except (RunError, ShardError) as exc:
-        _fail(str(exc), 1)
+    except MarsOpNavError as exc:
+        _fail(str(exc), exc.exit_code)
     except ValidationError as exc:
         _fail(format_validation_error(exc), 2)
-    except VariantUnavailable as exc:
-        _fail(str(exc), 3)
     except OSError as exc:
         _fail(f"{exc.filename or ''} {exc.strerror or exc}".strip(), 1)
 
@@ -140,17 +125,14 @@ def render_job(
 
     def go():
         from marsopnav.datasets.jobspec import load_job
-        from marsopnav.datasets.runner import RunError, run_job
+        from marsopnav.datasets.runner import run_job
 
         spec = load_job(job, set_)
         j = spec.job
         out.print(f"job {j.name}: {j.episodes} episodes x {j.images_per_episode} images = {j.n_samples} samples "
                   f"in {j.n_shards} shards -> {out_dir}")
-        try:
-            summary = run_job(spec, out_dir, workers=workers, engine=engine, resume=resume, ray_address=ray_address,
-                              threads_per_worker=threads, progress=not quiet, on_note=lambda m: out.print(f"  {m}"))
-        except RunError as exc:
-            raise UserError(str(exc)) from None
+        summary = run_job(spec, out_dir, workers=workers, engine=engine, resume=resume, ray_address=ray_address,
+                          threads_per_worker=threads, progress=not quiet, on_note=lambda m: out.print(f"  {m}"))
         c = summary.counts
         rate = summary.samples_rendered / summary.elapsed_s if summary.elapsed_s > 0 else 0.0
         out.print(
@@ -185,9 +167,9 @@ def inspect_cmd(
         problems = insp.verify(directory) if verify else []
         try:
             summary = insp.summarize(directory)
-        except ShardError as exc:
+        except ShardError:
             if not problems:
-                raise UserError(str(exc)) from None
+                raise
             summary = None
         if summary is not None:
             if as_json:
@@ -246,12 +228,8 @@ def export_cmd(
 
     def go():
         from marsopnav.datasets.export import export
-        from marsopnav.datasets.shards import ShardError
 
-        try:
-            info = export(directory, fmt, out_dir)
-        except ShardError as exc:
-            raise UserError(str(exc)) from None
+        info = export(directory, fmt, out_dir)
         out.print(f"exported to {out_dir}: {info}")
 
     run_guarded(go)
@@ -263,7 +241,7 @@ app.add_typer(sensor_app, name="sensor")
 
 def _load_sensor(path: Path, pixel_pitch_um: float | None):
     """A physical SensorParams from a TOML file with a [sensor] table (or a preset name)."""
-    from marsopnav.config import ConfigError, SensorConfig, read_toml
+    from marsopnav.config import ConfigError, SensorConfig, format_validation_error, read_toml
     from marsopnav.renderer.sensor import SensorParams, list_presets
     from pydantic import ValidationError
 
@@ -278,8 +256,6 @@ def _load_sensor(path: Path, pixel_pitch_um: float | None):
         cfg = SensorConfig.model_validate(table)
         params = cfg.build(pixel_pitch_um=pixel_pitch_um or 5.5)
     except ValidationError as exc:
-        from marsopnav.config import format_validation_error
-
         raise ConfigError(format_validation_error(exc, str(path))) from None
     if not isinstance(params, SensorParams):
         raise UserError(f"{path}: lab characterization needs a physical sensor (mode = \"physical\"), not {cfg.resolved_mode!r}")

@@ -47,6 +47,8 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
+from marsopnav.scenes.errors import UserInputError
+
 #: Basilisk's scale factors (camera.cpp): noise sigma per unit of ``gaussian``, the threshold per unit, the dark
 #: offset per unit of ``dark_current``, the hot/dead fraction per unit of ``hot_dead``, the ray's offset range.
 GAUSSIAN_SIGMA_PER_UNIT = 2.0
@@ -56,7 +58,7 @@ HOT_DEAD_FRACTION_PER_UNIT = 0.00002
 COSMIC_RAY_MAX_SIZE_PX = 50
 
 
-class BasiliskError(ValueError):
+class BasiliskError(UserInputError):
     """A bad ``paper-basilisk`` parameter or input; the message names the key and the value."""
 
 
@@ -92,7 +94,8 @@ class BasiliskParams:
             if key not in names:
                 raise BasiliskError(f"sensor.{key} = {table[key]!r}: unknown key for mode \"basilisk\"; expected one "
                                     f"of {sorted(names)}")
-        return cls(**{k: float(v) for k, v in table.items()}).validate()
+        cls(**table).validate()  # before converting: "3" is not a number
+        return cls(**{k: float(v) for k, v in table.items()})
 
 
 class CvRng:

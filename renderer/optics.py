@@ -22,6 +22,8 @@ from pathlib import Path
 
 import numpy as np
 
+from marsopnav.scenes.errors import UserInputError
+
 from .camera import Intrinsics
 
 #: Kernels with both sides up to this size are applied by direct (spatial) convolution, larger ones by FFT. OpenCV's
@@ -29,7 +31,7 @@ from .camera import Intrinsics
 DIRECT_MAX_SIDE_PX = 11
 
 
-class OpticsError(ValueError):
+class OpticsError(UserInputError):
     """A bad optics parameter or input; the message names the key or file and the value."""
 
 
@@ -181,7 +183,9 @@ def apply_psf(image: np.ndarray, kernel: np.ndarray) -> np.ndarray:
         return cv2.filter2D(img, -1, kernel[::-1, ::-1].astype(np.float32), borderType=cv2.BORDER_CONSTANT)
     from scipy.signal import fftconvolve
 
-    return fftconvolve(img, kernel.astype(np.float32), mode="same").astype(np.float32)
+    # FFT round-off leaves values of order 1e-7 of the peak below zero where the image is black: clip them (a
+    # sensor rejects a negative electron rate).
+    return np.maximum(fftconvolve(img, kernel.astype(np.float32), mode="same"), 0.0).astype(np.float32)
 
 
 # --------------------------------------------------------------------------------------------------- vignetting

@@ -46,6 +46,8 @@ from importlib import resources
 
 import numpy as np
 
+from marsopnav.scenes.errors import UserInputError
+
 #: Euler-Mascheroni constant plus ln 2: the mean of the standard Moyal distribution.
 _MOYAL_MEAN_STANDARD = 0.5772156649015329 + math.log(2.0)
 #: Moyal scale over most probable value of the cosmic-ray deposit per um. Generic: it gives a most probable
@@ -60,7 +62,7 @@ _TRACK_SAMPLES_PER_PX = 8
 _SCATTER_MAX_MEAN_E = 2.0
 
 
-class SensorError(ValueError):
+class SensorError(UserInputError):
     """A bad sensor parameter or input; the message names the key (``sensor.NAME``) and the value."""
 
 

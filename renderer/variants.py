@@ -10,12 +10,16 @@ from __future__ import annotations
 import functools
 import warnings
 
+from marsopnav.scenes.errors import MarsOpNavError
+
 VARIANTS = ("auto", "llvm_ad_spectral", "cuda_ad_spectral", "scalar_spectral")
 MIN_LLVM = (17, 0, 0)
 
 
-class VariantUnavailable(RuntimeError):
-    """The requested Mitsuba variant cannot run on this machine."""
+class VariantUnavailable(MarsOpNavError, RuntimeError):
+    """The requested Mitsuba variant cannot run on this machine (exit status 3: the machine, not the input)."""
+
+    exit_code = 3
 
 
 @functools.lru_cache(maxsize=1)

@@ -21,11 +21,13 @@ from pathlib import Path
 
 import numpy as np
 
+from .errors import UserInputError
+
 #: Effective wavelengths (nm) at which the map's linear B, G, R channels are taken to apply.
 CHANNEL_WAVELENGTH_NM = (450.0, 550.0, 650.0)
 
 
-class AlbedoMapError(ValueError):
+class AlbedoMapError(UserInputError):
     """An albedo map file that cannot be used."""
 
 

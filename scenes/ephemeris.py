@@ -20,11 +20,12 @@ import erfa
 import numpy as np
 
 from .constants import AU_KM, J2000_JD, SECONDS_PER_DAY
+from .errors import UserInputError
 
 EPHEMERIDES = ("de421", "plan94")
 
 
-class EphemerisError(ValueError):
+class EphemerisError(UserInputError):
     """An epoch or ephemeris the project cannot use."""
 
 

@@ -13,10 +13,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from .constants import MARS_GM_KM3_PER_S2
+from .errors import UserInputError
 from .frames import rot_x, rot_z
 
 
-class OrbitError(ValueError):
+class OrbitError(UserInputError):
     """Orbital elements that describe no usable orbit."""
 
 

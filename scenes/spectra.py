@@ -25,6 +25,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .errors import UserInputError
+
 #: Wavelength bin edges and centres of the common grid, nm.
 GRID_EDGES_NM = np.arange(300.0, 1201.0, 1.0)
 GRID_NM = 0.5 * (GRID_EDGES_NM[:-1] + GRID_EDGES_NM[1:])
@@ -78,7 +80,7 @@ def johnson_passband(band: str) -> np.ndarray:
     return bin_average(table[:, 0], table[:, 1])
 
 
-class SpectrumError(ValueError):
+class SpectrumError(UserInputError):
     """A spectrum specification or file the project cannot use."""
 
 

@@ -33,6 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from .constants import MARS_GM_KM3_PER_S2, MARS_J2
+from .errors import UserInputError
 
 #: Reference radius of the MEGDR heights: the areoid's mean equatorial radius, km.
 MARS_AREOID_RADIUS_KM = 3396.0
@@ -44,7 +45,7 @@ MARS_AREOID_FLATTENING = 1.5 * MARS_J2 + 0.5 * (
 )
 
 
-class TopographyError(ValueError):
+class TopographyError(UserInputError):
     """A DEM file or array the project cannot use."""
 
 

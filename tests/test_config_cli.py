@@ -29,7 +29,7 @@ def run_cli(*args, cwd=None):
         ("camera.resolution_px=[0,10]", "camera.resolution_px"),
         ("scene.photometry='phong'", "unknown photometric law 'phong'"),
         ("scene.epoch_utc='yesterday'", "scene.epoch_utc"),
-        ("camera.orbit.e=-0.5", "camera.orbit.e = -0.5"),
+        ("camera.orbit.e=-0.5", "camera.orbit: eccentricity e = -0.5 must be >= 0"),
     ],
 )
 def test_bad_values_are_named(setting, needle):
