@@ -1,0 +1,302 @@
+"""Navigation evaluation on factory sequences: every method's measurements, the filter over each episode, the
+paper's error metrics, consistency and fault counts.
+
+Methods: ``hough`` (OpenCV Hough circles, Basilisk's flight settings), ``hough-tuned`` (:mod:`marsopnav.nav.hough`'s
+tuned set), ``limb`` (:mod:`marsopnav.nav.limb`) and ``cnn`` (:mod:`marsopnav.nav.cnn`); ``all`` runs every one
+that can run (``cnn`` only with a model). Each image is measured once per method (Mars' centre in frame C with its
+covariance); each run then converts it to frame N with that run's star-tracker attitude and filters the episode.
+
+Run 0 starts from the paper's Table 4 error (r [10, 10, -10] km, v [0.1, -0.01, 0.01] km/s) with the attitude
+recorded in the shards; runs 1.. draw the initial error from ``P0 = diag(10^2 km^2, 0.1^2 km^2/s^2)`` and the
+star-tracker error afresh (components of the error MRP normal with sigma ``star_tracker_sigma / 4``, as the
+factory draws it). Fault detection: a chi-square gate on each measurement's NIS (``gate_probability``, 3 degrees
+of freedom) and, with several methods, a cross-check: a measurement farther than the gate (in the summed
+covariance) from every other method's measurement of the same image, while those agree with each other, is rejected.
+After ``reacquire_after`` rejections in a row, the next measurement is taken unconditionally so that a filter
+that has drifted can recover (counted as ``reacquisitions``).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.stats import chi2
+
+from marsopnav.scenes.dynamics import mars_pole_inertial
+from marsopnav.scenes.ephemeris import parse_utc
+from marsopnav.scenes.frames import dcm_from_mrp
+
+from .consistency import fraction_inside, normalized_error_squared, percent_error, rms
+from .hough import HOUGH_SETS, HoughOptions, NavOptionsError, hough_circle
+from .limb import LimbFailure, LimbOptions, limb_measurement
+from .measurement import Measurement, circle_to_position, to_inertial
+from .ukf import SquareRootUKF, UKFOptions
+
+METHODS = ("hough", "hough-tuned", "limb", "cnn")
+TABLE4_R_ERROR_KM = np.array([10.0, 10.0, -10.0])
+TABLE4_V_ERROR_KM_PER_S = np.array([0.1, -0.01, 0.01])
+P0_SIGMA_R_KM, P0_SIGMA_V_KM_PER_S = 10.0, 0.1
+
+
+def parse_methods(text: str, cnn_available: bool) -> list[str]:
+    """``hough``, ``hough-tuned``, ``limb``, ``cnn``, comma-separated, or ``all``."""
+    if text == "all":
+        return [m for m in METHODS if m != "cnn" or cnn_available]
+    names = [t.strip() for t in text.split(",") if t.strip()]
+    bad = [n for n in names if n not in METHODS]
+    if bad or not names:
+        raise NavOptionsError(f"--method {text!r}: unknown method {', '.join(bad) or '(none)'}; expected "
+                              f"{', '.join(METHODS)} or all")
+    return names
+
+
+@dataclass(frozen=True)
+class EvalOptions:
+    """One options object per component, composed: Hough sets, limb, filter, fault detection, runs."""
+
+    runs: int = 1
+    seed: int = 0
+    star_tracker_sigma_deg: float = 1.0 / 3600.0
+    gate_probability: float = 0.9999
+    reacquire_after: int = 5
+    hough: HoughOptions = HOUGH_SETS["basilisk"]
+    hough_tuned: HoughOptions = HOUGH_SETS["tuned"]
+    limb: LimbOptions = LimbOptions()
+    ukf: UKFOptions = UKFOptions()
+    ukf_by_method: dict = field(default_factory=dict)
+
+    def check(self) -> "EvalOptions":
+        if self.runs < 1:
+            raise NavOptionsError(f"--runs {self.runs}: at least one run")
+        if not 0 < self.gate_probability < 1:
+            raise NavOptionsError(f"gate_probability = {self.gate_probability} must lie in (0, 1)")
+        if self.star_tracker_sigma_deg < 0:
+            raise NavOptionsError("star_tracker_sigma_deg must be >= 0")
+        return self
+
+    def ukf_for(self, method: str) -> UKFOptions:
+        return self.ukf_by_method.get(method, self.ukf)
+
+
+def _sun_in_image(frame) -> np.ndarray:
+    s = frame.dcm_cn_estimated @ frame.sun_direction_inertial
+    return s[:2]
+
+
+def measure(method: str, frame, options: EvalOptions) -> Measurement | None:
+    """One method's measurement of one frame (None: nothing found). ``cnn`` is batched: see :func:`measure_cnn`."""
+    if method in ("hough", "hough-tuned"):
+        opts = options.hough if method == "hough" else options.hough_tuned
+        circle = hough_circle(frame.image, opts, _sun_in_image(frame))
+        if circle is None:
+            return None
+        r_cam, cov = circle_to_position(circle, opts.sigma_px**2 * np.eye(3), frame.camera)
+        return Measurement(method, r_cam, cov, circle)
+    if method == "limb":
+        try:
+            return limb_measurement(frame.image, frame.camera, frame.dcm_cn_estimated, frame.dcm_bn,
+                                    frame.sun_direction_inertial, options.limb)
+        except LimbFailure:
+            return None
+    raise NavOptionsError(f"unknown method {method!r}")
+
+
+@dataclass
+class MethodTrack:
+    """What one method gave along the dataset: per frame a measurement (or None) and the time it took."""
+
+    method: str
+    measurements: list = field(default_factory=list)
+    seconds: list = field(default_factory=list)
+
+
+def measure_all(frames: list, methods: list[str], options: EvalOptions, cnn_predictor=None,
+                progress=None) -> dict[str, MethodTrack]:
+    """Measure every frame with every method, timing each method side by side on the same frame."""
+    from .cnn import cnn_measurements
+
+    tracks = {m: MethodTrack(m) for m in methods}
+    for frame in frames:
+        for m in methods:
+            t0 = time.perf_counter()
+            if m == "cnn":
+                meas = cnn_measurements(cnn_predictor, [frame.image], frame.camera)[0]
+            else:
+                meas = measure(m, frame, options)
+            tracks[m].seconds.append(time.perf_counter() - t0)
+            tracks[m].measurements.append(meas)
+        if progress is not None:
+            progress()
+    return tracks
+
+
+def _cross_check(tracks: dict[str, MethodTrack], frames: list, gate: float) -> dict[str, np.ndarray]:
+    """Per method, frames whose measurement disagrees with all others while the others agree (frame C)."""
+    names = list(tracks)
+    flags = {m: np.zeros(len(frames), bool) for m in names}
+    if len(names) < 3:
+        return flags
+    for i in range(len(frames)):
+        meas = {m: tracks[m].measurements[i] for m in names if tracks[m].measurements[i] is not None}
+        if len(meas) < 3:
+            continue
+
+        def agree(a, b):
+            d = meas[a].r_cam_km - meas[b].r_cam_km
+            return normalized_error_squared(d, meas[a].cov_cam_km2 + meas[b].cov_cam_km2) <= gate
+
+        for m in meas:
+            others = [o for o in meas if o != m]
+            if not any(agree(m, o) for o in others) and all(agree(a, b) for a in others for b in others if a < b):
+                flags[m][i] = True
+    return flags
+
+
+@dataclass
+class FilterResult:
+    """Arrays ``(runs, frames, ...)`` of one method's filter runs; ``status`` is ``used``/``rejected``/``none``."""
+
+    method: str
+    r_est_km: np.ndarray
+    v_est_km_per_s: np.ndarray
+    cov: np.ndarray
+    nees: np.ndarray
+    nis: np.ndarray
+    status: np.ndarray
+    reacquisitions: int
+    fallbacks: int
+
+
+def _attitude_for_run(frame, run: int, rng: np.random.Generator, sigma_deg: float) -> np.ndarray:
+    if run == 0:
+        return frame.dcm_cn_estimated
+    delta = rng.normal(0.0, np.radians(sigma_deg) / 4.0, 3)
+    return dcm_from_mrp(delta) @ frame.dcm_cn_true
+
+
+def run_filter(track: MethodTrack, frames: list, options: EvalOptions, rejected_by_cross_check: np.ndarray,
+               ) -> FilterResult:
+    """Filter every episode ``options.runs`` times with one method's measurements (module docstring)."""
+    runs, n = options.runs, len(frames)
+    ukf_options = options.ukf_for(track.method)
+    gate = float(chi2.ppf(options.gate_probability, 3))
+    sigma_att = np.radians(options.star_tracker_sigma_deg)
+    r_est = np.full((runs, n, 3), np.nan)
+    v_est = np.full((runs, n, 3), np.nan)
+    cov = np.full((runs, n, 6, 6), np.nan)
+    nees = np.full((runs, n), np.nan)
+    nis = np.full((runs, n), np.nan)
+    status = np.full((runs, n), "none", dtype=object)
+    reacq = fallbacks = 0
+    episodes: dict[int, list[int]] = {}
+    for i, f in enumerate(frames):
+        episodes.setdefault(f.episode, []).append(i)
+    p0 = np.diag([P0_SIGMA_R_KM**2] * 3 + [P0_SIGMA_V_KM_PER_S**2] * 3)
+    for run in range(runs):
+        rng = np.random.default_rng(np.random.SeedSequence(options.seed, spawn_key=(run,)))
+        for episode, idx in sorted(episodes.items()):
+            first = frames[idx[0]]
+            if run == 0:
+                err0 = np.concatenate([TABLE4_R_ERROR_KM, TABLE4_V_ERROR_KM_PER_S])
+            else:
+                err0 = rng.multivariate_normal(np.zeros(6), p0)
+            x0 = np.concatenate([first.r_true_km, first.v_true_km_per_s]) + err0
+            ukf = SquareRootUKF(x0, p0, ukf_options, mars_pole_inertial(parse_utc(first.epoch_utc)))
+            t_prev = first.time_s
+            streak = 0
+            for i in idx:
+                f = frames[i]
+                ukf.predict(f.time_s - t_prev)
+                t_prev = f.time_s
+                meas = track.measurements[i]
+                dcm = _attitude_for_run(f, run, rng, options.star_tracker_sigma_deg)
+                if meas is not None and not rejected_by_cross_check[i]:
+                    z, r_cov = to_inertial(meas.r_cam_km, meas.cov_cam_km2, dcm, sigma_att)
+                    used, value = ukf.update(z, r_cov, gate=None if streak >= options.reacquire_after else gate)
+                    nis[run, i] = value
+                    if used:
+                        reacq += streak >= options.reacquire_after
+                        streak = 0
+                        status[run, i] = "used"
+                    else:
+                        streak += 1
+                        status[run, i] = "rejected"
+                elif meas is not None:
+                    status[run, i] = "rejected"
+                r_est[run, i], v_est[run, i] = ukf.x[:3], ukf.x[3:]
+                cov[run, i] = ukf.P
+                err = ukf.x - np.concatenate([f.r_true_km, f.v_true_km_per_s])
+                nees[run, i] = normalized_error_squared(err, ukf.P)
+            fallbacks += ukf.fallbacks
+    return FilterResult(track.method, r_est, v_est, cov, nees, nis, status, int(reacq), int(fallbacks))
+
+
+def cad_errors(track: MethodTrack, frames: list) -> tuple[np.ndarray, np.ndarray]:
+    """Per frame: centre error (px, Euclidean) and radius error (px, signed) of the method's CAD circle."""
+    centre = np.full(len(frames), np.nan)
+    radius = np.full(len(frames), np.nan)
+    for i, (m, f) in enumerate(zip(track.measurements, frames)):
+        if m is not None and f.valid:
+            centre[i] = float(np.hypot(*(m.circle_px[:2] - f.circle_true_px[:2])))
+            radius[i] = float(m.circle_px[2] - f.circle_true_px[2])
+    return centre, radius
+
+
+def _p95(v: np.ndarray) -> float:
+    v = np.abs(v[np.isfinite(v)])
+    return float(np.percentile(v, 95)) if v.size else float("nan")
+
+
+def summarize(track: MethodTrack, result: FilterResult, frames: list, cross_checked: int) -> dict:
+    """The report's numbers for one method (module docstring of :mod:`marsopnav.nav.consistency`)."""
+    valid = np.array([f.valid for f in frames])
+    r_true = np.array([f.r_true_km for f in frames])
+    v_true = np.array([f.v_true_km_per_s for f in frames])
+    pos_pct = percent_error(result.r_est_km, r_true[None])[:, valid]
+    vel_pct = percent_error(result.v_est_km_per_s, v_true[None])[:, valid]
+    nees_frac, nees_bounds = fraction_inside(result.nees, 6)
+    nis_frac, nis_bounds = fraction_inside(np.where(result.status == "used", result.nis, np.nan), 3)
+    centre, radius = cad_errors(track, frames)
+    ms = 1e3 * np.asarray(track.seconds)
+    return {
+        "method": track.method,
+        "images": len(frames),
+        "valid_images": int(valid.sum()),
+        "runs": int(result.r_est_km.shape[0]),
+        "cad_center_error_px": {"rmse": rms(centre), "p95": _p95(centre)},
+        "cad_radius_error_px": {"rmse": rms(radius), "p95": _p95(radius)},
+        "position_rms_percent": rms(pos_pct),
+        "velocity_rms_percent": rms(vel_pct),
+        "position_rms_percent_run0": rms(pos_pct[0]),
+        "velocity_rms_percent_run0": rms(vel_pct[0]),
+        "nees_fraction_inside_95": nees_frac,
+        "nees_bounds": list(nees_bounds),
+        "nis_fraction_inside_95": nis_frac,
+        "nis_bounds": list(nis_bounds),
+        "measurements": {
+            "used": int(np.sum(result.status == "used")),
+            "rejected": int(np.sum(result.status == "rejected")),
+            "none": int(np.sum(result.status == "none")),
+            "rejected_by_cross_check": int(cross_checked),
+            "no_measurement_images": int(sum(m is None for m in track.measurements)),
+        },
+        "reacquisitions": result.reacquisitions,
+        "sqrt_fallbacks": result.fallbacks,
+        "ms_per_image": {"mean": float(np.mean(ms)) if ms.size else float("nan"),
+                         "median": float(np.median(ms)) if ms.size else float("nan")},
+    }
+
+
+def evaluate(frames: list, methods: list[str], options: EvalOptions, cnn_predictor=None, progress=None) -> dict:
+    """Measure, cross-check, filter and summarize; returns ``{"tracks", "results", "summary"}`` per method."""
+    options.check()
+    tracks = measure_all(frames, methods, options, cnn_predictor, progress)
+    gate = float(chi2.ppf(options.gate_probability, 3))
+    flags = _cross_check(tracks, frames, gate)
+    results, summary = {}, {}
+    for m in methods:
+        results[m] = run_filter(tracks[m], frames, options, flags[m])
+        summary[m] = summarize(tracks[m], results[m], frames, int(flags[m].sum()))
+    return {"tracks": tracks, "results": results, "summary": summary}

@@ -1,0 +1,118 @@
+"""Image sequences from a factory dataset: the frames of each episode with what the spacecraft knows and the truth.
+
+Known on board: the image, the camera intrinsics, the time, the star tracker's attitude (``attitude_mrp_estimated``,
+inertial -> camera), and from the epoch the Sun's direction (the scene's ephemeris) and Mars' IAU orientation.
+Truth (for scoring only): ``position_km``, ``velocity_km_per_s``, ``attitude_mrp`` and the CAD circle labels.
+Frames: :mod:`marsopnav.scenes.frames`.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pyarrow.parquet as pq
+
+from marsopnav.datasets.shards import ShardError, decode_column, read_manifest, shard_files
+from marsopnav.scenes.ephemeris import parse_utc, sun_direction_and_distance
+from marsopnav.scenes.errors import UserInputError
+from marsopnav.scenes.frames import dcm_from_mrp
+from marsopnav.scenes.orientation import dcm_body_from_inertial
+
+from .measurement import CameraModel
+
+COLUMNS = ("sample_id", "episode", "index", "time_s", "epoch_utc", "image", "image_shape", "image_dtype",
+           "position_km", "velocity_km_per_s", "attitude_mrp", "attitude_mrp_estimated", "valid", "center_x_px",
+           "center_y_px", "radius_px", "fx_px", "fy_px", "cx_px", "cy_px", "width_px", "height_px")
+
+
+class SequenceError(UserInputError):
+    """A directory that holds no image sequences nav-eval can filter."""
+
+
+@dataclass
+class Frame:
+    """One image of a sequence, what is known on board and the truth (frame N, km, km/s, px)."""
+
+    sample_id: int
+    episode: int
+    index: int
+    time_s: float
+    epoch_utc: str
+    image: np.ndarray
+    camera: CameraModel
+    dcm_cn_estimated: np.ndarray
+    dcm_cn_true: np.ndarray
+    dcm_bn: np.ndarray
+    sun_direction_inertial: np.ndarray
+    r_true_km: np.ndarray
+    v_true_km_per_s: np.ndarray
+    valid: bool
+    circle_true_px: np.ndarray
+
+
+def dataset_job(directory: Path) -> dict:
+    """The job of a dataset directory (its manifest), or :class:`SequenceError` naming what is wrong."""
+    d = Path(directory)
+    if not d.is_dir():
+        raise SequenceError(f"{d}: no such directory")
+    try:
+        manifest = read_manifest(d)
+    except ShardError as exc:
+        raise SequenceError(str(exc)) from None
+    if manifest is None:
+        raise SequenceError(f"{d} is not a marsopnav dataset (no manifest.json)")
+    job = manifest.get("job", {})
+    job = json.loads(job) if isinstance(job, str) else job
+    return job.get("job", job)
+
+
+def check_sequences(directory: Path) -> dict:
+    """The job table, after checking the dataset holds episodes of more than one image and at least one shard."""
+    job = dataset_job(directory)
+    per_episode = int(job.get("images_per_episode", 0))
+    if per_episode < 2:
+        raise SequenceError(f"{directory}: images_per_episode = {per_episode}; nav-eval needs sequences (episodes of "
+                            "more than one image, e.g. the paper-reference preset)")
+    if not shard_files(Path(directory)):
+        raise SequenceError(f"{directory} holds no shards yet")
+    return job
+
+
+def _frame(row: dict) -> Frame:
+    cam = CameraModel(row["fx_px"], row["fy_px"], row["cx_px"], row["cy_px"], int(row["width_px"]),
+                      int(row["height_px"]))
+    epoch = parse_utc(row["epoch_utc"])
+    sun, _ = sun_direction_and_distance(epoch)
+    return Frame(
+        sample_id=int(row["sample_id"]), episode=int(row["episode"]), index=int(row["index"]),
+        time_s=float(row["time_s"]), epoch_utc=row["epoch_utc"], image=decode_column(row), camera=cam,
+        dcm_cn_estimated=dcm_from_mrp(row["attitude_mrp_estimated"]), dcm_cn_true=dcm_from_mrp(row["attitude_mrp"]),
+        dcm_bn=dcm_body_from_inertial(epoch.days_tdb_since_j2000), sun_direction_inertial=sun,
+        r_true_km=np.asarray(row["position_km"], dtype=float), v_true_km_per_s=np.asarray(row["velocity_km_per_s"]),
+        valid=bool(row["valid"]),
+        circle_true_px=np.array([row["center_x_px"], row["center_y_px"], row["radius_px"]], dtype=float),
+    )
+
+
+def count_frames(directory: Path) -> int:
+    """Number of samples in the dataset's shards."""
+    return sum(pq.ParquetFile(f).metadata.num_rows for f in shard_files(Path(directory)))
+
+
+def iter_frames(directory: Path, limit: int | None = None):
+    """Frames in sample order, decoded one row group at a time (``limit``: stop after that many)."""
+    seen = 0
+    for f in shard_files(Path(directory)):
+        pf = pq.ParquetFile(f)
+        missing = sorted(set(COLUMNS) - set(pf.schema_arrow.names))
+        if missing:
+            raise SequenceError(f"{f}: lacks the columns {', '.join(missing)} that nav-eval needs")
+        for rg in range(pf.metadata.num_row_groups):
+            for row in pf.read_row_group(rg, columns=list(COLUMNS)).to_pylist():
+                if limit is not None and seen >= limit:
+                    return
+                seen += 1
+                yield _frame(row)

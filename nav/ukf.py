@@ -1,0 +1,203 @@
+"""A square-root unscented Kalman filter for the spacecraft's orbit about Mars, as the paper configures it.
+
+State ``x = (r_km, v_km_per_s)`` in frame N (ICRF axes, Mars-centred). Process model: two-body gravity plus J2
+about Mars' IAU pole (:mod:`marsopnav.scenes.dynamics`), integrated with classical RK4 in steps of at most
+``UKFOptions.max_step_s``, and a white-noise acceleration of spectral density ``q`` (km^2/s^3) giving
+``Q = q [[dt^3 / 3 I, dt^2 / 2 I], [dt^2 / 2 I, dt I]]`` (Bar-Shalom, Li and Kirubarajan, *Estimation with
+Applications to Tracking and Navigation*, 2001, section 6.2.2). Measurement: the position in frame N with its
+covariance ``R`` (from any image method), ``h(x) = r``.
+
+Unscented transform: scaled sigma points (Julier 2002; van der Merwe and Wan, "The square-root unscented Kalman
+filter for state and parameter estimation", ICASSP 2001), ``lambda = alpha^2 (n + kappa) - n``, ``gamma =
+sqrt(n + lambda)``, ``Wm0 = lambda / (n + lambda)``, ``Wc0 = Wm0 + 1 - alpha^2 + beta``, ``Wi = 1 / (2 (n + lambda))``;
+the paper's Table 4 gives alpha 0.02, beta 2, kappa 0. The square root ``S`` (``P = S S^T``, lower triangular) is
+carried through QR factorizations and rank-one Cholesky updates/downdates (van der Merwe and Wan, Algorithm 3.1);
+a downdate that would lose positive definiteness (the large negative ``Wc0`` of a small alpha) falls back to the
+Cholesky factor of the symmetrized full covariance, and is counted in ``fallbacks``.
+
+Basilisk's ``noiseSF`` (REFERENCE section 2) scales the sigma points' measurement spread: the innovation
+covariance is ``Pyy = noiseSF^2 Syy Syy^T + R`` (``noise_sf = 1``: the textbook filter).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from marsopnav.scenes.constants import MARS_EQUATORIAL_RADIUS_KM, MARS_GM_KM3_PER_S2, MARS_J2
+from marsopnav.scenes.dynamics import point_mass_acceleration, zonal_acceleration
+
+from .hough import NavOptionsError
+
+
+@dataclass(frozen=True)
+class UKFOptions:
+    """Filter settings (defaults: the paper's Table 4 with noiseSF 1; ``noise_sf = 5`` is the paper's value)."""
+
+    alpha: float = 0.02
+    beta: float = 2.0
+    kappa: float = 0.0
+    noise_sf: float = 1.0
+    process_noise_km2_per_s3: float = 1e-14
+    mu_km3_per_s2: float = MARS_GM_KM3_PER_S2
+    j2: float = MARS_J2
+    reference_radius_km: float = MARS_EQUATORIAL_RADIUS_KM
+    max_step_s: float = 10.0
+
+    def check(self) -> "UKFOptions":
+        if not 0 < self.alpha <= 1:
+            raise NavOptionsError(f"UKFOptions.alpha = {self.alpha} must lie in (0, 1]")
+        if self.beta < 0 or self.noise_sf <= 0 or self.process_noise_km2_per_s3 < 0 or self.max_step_s <= 0:
+            raise NavOptionsError("UKFOptions: beta >= 0, noise_sf > 0, process_noise_km2_per_s3 >= 0, max_step_s > 0")
+        if self.kappa + 6 <= 0:
+            raise NavOptionsError(f"UKFOptions.kappa = {self.kappa} must exceed -6 (the state's dimension)")
+        return self
+
+
+def cholupdate(s_lower: np.ndarray, x: np.ndarray, sign: float) -> np.ndarray:
+    """Lower-triangular ``S'`` with ``S' S'^T = S S^T + sign x x^T`` (``sign`` +1 or -1; Golub and Van Loan
+    section 6.5.4). Raises ``np.linalg.LinAlgError`` when a downdate loses positive definiteness."""
+    s = np.array(s_lower, dtype=float, copy=True)
+    x = np.array(x, dtype=float, copy=True)
+    n = len(x)
+    for k in range(n):
+        r2 = s[k, k] ** 2 + sign * x[k] ** 2
+        if not r2 > 0:
+            raise np.linalg.LinAlgError("Cholesky downdate lost positive definiteness")
+        r = np.sqrt(r2)
+        c, sn = r / s[k, k], x[k] / s[k, k]
+        s[k, k] = r
+        if k + 1 < n:
+            s[k + 1:, k] = (s[k + 1:, k] + sign * sn * x[k + 1:]) / c
+            x[k + 1:] = c * x[k + 1:] - sn * s[k + 1:, k]
+    return s
+
+
+def _qr_lower(a: np.ndarray) -> np.ndarray:
+    """Lower-triangular ``S`` with ``S S^T = A A^T`` for ``A`` of shape ``(n, m)``, ``m >= n``."""
+    r = np.linalg.qr(a.T, mode="r")
+    s = r.T
+    signs = np.sign(np.diag(s))
+    signs[signs == 0] = 1.0
+    return s * signs[None, :]
+
+
+def _robust_sqrt(dev: np.ndarray, w_pos: float, w0: float, extra: np.ndarray | None) -> tuple[np.ndarray, bool]:
+    """Square root of ``w_pos sum_i dev_i dev_i^T + w0 dev_0 dev_0^T (+ extra extra^T)`` (columns of ``dev``)."""
+    cols = [np.sqrt(w_pos) * dev[:, 1:]]
+    if extra is not None:
+        cols.append(extra)
+    s = _qr_lower(np.hstack(cols))
+    try:
+        return cholupdate(s, np.sqrt(abs(w0)) * dev[:, 0], np.sign(w0) if w0 != 0 else 1.0), False
+    except np.linalg.LinAlgError:
+        full = s @ s.T + w0 * np.outer(dev[:, 0], dev[:, 0])
+        full = 0.5 * (full + full.T)
+        evals, evecs = np.linalg.eigh(full)
+        floor = 1e-12 * max(float(evals.max()), 1e-30)
+        return np.linalg.cholesky((evecs * np.maximum(evals, floor)) @ evecs.T), True
+
+
+def two_body_j2_derivative(states: np.ndarray, options: UKFOptions, pole_unit: np.ndarray) -> np.ndarray:
+    """Time derivative of states ``(..., 6)`` under two-body + J2 gravity (frame N, km and km/s)."""
+    r, v = states[..., :3], states[..., 3:]
+    a = point_mass_acceleration(r, options.mu_km3_per_s2)
+    a = a + zonal_acceleration(r, pole_unit, options.mu_km3_per_s2, options.reference_radius_km, {2: options.j2})
+    return np.concatenate([v, a], axis=-1)
+
+
+def propagate_states(states: np.ndarray, dt_s: float, options: UKFOptions, pole_unit: np.ndarray) -> np.ndarray:
+    """RK4 propagation of states ``(..., 6)`` by ``dt_s`` in ``ceil(|dt| / max_step_s)`` equal steps."""
+    steps = max(1, int(np.ceil(abs(dt_s) / options.max_step_s)))
+    h = dt_s / steps
+    y = np.array(states, dtype=float)
+    for _ in range(steps):
+        k1 = two_body_j2_derivative(y, options, pole_unit)
+        k2 = two_body_j2_derivative(y + 0.5 * h * k1, options, pole_unit)
+        k3 = two_body_j2_derivative(y + 0.5 * h * k2, options, pole_unit)
+        k4 = two_body_j2_derivative(y + h * k3, options, pole_unit)
+        y = y + h / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return y
+
+
+class SquareRootUKF:
+    """``predict(dt_s)`` and ``update(z_km, r_km2)``; ``x`` (6,) and ``P`` (6, 6) as arrays, ``S`` its square root."""
+
+    def __init__(self, x0: np.ndarray, p0: np.ndarray, options: UKFOptions, pole_unit: np.ndarray):
+        self.options = options.check()
+        self.x = np.array(x0, dtype=float)
+        self.S = np.linalg.cholesky(0.5 * (p0 + np.asarray(p0).T))
+        self.pole_unit = np.asarray(pole_unit, dtype=float)
+        n = self.x.size
+        lam = options.alpha**2 * (n + options.kappa) - n
+        self.gamma = np.sqrt(n + lam)
+        self.wm0 = lam / (n + lam)
+        self.wc0 = self.wm0 + 1.0 - options.alpha**2 + options.beta
+        self.wi = 1.0 / (2.0 * (n + lam))
+        self.fallbacks = 0
+        self.last_nis = float("nan")
+
+    @property
+    def P(self) -> np.ndarray:
+        return self.S @ self.S.T
+
+    def _sigma_points(self) -> np.ndarray:
+        g = self.gamma * self.S
+        return np.vstack([self.x, self.x + g.T, self.x - g.T])
+
+    def _mean(self, pts: np.ndarray) -> np.ndarray:
+        return self.wm0 * pts[0] + self.wi * np.sum(pts[1:], axis=0)
+
+    def predict(self, dt_s: float) -> None:
+        """Propagate the sigma points by ``dt_s`` seconds and add the process noise."""
+        if dt_s == 0:
+            return
+        pts = propagate_states(self._sigma_points(), dt_s, self.options, self.pole_unit)
+        self.x = self._mean(pts)
+        q = self.options.process_noise_km2_per_s3
+        dt = abs(dt_s)
+        q_mat = q * np.block([[dt**3 / 3 * np.eye(3), dt**2 / 2 * np.eye(3)], [dt**2 / 2 * np.eye(3), dt * np.eye(3)]])
+        extra = np.linalg.cholesky(q_mat + 1e-30 * np.eye(6)) if q > 0 else None
+        self.S, fell = _robust_sqrt((pts - self.x).T, self.wi, self.wc0, extra)
+        self.fallbacks += fell
+
+    def innovation(self, z_km: np.ndarray, r_km2: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Innovation ``nu``, its covariance ``Pyy``, the cross covariance ``Pxy`` and ``Syy`` (noiseSF applied)."""
+        pts = self._sigma_points()
+        ys = pts[:, :3]
+        y_mean = self._mean(ys)
+        dy = (ys - y_mean).T
+        dx = (pts - self.x).T
+        sf = self.options.noise_sf
+        syy, fell = _robust_sqrt(sf * dy, self.wi, self.wc0, np.linalg.cholesky(np.asarray(r_km2, dtype=float)))
+        self.fallbacks += fell
+        pxy = self.wi * dx[:, 1:] @ dy[:, 1:].T + self.wc0 * np.outer(dx[:, 0], dy[:, 0])
+        return np.asarray(z_km, dtype=float) - y_mean, syy @ syy.T, pxy, syy
+
+    def update(self, z_km: np.ndarray, r_km2: np.ndarray, gate: float | None = None) -> tuple[bool, float]:
+        """Measurement update with a position ``z_km`` (frame N) of covariance ``r_km2``.
+
+        Returns ``(used, nis)``; with ``gate`` set, a measurement whose NIS ``nu^T Pyy^-1 nu`` exceeds it is
+        rejected and the state left unchanged.
+        """
+        nu, pyy, pxy, syy = self.innovation(z_km, r_km2)
+        nis = float(nu @ np.linalg.solve(pyy, nu))
+        self.last_nis = nis
+        if gate is not None and nis > gate:
+            return False, nis
+        gain = np.linalg.solve(syy.T, np.linalg.solve(syy, pxy.T)).T
+        self.x = self.x + gain @ nu
+        u = gain @ syy
+        s = self.S
+        try:
+            for j in range(u.shape[1]):
+                s = cholupdate(s, u[:, j], -1.0)
+        except np.linalg.LinAlgError:
+            full = self.P - gain @ pyy @ gain.T
+            full = 0.5 * (full + full.T)
+            evals, evecs = np.linalg.eigh(full)
+            s = np.linalg.cholesky((evecs * np.maximum(evals, 1e-12 * evals.max())) @ evecs.T)
+            self.fallbacks += 1
+        self.S = s
+        return True, nis
