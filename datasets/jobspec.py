@@ -10,6 +10,7 @@ and ``[optics]`` tables, as ``marsopnav render-image`` reads them) and a ``[job]
     episodes = 40               # one dispersed orbit each
     images_per_episode = 100    # one image every cadence_s along it
     cadence_s = 60.0
+    dynamics = "full"           # or "kepler"; unset: "full" when images_per_episode > 1
     shard_size = 32             # samples per Parquet file
     row_group_size = 16
 
@@ -45,6 +46,7 @@ import json
 import tomllib
 from importlib import resources
 from pathlib import Path
+from typing import Literal
 
 from pydantic import Field, ValidationError, field_validator, model_validator
 
@@ -140,6 +142,9 @@ class JobTable(_Strict):
     episodes: int = Field(ge=1, le=10_000_000)
     images_per_episode: int = Field(ge=1, le=10_000_000)
     cadence_s: float = Field(default=60.0, gt=0.0)
+    #: Truth motion along an episode: ``kepler`` (two-body) or ``full`` (integrated: J2, Sun, Earth, Jupiter;
+    #: :mod:`marsopnav.scenes.dynamics`). Unset: ``full`` for episodes of several images, else ``kepler``.
+    dynamics: Literal["kepler", "full"] | None = None
     shard_size: int = Field(default=32, ge=1, le=100_000)
     row_group_size: int = Field(default=16, ge=1, le=100_000)
     store_electrons: bool = False
@@ -171,6 +176,13 @@ class JobTable(_Strict):
                 if key in ("render.seed", "scene.epoch_utc"):
                     raise ValueError(f"job.{table} key {key!r} is set per sample by the job (seed stream, cadence)")
         return self
+
+    @property
+    def resolved_dynamics(self) -> str:
+        """``dynamics``, or its default: ``full`` when an episode holds several images, else ``kepler``."""
+        if self.dynamics is not None:
+            return self.dynamics
+        return "full" if (self.images_per_episode or 1) > 1 else "kepler"
 
     @property
     def n_samples(self) -> int:

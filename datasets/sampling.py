@@ -2,7 +2,8 @@
 
 Episode orbit: elements drawn from ``job.orbit`` with ``SeedSequence(seed, spawn_key=(1, episode, attempt))``,
 redrawn while the orbit hits Mars or leaves it (the job's documented rule). Image ``index`` of an episode is taken
-``index * cadence_s`` after the job epoch, on the two-body (Kepler) orbit. Its randomness comes from
+``index * cadence_s`` after the job epoch, on the two-body (Kepler) orbit or the numerically integrated one
+(``job.dynamics``, :func:`orbit_state`). Its randomness comes from
 ``SeedSequence(seed, spawn_key=(2, episode, index))``: the off-pointing, the star-tracker knowledge error, the
 per-image dispersions, the render seed and the sensor's frame noise, in that order; per-episode dispersions come
 from ``SeedSequence(seed, spawn_key=(3, episode))``.
@@ -25,8 +26,9 @@ from pydantic import ValidationError
 from marsopnav.renderer.config_load import format_validation_error, set_key
 from marsopnav.renderer.config_schema import ConfigError, RenderImageConfig, SceneConfig
 from marsopnav.scenes.constants import MARS_EQUATORIAL_RADIUS_KM
+from marsopnav.scenes.dynamics import episode_trajectory
 from marsopnav.scenes.frames import dcm_from_mrp, dcm_look_at, mrp_from_dcm
-from marsopnav.scenes.orbits import OrbitalElements, propagate_kepler
+from marsopnav.scenes.orbits import OrbitalElements, propagate_kepler, state_from_elements
 
 from .distributions import draw_value
 
@@ -86,6 +88,22 @@ def episode_orbit(spec, episode: int) -> EpisodeOrbit:
     )
 
 
+def orbit_state(spec, orbit: EpisodeOrbit, index: int) -> tuple[np.ndarray, np.ndarray]:
+    """Position (km) and velocity (km/s), frame N, of image ``index`` of an episode, ``index * cadence_s`` after the
+    job epoch: on the Kepler orbit (``job.dynamics = "kepler"``) or on the integrated truth (``"full"``,
+    :func:`marsopnav.scenes.dynamics.episode_trajectory`: one integration over the whole episode, cached, so any
+    worker planning any image of it reads the same numbers)."""
+    j = spec.job
+    if j.resolved_dynamics == "kepler":
+        r, v = propagate_kepler(orbit.elements, [index * j.cadence_s])
+        return r[0], v[0]
+    r0, v0 = state_from_elements(orbit.elements)
+    epoch = spec.base.get("scene", {}).get("epoch_utc", SceneConfig().epoch_utc)
+    r, v = episode_trajectory(tuple(r0.tolist()), tuple(v0.tolist()), epoch, j.images_per_episode, j.cadence_s,
+                              "full")
+    return r[index].copy(), v[index].copy()
+
+
 def epoch_plus(utc_iso: str, seconds: float) -> str:
     """ISO UTC string ``seconds`` after ``utc_iso`` (civil arithmetic; leap seconds inside a job are ignored)."""
     t = _dt.datetime.fromisoformat(utc_iso.strip().removesuffix("Z").replace(" ", "T"))
@@ -99,8 +117,7 @@ def plan_sample(spec, episode: int, index: int, orbit: EpisodeOrbit | None = Non
     j = spec.job
     orbit = orbit or episode_orbit(spec, episode)
     time_s = index * j.cadence_s
-    r, v = propagate_kepler(orbit.elements, [time_s])
-    r, v = r[0], v[0]
+    r, v = orbit_state(spec, orbit, index)
     rng = _rng(j.seed, IMAGE_STREAM, episode, index)
     off = np.asarray(draw_value(j.attitude.off_pointing_mrp, rng, size=3), dtype=float)
     try:
