@@ -24,8 +24,10 @@ integer coordinates, ``image[row, column]``); Mars' body frame P is the IAU fram
    ``dr'/dn = (I - n n^T / (n^T n - 1)) / sqrt(n^T n - 1)``; ``P_C = B^-1 (dr'/dn) P_n (dr'/dn)^T B^-T``.
    ``sigma`` is the RMS of the fit's normalised residuals (floored at ``edge_sigma_floor_px``), multiplied by
    ``sqrt(correlation_px)`` because the smoothing makes about that many neighbouring points share their noise.
-   A limb offset common to all points (photometry near the limb, the PSF, the sensor's encoding) is a range error
-   ``|r| b / rho`` (``rho`` the apparent radius in px); ``radius_bias_sigma_px`` = b adds it along the line of sight.
+   A limb offset common to all points (photometry near the limb, the PSF, the sensor's encoding), of standard
+   deviation ``radius_bias_sigma_px``, adds the rank-one term ``b^2 dr dr^T``, ``dr`` the change of the solution when
+   every inlier moves 1 px outwards: with only the lit part of the limb this is a range error and a shift of the
+   centre towards the Sun, as a lit-limb bias does.
 4. Robustness: RANSAC (Fischler and Bolles 1981) over minimal sets of ``ransac_sample`` points, inliers within
    ``ransac_threshold_px`` of the fitted horizon; the final fit uses the largest inlier set.
 """
@@ -229,11 +231,16 @@ def horizon_position(points_px: np.ndarray, camera: CameraModel, dcm_pc: np.ndar
     b_inv = np.linalg.inv(b_mat)
     r_cam = b_inv @ r_scaled
     cov = b_inv @ jac @ cov_n @ jac.T @ b_inv.T
-    # Systematic limb offset (all points moved radially by one amount): a pure range error, |r| b / rho.
-    range_km = float(np.linalg.norm(r_cam))
-    rho_px = camera.fx_px * np.tan(np.arcsin(min(float(np.mean(radii_km)) / range_km, 1.0)))
-    d = r_cam / range_km
-    cov = cov + (range_km * options.radius_bias_sigma_px / rho_px) ** 2 * np.outer(d, d)
+    if options.radius_bias_sigma_px > 0:
+        # A limb offset shared by all points: move every inlier 1 px outwards (away from the fitted centre) and
+        # refit with the same weights; the change, scaled by the offset's sigma, is its (rank-one) covariance.
+        outward = pts[inl] - camera.project(r_cam)
+        outward /= np.linalg.norm(outward, axis=1, keepdims=True)
+        s_shift, _ = _scaled_rays(pts[inl] + outward, camera, b_mat)
+        n_shift = _solve_n(s_shift, 1.0 / sig**2)
+        if n_shift @ n_shift > 1.0:
+            dr = b_inv @ (n_shift / np.sqrt(n_shift @ n_shift - 1.0)) - r_cam
+            cov = cov + options.radius_bias_sigma_px**2 * np.outer(dr, dr)
     stats = {"points": int(len(pts)), "inliers": int(inl.sum()), "edge_sigma_px": edge_sigma_px}
     return r_cam, 0.5 * (cov + cov.T), stats
 

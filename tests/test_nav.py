@@ -1,0 +1,168 @@
+"""Navigation mathematics against closed forms, finite differences, Monte Carlo and a textbook Kalman filter."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from marsopnav.nav.consistency import chi2_bounds, fraction_inside, normalized_error_squared, percent_error
+from marsopnav.nav.hough import NavOptionsError, hough_options
+from marsopnav.nav.limb import LimbFailure, LimbOptions, horizon_position
+from marsopnav.nav.measurement import CameraModel, circle_to_position, position_to_circle, to_inertial
+from marsopnav.nav.ukf import SquareRootUKF, UKFOptions, cholupdate, propagate_states
+from marsopnav.renderer.labels import limb_points_body
+from marsopnav.scenes.constants import MARS_RADII_KM
+from marsopnav.scenes.frames import dcm_from_mrp, dcm_look_at
+from marsopnav.scenes.orientation import dcm_body_from_inertial
+
+CAMERA = CameraModel(491.8, 491.8, 255.5, 255.5, 512, 512)
+
+
+def test_pixel_line_jacobian_matches_finite_differences():
+    """The analytic covariance is J Sigma J^T: compare J column by column with central differences (h = 1e-4 px;
+    the truncation error ~h^2 |r'''| is ~1e-8 km against columns of ~10-60 km per px)."""
+    circle = np.array([300.2, 190.7, 151.3])
+    r, _ = circle_to_position(circle, np.eye(3), CAMERA)
+    h = 1e-4
+    for k in range(3):
+        e = np.zeros(3)
+        e[k] = h
+        fd = (circle_to_position(circle + e, np.eye(3), CAMERA)[0] - circle_to_position(circle - e, np.eye(3), CAMERA)[0]) / (2 * h)
+        sigma = np.zeros((3, 3))
+        sigma[k, k] = 1.0
+        _, cov = circle_to_position(circle, sigma, CAMERA)
+        assert np.allclose(np.outer(fd, fd), cov, rtol=1e-6, atol=1e-9)
+    assert np.allclose(position_to_circle(r, CAMERA), circle, atol=1e-9)
+
+
+def test_to_inertial_adds_attitude_noise_across_the_line_of_sight():
+    r_c = np.array([0.0, 0.0, 10000.0])
+    dcm = dcm_from_mrp([0.1, -0.2, 0.05])
+    r_n, cov = to_inertial(r_c, np.zeros((3, 3)), dcm, 1e-5)
+    assert np.allclose(r_n, -dcm.T @ r_c)
+    cov_c = dcm @ cov @ dcm.T
+    assert np.allclose(np.diag(cov_c), [1e-2, 1e-2, 0.0], atol=1e-12)  # (1e4 km * 1e-5 rad)^2 across, 0 along
+
+
+def _limb_scene(position_n=(-6000.0, 7000.0, 2500.0), off_mrp=(0.01, -0.02, 0.005)):
+    dcm_bn = dcm_body_from_inertial(7285.25)
+    p_n = np.asarray(position_n)
+    dcm_cn = dcm_from_mrp(off_mrp) @ dcm_look_at(p_n, np.zeros(3), np.array([0.0, 0.0, 1.0]))
+    p_b = dcm_bn @ p_n
+    limb_b = limb_points_body(p_b, MARS_RADII_KM, 400)
+    limb_c = (limb_b - p_b) @ (dcm_cn @ dcm_bn.T).T
+    pts = CAMERA.project(limb_c)
+    inside = (pts[:, 0] > 0) & (pts[:, 0] < 511) & (pts[:, 1] > 0) & (pts[:, 1] < 511)
+    return pts[inside], dcm_cn, dcm_bn, p_n
+
+
+def test_horizon_solution_is_exact_on_the_ellipsoid_limb():
+    """Exact limb points of the IAU ellipsoid (renderer/labels.py's construction) give the camera position to
+    rounding (Christian's solution is exact for noise-free points): 1e-8 relative."""
+    pts, dcm_cn, dcm_bn, p_n = _limb_scene()
+    r_cam, cov, stats = horizon_position(pts, CAMERA, dcm_bn @ dcm_cn.T, options=LimbOptions(radius_bias_sigma_px=0.0))
+    assert np.linalg.norm(-dcm_cn.T @ r_cam - p_n) / np.linalg.norm(p_n) < 1e-8
+    assert stats["inliers"] == len(pts)
+
+
+def test_horizon_covariance_matches_monte_carlo_and_ransac_drops_outliers():
+    """Points with 0.3 px Gaussian noise, 300 trials: the empirical covariance of the estimate agrees with the
+    analytic one (correlation factor 1, no bias term) to 25 % on its trace (sampling error of a 300-trial variance is
+    ~8 %, and the analytic form is first order); 15 % gross outliers (5-40 px off the limb, across it) leave the solution within 3 sigma."""
+    pts, dcm_cn, dcm_bn, p_n = _limb_scene()
+    dcm_pc = dcm_bn @ dcm_cn.T
+    opts = LimbOptions(correlation_px=1.0, radius_bias_sigma_px=0.0, edge_sigma_floor_px=0.01, ransac_iterations=20)
+    rng = np.random.default_rng(1)
+    truth = -dcm_cn @ p_n
+    est, covs = [], []
+    for _ in range(300):
+        r, c, _ = horizon_position(pts + rng.normal(0, 0.3, pts.shape), CAMERA, dcm_pc, options=opts)
+        est.append(r)
+        covs.append(c)
+    est = np.array(est)
+    emp = np.cov(est.T)
+    pred = np.mean(covs, axis=0)
+    assert np.trace(emp) == pytest.approx(np.trace(pred), rel=0.25)
+    assert np.all(np.abs(est.mean(axis=0) - truth) < 4 * np.sqrt(np.diag(pred) / 300) + 1e-3)
+
+    noisy = pts + rng.normal(0, 0.3, pts.shape)
+    bad = rng.choice(len(pts), int(0.15 * len(pts)), replace=False)
+    radial = pts[bad] - CAMERA.project(truth)
+    radial /= np.linalg.norm(radial, axis=1, keepdims=True)
+    noisy[bad] += rng.uniform(5, 40, (len(bad), 1)) * rng.choice([-1, 1], (len(bad), 1)) * radial
+    r, c, stats = horizon_position(noisy, CAMERA, dcm_pc, options=opts)
+    assert np.all(np.abs(r - truth) < 3 * np.sqrt(np.diag(c)))
+    assert stats["inliers"] <= len(pts) - len(bad) + 2
+
+
+def test_horizon_refuses_too_few_points():
+    pts, dcm_cn, dcm_bn, _ = _limb_scene()
+    with pytest.raises(LimbFailure, match="fewer than"):
+        horizon_position(pts[:5], CAMERA, dcm_bn @ dcm_cn.T)
+
+
+def test_cholupdate_updates_and_downdates():
+    rng = np.random.default_rng(0)
+    a = rng.normal(size=(6, 9))
+    p = a @ a.T
+    s = np.linalg.cholesky(p)
+    x = rng.normal(size=6)
+    assert np.allclose(cholupdate(s, x, 1.0) @ cholupdate(s, x, 1.0).T, p + np.outer(x, x))
+    small = 0.1 * x
+    down = cholupdate(s, small, -1.0)
+    assert np.allclose(down @ down.T, p - np.outer(small, small))
+    with pytest.raises(np.linalg.LinAlgError):
+        cholupdate(s, 100 * x, -1.0)
+
+
+def test_ukf_equals_the_kalman_filter_on_a_linear_case_and_its_nees_is_consistent():
+    """With gravity off the process is a constant-velocity model and the measurement linear: the unscented filter
+    must reproduce the textbook Kalman filter (to 1e-6 relative: the alpha = 0.02 sigma points carry large weights)
+    and, over 50 Monte-Carlo runs with noise drawn from its own models, its run-averaged NEES must stay inside the
+    95 % chi-square bounds at least 90 % of the time (expected: 95 %)."""
+    q, dt, sigma_z = 1e-6, 60.0, 0.5
+    opts = UKFOptions(mu_km3_per_s2=0.0, j2=0.0, process_noise_km2_per_s3=q, max_step_s=60.0)
+    f = np.block([[np.eye(3), dt * np.eye(3)], [np.zeros((3, 3)), np.eye(3)]])
+    qm = q * np.block([[dt**3 / 3 * np.eye(3), dt**2 / 2 * np.eye(3)], [dt**2 / 2 * np.eye(3), dt * np.eye(3)]])
+    h = np.hstack([np.eye(3), np.zeros((3, 3))])
+    r = sigma_z**2 * np.eye(3)
+    p0 = np.diag([4.0] * 3 + [1e-2] * 3)
+    pole = np.array([0.0, 0.0, 1.0])
+    assert np.allclose(propagate_states(np.arange(6.0), dt, opts, pole), f @ np.arange(6.0))
+    rng = np.random.default_rng(3)
+    runs, steps = 50, 40
+    nees = np.zeros((runs, steps))
+    for run in range(runs):
+        truth = np.concatenate([rng.normal(0, 1000, 3), rng.normal(0, 1, 3)])
+        x0 = truth + rng.multivariate_normal(np.zeros(6), p0)
+        ukf = SquareRootUKF(x0, p0, opts, pole)
+        x_kf, p_kf = x0.copy(), p0.copy()
+        for k in range(steps):
+            truth = f @ truth + rng.multivariate_normal(np.zeros(6), qm)
+            z = h @ truth + rng.normal(0, sigma_z, 3)
+            ukf.predict(dt)
+            ukf.update(z, r)
+            x_kf, p_kf = f @ x_kf, f @ p_kf @ f.T + qm
+            gain = p_kf @ h.T @ np.linalg.inv(h @ p_kf @ h.T + r)
+            x_kf, p_kf = x_kf + gain @ (z - h @ x_kf), (np.eye(6) - gain @ h) @ p_kf
+            if run == 0:
+                assert np.allclose(ukf.x, x_kf, rtol=1e-6, atol=1e-6)
+                assert np.allclose(ukf.P, p_kf, rtol=1e-5, atol=1e-9)
+            nees[run, k] = normalized_error_squared(ukf.x - truth, ukf.P)
+    frac, _ = fraction_inside(nees, 6)
+    assert frac >= 0.9
+
+
+def test_chi2_bounds_and_percent_error():
+    lo, hi = chi2_bounds(3)
+    assert lo == pytest.approx(0.2158, abs=1e-4) and hi == pytest.approx(9.348, abs=1e-3)  # chi2(3) table values
+    assert percent_error(np.array([[101.0, 0, 0]]), np.array([[100.0, 0, 0]]))[0] == pytest.approx(1.0)
+
+
+def test_bad_options_are_named():
+    with pytest.raises(NavOptionsError, match="unknown Hough set"):
+        hough_options("fast")
+    with pytest.raises(NavOptionsError, match="alpha"):
+        UKFOptions(alpha=0.0).check()
+    with pytest.raises(NavOptionsError, match="smoothing_sigma_px"):
+        LimbOptions(smoothing_sigma_px=-1).check()

@@ -1,0 +1,147 @@
+"""Navigation on rendered frames: each method's CAD circle on noise-free images with known truth, the filter's
+convergence on a rendered 10-image sequence, the nav-eval command and its errors."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+from typer.testing import CliRunner
+
+from marsopnav.cli import app
+from marsopnav.datasets.jobspec import load_job
+from marsopnav.datasets.runner import run_job
+from marsopnav.nav.cnn import CNNOptions, cnn_measurements, load_cnn, model_available
+from marsopnav.nav.evaluate import EvalOptions, evaluate, measure
+from marsopnav.nav.limb import limb_measurement
+from marsopnav.nav.measurement import CameraModel, to_inertial
+from marsopnav.nav.sequences import iter_frames
+from marsopnav.scenes.ephemeris import parse_utc
+from marsopnav.scenes.orientation import dcm_body_from_inertial
+
+from helpers import setup_from
+
+NOISE_FREE = ["sensor.gaussian=0.0", "sensor.hot_dead=0.0", "sensor.blur=0.0", "sensor.cosmic_rays=0.0"]
+SEQUENCE = ["job.images_per_episode=10", "job.shard_size=10", "job.row_group_size=10",
+            "camera.resolution_px=[256, 256]", "render.spp=4", "scene.mesh_level=6", *NOISE_FREE]
+
+
+@pytest.fixture(scope="module")
+def sequence(tmp_path_factory):
+    """The paper's reference orbit, 10 images a minute apart, 256 px, paper-basilisk mode without noise, rendered by
+    the factory with the integrated truth (job.dynamics defaults to full)."""
+    out = tmp_path_factory.mktemp("nav") / "seq"
+    spec = load_job("paper-reference", SEQUENCE)
+    assert spec.job.resolved_dynamics == "full"
+    run_job(spec, out, workers=1, progress=False, on_note=lambda m: None)
+    return out
+
+
+@pytest.fixture(scope="module")
+def frame_512():
+    """One 512 px frame of the default scene (range 10,400 km, phase 90 deg): the electron image and the paper's
+    8-bit noise-free image, with the labels."""
+    cfg, setup = setup_from(None, ["render.spp=16", 'sensor.preset="paper-basilisk"', *NOISE_FREE])
+    result = setup.render()
+    shot = setup.capture(result, np.random.default_rng(0))
+    intr = setup.intrinsics
+    cam = CameraModel(intr.fx_px, intr.fy_px, intr.cx_px, intr.cy_px, intr.width_px, intr.height_px)
+    dcm_bn = dcm_body_from_inertial(parse_utc(cfg.scene.epoch_utc).days_tdb_since_j2000)
+    return result, shot.image, cam, dcm_bn
+
+
+def test_limb_position_on_a_noise_free_512px_frame(frame_512):
+    """The issue's check: well under 0.1 % position error. Measured 0.016 % (1.7 km at 10,400 km); the tolerance
+    0.05 % leaves room for the sub-pixel limb offset that the photometry near the limb causes (about 0.02 px)."""
+    result, _, cam, dcm_bn = frame_512
+    lab = result.labels
+    m = limb_measurement(result.electrons_per_s, cam, lab.dcm_cn, dcm_bn, lab.sun_direction_inertial)
+    r_n, cov = to_inertial(m.r_cam_km, m.cov_cam_km2, lab.dcm_cn, 0.0)
+    err = r_n - lab.position_km
+    assert 100 * np.linalg.norm(err) / lab.range_km < 0.05
+    assert normalized_error_squared_ok(err, cov)
+    assert np.hypot(*(m.circle_px[:2] - [lab.center_x_px, lab.center_y_px])) < 0.1
+
+
+def normalized_error_squared_ok(err, cov) -> bool:
+    """The error lies inside the 99.9 % ellipsoid of its covariance (chi-square 3 dof: 16.3)."""
+    return float(err @ np.linalg.solve(cov, err)) < 16.3
+
+
+def test_cnn_measurement_when_a_model_is_shipped(frame_512):
+    """The CNN method on the paper's 8-bit frame; skipped (with the reason) while the learning layer ships no model."""
+    ok, why = model_available()
+    if not ok:
+        pytest.skip(f"no CNN model available: {why}")
+    result, image, cam, _ = frame_512
+    lab = result.labels
+    m = cnn_measurements(load_cnn(CNNOptions()), [image], cam)[0]
+    assert abs(m.circle_px[2] - lab.radius_px) < 5.0
+    assert np.hypot(*(m.circle_px[:2] - [lab.center_x_px, lab.center_y_px])) < 5.0
+
+
+def test_each_method_finds_the_cad_circle_on_noise_free_frames(sequence):
+    """Tolerances from what each method can do at 256 px (apparent radius ~85 px): Basilisk's Hough votes on a
+    binary mask whose lit crescent pulls the circle towards the Sun (measured up to 3.5 px): 6 px; the tuned Hough:
+    5 px; the limb fit: 0.4 px (measured below 0.2 px)."""
+    frames = list(iter_frames(sequence))
+    assert len(frames) == 10 and all(f.valid for f in frames)
+    limits = {"hough": 6.0, "hough-tuned": 5.0, "limb": 0.4}
+    for method, limit in limits.items():
+        for f in frames:
+            m = measure(method, f, EvalOptions())
+            assert m is not None, method
+            assert np.hypot(*(m.circle_px[:2] - f.circle_true_px[:2])) < limit, method
+            assert abs(m.circle_px[2] - f.circle_true_px[2]) < limit, method
+
+
+def test_filter_converges_from_the_table4_error(sequence):
+    """From the paper's initial error (17.3 km, 0.1 km/s) the limb-fed filter must cut the position error by a third
+    and the velocity error at least two-fold within ten images, and shrink its position sigma below the initial
+    10 km. (At 256 px and 4 spp a frame's limb fix errs by 0.1-0.2 % of the range, with a slowly varying part, so
+    ten images cannot do much better; the 600-image bench measures the converged accuracy.)"""
+    frames = list(iter_frames(sequence))
+    ev = evaluate(frames, ["limb"], EvalOptions(runs=1))
+    res = ev["results"]["limb"]
+    r_err = np.linalg.norm(res.r_est_km[0, -1] - frames[-1].r_true_km)
+    v_err = np.linalg.norm(res.v_est_km_per_s[0, -1] - frames[-1].v_true_km_per_s)
+    assert r_err < 17.3 / 1.5
+    assert v_err < 0.1005 / 2
+    assert np.all(np.sqrt(np.diag(res.cov[0, -1])[:3]) < 10.0)
+    assert ev["summary"]["limb"]["measurements"]["used"] == 10
+
+
+def test_nav_eval_command_writes_the_report(sequence, tmp_path):
+    report = tmp_path / "report"
+    res = CliRunner().invoke(app, ["nav-eval", str(sequence), "--method", "hough,limb", "--runs", "2", "--report",
+                                   str(report), "-q"])
+    assert res.exit_code == 0, res.output
+    summary = json.loads((report / "summary.json").read_text())
+    assert set(summary["methods"]) == {"hough", "limb"}
+    assert summary["methods"]["limb"]["position_rms_percent"] < summary["methods"]["hough"]["position_rms_percent"]
+    table = pq.read_table(report / "estimates.parquet")
+    for col in ("method", "run", "sample_id", "episode", "time_s", "r_est_km", "r_true_km", "v_est_km_per_s",
+                "v_true_km_per_s", "sigma_r_km", "sigma_v_km_per_s", "measurement"):
+        assert col in table.column_names
+    assert table.num_rows == 2 * 2 * 10
+    assert set(table.column("measurement").to_pylist()) <= {"used", "rejected", "none"}
+    for name in ("summary.md", "cad_errors.png", "errors_limb.png", "errors_hough.png"):
+        assert (report / name).exists()
+
+
+def test_nav_eval_bad_inputs(sequence, tmp_path):
+    runner = CliRunner()
+    res = runner.invoke(app, ["nav-eval", str(tmp_path), "--report", str(tmp_path / "r")])
+    assert res.exit_code == 2 and "no manifest.json" in res.output
+    single = tmp_path / "single"
+    single.mkdir()
+    (single / "manifest.json").write_text(json.dumps({"job": {"job": {"images_per_episode": 1}}}))
+    res = runner.invoke(app, ["nav-eval", str(single), "--report", str(tmp_path / "r")])
+    assert res.exit_code == 2 and "needs sequences" in res.output
+    res = runner.invoke(app, ["nav-eval", str(sequence), "--method", "sextant", "--report", str(tmp_path / "r")])
+    assert res.exit_code == 2 and "unknown method sextant" in res.output
+    res = runner.invoke(app, ["nav-eval", str(sequence), "--method", "cnn", "--model", str(tmp_path / "none.onnx"),
+                              "--report", str(tmp_path / "r")])
+    assert res.exit_code == 2 and "none.onnx" in res.output
