@@ -48,15 +48,18 @@ from importlib import resources
 from pathlib import Path
 from typing import Literal
 
-from pydantic import Field, ValidationError, field_validator, model_validator
+from pydantic import Field, PrivateAttr, ValidationError, field_validator, model_validator
 
-from marsopnav.renderer.config_load import RENDER_TABLES, apply_overrides, format_validation_error, merge_tables, read_toml
-from marsopnav.renderer.config_schema import ConfigError, Strict
+from marsopnav.renderer.config_load import (
+    RENDER_TABLES, apply_overrides, format_validation_error, merge_tables, read_toml, set_key,
+)
+from marsopnav.renderer.config_schema import CameraConfig, ConfigError, SceneConfig, Strict
 from marsopnav.renderer.variants import VariantUnavailable, resolve_variant
 
 from .distributions import Distribution, as_distribution_input
 from .sampling import check_job
 from .shards import SCHEMA_VERSION
+from .trajectory import Loaded, TrajectorySpec, load_trajectory
 
 __all__ = ["SCHEMA_VERSION", "RENDER_TABLES", "JobSpec", "JobTable", "load_job", "preset_names"]
 ORBIT_KEYS = ("a_km", "e", "i_deg", "raan_deg", "argp_deg", "true_anomaly_deg")
@@ -109,7 +112,8 @@ class OrbitDispersion(_Strict):
 class AttitudeSpec(_Strict):
     """Pointing: Mars-centre tracking with a dispersed off-pointing and star-tracker knowledge noise."""
 
-    off_pointing_mrp: Distribution = Field(default_factory=lambda: {"dist": "fixed", "value": 0.0})
+    off_pointing_mrp: Distribution = Field(default_factory=lambda: {"dist": "fixed", "value": 0.0},
+                                           validate_default=True)
     star_tracker_sigma_deg: float = Field(default=1.0 / 3600.0, ge=0.0)
     up: tuple[float, float, float] = (0.0, 0.0, 1.0)
 
@@ -139,8 +143,8 @@ class JobTable(_Strict):
     name: str = "job"
     description: str = ""
     seed: int = Field(default=0, ge=0, lt=1 << 63)
-    episodes: int = Field(ge=1, le=10_000_000)
-    images_per_episode: int = Field(ge=1, le=10_000_000)
+    episodes: int | None = Field(default=None, ge=1, le=10_000_000)
+    images_per_episode: int | None = Field(default=None, ge=1, le=10_000_000)
     cadence_s: float = Field(default=60.0, gt=0.0)
     #: Truth motion along an episode: ``kepler`` (two-body) or ``full`` (integrated: J2, Sun, Earth, Jupiter;
     #: :mod:`marsopnav.scenes.dynamics`). Unset: ``full`` for episodes of several images, else ``kepler``.
@@ -151,10 +155,26 @@ class JobTable(_Strict):
     orbit_resample_limit: int = Field(default=100, ge=0)
     min_periapsis_altitude_km: float = Field(default=100.0, ge=0.0)
     max_apoapsis_km: float = Field(default=500_000.0, gt=0.0)
-    orbit: OrbitDispersion
+    orbit: OrbitDispersion | None = None
+    trajectory: TrajectorySpec | None = None
     attitude: AttitudeSpec = Field(default_factory=AttitudeSpec)
     dispersions: dict[str, Distribution] = Field(default_factory=dict)
     episode_dispersions: dict[str, Distribution] = Field(default_factory=dict)
+    #: A trajectory job's row count (set by :class:`JobSpec` once it has read the trajectory).
+    _trajectory_rows: int | None = PrivateAttr(default=None)
+
+    @model_validator(mode="after")
+    def _orbits_or_trajectory(self):
+        given = [k for k in ("episodes", "images_per_episode", "orbit") if getattr(self, k) is not None]
+        if self.trajectory is not None and given:
+            raise ValueError(f"job.{given[0]}: a [job.trajectory] gives the images (its rows and episodes); "
+                             "remove job.episodes, job.images_per_episode and [job.orbit]")
+        if self.trajectory is None:
+            missing = [k for k in ("episodes", "images_per_episode", "orbit") if getattr(self, k) is None]
+            if missing:
+                raise ValueError(f"job.{missing[0]} is missing: a job needs episodes, images_per_episode and "
+                                 "[job.orbit], or a [job.trajectory]")
+        return self
 
     @field_validator("dispersions", "episode_dispersions", mode="before")
     @classmethod
@@ -186,6 +206,8 @@ class JobTable(_Strict):
 
     @property
     def n_samples(self) -> int:
+        if self.trajectory is not None:
+            return self._trajectory_rows
         return self.episodes * self.images_per_episode
 
     @property
@@ -201,6 +223,59 @@ class JobSpec:
         self.base = base
         self.source = source
         self.base_dir = base_dir
+        self._rows: dict[tuple[int, int], int] = {}
+        if job.trajectory is not None:
+            self._attach_trajectory()
+
+    def _attach_trajectory(self) -> None:
+        """Read ``[job.trajectory]``: pin its content (``sha256``), count its rows, and take the camera keys its
+        source sets (a SPICE IK's pixel counts and field of view; the pixel pitch stays the config's)."""
+        loaded = self.trajectory()
+        traj = loaded.trajectory
+        if self.job.trajectory.sha256 is None:
+            self.job.trajectory = self.job.trajectory.model_copy(update={"sha256": traj.sha256()})
+        self.job._trajectory_rows = len(traj)
+        self._rows = {(int(e), int(i)): row for row, (e, i) in enumerate(zip(traj.episode, traj.index))}
+        if loaded.camera:
+            cam = self._base_table(CameraConfig, "camera")
+            pitch_mm = cam.sensor_size_mm[0] / cam.resolution_px[0]
+            width, height = loaded.camera["resolution_px"]
+            for key, value in (("resolution_px", [width, height]), ("sensor_size_mm", [pitch_mm * width, pitch_mm * height]),
+                               ("fov_deg", loaded.camera["fov_deg"])):
+                set_key(self.base, f"camera.{key}", value, f"{traj.source} (IK)")
+
+    def _base_table(self, model, table: str):
+        try:
+            return model.model_validate(self.base.get(table, {}))
+        except ValidationError as exc:
+            raise ConfigError(format_validation_error(exc, self.source, prefix=(table,))) from None
+
+    def trajectory(self) -> Loaded:
+        """The job's trajectory (``[job.trajectory]``), read once per process."""
+        scene = self._base_table(SceneConfig, "scene")
+        return load_trajectory(self.job.trajectory, self.base_dir, scene.epoch_utc, scene.radii_km, scene.ephemeris)
+
+    def locate(self, sample_id: int) -> tuple[int, int]:
+        """``(episode, index)`` of a sample: consecutive images of equal episodes, or the trajectory's row."""
+        if self.job.trajectory is None:
+            return divmod(sample_id, self.job.images_per_episode)
+        traj = self.trajectory().trajectory
+        return int(traj.episode[sample_id]), int(traj.index[sample_id])
+
+    def row_of(self, episode: int, index: int) -> int:
+        """The trajectory row (= sample id) of image ``index`` of ``episode``."""
+        try:
+            return self._rows[(episode, index)]
+        except KeyError:
+            raise ConfigError(f"{self.source}: the trajectory has no image {index} in episode {episode}") from None
+
+    def describe(self) -> str:
+        """How the job's images are laid out, in words."""
+        j = self.job
+        if j.trajectory is None:
+            return f"{j.episodes} episodes x {j.images_per_episode} images"
+        traj = self.trajectory().trajectory
+        return f"a trajectory ({traj.source}) of {len(traj)} images in {len(traj.episodes)} episode(s)"
 
     def to_dict(self) -> dict:
         """Canonical JSON-ready form: what goes into the manifest and the Parquet metadata."""
@@ -244,8 +319,14 @@ def preset_names() -> list[str]:
                   if p.name.endswith(".toml"))
 
 
-def load_job(name_or_path: str, overrides: list[str] | None = None) -> JobSpec:
-    """A job from a preset name or a TOML path, with ``--set`` overrides (``job.episodes=2``, ``camera....``)."""
+def load_job(name_or_path, overrides=None, base_dir: Path | None = None) -> JobSpec:
+    """A job from a preset name, a TOML path or an already-parsed dict (its relative paths resolve against
+    ``base_dir``, default the working directory), with overrides: ``--set`` strings (``job.episodes=2``) or a
+    mapping of Python values (:func:`marsopnav.renderer.config_load.apply_overrides`)."""
+    if isinstance(name_or_path, dict):
+        data, source = json.loads(json.dumps(name_or_path)), "job"  # a deep copy: the caller's dict stays as given
+        base_dir = Path(base_dir).resolve() if base_dir is not None else Path.cwd()
+        return _finish_job(data, source, base_dir, overrides)
     path = Path(name_or_path)
     if path.suffix == ".toml" or path.exists():
         data = read_toml(path)
@@ -255,6 +336,10 @@ def load_job(name_or_path: str, overrides: list[str] | None = None) -> JobSpec:
         data, source, base_dir = tomllib.loads(text), f"preset {name_or_path}", Path.cwd()
     else:
         raise ConfigError(f"{name_or_path!r} is neither a job file nor a preset; presets: {', '.join(preset_names())}")
+    return _finish_job(data, source, base_dir, overrides)
+
+
+def _finish_job(data: dict, source: str, base_dir: Path, overrides) -> JobSpec:
     data = _resolve_base(data, base_dir)
     data = apply_overrides(data, overrides or [])
     # Resolve "auto" here, once: every worker (and every resume) then renders with the same variant, and the

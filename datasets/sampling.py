@@ -28,7 +28,7 @@ from marsopnav.renderer.config_schema import ConfigError, RenderImageConfig, Sce
 from marsopnav.scenes.constants import MARS_EQUATORIAL_RADIUS_KM
 from marsopnav.scenes.dynamics import episode_trajectory
 from marsopnav.scenes.frames import dcm_from_mrp, dcm_look_at, mrp_from_dcm
-from marsopnav.scenes.orbits import OrbitalElements, propagate_kepler, state_from_elements
+from marsopnav.scenes.orbits import OrbitalElements, elements_from_state, propagate_kepler, state_from_elements
 
 from .distributions import draw_value
 
@@ -112,20 +112,64 @@ def epoch_plus(utc_iso: str, seconds: float) -> str:
     return (t + _dt.timedelta(seconds=seconds)).isoformat(timespec="microseconds")
 
 
-def plan_sample(spec, episode: int, index: int, orbit: EpisodeOrbit | None = None) -> SamplePlan:
-    """The full plan of sample (episode, index), its validated render config included."""
+@dataclass
+class _State:
+    """Where and when an image is taken: the orbit (Kepler) or a trajectory row gives it."""
+
+    sample_id: int
+    time_s: float
+    epoch_utc: str
+    position_km: np.ndarray
+    velocity_km_per_s: np.ndarray
+    orbit: EpisodeOrbit
+    attitude_mrp: np.ndarray | None = None  # given by the trajectory, else the job's pointing
+
+
+def _orbit_state(spec, episode: int, index: int, orbit: EpisodeOrbit | None) -> _State:
     j = spec.job
     orbit = orbit or episode_orbit(spec, episode)
     time_s = index * j.cadence_s
     r, v = orbit_state(spec, orbit, index)
+    epoch = epoch_plus(spec.base.get("scene", {}).get("epoch_utc", SceneConfig().epoch_utc), time_s)
+    return _State(episode * j.images_per_episode + index, time_s, epoch, r, v, orbit)
+
+
+def _trajectory_state(spec, episode: int, index: int) -> _State:
+    """Row ``(episode, index)`` of ``[job.trajectory]``; its osculating elements stand in the orbit columns (NaN
+    without a velocity, which is then NaN too: nothing is invented)."""
+    traj = spec.trajectory().trajectory
+    row = spec.row_of(episode, index)
+    r = traj.position_km[row]
+    v = traj.velocity_km_per_s[row] if traj.velocity_km_per_s is not None else np.full(3, np.nan)
+    elements = elements_from_state(r, v) if np.all(np.isfinite(v)) else OrbitalElements(*[float("nan")] * 6)
+    mrp = traj.attitude_mrp[row] if traj.attitude_mrp is not None else None
+    return _State(row, float(traj.time_s[row]), traj.epoch_utc[row], r, v, EpisodeOrbit(elements, 1), mrp)
+
+
+def plan_sample(spec, episode: int, index: int, orbit: EpisodeOrbit | None = None) -> SamplePlan:
+    """The full plan of sample (episode, index), its validated render config included.
+
+    A trajectory row's attitude replaces the job's pointing (no off-pointing then; the star tracker's knowledge
+    error still applies); the draws keep their order either way, so the noise of (episode, index) is the same."""
+    j = spec.job
+    if j.trajectory is not None:
+        state = _trajectory_state(spec, episode, index)
+    else:
+        state = _orbit_state(spec, episode, index, orbit)
+    orbit, time_s, r, v = state.orbit, state.time_s, state.position_km, state.velocity_km_per_s
     rng = _rng(j.seed, IMAGE_STREAM, episode, index)
     off = np.asarray(draw_value(j.attitude.off_pointing_mrp, rng, size=3), dtype=float)
-    try:
-        dcm_nominal = dcm_look_at(r, np.zeros(3), np.asarray(j.attitude.up, dtype=float))
-    except ValueError as exc:  # the same rule as camera.up in a render config
-        raise ConfigError(f"{spec.source}: job.attitude.up = {list(j.attitude.up)} at episode {episode}, image {index} "
-                          f"(camera at {np.round(r, 1).tolist()} km): {exc}; choose another up direction") from None
-    dcm_true = dcm_from_mrp(off) @ dcm_nominal
+    if state.attitude_mrp is not None:
+        off = np.zeros(3)
+        dcm_true = dcm_from_mrp(state.attitude_mrp)
+    else:
+        try:
+            dcm_nominal = dcm_look_at(r, np.zeros(3), np.asarray(j.attitude.up, dtype=float))
+        except ValueError as exc:  # the same rule as camera.up in a render config
+            raise ConfigError(f"{spec.source}: job.attitude.up = {list(j.attitude.up)} at episode {episode}, image "
+                              f"{index} (camera at {np.round(r, 1).tolist()} km): {exc}; choose another up direction"
+                              ) from None
+        dcm_true = dcm_from_mrp(off) @ dcm_nominal
     delta = rng.normal(0.0, np.radians(j.attitude.star_tracker_sigma_deg) / 4.0, 3)
     dcm_est = dcm_from_mrp(delta) @ dcm_true
 
@@ -135,8 +179,7 @@ def plan_sample(spec, episode: int, index: int, orbit: EpisodeOrbit | None = Non
         cam.pop(k, None)
     cam["position_km"] = r.tolist()
     cam["attitude_mrp"] = mrp_from_dcm(dcm_true).tolist()
-    scene = data.setdefault("scene", {})
-    scene["epoch_utc"] = epoch_plus(scene.get("epoch_utc", SceneConfig().epoch_utc), time_s)
+    data.setdefault("scene", {})["epoch_utc"] = state.epoch_utc
 
     drawn = {f"orbit.{k}": v for k, v in orbit.drawn.items()}
     ep_rng = _rng(j.seed, IMAGE_STREAM + 1, episode)
@@ -153,7 +196,7 @@ def plan_sample(spec, episode: int, index: int, orbit: EpisodeOrbit | None = Non
     except ValidationError as exc:
         raise ConfigError(format_validation_error(exc, f"{spec.source} (sample episode {episode}, image {index})")) from None
     return SamplePlan(
-        sample_id=episode * j.images_per_episode + index, episode=episode, index=index, time_s=time_s, orbit=orbit,
+        sample_id=state.sample_id, episode=episode, index=index, time_s=time_s, orbit=orbit,
         position_km=r, velocity_km_per_s=v, attitude_mrp=mrp_from_dcm(dcm_true),
         attitude_mrp_estimated=mrp_from_dcm(dcm_est), off_pointing_mrp=off, drawn=drawn, render_seed=render_seed,
         noise_rng=rng, config=cfg,
@@ -169,7 +212,7 @@ def check_job(spec: "JobSpec") -> None:
     """Validate a job before anything renders: the base config and every dispersion on the first sample, then each
     dispersion at every extreme of its support (:meth:`Distribution.support`) against the field's own bounds and
     type. :class:`ConfigError` names the dispersion, the value it can reach and what the field accepts."""
-    plan = plan_sample(spec, 0, 0)
+    plan = plan_sample(spec, *spec.locate(0))
     data = plan.config.model_dump(mode="json", exclude_none=True)
     for table in ("dispersions", "episode_dispersions"):
         for key, dist in sorted(getattr(spec.job, table).items()):

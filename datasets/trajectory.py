@@ -33,10 +33,12 @@ import csv
 import functools
 import hashlib
 import json
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Mapping, Optional
 
+import erfa
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
@@ -304,10 +306,13 @@ def _assemble(raw: _Raw, reference_epoch_utc: str, radii_km, ephemeris: str) -> 
         index[row] = index[prev] + 1 if prev is not None else 0
         last[ep] = row
 
-    # The ephemeris' span is an interval: its earliest and latest rows decide.
+    # The ephemeris' span is an interval: its earliest and latest rows decide. ERFA's "dubious year" warning for
+    # such epochs would only precede the error.
     for row in {int(np.argmin(time_s)), int(np.argmax(time_s))}:
         try:
-            sun_direction_and_distance(parse_utc(epochs[row]), ephemeris)
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", erfa.ErfaWarning)
+                sun_direction_and_distance(parse_utc(epochs[row]), ephemeris)
         except EphemerisError as exc:
             raise TrajectoryError(f"{raw.where(row, time_column)}: {exc}") from None
 

@@ -105,10 +105,10 @@ def render_shard(job_json: str, base_dir: str, shard: int, out_dir: str) -> dict
     orbits: dict[int, object] = {}
     queue = _STATE.get("progress")
     for sid in sample_ids_of_shard(spec, shard):
-        episode, index = divmod(sid, j.images_per_episode)
-        if episode not in orbits:
+        episode, index = spec.locate(sid)
+        if j.trajectory is None and episode not in orbits:
             orbits[episode] = episode_orbit(spec, episode)
-        rows.append(sample_row(spec, plan_sample(spec, episode, index, orbits[episode]), j.store_electrons))
+        rows.append(sample_row(spec, plan_sample(spec, episode, index, orbits.get(episode)), j.store_electrons))
         if queue is not None:
             queue.put(1)
     table = rows_to_table(rows, dataset_metadata(job_json, spec.fingerprint))

@@ -1,8 +1,46 @@
 """marsopnav: physically based rendering dataset factory for optical navigation around Mars.
 
 The stages are sub-packages, in the order the data flows: ``marsopnav.scenes`` -> ``marsopnav.renderer`` ->
-``marsopnav.datasets`` -> ``marsopnav.model`` -> ``marsopnav.nav``. This top-level package holds only the
-configuration models and the command-line interface.
+``marsopnav.datasets`` -> ``marsopnav.model`` -> ``marsopnav.nav`` -> ``marsopnav.fidelity``. This top-level package
+holds the configuration, the command line and the Python API (:mod:`marsopnav.api`):
+
+.. code-block:: python
+
+    import marsopnav
+    frame = marsopnav.render_image(None, overrides={"camera.resolution_px": [128, 128]})
+
+``import marsopnav`` stays cheap (no Mitsuba, no torch): the API's names are attributes resolved on first use.
 """
 
+import importlib
+
 __version__ = "0.1.0"
+
+#: Public names and the module each comes from, imported on first access. A stage adds its API the same way:
+#: one line here, e.g. ``"train": "marsopnav.model.api"``, the function living in that stage.
+_LAZY = {
+    "render_image": "marsopnav.api",
+    "render_job": "marsopnav.api",
+    "load_job": "marsopnav.api",
+    "open_dataset": "marsopnav.api",
+    "read_trajectory": "marsopnav.api",
+    "Frame": "marsopnav.api",
+    "MarsOpNavError": "marsopnav.scenes.errors",
+    "UserInputError": "marsopnav.scenes.errors",
+    "DataError": "marsopnav.scenes.errors",
+}
+
+__all__ = ["__version__", *_LAZY]
+
+
+def __getattr__(name: str):
+    module = _LAZY.get(name)
+    if module is None:
+        raise AttributeError(f"module 'marsopnav' has no attribute {name!r}")
+    value = getattr(importlib.import_module(module), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__():
+    return sorted(set(globals()) | set(_LAZY))

@@ -86,24 +86,19 @@ def render_image(
     DIR/preview.png, DIR/labels.json."""
 
     def go():
-        from marsopnav.outputs import write_render_outputs
-        from marsopnav.config import build_setup, load_render_config
+        from marsopnav.api import render_image as render
 
-        cfg, base = load_render_config(config, set_)
-        target = _prepare_out_dir(out_dir)
-        import numpy as np
-
-        setup = build_setup(cfg, base)
-        result = setup.render()
-        shot = setup.capture(result, np.random.default_rng(np.random.SeedSequence(cfg.render.seed, spawn_key=(7,))))
-        paths = write_render_outputs(target, cfg, setup, result, shot)
-        lab = result.labels
+        frame = render(config, set_, out=out_dir, out_option="--out")
+        lab = frame.labels
+        height, width = frame.electrons_per_s.shape[:2]
+        centre = "none" if lab["center_x_px"] is None else f"({lab['center_x_px']:.2f}, {lab['center_y_px']:.2f}) px"
+        radius = "none" if lab["radius_px"] is None else f"{lab['radius_px']:.2f} px"
         out.print(
-            f"rendered {setup.intrinsics.width_px}x{setup.intrinsics.height_px} with {result.variant} in "
-            f"{result.render_time_s:.2f} s: range {lab.range_km:.0f} km, phase {lab.phase_deg:.1f} deg, "
-            f"CAD centre ({lab.center_x_px:.2f}, {lab.center_y_px:.2f}) px, radius {lab.radius_px:.2f} px, valid={lab.valid}"
+            f"rendered {width}x{height} with {frame.variant} in {frame.render_time_s:.2f} s: range "
+            f"{lab['range_km']:.0f} km, phase {lab['phase_deg']:.1f} deg, CAD centre {centre}, radius {radius}, "
+            f"valid={lab['valid']}"
         )
-        for p in paths:
+        for p in frame.paths:
             out.print(f"  {p}")
 
     run_guarded(go)
@@ -124,15 +119,13 @@ def render_job(
     """Render a Monte-Carlo job into checksummed Parquet shards with a manifest."""
 
     def go():
-        from marsopnav.datasets.jobspec import load_job
-        from marsopnav.datasets.runner import run_job
+        from marsopnav.api import load_job, render_job as run
 
         spec = load_job(job, set_)
         j = spec.job
-        out.print(f"job {j.name}: {j.episodes} episodes x {j.images_per_episode} images = {j.n_samples} samples "
-                  f"in {j.n_shards} shards -> {out_dir}")
-        summary = run_job(spec, out_dir, workers=workers, engine=engine, resume=resume, ray_address=ray_address,
-                          threads_per_worker=threads, progress=not quiet, on_note=lambda m: out.print(f"  {m}"))
+        out.print(f"job {j.name}: {spec.describe()} = {j.n_samples} samples in {j.n_shards} shards -> {out_dir}")
+        summary = run(spec, out_dir, workers=workers, engine=engine, resume=resume, ray_address=ray_address,
+                      threads_per_worker=threads, progress=not quiet, on_note=lambda m: out.print(f"  {m}"))
         c = summary.counts
         rate = summary.samples_rendered / summary.elapsed_s if summary.elapsed_s > 0 else 0.0
         out.print(

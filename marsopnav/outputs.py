@@ -41,6 +41,17 @@ def render_metadata(cfg, setup, result) -> dict:
     }
 
 
+def render_record(cfg, setup, result, shot=None) -> dict:
+    """What ``labels.json`` holds: the truth labels, the sensor's columns and parameters (with a ``shot``) and the
+    provenance (:func:`render_metadata`)."""
+    labels = result.labels.to_dict()
+    if shot is not None:
+        labels.update({k: v for k, v in shot.columns.items() if k != "sensor"})
+        labels["sensor_params"] = json.loads(shot.columns["sensor"]) if "sensor" in shot.columns else None
+    labels["metadata"] = render_metadata(cfg, setup, result)
+    return labels
+
+
 def write_render_outputs(directory: Path, cfg, setup, result, shot=None) -> list[Path]:
     """Write a render's outputs into ``directory`` (``raw.png`` too when a sensor ``shot`` is given)."""
     d = Path(directory)
@@ -48,13 +59,8 @@ def write_render_outputs(directory: Path, cfg, setup, result, shot=None) -> list
     write_exr(paths[0], result.radiance_w_per_m2_sr)
     write_exr(paths[1], result.electrons_per_s)
     write_png(paths[2], tonemap_preview(result.electrons_per_s))  # RGB for a colour filter array
-    labels = result.labels.to_dict()
-    if shot is not None:
-        if shot.image.dtype in (np.uint8, np.uint16):
-            paths.insert(3, d / "raw.png")
-            write_png(paths[3], shot.image)
-        labels.update({k: v for k, v in shot.columns.items() if k != "sensor"})
-        labels["sensor_params"] = json.loads(shot.columns["sensor"]) if "sensor" in shot.columns else None
-    labels["metadata"] = render_metadata(cfg, setup, result)
-    write_json(paths[-1], labels)
+    if shot is not None and shot.image.dtype in (np.uint8, np.uint16):
+        paths.insert(3, d / "raw.png")
+        write_png(paths[3], shot.image)
+    write_json(paths[-1], render_record(cfg, setup, result, shot))
     return paths

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import copy
 import tomllib
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -100,9 +101,14 @@ def merge_tables(base: dict, overlay: dict, tables=RENDER_TABLES) -> dict:
     return out
 
 
-def apply_overrides(data: dict, overrides: list[str]) -> dict:
-    """A copy of the raw config ``data`` with ``key.path=value`` overrides applied (:func:`set_key`)."""
+def apply_overrides(data: dict, overrides: list[str] | Mapping[str, Any]) -> dict:
+    """A copy of the raw config ``data`` with ``key.path=value`` overrides (TOML values, as ``--set`` gives them)
+    or a mapping ``{key.path: Python value}`` (the Python API's) applied (:func:`set_key`)."""
     out = copy.deepcopy(data)
+    if isinstance(overrides, Mapping):
+        for key, value in overrides.items():
+            set_key(out, key, copy.deepcopy(value), f"override {key!r}")
+        return out
     for item in overrides:
         if "=" not in item:
             raise ConfigError(f"--set {item!r}: expected KEY=VALUE, e.g. camera.fov_deg=30")

@@ -148,3 +148,21 @@ def test_basilisk_recording_composes_body_and_camera_attitudes(tmp_path):
     for k in range(4):
         # Both small MRPs compose to |sigma| < 1, so the direct addition formula gives the short rotation too.
         np.testing.assert_allclose(traj.attitude_mrp[k], _add_mrp(sigma_bn[k], sigma_cb), atol=1e-14)
+
+
+def test_cli_exits_2_naming_the_trajectory_file_row_and_column(tmp_path):
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    cols = _columns()
+    cols["position_km"][3] = [0.0, 0.0, 3000.0]
+    write_trajectory(tmp_path / "traj.csv", cols)
+    (tmp_path / "job.toml").write_text('[job]\nname = "t"\n[job.trajectory]\nfile = "traj.csv"\n')
+    cli = str(Path(sys.executable).with_name("marsopnav"))
+    r = subprocess.run([cli, "render", str(tmp_path / "job.toml"), "--out", str(tmp_path / "o")], capture_output=True,
+                       text=True, timeout=120)
+    assert r.returncode == 2, r.stderr
+    message = " ".join(r.stderr.split())
+    assert "traj.csv: row 3 (line 5), column x_km, y_km, z_km: [0.0, 0.0, 3000.0] km is inside Mars" in message
+    assert "Traceback" not in r.stderr and not (tmp_path / "o").exists()

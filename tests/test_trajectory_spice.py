@@ -88,3 +88,55 @@ def test_without_spiceypy_the_table_says_how_to_install_it(monkeypatch, mission)
         TrajectorySpec.model_validate({"spice": {"kernels": ["k.bsp"], "observer": "MEX", "epochs_utc": [EPOCH_UTC]}})
     assert INSTALL_HINT in str(info.value)
     assert INSTALL_HINT == "[job.trajectory.spice] needs spiceypy: pip install 'marsopnav[spice]'"
+
+
+#: The two paths differ only by the SPK's and CK's interpolation rounding (~1e-13 relative): 1e-9 relative keeps
+#: a wide margin and still fails on any real difference (a wrong epoch moves the disk by ~2 km per second).
+LABEL_RTOL = 1e-9
+LABELS = ("sample_id", "episode", "index", "time_s", "epoch_utc", "center_x_px", "center_y_px", "radius_px",
+          "conic_px", "range_km", "phase_deg", "position_km", "attitude_mrp", "velocity_km_per_s", "width_px",
+          "height_px", "fx_px", "pixel_pitch_mm", "valid")
+
+
+def test_spice_and_file_jobs_render_the_same_labels(mission, tmp_path):
+    """The same trajectory from kernels (SPK, CK, FK, IK) and from a Parquet file (with the IK's camera written
+    as config keys) renders the same labels through the factory."""
+    import marsopnav
+    from marsopnav.datasets.trajectory import write_trajectory
+    from marsopnav.scenes.frames import quaternion_from_dcm
+
+    tables = {"scene": {"epoch_utc": EPOCH_UTC, "mesh_level": 3, "albedo_map": "none"}, "render": {"spp": 1}}
+    spice = {"kernels": [str(mission.directory / k) for k in mission.kernels], "observer": "TESTSAT",
+             "aberration": "NONE", "start_utc": EPOCH_UTC, "stop_utc": "2019-12-12T18:02:00", "step_s": STEP_S,
+             "camera_frame": "TESTSAT_CAM", "instrument": "TESTSAT_CAM"}
+    a = marsopnav.render_job({"job": {"seed": 3, "shard_size": 3, "trajectory": {"spice": spice}}, **tables},
+                             out=tmp_path / "spice", workers=1)
+    path = write_trajectory(tmp_path / "t.parquet", {
+        "time_s": mission.time_s[:3], "position_km": mission.position_km[:3],
+        "velocity_km_per_s": mission.velocity_km_per_s[:3],
+        "q_cn": [quaternion_from_dcm(c) for c in mission.dcm_cn[:3]]})
+    # The IK's camera: 64 x 48 px, 40 deg along x, at the default config's pixel pitch (10 mm / 512 px).
+    camera = {"resolution_px": [64, 48], "sensor_size_mm": [1.25, 0.9375], "fov_deg": FOV_X_DEG}
+    b = marsopnav.render_job({"job": {"seed": 3, "shard_size": 3, "trajectory": {"file": str(path)}}, **tables,
+                              "camera": camera}, out=tmp_path / "file", workers=1)
+    assert a.complete and b.complete and a.counts["valid"] == 3
+    rows_a = [lab for _, lab in marsopnav.open_dataset(tmp_path / "spice", labels=LABELS)]
+    rows_b = [lab for _, lab in marsopnav.open_dataset(tmp_path / "file", labels=LABELS)]
+    assert rows_a[0]["width_px"] == WIDTH_PX and rows_a[0]["height_px"] == HEIGHT_PX
+    for la, lb in zip(rows_a, rows_b):
+        for key in LABELS:
+            if isinstance(la[key], (str, bool, int)):
+                assert la[key] == lb[key], key
+            else:
+                np.testing.assert_allclose(la[key], lb[key], rtol=LABEL_RTOL, atol=1e-12, err_msg=key)
+
+
+def test_without_spiceypy_a_spice_job_fails_in_one_line(monkeypatch, mission):
+    import marsopnav
+
+    monkeypatch.setitem(sys.modules, "spiceypy", None)
+    job = {"job": {"trajectory": {"spice": {"kernels": mission.kernels, "observer": "TESTSAT",
+                                            "epochs_utc": [EPOCH_UTC]}}}}
+    with pytest.raises(marsopnav.UserInputError) as info:
+        marsopnav.load_job(job, base_dir=mission.directory)
+    assert info.value.exit_code == 2 and INSTALL_HINT in str(info.value) and "\n" not in str(info.value)
