@@ -28,6 +28,10 @@ and ``[optics]`` tables, as ``marsopnav render-image`` reads them) and a ``[job]
 
     [job.episode_dispersions]   # any render-config key, drawn per episode
 
+Instead of ``episodes``, ``images_per_episode`` and ``[job.orbit]``, a ``[job.trajectory]`` (``file = "PATH"``, or a
+``[job.trajectory.spice]`` table: :mod:`marsopnav.datasets.trajectory`) gives one image per row, its episodes and
+times; sample ``k`` is row ``k``.
+
 Rules, counted in the manifest and never silent: an orbit whose periapsis lies below
 ``min_periapsis_altitude_km`` above the equator or whose apoapsis lies beyond ``max_apoapsis_km`` (or that is not
 bound) is redrawn, up to ``orbit_resample_limit`` times; an image with Mars out of the frame, in eclipse or
@@ -165,10 +169,10 @@ class JobTable(_Strict):
 
     @model_validator(mode="after")
     def _orbits_or_trajectory(self):
-        given = [k for k in ("episodes", "images_per_episode", "orbit") if getattr(self, k) is not None]
+        given = [k for k in ("episodes", "images_per_episode", "orbit", "dynamics") if getattr(self, k) is not None]
         if self.trajectory is not None and given:
-            raise ValueError(f"job.{given[0]}: a [job.trajectory] gives the images (its rows and episodes); "
-                             "remove job.episodes, job.images_per_episode and [job.orbit]")
+            raise ValueError(f"job.{given[0]}: a [job.trajectory] gives the images (its rows, episodes and states); "
+                             "remove job.episodes, job.images_per_episode, job.dynamics and [job.orbit]")
         if self.trajectory is None:
             missing = [k for k in ("episodes", "images_per_episode", "orbit") if getattr(self, k) is None]
             if missing:

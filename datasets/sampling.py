@@ -8,6 +8,9 @@ redrawn while the orbit hits Mars or leaves it (the job's documented rule). Imag
 per-image dispersions, the render seed and the sensor's frame noise, in that order; per-episode dispersions come
 from ``SeedSequence(seed, spawn_key=(3, episode))``.
 
+A trajectory job (``[job.trajectory]``) takes each image's epoch, position, velocity and (when given) attitude from
+its row instead of the orbit; the draws are the same.
+
 Pointing: the nominal attitude tracks Mars' centre with ``job.attitude.up`` towards the top of the image; the true
 attitude is ``dcm(sigma_off) @ dcm_nominal`` (``sigma_off`` the drawn MRP, camera frame); the attitude the
 spacecraft believes (recorded as ``attitude_mrp_estimated``) is ``dcm(delta) @ dcm_true`` with ``delta``'s

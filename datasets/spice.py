@@ -75,6 +75,13 @@ class SpiceSpec(BaseModel):
     def _one_or_many(cls, v):
         return [v] if isinstance(v, str) else v
 
+    @field_validator("target")
+    @classmethod
+    def _mars(cls, v: str) -> str:
+        if v.strip().upper() not in ("MARS", "499"):
+            raise ValueError(f"marsopnav renders Mars: target must be MARS (NAIF 499), not {v!r}")
+        return v
+
     @model_validator(mode="after")
     def _check(self):
         spiceypy_module()

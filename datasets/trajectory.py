@@ -105,15 +105,6 @@ class Trajectory:
         h.update(json.dumps([self.reference_epoch_utc, *self.epoch_utc]).encode())
         return h.hexdigest()
 
-    def columns(self) -> dict:
-        """The rows as file columns (``epoch_utc``, ``episode``, vectors, ``mrp_cn``) for :func:`write_trajectory`."""
-        out = {"epoch_utc": list(self.epoch_utc), "episode": self.episode, "position_km": self.position_km}
-        if self.velocity_km_per_s is not None:
-            out["velocity_km_per_s"] = self.velocity_km_per_s
-        if self.attitude_mrp is not None:
-            out["mrp_cn"] = self.attitude_mrp
-        return out
-
 
 # ---------------------------------------------------------------------------------------------------------------
 # Reading raw columns
@@ -471,16 +462,28 @@ class Loaded:
 def load_trajectory(spec: TrajectorySpec, base_dir, reference_epoch_utc: str, radii_km=MARS_RADII_KM,
                     ephemeris: str = "de421") -> Loaded:
     """Read the trajectory of ``[job.trajectory]`` (relative paths resolve against ``base_dir``); checks
-    ``spec.sha256`` when set. Cached per process (workers read it once)."""
+    ``spec.sha256`` when set. Cached per process (workers read it once) while the files keep their size and
+    modification time."""
+    files = [spec.file] if spec.file is not None else spec.spice.kernels
+    stamps = []
+    for name in files:
+        path = _resolve(name, base_dir)
+        stat = path.stat() if path.is_file() else None
+        stamps.append((str(path), stat and stat.st_mtime_ns, stat and stat.st_size))
     return _load(spec.model_dump_json(), str(base_dir), reference_epoch_utc, tuple(float(r) for r in radii_km),
-                 ephemeris)
+                 ephemeris, tuple(stamps))
+
+
+def _resolve(name: str, base_dir) -> Path:
+    return Path(name) if Path(name).is_absolute() else Path(base_dir) / name
 
 
 @functools.lru_cache(maxsize=4)
-def _load(spec_json: str, base_dir: str, reference_epoch_utc: str, radii_km: tuple, ephemeris: str) -> Loaded:
+def _load(spec_json: str, base_dir: str, reference_epoch_utc: str, radii_km: tuple, ephemeris: str,
+          stamps: tuple) -> Loaded:
     spec = TrajectorySpec.model_validate_json(spec_json)
     if spec.file is not None:
-        path = Path(spec.file) if Path(spec.file).is_absolute() else Path(base_dir) / spec.file
+        path = _resolve(spec.file, base_dir)
         loaded = Loaded(read_trajectory(path, reference_epoch_utc, radii_km, ephemeris), {})
     else:
         from .spice import read_spice

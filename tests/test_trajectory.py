@@ -166,3 +166,19 @@ def test_cli_exits_2_naming_the_trajectory_file_row_and_column(tmp_path):
     message = " ".join(r.stderr.split())
     assert "traj.csv: row 3 (line 5), column x_km, y_km, z_km: [0.0, 0.0, 3000.0] km is inside Mars" in message
     assert "Traceback" not in r.stderr and not (tmp_path / "o").exists()
+
+
+def test_jobs_pin_the_trajectory_and_refuse_orbit_keys(tmp_path):
+    from marsopnav.datasets.jobspec import JobSpec, load_job
+    from marsopnav.scenes.errors import UserInputError
+
+    write_trajectory(tmp_path / "t.csv", _columns(3))
+    job = {"job": {"trajectory": {"file": "t.csv"}}, "camera": {"resolution_px": [32, 32]}}
+    spec = load_job(job, base_dir=tmp_path)
+    assert spec.job.n_samples == 3 and spec.locate(2) == (0, 2) and len(spec.job.trajectory.sha256) == 64
+    with pytest.raises(UserInputError, match="job.episodes: a \\[job.trajectory\\] gives the images"):
+        load_job(job, {"job.episodes": 2}, base_dir=tmp_path)
+    # A file changed after the job was set up (a resume, or a worker reading it) is refused, not rendered.
+    write_trajectory(tmp_path / "t.csv", _columns(4))  # another size: the cache sees it whatever the clock
+    with pytest.raises(TrajectoryError, match="t.csv: its content changed since the job was set up"):
+        JobSpec.from_json(spec.to_json(), tmp_path)
