@@ -279,7 +279,7 @@ class JobSpec:
         if j.trajectory is None:
             return f"{j.episodes} episodes x {j.images_per_episode} images"
         traj = self.trajectory().trajectory
-        return f"a trajectory ({traj.source}) of {len(traj)} images in {len(traj.episodes)} episode(s)"
+        return f"trajectory {traj.source}, {len(traj.episodes)} episode(s)"
 
     def to_dict(self) -> dict:
         """Canonical JSON-ready form: what goes into the manifest and the Parquet metadata."""

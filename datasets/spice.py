@@ -11,7 +11,8 @@ samples of the rectangular ``INS<id>_FOV_*`` definition (``getfov``), so a user 
 
 Epochs are UTC, converted to TDB (SPICE's ET) by ERFA as everywhere in marsopnav, so no leapseconds kernel is
 needed. With ``LT+S`` SPICE differences the observer's state over +-1 s (the aberration of the velocity), so the
-kernels must cover a second beyond the first and last epochs. Mars' orientation and the Sun are evaluated at the observation epoch: the light time from 20,000 km
+kernels must cover a second beyond the first and last epochs. Mars' orientation and the Sun are evaluated at the
+observation epoch: the light time from 20,000 km
 (0.07 s) turns Mars by 3e-4 deg, far below a pixel.
 """
 
@@ -19,7 +20,7 @@ from __future__ import annotations
 
 import contextlib
 from pathlib import Path
-from typing import Literal, Optional
+from typing import Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
@@ -63,12 +64,12 @@ class SpiceSpec(BaseModel):
     target: str = "MARS"
     frame: str = "J2000"
     aberration: Literal["LT+S", "NONE"] = "LT+S"
-    start_utc: Optional[str] = None
-    stop_utc: Optional[str] = None
-    step_s: Optional[float] = Field(default=None, gt=0.0, allow_inf_nan=False)
-    epochs_utc: Optional[list[str]] = None
-    camera_frame: Optional[str] = None
-    instrument: Optional[str] = None
+    start_utc: str | None = None
+    stop_utc: str | None = None
+    step_s: float | None = Field(default=None, gt=0.0, allow_inf_nan=False)
+    epochs_utc: list[str] | None = None
+    camera_frame: str | None = None
+    instrument: str | None = None
 
     @field_validator("kernels", mode="before")
     @classmethod

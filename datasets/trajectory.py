@@ -34,9 +34,9 @@ import functools
 import hashlib
 import json
 import warnings
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Mapping, Optional
 
 import erfa
 import numpy as np
@@ -44,7 +44,11 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from marsopnav.scenes.constants import MARS_RADII_KM
 from marsopnav.scenes.ephemeris import (
-    EphemerisError, parse_utc, sun_direction_and_distance, utc_datetime, utc_plus_seconds,
+    EphemerisError,
+    parse_utc,
+    sun_direction_and_distance,
+    utc_datetime,
+    utc_plus_seconds,
 )
 from marsopnav.scenes.errors import UserInputError
 from marsopnav.scenes.frames import dcm_from_mrp, mrp_from_dcm, mrp_from_quaternion
@@ -86,8 +90,8 @@ class Trajectory:
     time_s: np.ndarray
     epoch_utc: tuple[str, ...]
     position_km: np.ndarray
-    velocity_km_per_s: Optional[np.ndarray]
-    attitude_mrp: Optional[np.ndarray]
+    velocity_km_per_s: np.ndarray | None
+    attitude_mrp: np.ndarray | None
 
     def __len__(self) -> int:
         return len(self.time_s)
@@ -117,7 +121,7 @@ class _Raw:
     source: str
     n_rows: int
     columns: dict
-    lines: Optional[list[int]] = None  # CSV: the file line of each row
+    lines: list[int] | None = None  # CSV: the file line of each row
 
     def where(self, row: int, column: str) -> str:
         line = f" (line {self.lines[row]})" if self.lines is not None else ""
@@ -204,7 +208,7 @@ def _read_csv(path: Path) -> _Raw:
 # Validation
 
 
-def _vector(raw: _Raw, name: str, required: bool) -> Optional[np.ndarray]:
+def _vector(raw: _Raw, name: str, required: bool) -> np.ndarray | None:
     """``(N, k)`` values of a vector quantity, from its list column or its component columns."""
     parts = VECTOR_COLUMNS[name]
     present = [p for p in parts if p in raw.columns]
@@ -269,7 +273,8 @@ def _assemble(raw: _Raw, reference_epoch_utc: str, radii_km, ephemeris: str) -> 
         time_column = "epoch_utc"
         texts = raw.columns["epoch_utc"]
         if isinstance(texts, np.ndarray):
-            raise TrajectoryError(f"{raw.source}: column epoch_utc must hold ISO 8601 UTC text, e.g. 2019-12-12T18:00:00")
+            raise TrajectoryError(f"{raw.source}: column epoch_utc must hold ISO 8601 UTC text, e.g. "
+                                  "2019-12-12T18:00:00")
         time_s = np.empty(n)
         for row, text in enumerate(texts):
             try:
@@ -326,7 +331,8 @@ def _assemble(raw: _Raw, reference_epoch_utc: str, radii_km, ephemeris: str) -> 
             row = int(bad[0])
             column = "q_cn" if "q_cn" in raw.columns else "q_cn_0 .. q_cn_3"
             raise TrajectoryError(f"{raw.where(row, column)}: {q[row].tolist()} has norm {norm[row]:.9g}, not a unit "
-                                  f"quaternion (scalar first, inertial -> camera; tolerance {QUATERNION_NORM_TOLERANCE:g})")
+                                  "quaternion (scalar first, inertial -> camera; tolerance "
+                                  f"{QUATERNION_NORM_TOLERANCE:g})")
         mrp = np.array([mrp_from_quaternion(b) for b in q])
     elif mrp is not None:
         mrp = np.array([mrp_from_dcm(dcm_from_mrp(s)) for s in mrp])  # the short rotation, as from a quaternion
@@ -383,14 +389,14 @@ def write_trajectory(path, columns: Mapping) -> Path:
         with path.open("w", newline="") as fh:
             w = csv.writer(fh)
             w.writerow(names)
-            for row in zip(*(flat[n] for n in names)):
+            for row in zip(*(flat[n] for n in names), strict=True):
                 w.writerow([repr(float(v)) if isinstance(v, float) else v for v in row])
         return path
     import pyarrow as pa
     import pyarrow.parquet as pq
 
     arrays = {}
-    for name, values in columns.items():
+    for name in columns:
         if name in lists:
             arr = lists[name]
             arrays[name] = pa.FixedSizeListArray.from_arrays(pa.array(arr.ravel()), arr.shape[1])
@@ -420,7 +426,7 @@ def columns_from_basilisk(times_ns, r_bn_n_m, sigma_bn, sigma_cb=(0.0, 0.0, 0.0)
     s_cb = np.broadcast_to(np.asarray(sigma_cb, dtype=float), s_bn.shape)
     if not len(t) == len(r) == len(s_bn):
         raise TrajectoryError(f"Basilisk recording: {len(t)} times, {len(r)} positions and {len(s_bn)} attitudes")
-    mrp = np.array([mrp_from_dcm(dcm_from_mrp(cb) @ dcm_from_mrp(bn)) for cb, bn in zip(s_cb, s_bn)])
+    mrp = np.array([mrp_from_dcm(dcm_from_mrp(cb) @ dcm_from_mrp(bn)) for cb, bn in zip(s_cb, s_bn, strict=True)])
     out = {"time_s": t, "position_km": r, "mrp_cn": mrp}
     if v_bn_n_m_per_s is not None:
         out["velocity_km_per_s"] = np.asarray(v_bn_n_m_per_s, dtype=float).reshape(-1, 3) / 1e3
@@ -440,9 +446,9 @@ class TrajectorySpec(BaseModel):
     """
 
     model_config = ConfigDict(extra="forbid")
-    file: Optional[str] = None
-    spice: Optional[SpiceSpec] = None
-    sha256: Optional[str] = Field(default=None, pattern=r"^[0-9a-f]{64}$")
+    file: str | None = None
+    spice: SpiceSpec | None = None
+    sha256: str | None = Field(default=None, pattern=r"^[0-9a-f]{64}$")
 
     @model_validator(mode="after")
     def _one_source(self):
@@ -492,6 +498,7 @@ def _load(spec_json: str, base_dir: str, reference_epoch_utc: str, radii_km: tup
         loaded = Loaded(trajectory_from_columns(columns, source, reference_epoch_utc, radii_km, ephemeris), camera)
     if spec.sha256 is not None and loaded.trajectory.sha256() != spec.sha256:
         raise TrajectoryError(f"{loaded.trajectory.source}: its content changed since the job was set up "
-                              f"(job.trajectory.sha256 {spec.sha256[:12]}..., now {loaded.trajectory.sha256()[:12]}...); "
+                              f"(job.trajectory.sha256 {spec.sha256[:12]}..., now "
+                              f"{loaded.trajectory.sha256()[:12]}...); "
                               "restore it, or start a new job")
     return loaded

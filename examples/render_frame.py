@@ -32,9 +32,10 @@ def main() -> None:
     if lab["valid"]:
         left.add_patch(Circle((lab["center_x_px"], lab["center_y_px"]), lab["radius_px"], fill=False, color="tab:red",
                               label="CAD circle (spherical, Basilisk)"))
-        left.add_patch(Ellipse((lab["ellipse_center_x_px"], lab["ellipse_center_y_px"]), 2 * lab["ellipse_semi_major_px"],
-                               2 * lab["ellipse_semi_minor_px"], angle=lab["ellipse_angle_deg"], fill=False,
-                               color="tab:cyan", linestyle="--", label="exact limb (ellipsoid)"))
+        centre = (lab["ellipse_center_x_px"], lab["ellipse_center_y_px"])
+        left.add_patch(Ellipse(centre, 2 * lab["ellipse_semi_major_px"], 2 * lab["ellipse_semi_minor_px"],
+                               angle=lab["ellipse_angle_deg"], fill=False, color="tab:cyan", linestyle="--",
+                               label="exact limb (ellipsoid)"))
         left.legend(loc="lower right", fontsize=8)
     if frame.raw is not None:
         right.imshow(frame.raw, cmap="gray")

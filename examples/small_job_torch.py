@@ -1,7 +1,8 @@
 """Render a small job and train-style read it back into torch: a DataLoader over the shards.
 
     .venv/bin/python examples/small_job_torch.py --out out/examples/job
-    .venv/bin/python examples/small_job_torch.py --out out/examples/job --set job.episodes=4 --set camera.resolution_px=[128,128]
+    .venv/bin/python examples/small_job_torch.py --out out/examples/job4 --set job.episodes=4 \
+        --set camera.resolution_px=[128,128]
 """
 
 import argparse

@@ -22,16 +22,17 @@ is a thin layer over these functions.
 from __future__ import annotations
 
 import os
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Mapping, Optional, Sequence, Union
+from typing import Any
 
 import numpy as np
 
 from marsopnav.scenes.errors import UserInputError
 
-ConfigLike = Union[str, os.PathLike, Mapping[str, Any], None]
-Overrides = Union[Mapping[str, Any], Sequence[str], None]
+ConfigLike = str | os.PathLike | Mapping[str, Any] | None
+Overrides = Mapping[str, Any] | Sequence[str] | None
 
 
 class OutputDirectoryError(UserInputError):
@@ -64,7 +65,7 @@ class Frame:
 
     electrons_per_s: np.ndarray
     radiance_w_per_m2_sr: np.ndarray
-    raw: Optional[np.ndarray]
+    raw: np.ndarray | None
     labels: dict
     config: Any
     variant: str
@@ -112,9 +113,9 @@ def load_job(job, overrides: Overrides = None, base_dir=None):
     return _load(_config_input(job), _overrides(overrides), base_dir=base_dir)
 
 
-def render_job(job, out, overrides: Overrides = None, workers: Optional[int] = None, engine: str = "local",
-               resume: bool = False, ray_address: Optional[str] = None, threads_per_worker: Optional[int] = None,
-               progress: bool = False, on_note: Optional[Callable[[str], None]] = None, base_dir=None):
+def render_job(job, out, overrides: Overrides = None, workers: int | None = None, engine: str = "local",
+               resume: bool = False, ray_address: str | None = None, threads_per_worker: int | None = None,
+               progress: bool = False, on_note: Callable[[str], None] | None = None, base_dir=None):
     """Render a job (a path, preset name, dict, or a spec from :func:`load_job`) into checksummed Parquet shards
     and a manifest in ``out``; returns the :class:`marsopnav.datasets.runner.RunSummary` (counts, time, complete).
     ``workers`` defaults to one per core; ``resume`` completes an interrupted job in ``out``."""
@@ -131,7 +132,7 @@ def render_job(job, out, overrides: Overrides = None, workers: Optional[int] = N
                    threads_per_worker=threads_per_worker, progress=progress, on_note=on_note or (lambda _: None))
 
 
-def open_dataset(directory, labels: Optional[Sequence[str]] = None, **kwargs):
+def open_dataset(directory, labels: Sequence[str] | None = None, **kwargs):
     """The dataset in ``directory`` as a map-style :class:`marsopnav.datasets.ShardDataset` (``ds[i] -> (image,
     labels)``); ``labels`` the columns to return (default: sample id, CAD circle, valid, range, phase); further
     keyword arguments go to ``ShardDataset``. For streaming, see :func:`marsopnav.datasets.iterable`."""
@@ -140,7 +141,7 @@ def open_dataset(directory, labels: Optional[Sequence[str]] = None, **kwargs):
     return ShardDataset(directory, labels=DEFAULT_LABELS if labels is None else tuple(labels), **kwargs)
 
 
-def read_trajectory(path, reference_epoch_utc: Optional[str] = None):
+def read_trajectory(path, reference_epoch_utc: str | None = None):
     """A validated :class:`marsopnav.datasets.trajectory.Trajectory` from a ``.parquet`` or ``.csv`` file;
     ``time_s`` counts from ``reference_epoch_utc`` (default: the default config's ``scene.epoch_utc``)."""
     from marsopnav.config import SceneConfig

@@ -9,7 +9,11 @@ import pyarrow.parquet as pq
 import pytest
 
 from marsopnav.datasets.trajectory import (
-    TrajectoryError, TrajectorySpec, columns_from_basilisk, read_trajectory, write_trajectory,
+    TrajectoryError,
+    TrajectorySpec,
+    columns_from_basilisk,
+    read_trajectory,
+    write_trajectory,
 )
 from marsopnav.scenes.frames import dcm_from_mrp, dcm_look_at, quaternion_from_dcm
 from marsopnav.scenes.orbits import OrbitalElements, propagate_kepler

@@ -123,7 +123,7 @@ def test_spice_and_file_jobs_render_the_same_labels(mission, tmp_path):
     rows_a = [lab for _, lab in marsopnav.open_dataset(tmp_path / "spice", labels=LABELS)]
     rows_b = [lab for _, lab in marsopnav.open_dataset(tmp_path / "file", labels=LABELS)]
     assert rows_a[0]["width_px"] == WIDTH_PX and rows_a[0]["height_px"] == HEIGHT_PX
-    for la, lb in zip(rows_a, rows_b):
+    for la, lb in zip(rows_a, rows_b, strict=True):
         for key in LABELS:
             if isinstance(la[key], (str, bool, int)):
                 assert la[key] == lb[key], key
