@@ -333,9 +333,12 @@ def _assemble(raw: _Raw, reference_epoch_utc: str, radii_km, ephemeris: str) -> 
             raise TrajectoryError(f"{raw.where(row, column)}: {q[row].tolist()} has norm {norm[row]:.9g}, not a unit "
                                   "quaternion (scalar first, inertial -> camera; tolerance "
                                   f"{QUATERNION_NORM_TOLERANCE:g})")
-        mrp = np.array([mrp_from_quaternion(b) for b in q])
+        mrp = mrp_from_quaternion(q)
     elif mrp is not None:
-        mrp = np.array([mrp_from_dcm(dcm_from_mrp(s)) for s in mrp])  # the short rotation, as from a quaternion
+        # The short rotation, as from a quaternion: through the MRP's Euler parameters (the inverse of Schaub and
+        # Junkins eq. 3.150: b0 = (1 - s^2) / (1 + s^2), b = 2 s / (1 + s^2)).
+        s2 = np.sum(mrp**2, axis=1, keepdims=True)
+        mrp = mrp_from_quaternion(np.hstack([1.0 - s2, 2.0 * mrp]) / (1.0 + s2))
     return Trajectory(raw.source, reference_epoch_utc, episode, index, np.asarray(time_s, dtype=float), epochs,
                       position, velocity, mrp)
 

@@ -97,11 +97,12 @@ def quaternion_from_dcm(dcm: np.ndarray) -> np.ndarray:
 
 
 def mrp_from_quaternion(q: np.ndarray) -> np.ndarray:
-    """MRP from Euler parameters, choosing the short rotation (Schaub and Junkins eq. 3.150)."""
-    b = np.asarray(q, dtype=float) / np.linalg.norm(q)
-    if b[0] < 0:
-        b = -b
-    return b[1:] / (1.0 + b[0])
+    """MRP from Euler parameters, choosing the short rotation (Schaub and Junkins eq. 3.150); ``(4,)`` -> ``(3,)``
+    or ``(N, 4)`` -> ``(N, 3)``."""
+    b = np.asarray(q, dtype=float)
+    b = b / np.linalg.norm(b, axis=-1, keepdims=True)
+    b = np.where(b[..., :1] < 0, -b, b)
+    return b[..., 1:] / (1.0 + b[..., :1])
 
 
 def dcm_look_at(position: np.ndarray, target: np.ndarray, up: np.ndarray) -> np.ndarray:
