@@ -118,7 +118,8 @@ def render_job(job, out, overrides: Overrides = None, workers: int | None = None
                progress: bool = False, on_note: Callable[[str], None] | None = None, base_dir=None):
     """Render a job (a path, preset name, dict, or a spec from :func:`load_job`) into checksummed Parquet shards
     and a manifest in ``out``; returns the :class:`marsopnav.datasets.runner.RunSummary` (counts, time, complete).
-    ``workers`` defaults to one per core; ``resume`` completes an interrupted job in ``out``."""
+    ``workers`` defaults to one per core; ``resume`` completes an interrupted job in ``out``. Workers are spawned
+    processes: a script calling this needs the ``if __name__ == "__main__":`` guard (a notebook does not)."""
     from marsopnav.datasets.jobspec import JobSpec
     from marsopnav.datasets.runner import run_job
 
