@@ -175,7 +175,7 @@ def read_spice(spec: SpiceSpec, base_dir: Path) -> tuple[dict, dict, str]:
     columns = {"epoch_utc": epochs, "position_km": np.array(positions), "velocity_km_per_s": np.array(velocities)}
     if mrps:
         columns["mrp_cn"] = np.array(mrps)
-    return columns, camera, SOURCE
+    return columns, camera, f"{SOURCE} ({spec.observer} from {len(paths)} kernel(s))"
 
 
 def _camera_from_ik(sp, spec: SpiceSpec) -> dict:
