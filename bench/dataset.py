@@ -1,12 +1,15 @@
-"""Dataset-factory benchmark: end-to-end labelled 512 x 512 images per second for a paper-table6 job at 1 and 2
-workers against the bare render (the factory's overhead), shard write and read rates, and loader throughput.
+"""Dataset-factory benchmark: end-to-end labelled 512 x 512 images per second of a job (default: the `quick` preset,
+the issue-12 headline) with 2 workers on 2 cores, for the old and the new render method side by side
+(``render.method = "mitsuba"`` and the default), against the bare render + capture in one process (the factory's
+overhead); then shard write and read rates and loader throughput. The load average is printed and stored.
 
-    .venv/bin/python bench/dataset.py [--images N]
+    .venv/bin/python bench/dataset.py [--preset quick] [--images N] [--one-worker]
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import shutil
 import sys
 import tempfile
@@ -16,13 +19,12 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import report  # noqa: E402
-
-from marsopnav.datasets import ShardDataset  # noqa: E402
-from marsopnav.datasets.jobspec import load_job  # noqa: E402
-from marsopnav.datasets.runner import run_job  # noqa: E402
-from marsopnav.datasets.sampling import episode_orbit, plan_sample  # noqa: E402
-from marsopnav.datasets.shards import rows_to_table, write_shard  # noqa: E402
+from common import report
+from marsopnav.datasets import ShardDataset
+from marsopnav.datasets.jobspec import load_job
+from marsopnav.datasets.runner import run_job
+from marsopnav.datasets.sampling import episode_orbit, plan_sample
+from marsopnav.datasets.shards import rows_to_table, write_shard
 
 PAPER_IMAGES = 90_000
 
@@ -31,13 +33,14 @@ def bare_render_s(spec, n: int) -> float:
     """Seconds per image for render + capture alone, in this process, Dr.Jit on all cores."""
     from marsopnav.config import build_setup
 
-    j = spec.job
     times = []
+    orbits: dict = {}
     for sid in range(n):
-        ep, idx = divmod(sid, j.images_per_episode)
-        plan = plan_sample(spec, ep, idx, episode_orbit(spec, ep))
+        ep, idx = spec.locate(sid)
+        if ep not in orbits:
+            orbits[ep] = episode_orbit(spec, ep)
+        plan = plan_sample(spec, ep, idx, orbits[ep])
         setup = build_setup(plan.config, spec.base_dir)
-        setup.seed = plan.render_seed
         t0 = time.perf_counter()
         res = setup.render()
         setup.capture(res, plan.noise_rng)
@@ -46,39 +49,54 @@ def bare_render_s(spec, n: int) -> float:
     return float(np.median(times))
 
 
+def job_sets(images: int, per_ep: int, method: str | None) -> list[str]:
+    sets = [f"job.episodes={max(1, images // per_ep)}", f"job.images_per_episode={per_ep}", "job.shard_size=12",
+            "job.row_group_size=12"]
+    return sets + ([f'render.method="{method}"'] if method else [])
+
+
+def factory_rows(preset: str, images: int, workers_list, method: str | None, work: Path, label: str) -> list[dict]:
+    """Bare and factory rates for one render method (``None``: the preset's own setting)."""
+    per_ep = 12
+    spec = load_job(preset, job_sets(images, per_ep, method))
+    small = load_job(preset, job_sets(max(per_ep, images // 3), per_ep, method))
+    n = spec.job.n_samples
+    bare = bare_render_s(spec, min(n, 12))
+    rows = [{"method": label, "stage": "bare render + capture (1 process, 2 threads)", "images": min(n, 12) - 1,
+             "images_per_s": 1 / bare, "overhead_vs_bare": 0.0, "load_average_1min": os.getloadavg()[0]}]
+    for workers in workers_list:
+        times = {}
+        for name, job in (("small", small), ("full", spec)):
+            t0 = time.perf_counter()
+            summary = run_job(job, work / f"{label}-w{workers}-{name}", workers=workers, progress=False,
+                              on_note=lambda m: None)
+            times[name] = time.perf_counter() - t0
+        rate = n / times["full"]
+        # The marginal rate between the two job sizes leaves out the fixed start-up (spawn, imports, JIT).
+        marginal = (n - small.job.n_samples) / (times["full"] - times["small"])
+        rows.append({"method": label, "stage": f"factory, {workers} worker(s), incl. start-up", "images": n,
+                     "images_per_s": rate, "overhead_vs_bare": (1 / rate) / bare - 1.0, "complete": summary.complete,
+                     "load_average_1min": os.getloadavg()[0]})
+        rows.append({"method": label, "stage": f"factory, {workers} worker(s), steady state",
+                     "images": n - small.job.n_samples, "images_per_s": marginal,
+                     "overhead_vs_bare": (1 / marginal) / bare - 1.0, "load_average_1min": os.getloadavg()[0]})
+        print(rows[-2:], flush=True)
+    return rows
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--images", type=int, default=72, help="images per timed job (default 72)")
+    ap.add_argument("--preset", default="quick", help="job preset (default quick)")
+    ap.add_argument("--images", type=int, default=48, help="images per timed job (default 48)")
+    ap.add_argument("--one-worker", action="store_true", help="also time 1 worker (new method)")
     args = ap.parse_args(argv)
-    per_ep = 12
-    sets = [f"job.episodes={max(1, args.images // per_ep)}", f"job.images_per_episode={per_ep}", "job.shard_size=12",
-            "job.row_group_size=12"]
-    spec = load_job("paper-table6", sets)
-    n = spec.job.n_samples
-    rows = []
-    bare = bare_render_s(spec, min(n, 12))
-    rows.append({"stage": "bare render + capture (1 process, 2 threads)", "images": min(n, 12) - 1,
-                 "images_per_s": 1 / bare, "overhead_vs_bare": 0.0})
+    load_start = os.getloadavg()
     work = Path(tempfile.mkdtemp(prefix="marsopnav-bench-"))
     try:
-        small = load_job("paper-table6", [f"job.episodes={max(1, spec.job.episodes // 3)}",
-                                          f"job.images_per_episode={per_ep}", "job.shard_size=12", "job.row_group_size=12"])
-        for workers in (1, 2):
-            times = {}
-            for name, job in (("small", small), ("full", spec)):
-                t0 = time.perf_counter()
-                summary = run_job(job, work / f"w{workers}-{name}", workers=workers, progress=False,
-                                  on_note=lambda m: None)
-                times[name] = time.perf_counter() - t0
-            rate = n / times["full"]
-            # The marginal rate between the two job sizes leaves out the fixed start-up (spawn, imports, JIT).
-            marginal = (n - small.job.n_samples) / (times["full"] - times["small"])
-            rows.append({"stage": f"factory, {workers} worker(s), incl. start-up", "images": n, "images_per_s": rate,
-                         "overhead_vs_bare": (1 / rate) / bare - 1.0, "complete": summary.complete})
-            rows.append({"stage": f"factory, {workers} worker(s), steady state", "images": n - small.job.n_samples,
-                         "images_per_s": marginal, "overhead_vs_bare": (1 / marginal) / bare - 1.0})
-            print(rows[-2:], flush=True)
-        ds_dir = work / "w2-full"
+        rows = factory_rows(args.preset, args.images, (2,), "mitsuba", work, "mitsuba (old)")
+        rows += factory_rows(args.preset, args.images, (1, 2) if args.one_worker else (2,), None, work,
+                             "default (new)")
+        ds_dir = work / "default (new)-w2-full"
         # Shard write rate: re-encode and write the rows of one shard.
         import pyarrow.parquet as pq
 
@@ -108,13 +126,19 @@ def main(argv=None) -> None:
                      "images_per_s": 1 / seq})
     finally:
         shutil.rmtree(work, ignore_errors=True)
-    two = next(r for r in rows if r["stage"] == "factory, 2 worker(s), steady state")["images_per_s"]
-    scale = {"paper_images": PAPER_IMAGES, "hours_here_2_workers": PAPER_IMAGES / two / 3600,
-             "hours_on_ray_cluster_of_10_such_machines": PAPER_IMAGES / (10 * two) / 3600,
+    two = {r["method"]: r["images_per_s"] for r in rows if r.get("stage") == "factory, 2 worker(s), steady state"}
+    new = two["default (new)"]
+    scale = {"paper_images": PAPER_IMAGES, "hours_here_2_workers": PAPER_IMAGES / new / 3600,
+             "hours_here_2_workers_old_method": PAPER_IMAGES / two["mitsuba (old)"] / 3600,
+             "speed_up_2_workers": new / two["mitsuba (old)"],
+             "hours_on_ray_cluster_of_10_such_machines": PAPER_IMAGES / (10 * new) / 3600,
              "note": "the cluster figure assumes linear scaling (shards are independent) and shared storage"}
+    load_end = os.getloadavg()
     print(scale)
-    report("dataset", "paper-table6 at 512 x 512, 16 spp, paper-basilisk sensor (2 cores)",
-           ["stage", "images", "images_per_s", "overhead_vs_bare", "mb_per_s"], rows, {"paper_scale": scale})
+    print(f"load average (1, 5, 15 min): start {load_start}, end {load_end} on {os.cpu_count()} cores")
+    report("dataset", f"{args.preset} at 512 x 512 (2 cores): old and new render method",
+           ["method", "stage", "images", "images_per_s", "overhead_vs_bare", "mb_per_s", "load_average_1min"], rows,
+           {"paper_scale": scale, "preset": args.preset, "load_average_start": load_start, "load_average_end": load_end})
 
 
 if __name__ == "__main__":

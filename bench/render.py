@@ -1,15 +1,20 @@
-"""Render benchmark: seconds per 512 x 512 image of the default scene at several spp, the JIT compile time of a
-new scene, and the Monte-Carlo noise inside the disk against a high-spp reference.
+"""Render benchmark: seconds per 512 x 512 image of the default scene for the old and the new render method side by
+side (``render.method = "mitsuba"``: Mitsuba's integrators over the whole film with spectral Monte Carlo;
+``"convex"``: the analytic-ellipsoid kernel over the disk's pixels with stratified wavelengths), the JIT compile and
+build time of a new scene, and the interior error against a high-spp reference.
 
-Noise: relative standard deviation of (image - reference) / reference over pixels at least 3 px from the limb and
-the terminator (REFERENCE section 6), for the electron-rate image (what the sensor sees) and the radiance image.
+Error (issue 12): the relative RMS difference ``sqrt(mean(((img - ref) / ref)^2))`` over pixels at least 3 px from
+the limb and the terminator (REFERENCE section 6), for the electron-rate image (what the sensor sees) and the
+radiance image; the reference is a 2048-spp render with the old method (256 with ``--quick``), so a bias of the
+new method counts as error. The load average is printed and stored: the machine may be shared.
 
-    .venv/bin/python bench/render.py [--quick]
+    .venv/bin/python bench/render.py [--quick] [--skip-laws]
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
 from pathlib import Path
@@ -17,11 +22,11 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import report  # noqa: E402
+from common import report
+from marsopnav.renderer.render import clear_scene_cache
+from marsopnav.scenes.shape import ellipsoid_normals, ray_ellipsoid
 
-from marsopnav.config import build_setup, load_render_config  # noqa: E402
-from marsopnav.renderer.render import clear_scene_cache  # noqa: E402
-from marsopnav.scenes.shape import ellipsoid_normals, ray_ellipsoid  # noqa: E402
+from marsopnav.config import build_setup, load_render_config
 
 
 def interior_mask(setup, margin_px: int = 3) -> np.ndarray:
@@ -40,8 +45,9 @@ def interior_mask(setup, margin_px: int = 3) -> np.ndarray:
     return cv2.erode((hit & lit).astype(np.uint8), np.ones((k, k), np.uint8)).astype(bool)
 
 
-def rel_noise(img, ref, mask) -> float:
-    return float(np.std((img[mask] - ref[mask]) / ref[mask]))
+def rel_error(img, ref, mask) -> float:
+    """Relative RMS difference over ``mask`` (bias included)."""
+    return float(np.sqrt(np.mean(((img[mask] - ref[mask]) / ref[mask]) ** 2)))
 
 
 def time_renders(setup, n: int) -> float:
@@ -123,41 +129,59 @@ def haze_rows(spp: int) -> list[dict]:
     return rows
 
 
+def speed_rows(spps, reps: int, ref_spp: int) -> tuple[list[dict], list[dict]]:
+    """Both methods at each spp, with and without the Viking map, against one old-method reference per map; and
+    the two methods' references against each other (the new method's bias, measured at high spp)."""
+    rows, refs = [], []
+    for albedo_map in ["viking", "none"]:
+        base = [f"scene.albedo_map={albedo_map}"]
+        refs_here = {}
+        for method in ("mitsuba", "convex"):
+            clear_scene_cache()
+            cfg, base_dir = load_render_config(None, base + [f"render.spp={ref_spp}", "render.seed=999",
+                                                              f"render.method={method}"])
+            ref_setup = build_setup(cfg, base_dir)
+            refs_here[method] = ref_setup.render()
+        ref = refs_here["mitsuba"]
+        mask = interior_mask(ref_setup)
+        refs.append({"albedo_map": albedo_map, "reference_spp": ref_spp,
+                     "convex_vs_mitsuba_mean_pct": 100 * float(np.mean(refs_here["convex"].electrons_per_s[mask]
+                                                                       / ref.electrons_per_s[mask] - 1)),
+                     "convex_vs_mitsuba_rms_pct": 100 * rel_error(refs_here["convex"].electrons_per_s,
+                                                                  ref.electrons_per_s, mask)})
+        print(refs[-1], flush=True)
+        for spp in spps:
+            for method in ("mitsuba", "convex"):
+                clear_scene_cache()
+                cfg, _ = load_render_config(None, base + [f"render.spp={spp}", f"render.method={method}"])
+                setup = build_setup(cfg, base_dir)
+                t0 = time.perf_counter()
+                first = setup.render()
+                first_s = time.perf_counter() - t0
+                per_image = time_renders(setup, reps)
+                rows.append({
+                    "albedo_map": albedo_map, "method": method, "spp": spp, "variant": first.variant,
+                    "s_per_image": per_image, "images_per_s": 1.0 / per_image,
+                    "first_render_s": first_s, "jit_and_build_s": first_s - per_image,
+                    "error_electrons_pct": 100 * rel_error(first.electrons_per_s, ref.electrons_per_s, mask),
+                    "error_radiance_pct": 100 * rel_error(first.radiance_w_per_m2_sr, ref.radiance_w_per_m2_sr, mask),
+                    "interior_pixels": int(mask.sum()), "load_average_1min": os.getloadavg()[0],
+                })
+                print(rows[-1], flush=True)
+    return rows, refs
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="fewer repetitions and a 256-spp reference")
     ap.add_argument("--skip-laws", action="store_true", help="skip the photometric-law, relief and haze timings")
     args = ap.parse_args(argv)
-    spps = [1, 4, 16, 64]
     reps = 3 if args.quick else 8
     ref_spp = 256 if args.quick else 2048
-    rows = []
-    for albedo_map in ["viking", "none"]:
-        base = [f"scene.albedo_map={albedo_map}"]
-        cfg, base_dir = load_render_config(None, base + [f"render.spp={ref_spp}", "render.seed=999"])
-        clear_scene_cache()
-        ref_setup = build_setup(cfg, base_dir)
-        ref = ref_setup.render()
-        mask = interior_mask(ref_setup)
-        for spp in spps:
-            clear_scene_cache()
-            cfg, _ = load_render_config(None, base + [f"render.spp={spp}"])
-            setup = build_setup(cfg, base_dir)
-            t0 = time.perf_counter()
-            first = setup.render()
-            first_s = time.perf_counter() - t0
-            per_image = time_renders(setup, reps)
-            noise_e = rel_noise(first.electrons_per_s, ref.electrons_per_s, mask)
-            noise_l = rel_noise(first.radiance_w_per_m2_sr, ref.radiance_w_per_m2_sr, mask)
-            rows.append({
-                "albedo_map": albedo_map, "spp": spp, "variant": first.variant,
-                "s_per_image": per_image, "images_per_s": 1.0 / per_image,
-                "first_render_s": first_s, "jit_and_build_s": first_s - per_image,
-                "noise_electrons_pct": 100 * noise_e, "noise_radiance_pct": 100 * noise_l,
-                "interior_pixels": int(mask.sum()),
-            })
-            print(rows[-1], flush=True)
-    extra = {"reference_spp": ref_spp, "aims": {"images_per_s": 4, "noise_pct": 0.3}}
+    load_start = os.getloadavg()
+    rows, refs = speed_rows([4, 16, 32, 64], reps, ref_spp)
+    extra = {"reference_spp": ref_spp, "reference_method": "mitsuba", "references": refs,
+             "aims": {"images_per_s": 4, "error_pct": 0.3}, "load_average_start": load_start}
     if not args.skip_laws:
         laws = law_rows(reps)
         haze = haze_rows(16 if args.quick else 64)
@@ -166,10 +190,12 @@ def main(argv=None) -> None:
                ["case", "s_per_image", "relative_to_lambert"], laws)
         report("render_haze", "dust haze: limb shift (half-maximum, lit limb) and cost, 256 x 256 px",
                ["range_km", "optical_depth", "limb_shift_px", "s_per_image", "cost_vs_clear"], haze)
+    extra["load_average_end"] = os.getloadavg()
+    print(f"load average (1, 5, 15 min): start {load_start}, end {extra['load_average_end']} on {os.cpu_count()} cores")
     report(
-        "render", "512 x 512 render of the default scene (paper camera, reference orbit, 2 cores)",
-        ["albedo_map", "spp", "variant", "s_per_image", "images_per_s", "jit_and_build_s", "noise_electrons_pct",
-         "noise_radiance_pct"],
+        "render", "512 x 512 render of the default scene (paper camera, reference orbit, 2 cores): old and new method",
+        ["albedo_map", "method", "spp", "s_per_image", "images_per_s", "jit_and_build_s", "error_electrons_pct",
+         "error_radiance_pct", "load_average_1min"],
         rows, extra,
     )
 

@@ -29,7 +29,7 @@ from marsopnav.scenes.orbits import OrbitalElements, OrbitError, state_from_elem
 from marsopnav.scenes.photometry import LAWS, get_law
 
 from .camera import Intrinsics
-from .mitsuba_scene import IMPORTANCE_EXPONENT, SAMPLERS, SceneSpec
+from .mitsuba_scene import IMPORTANCE_EXPONENT, METHODS, SAMPLERS, SceneSpec
 from .variants import VARIANTS
 
 Vec3 = tuple[float, float, float]
@@ -377,6 +377,11 @@ class RenderConfig(Strict):
     seed: int = Field(default=0, ge=0, lt=1 << 31)
     spectral_importance: Literal[tuple(IMPORTANCE_EXPONENT)] = "electrons"  # type: ignore[valid-type]
     texture_filter: Literal["exact", "footprint"] = "exact"
+    #: ``auto``: the convex kernel for the bare ellipsoid in llvm_ad_spectral, else Mitsuba's integrators
+    #: (:func:`marsopnav.renderer.mitsuba_scene.resolve_method`).
+    method: Literal[METHODS] = "auto"  # type: ignore[valid-type]
+    #: Samples per limb pixel with the convex kernel; 0: four times ``spp``.
+    limb_spp: int = Field(default=0, ge=0, le=1 << 16)
 
 
 class RenderImageConfig(Strict):

@@ -30,8 +30,11 @@ import functools
 from dataclasses import dataclass
 
 import numpy as np
-
-from marsopnav.scenes.atmosphere import DustHaze, layer_boundaries_km, layer_extinction_per_km
+from marsopnav.scenes.atmosphere import (
+    DustHaze,
+    layer_boundaries_km,
+    layer_extinction_per_km,
+)
 from marsopnav.scenes.constants import PLANCK_J_S, SPEED_OF_LIGHT_M_PER_S
 from marsopnav.scenes.photometry import PhotometricLaw
 from marsopnav.scenes.shape import ellipsoid_mesh
@@ -40,6 +43,7 @@ from marsopnav.scenes.surface_bsdf import make_surface_bsdf
 from marsopnav.scenes.topography import displace_vertices, mesh_vertex_normals
 
 from . import variants
+from .convex_kernel import ConvexDiskKernel
 
 #: Reference wavelength of the photon channel, nm.
 LAMBDA_REF_NM = 550.0
@@ -68,6 +72,39 @@ class SceneSpec:
     haze: DustHaze | None = None
     haze_max_depth: int = 6
     dem_key: str = "none"
+    #: ``"convex"`` (:mod:`marsopnav.renderer.convex_kernel`) or ``"mitsuba"`` (a Mitsuba scene and integrator);
+    #: see :func:`resolve_method`.
+    method: str = "mitsuba"
+    #: Samples per limb pixel with the convex kernel (0: ``LIMB_SPP_FACTOR * spp``).
+    limb_spp: int = 0
+
+
+METHODS = ("auto", "convex", "mitsuba")
+#: Limb pixels get this many times the interior's samples unless ``render.limb_spp`` says otherwise.
+LIMB_SPP_FACTOR = 4
+
+
+class MethodUnavailable(ValueError):
+    """``render.method = "convex"`` asked for a scene it cannot render."""
+
+
+def resolve_method(requested: str, variant: str, has_haze: bool, has_dem: bool) -> str:
+    """The render method for ``render.method = requested``.
+
+    ``auto`` takes the convex kernel for the bare ellipsoid (no haze, no relief) in ``llvm_ad_spectral``, and
+    Mitsuba's integrators otherwise (haze, relief, the scalar variant, and ``cuda_ad_spectral``, whose path this
+    project has not measured with the kernel). ``convex`` insists on the kernel (any JIT variant).
+    """
+    if requested not in METHODS:
+        raise MethodUnavailable(f"render.method = {requested!r}: expected one of {', '.join(METHODS)}")
+    why = ("dust haze needs the volumetric path tracer" if has_haze else
+           "relief shadows itself and needs a mesh" if has_dem else
+           "the scalar variant has no vectorized kernel" if variant.startswith("scalar") else "")
+    if requested == "convex" and why:
+        raise MethodUnavailable(f"render.method = 'convex' cannot render this scene: {why}; use 'auto' or 'mitsuba'")
+    if requested == "auto":
+        return "convex" if not why and variant == "llvm_ad_spectral" else "mitsuba"
+    return requested
 
 
 #: Node spacing of the sampling channel, nm. ``specfilm`` tabulates the sum of its channels at the finest
@@ -116,7 +153,7 @@ def film_channels(responses: np.ndarray, reflectance_shape: np.ndarray,
     return channels
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _register_convex_integrator(variant: str) -> str:
     """Register (once per variant) an integrator for a convex, unshadowed body lit by one directional emitter.
 
@@ -182,13 +219,22 @@ class MarsScene:
         mi = variants.activate(spec.variant)
         self.spec = spec
         self.mi = mi
+        self._photon_scale = LAMBDA_REF_NM * 1e-9 / (PLANCK_J_S * SPEED_OF_LIGHT_M_PER_S)
+        bsdf = make_surface_bsdf(spec.law, spec.albedo_v, reflectance_shape, albedo_map_rgb,
+                                 ifov_rad=spec.ifov_rad, texels_per_footprint=spec.texels_per_footprint,
+                                 radius_km=spec.radii_km[0])
+        shape_for_sampling = reflectance_shape if sampling_shape is None else sampling_shape
+        self.kernel = None
+        if spec.method == "convex":
+            self.kernel = ConvexDiskKernel(mi, bsdf, spec.radii_km, spec.width_px, spec.height_px, spec.spp,
+                                           spec.limb_spp or LIMB_SPP_FACTOR * spec.spp, response, shape_for_sampling,
+                                           LAMBDA_REF_NM, IMPORTANCE_EXPONENT[spec.spectral_importance])
+            self._view = None
+            return
         verts, faces, normals = ellipsoid_mesh(spec.mesh_level, spec.radii_km)
         if dem_m is not None:
             verts = displace_vertices(verts, dem_m)
             normals = mesh_vertex_normals(verts, faces)
-        bsdf = make_surface_bsdf(spec.law, spec.albedo_v, reflectance_shape, albedo_map_rgb,
-                                 ifov_rad=spec.ifov_rad, texels_per_footprint=spec.texels_per_footprint,
-                                 radius_km=spec.radii_km[0])
         shapes = {}
         media = self._haze_media(spec.haze) if spec.haze is not None else []
         shapes["mars"] = _mesh(mi, "mars", verts, faces, normals, bsdf=bsdf, exterior=media[0] if media else None)
@@ -214,7 +260,6 @@ class MarsScene:
             "component_format": "float32",
             "rfilter": {"type": "box"},
         }
-        shape_for_sampling = reflectance_shape if sampling_shape is None else sampling_shape
         for name, (wavelengths, values) in film_channels(response, shape_for_sampling, spec.spectral_importance).items():
             film[name] = _spectrum_dict(values, wavelengths)
         self.scene = mi.load_dict(
@@ -236,7 +281,6 @@ class MarsScene:
             }
         )
         self.params = mi.traverse(self.scene)
-        self._photon_scale = LAMBDA_REF_NM * 1e-9 / (PLANCK_J_S * SPEED_OF_LIGHT_M_PER_S)
 
     def _haze_media(self, haze: DustHaze) -> list:
         """One homogeneous medium per layer (extinction in km^-1: the scene's unit is the km).
@@ -254,8 +298,14 @@ class MarsScene:
         ]
 
     def set_view(self, camera_position_b_km: np.ndarray, dcm_bc: np.ndarray, sun_direction_b: np.ndarray,
-                 fov_x_deg: float, principal_offset: tuple[float, float], near_far_km: tuple[float, float]) -> None:
-        """Place the camera (frame B position, ``dcm_BC``) and the Sun (unit vector from Mars to the Sun, frame B)."""
+                 intr, near_far_km: tuple[float, float]) -> None:
+        """Place the camera (frame B position, ``dcm_BC``, :class:`marsopnav.renderer.camera.Intrinsics`) and the Sun
+        (unit vector from Mars to the Sun, frame B)."""
+        if self.kernel is not None:
+            self._view = (intr, np.asarray(camera_position_b_km, float), np.asarray(dcm_bc, float),
+                          np.asarray(sun_direction_b, float))
+            return
+        fov_x_deg, principal_offset = intr.fov_x_deg, principal_point_offset(intr)
         mi = self.mi
         # Mitsuba's camera looks along its local +z with +x to the left and +y up: ours with x and y negated.
         x_b, y_b, z_b = dcm_bc[:, 0], dcm_bc[:, 1], dcm_bc[:, 2]
@@ -281,7 +331,17 @@ class MarsScene:
     def render(self, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
         """Band radiance (W m^-2 sr^-1) and photon radiance (photons s^-1 m^-2 sr^-1) at 1 au, float32, ``(H, W, K)``
         with one channel per response."""
-        img = np.array(self.mi.render(self.scene, seed=int(seed), spp=self.spec.spp))
-        radiance = img[:, :, 0:-1:2].astype(np.float32)
-        photons = (img[:, :, 1:-1:2].astype(np.float64) * self._photon_scale).astype(np.float32)
+        if self.kernel is not None:
+            img = self.kernel.render(*self._view, seed=int(seed))
+        else:
+            img = np.array(self.mi.render(self.scene, seed=int(seed), spp=self.spec.spp))[:, :, :-1]  # no z_sampling
+        radiance = img[:, :, 0::2].astype(np.float32)
+        photons = (img[:, :, 1::2].astype(np.float64) * self._photon_scale).astype(np.float32)
         return radiance, photons
+
+
+def principal_point_offset(intr) -> tuple[float, float]:
+    """Mitsuba's principal-point offsets: fractions of the film width and height, by which a positive value moves
+    the image content towards -x and -y (measured; the opposite sense to ``cx``, ``cy``)."""
+    return (-(intr.cx_px - (intr.width_px - 1) / 2.0) / intr.width_px,
+            -(intr.cy_px - (intr.height_px - 1) / 2.0) / intr.height_px)

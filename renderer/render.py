@@ -20,12 +20,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-
 from .camera import Intrinsics, Pose
 from .labels import Labels, compute_labels, topography_limb_deviation
 from .mitsuba_scene import MarsScene, SceneSpec
 
-_SCENES: "OrderedDict[SceneSpec, MarsScene]" = OrderedDict()
+_SCENES: OrderedDict[SceneSpec, MarsScene] = OrderedDict()
 _MAX_SCENES = 2
 
 
@@ -79,13 +78,6 @@ def _solid_angle_times_cos(intr: Intrinsics) -> np.ndarray:
     return intr.pixel_solid_angle_sr() * intr.cos_off_axis()
 
 
-def principal_point_offset(intr: Intrinsics) -> tuple[float, float]:
-    """Mitsuba's principal-point offsets: fractions of the film width and height, by which a positive value moves
-    the image content towards -x and -y (measured; the opposite sense to ``cx``, ``cy``)."""
-    return (-(intr.cx_px - (intr.width_px - 1) / 2.0) / intr.width_px,
-            -(intr.cy_px - (intr.height_px - 1) / 2.0) / intr.height_px)
-
-
 def render(
     inputs: SceneInputs,
     intr: Intrinsics,
@@ -115,7 +107,7 @@ def render(
     near = max(1e-3, 0.5 * (rng - r_max - margin_km))
     far = rng + 2.0 * r_max
     t0 = time.perf_counter()
-    scene.set_view(p_b, dcm_bc, s_b, intr.fov_x_deg, principal_point_offset(intr), (near, far))
+    scene.set_view(p_b, dcm_bc, s_b, intr, (near, far))
     radiance_1au, photons_1au = scene.render(seed)
     elapsed = time.perf_counter() - t0
     scale = 1.0 / sun_distance_au**2

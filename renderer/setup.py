@@ -31,7 +31,7 @@ from .basilisk_camera import BasiliskError
 from .camera import Intrinsics, Pose
 from .capture import Capture, OpticsSetup, capture
 from .config_schema import CameraConfig, ConfigError, OpticsConfig, RenderImageConfig, SceneConfig, camera_position_km
-from .mitsuba_scene import SceneSpec
+from .mitsuba_scene import MethodUnavailable, SceneSpec, resolve_method
 from .render import SceneInputs
 from .sensor import SensorError
 from .variants import resolve_variant
@@ -243,6 +243,11 @@ def build_setup(cfg: RenderImageConfig, base_dir: Path | None = None) -> RenderS
     dem, dem_key = dem_array(sc, base_dir)
     response = response_array(cam, base_dir)
     haze = {} if sc.atmosphere is None else {"haze": sc.atmosphere.build(), "haze_max_depth": sc.atmosphere.max_depth}
+    variant = resolve_variant(rd.variant)
+    try:
+        method = resolve_method(rd.method, variant, sc.atmosphere is not None, dem is not None)
+    except MethodUnavailable as exc:
+        raise ConfigError(str(exc)) from None
     spec = SceneSpec(
         width_px=intr.width_px,
         height_px=intr.height_px,
@@ -255,11 +260,13 @@ def build_setup(cfg: RenderImageConfig, base_dir: Path | None = None) -> RenderS
         response_key=array_key(response),  # the values: two folders' qe.csv files differ
         spp=rd.spp,
         sampler=rd.sampler,
-        variant=resolve_variant(rd.variant),
+        variant=variant,
         ifov_rad=1.0 / intr.fx_px if rd.texture_filter == "footprint" else 0.0,  # a scene key only when used
         texels_per_footprint=1.0 if rd.texture_filter == "footprint" else 0.0,
         spectral_importance=rd.spectral_importance,
         dem_key=dem_key,
+        method=method,
+        limb_spp=rd.limb_spp if method == "convex" else 0,  # a scene key only when used
         **haze,
     )
     sampling = geometric_albedo_spectrum(law, albedo_v, shape)

@@ -1,0 +1,298 @@
+"""A fast exact render of an airless convex ellipsoid: analytic ray hits, stratified wavelengths, only the disk.
+
+For Mars without relief or haze, each camera sample's radiance is the surface BSDF towards the Sun at the first
+hit (a convex body neither shadows nor lights itself), so the render needs no scene graph. This kernel, written
+in Dr.Jit on Mitsuba's types and evaluating the same surface BSDF (:mod:`marsopnav.scenes.surface_bsdf`):
+
+* intersects each ray with the exact IAU ellipsoid ``(x/a)^2 + (y/b)^2 + (z/c)^2 = 1`` (frame B, km) in closed
+  form, with the discriminant written as ``|d'|^2 - |o' x d'|^2`` (o', d' in the unit-sphere space) so that it
+  keeps its precision at the limb, where the usual ``B^2 - A C`` cancels;
+* renders only the pixels whose square the disk can reach: Mars' disk is convex, so a pixel whose four corners
+  see Mars is fully covered (*interior*, ``spp`` samples), a pixel with some corners on Mars, or next to one, is on
+  the limb (*edge*, ``edge_spp`` samples) and every other pixel sees empty space (0: the sky model is black);
+* stratifies the pixel square on an ``nx x ny`` jittered grid and the wavelengths over all of a pixel's samples:
+  with ``n = spp`` samples of 4 wavelengths each, the pixel's ``4 n`` wavelength variates ``u`` fill the ``4 n``
+  strata ``[j, j + 1) / (4 n)`` once each, matched to the spatial strata through a random cyclic shift per
+  pixel (so the estimate stays unbiased; a fixed pairing would correlate position and wavelength).
+
+Wavelengths: the target is ``integral f mu0 E S_c dlambda`` with ``E`` (solar irradiance at 1 au) and ``S_c`` (the
+film channel's sensitivity) constant over each 1 nm bin of :data:`marsopnav.scenes.spectra.GRID_NM`, as the
+project integrates spectra. A variate ``u`` picks the bin ``b`` with ``P_b <= u < P_{b+1}`` (``P`` the cumulative
+bin masses of ``omega = E R rho (lambda / lambda_ref)^k``: ``R`` the summed responses, ``rho`` a reference shape of
+the reflected light, ``k`` from ``render.spectral_importance``, as the Monte-Carlo film samples) and the wavelength ``(u - P_b) / (P_{b+1} - P_b)`` of the way
+through it; the sample adds ``f mu0 E_b S_cb dlambda / (P_{b+1} - P_b)``: an unbiased estimate, and a monotone map
+from ``u`` to wavelength, so stratified ``u`` give stratified wavelengths. The bin is found with a guide table
+(Chen and Asau 1974): the first and last bin of each of :data:`GUIDE_CELLS` equal steps of ``u``, then an unrolled
+bisection between them (as many halvings as the widest step needs, known when the table is built).
+Every sample's random numbers come from (seed, pixel, sample index): a pixel's value does not depend on which
+pixels were rendered around it.
+
+Pixels follow :mod:`marsopnav.scenes.frames`: pixel (i, j) covers ``[i - 0.5, i + 0.5] x [j - 0.5, j + 0.5]``;
+camera +z is the boresight, +x right, +y down.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from marsopnav.scenes.spectra import GRID_NM, GRID_STEP_NM, solar_irradiance_1au
+
+#: A disk whose bounding sphere's radius is under this many pixels is rendered over a box around it at
+#: ``edge_spp``: the corner test needs the disk to cover pixel corners.
+TINY_DISK_PX = 2.0
+
+
+def sobol_02_points(n: int) -> np.ndarray:
+    """The first ``n`` points of the (0, 2)-sequence (van der Corput in x, Sobol's second dimension in y) as
+    32-bit integers ``(n, 2)`` (the point is ``value / 2^32``). For ``n = 2^m`` they form a (0, m, 2)-net: every
+    elementary box of area ``1 / n`` (``n x 1``, ..., ``1 x n`` strata) holds one point (Sobol 1967; Niederreiter,
+    Random Number Generation and Quasi-Monte Carlo Methods, 1992, ch. 4). XOR with one random integer pair per
+    pixel (a random digital shift) keeps that property and makes each point uniform, so the estimate is unbiased."""
+    out = np.zeros((n, 2), np.uint64)
+    v = np.uint64(1 << 31)
+    for bit in range(max(int(n - 1).bit_length(), 1)):
+        has = ((np.arange(n) >> bit) & 1).astype(bool)
+        out[has, 0] ^= np.uint64(1 << (31 - bit))
+        out[has, 1] ^= v
+        v ^= v >> np.uint64(1)
+    return out.astype(np.uint32)
+
+
+#: Steps of the guide table over the cumulative distribution of wavelengths.
+GUIDE_CELLS = 16384
+
+
+@dataclass(frozen=True)
+class WavelengthTables:
+    """The wavelength sampler of the module docstring, over the bins of non-zero weight (``M`` of them)."""
+
+    cdf: np.ndarray        #: ``(M + 1,)`` cumulative probability at the bins' lower edges, then 1
+    lower_nm: np.ndarray   #: ``(M,)`` lower edge of each bin, nm
+    guide: np.ndarray      #: ``(2, GUIDE_CELLS)`` first and last bin that ``u`` in ``[j, j + 1) / GUIDE_CELLS`` can fall in
+    steps: int             #: bisection steps after the guide look-up
+    weights: np.ndarray    #: ``(2 K, M)``: ``E_b S_cb dlambda / p_b`` for radiance, photons (before ``lambda / lambda_ref``)
+
+
+def wavelength_tables(responses: np.ndarray, reference_shape: np.ndarray, lambda_ref_nm: float,
+                      exponent: float = 1.0) -> WavelengthTables:
+    """Tables for the sampler of the module docstring; ``responses`` ``(N,)`` or ``(K, N)`` on ``GRID_NM``."""
+    stack = np.atleast_2d(np.asarray(responses, dtype=float))
+    sun = solar_irradiance_1au()
+    target = sun * stack.sum(axis=0)
+    nz = np.flatnonzero(target > 0)
+    if len(nz) == 0:
+        raise ValueError("the camera response times the solar spectrum is zero at every wavelength")
+    rho = np.maximum(np.asarray(reference_shape, dtype=float), 1e-3) * (GRID_NM / lambda_ref_nm) ** exponent
+    omega = (target * rho)[nz]
+    p = omega / omega.sum()
+    cdf = np.concatenate([[0.0], np.cumsum(p)])
+    cdf[-1] = 1.0
+    cdf32 = cdf.astype(np.float32)  # the kernel compares in float32
+    first = np.searchsorted(cdf32[1:], np.arange(GUIDE_CELLS, dtype=np.float32) / GUIDE_CELLS, side="right")
+    last = np.searchsorted(cdf32[1:], (np.arange(GUIDE_CELLS) + 1).astype(np.float32) / GUIDE_CELLS, side="left")
+    guide = np.minimum(np.stack([first, last]), len(nz) - 1)
+    steps = int(np.max(guide[1] - guide[0])).bit_length()
+    weights = np.repeat((sun * stack)[:, nz] * GRID_STEP_NM / p, 2, axis=0)
+    return WavelengthTables(cdf32, GRID_NM[nz] - 0.5 * GRID_STEP_NM, guide.astype(np.uint32), steps, weights)
+
+
+def classify_pixels(hit_corners: np.ndarray, tiny_box_px: tuple[int, int, int, int] | None = None
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """Interior and edge pixel indices (flat, row-major) from the corner hit map ``(H + 1, W + 1)`` (corner
+    ``(j, i)`` is the point ``(i - 0.5, j - 0.5)``): interior pixels have four corners on Mars (the disk is convex,
+    so all of the pixel is), edge pixels are the others with a corner on Mars within one pixel. ``tiny_box_px``
+    ``(i0, j0, i1, j1)`` (half-open) marks a disk too small to cover corners reliably: those pixels are edges."""
+    c = hit_corners
+    all4 = c[:-1, :-1] & c[:-1, 1:] & c[1:, :-1] & c[1:, 1:]
+    any4 = c[:-1, :-1] | c[:-1, 1:] | c[1:, :-1] | c[1:, 1:]
+    if tiny_box_px is not None:
+        i0, j0, i1, j1 = tiny_box_px
+        any4[j0:j1, i0:i1] = True
+    near = any4.copy()
+    near[1:] |= any4[:-1]
+    near[:-1] |= any4[1:]
+    grown = near.copy()
+    grown[:, 1:] |= near[:, :-1]
+    grown[:, :-1] |= near[:, 1:]
+    return np.flatnonzero(all4), np.flatnonzero(grown & ~all4)
+
+
+def tiny_disk_box(intr, camera_position_b_km, dcm_bc, radius_km: float) -> tuple[int, int, int, int] | None:
+    """Pixel box ``(i0, j0, i1, j1)`` (half-open, clipped to the frame) around a disk whose bounding sphere
+    (``radius_km``) spans under :data:`TINY_DISK_PX` pixels, or ``None`` for a larger disk (or one behind the
+    camera). The box is three times the sphere's radius plus two pixels each way: generous for the off-axis
+    stretch of a small disk."""
+    centre_c = np.asarray(dcm_bc, float).T @ -np.asarray(camera_position_b_km, float)
+    distance = float(np.linalg.norm(centre_c))
+    radius_px = intr.fx_px * math.tan(math.asin(min(radius_km / distance, 1.0)))
+    if radius_px >= TINY_DISK_PX or centre_c[2] <= 0:
+        return None
+    x = intr.fx_px * centre_c[0] / centre_c[2] + intr.cx_px
+    y = intr.fy_px * centre_c[1] / centre_c[2] + intr.cy_px
+    half = 3.0 * radius_px + 2.0
+    box = (math.floor(x - half), math.floor(y - half), math.ceil(x + half) + 1, math.ceil(y + half) + 1)
+    return (max(box[0], 0), max(box[1], 0), min(box[2], intr.width_px), min(box[3], intr.height_px))
+
+
+class ConvexDiskKernel:
+    """The render of the module docstring for one scene (resolution, sample counts, BSDF, spectra fixed).
+
+    Per-frame values enter the kernels as opaque Dr.Jit variables, so every frame after the first reuses the
+    two compiled kernels (interior and edge) whatever the pose, Sun and number of pixels.
+    """
+
+    def __init__(self, mi, bsdf, radii_km, width_px: int, height_px: int, spp: int, edge_spp: int,
+                 responses: np.ndarray, reference_shape: np.ndarray, lambda_ref_nm: float,
+                 importance_exponent: float = 1.0):
+        import drjit as dr
+
+        self.mi, self.dr, self.bsdf = mi, dr, bsdf
+        self.radii_km = tuple(float(r) for r in radii_km)
+        self.width_px, self.height_px = int(width_px), int(height_px)
+        self.spp, self.edge_spp = int(spp), int(edge_spp)
+        self.lambda_ref_nm = float(lambda_ref_nm)
+        tab = wavelength_tables(responses, reference_shape, lambda_ref_nm, importance_exponent)
+        self.n_channels = tab.weights.shape[0]
+        self._steps, self._n_bins = tab.steps, len(tab.lower_nm)
+        self._cdf = mi.Float(tab.cdf.astype(np.float32))
+        self._lower_nm = mi.Float(tab.lower_nm.astype(np.float32))
+        self._guide = [mi.UInt32(np.ascontiguousarray(g)) for g in tab.guide]
+        self._weights = [mi.Float(np.ascontiguousarray(w, dtype=np.float32)) for w in tab.weights]
+        self._nets: dict = {}
+
+    # -- per-frame values ---------------------------------------------------------------------------------------
+    def _frame(self, intr, camera_position_b_km, dcm_bc, sun_direction_b, seed):
+        dr, mi = self.dr, self.mi
+        s = np.asarray(sun_direction_b, dtype=float)
+        s = s / np.linalg.norm(s)
+
+        def op(x, t=mi.Float):
+            return dr.opaque(t, x)
+
+        return {
+            "o": [op(float(v)) for v in camera_position_b_km],
+            "m": [[op(float(dcm_bc[r, c])) for c in range(3)] for r in range(3)],
+            "sun": [op(float(v)) for v in s],
+            "k": [op(1.0 / intr.fx_px), op(1.0 / intr.fy_px), op(float(intr.cx_px)), op(float(intr.cy_px))],
+            "seed": op(int(seed) & 0xFFFFFFFF, mi.UInt32),
+        }
+
+    def _ray(self, f, x_px, y_px):
+        """Ray (body frame, unnormalized direction) through image point ``(x_px, y_px)``."""
+        mi = self.mi
+        inv_fx, inv_fy, cx, cy = f["k"]
+        dc = [(x_px - cx) * inv_fx, (y_px - cy) * inv_fy, mi.Float(1.0)]
+        m = f["m"]
+        d = mi.Vector3f(*[m[r][0] * dc[0] + m[r][1] * dc[1] + m[r][2] for r in range(3)])
+        return mi.Vector3f(*f["o"]), d
+
+    def _hit(self, o, d):
+        """Distance along ``d`` to the ellipsoid's near side (in units of ``|d|``) and whether it hits."""
+        dr, mi = self.dr, self.mi
+        inv_r = mi.Vector3f(*[1.0 / r for r in self.radii_km])
+        os_, ds_ = o * inv_r, d * inv_r
+        a = dr.squared_norm(ds_)
+        b = dr.dot(os_, ds_)
+        disc = a - dr.squared_norm(dr.cross(os_, ds_))
+        hit = (disc > 0) & (b < 0)
+        t = (-b - dr.sqrt(dr.maximum(disc, 0.0))) / a
+        return t, hit
+
+    def _corner_hits(self, f) -> np.ndarray:
+        """Whether the ray through each pixel corner meets Mars, ``(H + 1, W + 1)`` bool."""
+        dr, mi = self.dr, self.mi
+        w1 = self.width_px + 1
+        idx = dr.arange(mi.UInt32, w1 * (self.height_px + 1))
+        j = idx // w1
+        i = idx - j * w1
+        o, d = self._ray(f, mi.Float(i) - 0.5, mi.Float(j) - 0.5)
+        _, hit = self._hit(o, d)
+        return np.asarray(hit, dtype=bool).reshape(self.height_px + 1, w1)
+
+    def wavelengths(self, u):
+        """Wavelength (nm, Float) and bin (index into the tables' bins, UInt32) for variates ``u`` in [0, 1)."""
+        dr, mi = self.dr, self.mi
+        cell = mi.UInt32(dr.minimum(u * GUIDE_CELLS, GUIDE_CELLS - 1.0))
+        b, last = dr.gather(mi.UInt32, self._guide[0], cell), dr.gather(mi.UInt32, self._guide[1], cell)
+        for _ in range(self._steps):  # invariant: cdf[b] <= u < cdf[last + 1]
+            mid = (b + last) // 2
+            right = dr.gather(mi.Float, self._cdf, mid + 1) <= u
+            b, last = dr.select(right, mid + 1, b), dr.select(right, last, mid)
+        lo, hi = dr.gather(mi.Float, self._cdf, b), dr.gather(mi.Float, self._cdf, b + 1)
+        frac = dr.clip((u - lo) / (hi - lo), 0.0, 1.0)
+        return dr.gather(mi.Float, self._lower_nm, b) + frac * GRID_STEP_NM, b
+
+    def _pixels(self, f, pixel_ids: np.ndarray, spp: int):
+        """Channel means of the given pixels, ``(len(pixel_ids), C)`` float32, at ``spp`` samples each."""
+        dr, mi = self.dr, self.mi
+        n = len(pixel_ids)
+        if n == 0:
+            return np.zeros((0, self.n_channels), np.float32)
+        idx = dr.arange(mi.UInt32, n * spp)
+        slot = idx // spp
+        s = idx - slot * spp
+        pid = dr.gather(mi.UInt32, mi.UInt32(pixel_ids.astype(np.uint32)), slot)
+        # Random numbers from (seed, pixel, sample), decorrelated by the TEA hash (as Mitsuba seeds its samplers).
+        v0, v1 = mi.sample_tea_32(f["seed"], pid * spp + s)
+        rng = mi.PCG32()
+        rng.seed(mi.UInt64(v0), mi.UInt64(v1))
+        shift_x, shift_y = mi.sample_tea_32(pid, f["seed"] ^ 0x5BD1E995)
+        net = self._nets.setdefault(spp, [mi.UInt32(np.ascontiguousarray(c)) for c in sobol_02_points(spp).T])
+        # The net fixes a point's top m = ceil(log2 spp) bits; the bits below are drawn per sample (a jitter inside
+        # the finest stratum: with the shift alone every point would sit at the same spot of its stratum).
+        high = (0xFFFFFFFF << (32 - max(int(spp - 1).bit_length(), 1))) & 0xFFFFFFFF
+
+        def coordinate(column, shift):
+            bits = ((dr.gather(mi.UInt32, column, s) ^ shift) & high) | (rng.next_uint32() & (high ^ 0xFFFFFFFF))
+            return mi.Float(bits >> 8) * 2.0**-24
+
+        ux, uy = coordinate(net[0], shift_x), coordinate(net[1], shift_y)
+        py = pid // self.width_px
+        px = pid - py * self.width_px
+        x = mi.Float(px) - 0.5 + ux
+        y = mi.Float(py) - 0.5 + uy
+        o, d = self._ray(f, x, y)
+        t, hit = self._hit(o, d)
+        p = o + t * d
+        r2 = [r * r for r in self.radii_km]
+        n_b = dr.normalize(mi.Vector3f(p.x / r2[0], p.y / r2[1], p.z / r2[2]))
+        si = dr.zeros(mi.SurfaceInteraction3f, dr.width(p))
+        si.p = p
+        si.n = n_b
+        si.sh_frame = mi.Frame3f(n_b)
+        si.t = t * dr.norm(d)
+        si.wi = si.sh_frame.to_local(-dr.normalize(d))
+        # Wavelength strata: lane k of sample s takes stratum k * spp + (s + shift) mod spp.
+        strat = (s + shift_x % spp) % spp
+        lam, bins = zip(*[self.wavelengths((mi.Float(strat + k * spp) + rng.next_float32()) * (1.0 / (4 * spp)))
+                          for k in range(4)])
+        si.wavelengths = mi.Spectrum(*lam)
+        wo = si.sh_frame.to_local(mi.Vector3f(*f["sun"]))
+        value = self.bsdf.eval(mi.BSDFContext(), si, wo, hit)
+        acc = []
+        for c in range(self.n_channels):
+            total = mi.Float(0.0)
+            for k in range(4):
+                w = dr.gather(mi.Float, self._weights[c], bins[k], hit)
+                if c % 2 == 1:
+                    w = w * lam[k] * (1.0 / self.lambda_ref_nm)
+                total += value[k] * w
+            acc.append(dr.select(hit, total, 0.0))
+        dr.eval(*acc)  # one kernel for all channels
+        out = [dr.block_sum(a, spp) * (1.0 / (4 * spp)) for a in acc]
+        dr.eval(*out)
+        return np.stack([np.asarray(v, dtype=np.float32) for v in out], axis=-1)
+
+    def render(self, intr, camera_position_b_km, dcm_bc, sun_direction_b, seed: int) -> np.ndarray:
+        """Film channels ``(H, W, C)`` float32 (radiance and photon channel of each response, Sun at 1 au); the
+        pixel counts of the last render are kept in :attr:`last_counts`."""
+        f = self._frame(intr, camera_position_b_km, dcm_bc, sun_direction_b, seed)
+        interior, edge = classify_pixels(self._corner_hits(f),
+                                         tiny_disk_box(intr, camera_position_b_km, dcm_bc, max(self.radii_km)))
+        img = np.zeros((self.height_px * self.width_px, self.n_channels), np.float32)
+        img[interior] = self._pixels(f, interior, self.spp)
+        img[edge] = self._pixels(f, edge, self.edge_spp)
+        self.last_counts = {"interior": len(interior), "edge": len(edge)}
+        return img.reshape(self.height_px, self.width_px, self.n_channels)
