@@ -420,8 +420,9 @@ def columns_from_basilisk(times_ns, r_bn_n_m, sigma_bn, sigma_cb=(0.0, 0.0, 0.0)
     ``r_bn_n_m`` ``(N, 3)`` and ``v_bn_n_m_per_s`` ``(N, 3)``: the spacecraft's ``r_BN_N`` and ``v_BN_N`` (m, m/s;
     Mars must be the scenario's central body, so N is Mars-centred with J2000 axes); ``sigma_bn`` ``(N, 3)``: the
     body attitude MRP; ``sigma_cb`` ``(3,)`` or ``(N, 3)``: the camera's MRP relative to the body (the camera
-    module's ``sigma_CB``). ``dcm_CN = dcm(sigma_CB) dcm(sigma_BN)``; Basilisk's camera frame (+z boresight, +x and
-    +y along the image columns and rows) is marsopnav's.
+    module's ``sigma_CB``). ``dcm_CN = dcm(sigma_CB) dcm(sigma_BN)``, and Basilisk's camera frame is marsopnav's:
+    its ``pixelLineConverter`` composes the same product and takes the direction of pixel (column, row) as
+    ``(x, y, 1)`` in frame C, x along the columns and y along the rows, +z the boresight.
     """
     t = np.asarray(times_ns, dtype=float) / 1e9
     r = np.asarray(r_bn_n_m, dtype=float).reshape(-1, 3) / 1e3
