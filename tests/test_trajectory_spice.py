@@ -140,3 +140,18 @@ def test_without_spiceypy_a_spice_job_fails_in_one_line(monkeypatch, mission):
     with pytest.raises(marsopnav.UserInputError) as info:
         marsopnav.load_job(job, base_dir=mission.directory)
     assert info.value.exit_code == 2 and INSTALL_HINT in str(info.value) and "\n" not in str(info.value)
+
+
+@pytest.mark.parametrize("edit, needle", [
+    (("INS-999100_PIXEL_LINES = 48", "INS-999100_PIXEL_LINES = 64"), "disagree by more than 2%: marsopnav's pixels"),
+    (("INS-999100_PIXEL_LINES = 48", ""), "the IK gives no pixel count INS-999100_PIXEL_LINES"),
+    (("BORESIGHT = ( 0.0 0.0 1.0 )", "BORESIGHT = ( 0.0 1.0 0.0 )"), r"is not \+z of TESTSAT_CAM"),
+])
+def test_ik_problems_are_named(mission, tmp_path, edit, needle):
+    text = (mission.directory / "testsat_cam.ti").read_text()
+    assert edit[0] in text
+    (tmp_path / "cam.ti").write_text(text.replace(*edit))
+    kernels = [str(mission.directory / k) for k in mission.kernels if k != "testsat_cam.ti"]
+    kernels.append(str(tmp_path / "cam.ti"))
+    with pytest.raises(SpiceError, match="job.trajectory.spice.instrument = 'TESTSAT_CAM': .*" + needle):
+        read_spice(_spec(mission, kernels=kernels, instrument="TESTSAT_CAM"), mission.directory)
