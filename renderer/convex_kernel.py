@@ -10,6 +10,7 @@ in Dr.Jit on Mitsuba's types and evaluating the same surface BSDF (:mod:`marsopn
 * renders only the pixels whose square the disk can reach: Mars' disk is convex, so a pixel whose four corners
   see Mars is fully covered (*interior*, ``spp`` samples), a pixel with some corners on Mars, or next to one, is on
   the limb (*edge*, ``edge_spp`` samples) and every other pixel sees empty space (0: the sky model is black);
+  interior pixels deep in the night side are skipped too (:func:`classify_pixels`);
 * stratifies the pixel square on an ``nx x ny`` jittered grid and the wavelengths over all of a pixel's samples:
   with ``n = spp`` samples of 4 wavelengths each, the pixel's ``4 n`` wavelength variates ``u`` fill the ``4 n``
   strata ``[j, j + 1) / (4 n)`` once each, matched to the spatial strata through a random cyclic shift per
@@ -98,25 +99,39 @@ def wavelength_tables(responses: np.ndarray, reference_shape: np.ndarray, lambda
     return WavelengthTables(cdf32, GRID_NM[nz] - 0.5 * GRID_STEP_NM, guide.astype(np.uint32), steps, weights)
 
 
-def classify_pixels(hit_corners: np.ndarray, tiny_box_px: tuple[int, int, int, int] | None = None
-                    ) -> tuple[np.ndarray, np.ndarray]:
-    """Interior and edge pixel indices (flat, row-major) from the corner hit map ``(H + 1, W + 1)`` (corner
-    ``(j, i)`` is the point ``(i - 0.5, j - 0.5)``): interior pixels have four corners on Mars (the disk is convex,
-    so all of the pixel is), edge pixels are the others with a corner on Mars within one pixel. ``tiny_box_px``
-    ``(i0, j0, i1, j1)`` (half-open) marks a disk too small to cover corners reliably: those pixels are edges."""
-    c = hit_corners
-    all4 = c[:-1, :-1] & c[:-1, 1:] & c[1:, :-1] & c[1:, 1:]
-    any4 = c[:-1, :-1] | c[:-1, 1:] | c[1:, :-1] | c[1:, 1:]
+def _grow(mask: np.ndarray) -> np.ndarray:
+    """``mask`` dilated by one pixel (3 x 3)."""
+    rows = mask.copy()
+    rows[1:] |= mask[:-1]
+    rows[:-1] |= mask[1:]
+    out = rows.copy()
+    out[:, 1:] |= rows[:, :-1]
+    out[:, :-1] |= rows[:, 1:]
+    return out
+
+
+def classify_pixels(hit_corners: np.ndarray, lit_corners: np.ndarray | None = None,
+                    tiny_box_px: tuple[int, int, int, int] | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Interior and edge pixel indices (flat, row-major) from the corner maps ``(H + 1, W + 1)`` (corner ``(j, i)``
+    is the point ``(i - 0.5, j - 0.5)``; ``hit``: the ray meets Mars, ``lit``: there ``mu0 > 0``).
+
+    Interior pixels have four corners on Mars (the disk is convex, so all of the pixel is); edge pixels are the
+    others with a corner on Mars within one pixel. Interior pixels on the night side are dropped (they are 0) when
+    none of their corners, nor any corner of their eight neighbours, is lit: the terminator is a smooth curve
+    across the disk, so a pixel that far from every lit corner holds no lit surface. ``tiny_box_px`` ``(i0, j0,
+    i1, j1)`` (half-open) marks a disk too small to cover corners reliably: those pixels are edges."""
+    def corners(c, op):
+        return op(op(c[:-1, :-1], c[:-1, 1:]), op(c[1:, :-1], c[1:, 1:]))
+
+    all4 = corners(hit_corners, np.logical_and)
+    any4 = corners(hit_corners, np.logical_or)
     if tiny_box_px is not None:
         i0, j0, i1, j1 = tiny_box_px
         any4[j0:j1, i0:i1] = True
-    near = any4.copy()
-    near[1:] |= any4[:-1]
-    near[:-1] |= any4[1:]
-    grown = near.copy()
-    grown[:, 1:] |= near[:, :-1]
-    grown[:, :-1] |= near[:, 1:]
-    return np.flatnonzero(all4), np.flatnonzero(grown & ~all4)
+    edge = _grow(any4) & ~all4
+    if lit_corners is not None:
+        all4 &= _grow(corners(lit_corners, np.logical_or) | ~all4)
+    return np.flatnonzero(all4), np.flatnonzero(edge)
 
 
 def tiny_disk_box(intr, camera_position_b_km, dcm_bc, radius_km: float) -> tuple[int, int, int, int] | None:
@@ -200,16 +215,25 @@ class ConvexDiskKernel:
         t = (-b - dr.sqrt(dr.maximum(disc, 0.0))) / a
         return t, hit
 
-    def _corner_hits(self, f) -> np.ndarray:
-        """Whether the ray through each pixel corner meets Mars, ``(H + 1, W + 1)`` bool."""
+    def _normal(self, p):
+        """Outward unit normal of the ellipsoid at surface point ``p`` (frame B)."""
+        dr, mi = self.dr, self.mi
+        a, b, c = (r * r for r in self.radii_km)
+        return dr.normalize(mi.Vector3f(p.x / a, p.y / b, p.z / c))
+
+    def _corners(self, f) -> tuple[np.ndarray, np.ndarray]:
+        """Whether the ray through each pixel corner meets Mars, and meets it lit (``mu0 > 0``): ``(H + 1, W + 1)``."""
         dr, mi = self.dr, self.mi
         w1 = self.width_px + 1
         idx = dr.arange(mi.UInt32, w1 * (self.height_px + 1))
         j = idx // w1
         i = idx - j * w1
         o, d = self._ray(f, mi.Float(i) - 0.5, mi.Float(j) - 0.5)
-        _, hit = self._hit(o, d)
-        return np.asarray(hit, dtype=bool).reshape(self.height_px + 1, w1)
+        t, hit = self._hit(o, d)
+        lit = hit & (dr.dot(self._normal(o + t * d), mi.Vector3f(*f["sun"])) > 0)
+        dr.eval(hit, lit)
+        shape = (self.height_px + 1, w1)
+        return np.asarray(hit, dtype=bool).reshape(shape), np.asarray(lit, dtype=bool).reshape(shape)
 
     def wavelengths(self, u):
         """Wavelength (nm, Float) and bin (index into the tables' bins, UInt32) for variates ``u`` in [0, 1)."""
@@ -256,8 +280,7 @@ class ConvexDiskKernel:
         o, d = self._ray(f, x, y)
         t, hit = self._hit(o, d)
         p = o + t * d
-        r2 = [r * r for r in self.radii_km]
-        n_b = dr.normalize(mi.Vector3f(p.x / r2[0], p.y / r2[1], p.z / r2[2]))
+        n_b = self._normal(p)
         si = dr.zeros(mi.SurfaceInteraction3f, dr.width(p))
         si.p = p
         si.n = n_b
@@ -289,7 +312,7 @@ class ConvexDiskKernel:
         """Film channels ``(H, W, C)`` float32 (radiance and photon channel of each response, Sun at 1 au); the
         pixel counts of the last render are kept in :attr:`last_counts`."""
         f = self._frame(intr, camera_position_b_km, dcm_bc, sun_direction_b, seed)
-        interior, edge = classify_pixels(self._corner_hits(f),
+        interior, edge = classify_pixels(*self._corners(f),
                                          tiny_disk_box(intr, camera_position_b_km, dcm_bc, max(self.radii_km)))
         img = np.zeros((self.height_px * self.width_px, self.n_channels), np.float32)
         img[interior] = self._pixels(f, interior, self.spp)

@@ -125,25 +125,32 @@ def test_sobol_points_are_a_net():
 
 
 def test_pixel_classes_from_corner_hits():
-    """A disk of radius 10 px: interior pixels lie wholly inside it, every pixel it touches is interior or edge."""
+    """A disk of radius 10 px lit on its right: interior pixels lie wholly inside it, every pixel it touches is
+    interior or edge unless it is wholly dark, and night-side pixels far from the terminator are dropped."""
     h = w = 40
     cx = cy = 19.3
     radius = 10.0
     yy, xx = np.mgrid[0:h + 1, 0:w + 1] - 0.5
     hits = (xx - cx) ** 2 + (yy - cy) ** 2 < radius**2
-    interior, edge = classify_pixels(hits)
+    lit_curve = 0.02 * (yy - cy) ** 2 + cx - 1.7  # a curved terminator
     sub = (np.arange(16) + 0.5) / 16 - 0.5
     py, px = np.mgrid[0:h, 0:w]
     cover = np.zeros((h, w))
+    lit_cover = np.zeros((h, w))
     for dy in sub:
         for dx in sub:
-            cover += ((px + dx - cx) ** 2 + (py + dy - cy) ** 2 < radius**2) / sub.size**2
-    cls = np.zeros(h * w, int)
-    cls[interior], cls[edge] = 1, 2
-    cls = cls.reshape(h, w)
-    assert np.all(cover[cls == 1] == 1.0)
-    assert np.all(cls[cover > 0] > 0)
-    assert set(np.flatnonzero(cls.ravel() == 2)).isdisjoint(interior)
+            inside = (px + dx - cx) ** 2 + (py + dy - cy) ** 2 < radius**2
+            cover += inside / sub.size**2
+            lit_cover += (inside & (px + dx > 0.02 * (py + dy - cy) ** 2 + cx - 1.7)) / sub.size**2
+    for lit, touched in ((None, cover > 0), (hits & (xx > lit_curve), lit_cover > 0)):
+        interior, edge = classify_pixels(hits, lit)
+        cls = np.zeros(h * w, int)
+        cls[interior], cls[edge] = 1, 2
+        cls = cls.reshape(h, w)
+        assert np.all(cover[cls == 1] == 1.0)
+        assert np.all(cls[touched] > 0)
+        assert set(edge).isdisjoint(interior)
+    assert np.sum((cover == 1.0) & (cls == 0)) > 50  # the night side's core is skipped
 
 
 def test_a_sub_pixel_disk_keeps_its_flux(fast_variant):
