@@ -73,6 +73,13 @@ class Frame:
     paths: list[Path] = field(default_factory=list)
     _parts: tuple = field(default=(), repr=False)
 
+    def __repr__(self) -> str:
+        height, width = self.electrons_per_s.shape[:2]
+        radius = self.labels.get("radius_px")
+        circle = "no disk" if radius is None else f"radius {radius:.2f} px"
+        return (f"Frame({width}x{height}, {self.variant}, {self.render_time_s:.2f} s, range "
+                f"{self.labels.get('range_km', float('nan')):.0f} km, {circle}, valid={self.labels.get('valid')})")
+
     def save(self, out, option: str = "out") -> list[Path]:
         """Write ``radiance.exr``, ``electrons_per_s.exr``, ``raw.png``, ``preview.png`` and ``labels.json`` into
         the directory ``out`` (created if needed), as ``marsopnav render-image`` does."""

@@ -42,6 +42,7 @@ def test_render_image_gives_what_the_cli_writes(tmp_path):
                 "exposure_s"):
         assert frame.labels[key] == cli_labels[key], key
     assert frame.labels["metadata"]["config"] == cli_labels["metadata"]["config"]
+    assert repr(frame).startswith("Frame(32x32, ") and "valid=True" in repr(frame)
     assert [p.name for p in frame.paths] == ["radiance.exr", "electrons_per_s.exr", "preview.png", "raw.png",
                                             "labels.json"]
     # A dict config and --set strings give the same validated config as a mapping of overrides.
