@@ -17,14 +17,15 @@ in Dr.Jit on Mitsuba's types and evaluating the same surface BSDF (:mod:`marsopn
   pixel (so the estimate stays unbiased; a fixed pairing would correlate position and wavelength).
 
 Wavelengths: the target is ``integral f mu0 E S_c dlambda`` with ``E`` (solar irradiance at 1 au) and ``S_c`` (the
-film channel's sensitivity) constant over each 1 nm bin of :data:`marsopnav.scenes.spectra.GRID_NM`, as the
-project integrates spectra. A variate ``u`` picks the bin ``b`` with ``P_b <= u < P_{b+1}`` (``P`` the cumulative
-bin masses of ``omega = E R rho (lambda / lambda_ref)^k``: ``R`` the summed responses, ``rho`` a reference shape of
-the reflected light, ``k`` from ``render.spectral_importance``, as the Monte-Carlo film samples) and the wavelength ``(u - P_b) / (P_{b+1} - P_b)`` of the way
-through it; the sample adds ``f mu0 E_b S_cb dlambda / (P_{b+1} - P_b)``: an unbiased estimate, and a monotone map
-from ``u`` to wavelength, so stratified ``u`` give stratified wavelengths. The bin is found with a guide table
-(Chen and Asau 1974): the first and last bin of each of :data:`GUIDE_CELLS` equal steps of ``u``, then an unrolled
-bisection between them (as many halvings as the widest step needs, known when the table is built).
+film channel's sensitivity) constant over each 1 nm bin of :data:`marsopnav.scenes.spectra.GRID_NM`, as the project
+integrates spectra. A variate ``u`` picks the bin ``b`` with ``P_b <= u < P_{b+1}`` (``P`` the cumulative bin masses
+of ``omega = E R rho (lambda / lambda_ref)^k``: ``R`` the summed responses, ``rho`` a reference shape of the
+reflected light, ``k`` from ``render.spectral_importance``, as the Monte-Carlo film samples) and the wavelength ``(u
+- P_b) / (P_{b+1} - P_b)`` of the way through it; the sample adds ``f mu0 E_b S_cb dlambda / (P_{b+1} - P_b)``: an
+unbiased estimate, and a monotone map from ``u`` to wavelength, so stratified ``u`` give stratified wavelengths. The
+bin is found with a guide table (Chen and Asau 1974): the first and last bin of each of :data:`GUIDE_CELLS` equal
+steps of ``u``, then an unrolled bisection between them (as many halvings as the widest step needs, known when the
+table is built).
 Every sample's random numbers come from (seed, pixel, sample index): a pixel's value does not depend on which
 pixels were rendered around it.
 
@@ -38,6 +39,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+
 from marsopnav.scenes.spectra import GRID_NM, GRID_STEP_NM, solar_irradiance_1au
 
 #: A disk whose bounding sphere's radius is under this many pixels is rendered over a box around it at
@@ -71,9 +73,10 @@ class WavelengthTables:
 
     cdf: np.ndarray        #: ``(M + 1,)`` cumulative probability at the bins' lower edges, then 1
     lower_nm: np.ndarray   #: ``(M,)`` lower edge of each bin, nm
-    guide: np.ndarray      #: ``(2, GUIDE_CELLS)`` first and last bin that ``u`` in ``[j, j + 1) / GUIDE_CELLS`` can fall in
+    guide: np.ndarray      #: ``(2, GUIDE_CELLS)`` first and last bin for ``u`` in ``[j, j + 1) / GUIDE_CELLS``
     steps: int             #: bisection steps after the guide look-up
-    weights: np.ndarray    #: ``(2 K, M)``: ``E_b S_cb dlambda / p_b`` for radiance, photons (before ``lambda / lambda_ref``)
+    #: ``(2 K, M)``: ``E_b S_cb dlambda / p_b``, radiance and photons (the latter before ``lambda / lambda_ref``)
+    weights: np.ndarray
 
 
 def wavelength_tables(responses: np.ndarray, reference_shape: np.ndarray, lambda_ref_nm: float,

@@ -10,6 +10,7 @@ default in tests/test_render_geometry.py, tests/test_render_radiometry.py and te
 import numpy as np
 import pytest
 from helpers import setup_from
+
 from marsopnav.renderer.config_schema import ConfigError
 from marsopnav.renderer.convex_kernel import (
     classify_pixels,
@@ -94,6 +95,7 @@ def test_wavelength_sampler_is_exact_and_unbiased(fast_variant):
     if fast_variant != "llvm_ad_spectral":
         pytest.skip("the kernel's sampler runs in a JIT variant")
     import mitsuba as mi
+
     from marsopnav.renderer.convex_kernel import ConvexDiskKernel
     from marsopnav.renderer.variants import activate
 
@@ -120,7 +122,8 @@ def test_sobol_points_are_a_net():
         n = 1 << m
         pts = sobol_02_points(n).astype(np.float64) / 2.0**32
         for a in range(m + 1):
-            cells = np.floor(pts[:, 0] * 2**a).astype(int) * 2 ** (m - a) + np.floor(pts[:, 1] * 2 ** (m - a)).astype(int)
+            ix, iy = np.floor(pts[:, 0] * 2**a).astype(int), np.floor(pts[:, 1] * 2 ** (m - a)).astype(int)
+            cells = ix * 2 ** (m - a) + iy
             assert len(np.unique(cells)) == n, (m, a)
 
 
