@@ -25,6 +25,9 @@ def test_import_is_cheap_and_names_resolve_lazily(tmp_path):
     assert issubclass(marsopnav.UserInputError, marsopnav.MarsOpNavError)
     with pytest.raises(AttributeError, match="no attribute 'render_imag'"):
         marsopnav.render_imag  # noqa: B018
+    # Every lazily exported name (the stages add theirs to marsopnav._LAZY) resolves.
+    for name in marsopnav.__all__:
+        assert getattr(marsopnav, name) is not None, name
 
 
 def test_render_image_gives_what_the_cli_writes(tmp_path):
