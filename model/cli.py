@@ -1,9 +1,162 @@
-"""Command-line commands of the ``marsopnav.model`` stage, added to the main app by ``marsopnav/cli.py``."""
+"""Command-line commands of the ``marsopnav.model`` stage, added to the main app by ``marsopnav/cli.py``:
+``train``, ``predict`` and ``evaluate``."""
 
 from __future__ import annotations
 
+from pathlib import Path
+from typing import Optional
+
 import typer
+
+#: A headerless ``.raw`` frame of a known camera, recognised by its size in bytes: (name, width, height, bit depth).
+KNOWN_RAW_CAMERAS = {640 * 480: ("Mars Express VMC (8-bit Bayer mosaic)", 640, 480, 8)}
+IMAGE_SUFFIXES = (".png", ".exr", ".raw", ".tif", ".tiff")
+
+
+def read_input_image(path: Path):
+    """A raw image file as the model takes it: PNG / TIFF (8 or 16 bit, grey or colour as R, G, B), a
+    single-channel or R, G, B EXR, or the headerless ``.raw`` of a camera in :data:`KNOWN_RAW_CAMERAS`."""
+    import numpy as np
+
+    from .errors import ModelFileError
+
+    suffix = path.suffix.lower()
+    if suffix == ".raw":
+        size = path.stat().st_size
+        if size not in KNOWN_RAW_CAMERAS:
+            known = ", ".join(f"{n} ({w} x {h}, {b} bit: {s} bytes)" for s, (n, w, h, b) in KNOWN_RAW_CAMERAS.items())
+            raise ModelFileError(f"{path}: {size} bytes is no known camera's raw frame (known: {known})")
+        _, w, h, bits = KNOWN_RAW_CAMERAS[size]
+        return np.fromfile(path, dtype=np.uint8 if bits <= 8 else "<u2").reshape(h, w)
+    if suffix == ".exr":
+        from marsopnav.renderer.imageio import read_exr
+
+        return read_exr(path)
+    import cv2
+
+    image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if image is None:
+        raise ModelFileError(f"{path}: not an image OpenCV can read")
+    if image.ndim == 3:
+        image = image[:, :, 2::-1] if image.shape[2] >= 3 else image[:, :, 0]  # BGR(A) -> RGB
+    return image
 
 
 def register(app: typer.Typer) -> None:
     """Add this stage's commands to the top-level ``marsopnav`` app."""
+
+    @app.command("train")
+    def train_cmd(
+        data_dirs: list[Path] = typer.Argument(..., help="Dataset directories written by `marsopnav render`."),
+        out_dir: Path = typer.Option(..., "--out", "-o", help="Run directory: checkpoints, metrics, model.onnx, card."),
+        model: str = typer.Option("marsnet-lite", "--model", help="marsnet-lite (CPU-sized) or marsnet (the paper's)."),
+        epochs: int = typer.Option(40, "--epochs", help="Epochs (the paper: 40)."),
+        batch: int = typer.Option(14, "--batch", help="Batch size (the paper: 14)."),
+        lr: float = typer.Option(1e-3, "--lr", help="Adam's initial learning rate."),
+        val_fraction: float = typer.Option(0.1, "--val-fraction", help="Fraction of the episodes held for validation."),
+        seed: int = typer.Option(0, "--seed", help="Seed of the split, the shuffling, the augmentation, the weights."),
+        device: str = typer.Option("auto", "--device", help="auto, cpu or cuda."),
+        workers: Optional[int] = typer.Option(None, "--workers", help="CPU threads for torch (default: torch's)."),
+        resume: bool = typer.Option(False, "--resume", help="Continue the run in --out from its last checkpoint."),
+        quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
+    ):
+        """Train MarsNet on shards (Adam, Huber + variance NLL, split by episode), calibrate its sigmas, export ONNX."""
+        from marsopnav.cli import run_guarded
+
+        def go():
+            from .train import TrainOptions, train
+
+            opts = TrainOptions(data_dirs=tuple(str(d) for d in data_dirs), out_dir=str(out_dir), model=model,
+                                epochs=epochs, batch=batch, lr=lr, val_fraction=val_fraction, seed=seed,
+                                device=device, workers=workers, resume=resume, progress=not quiet)
+            result = train(opts)
+            m = result.card["final_metrics"]["val_rmse_px"]
+            typer.echo(f"run {result.out_dir}: validation RMSE x {m['center_x_px']:.3f}, y {m['center_y_px']:.3f}, "
+                       f"r {m['radius_px']:.3f} px; model {result.out_dir / 'model.onnx'}")
+
+        run_guarded(go)
+
+    @app.command("predict")
+    def predict_cmd(
+        input_path: Path = typer.Argument(..., help="An image (PNG, EXR, TIFF, a known camera's .raw) or a dataset "
+                                                    "directory."),
+        model: Optional[Path] = typer.Option(None, "--model", help="ONNX model or run directory (default: shipped)."),
+        engine: str = typer.Option("onnxruntime", "--engine", help="onnxruntime, opencv or torch."),
+        as_json: bool = typer.Option(False, "--json", help="Print JSON (one object per image) instead of a table."),
+        out_file: Optional[Path] = typer.Option(None, "--out", help="Write the predictions to a Parquet file."),
+    ):
+        """Predict the CAD circle (centre, radius, px) and its one-sigma uncertainty for an image or a dataset."""
+        from marsopnav.cli import run_guarded
+
+        def go():
+            import json
+            import time
+
+            from .errors import ModelConfigError
+            from .evaluate import predict_dataset
+            from .inference import load_predictor
+
+            if out_file is not None and out_file.suffix.lower() != ".parquet":
+                raise ModelConfigError(f"predict --out {out_file}: expected a .parquet file name")
+            predictor = load_predictor(model, engine=engine)
+            if input_path.is_dir():
+                pred = predict_dataset(predictor, input_path, valid_only=False)
+                pred.pop("skipped_invalid")
+                keys = ["sample_id", "valid", "center_x_px", "center_y_px", "radius_px", "sigma_center_x_px",
+                        "sigma_center_y_px", "sigma_radius_px", "latency_ms"]
+                rows = [{k: pred[k][i].item() for k in keys} for i in range(len(pred["sample_id"]))]
+            elif input_path.is_file():
+                if input_path.suffix.lower() not in IMAGE_SUFFIXES:
+                    raise ModelConfigError(f"predict {input_path}: expected an image ({', '.join(IMAGE_SUFFIXES)}) "
+                                           "or a dataset directory")
+                image = read_input_image(input_path)
+                x = predictor.as_input(image)
+                predictor.predict_raw(x)  # the first call allocates; time the second
+                t0 = time.perf_counter()
+                p = predictor.predict(image)
+                ms = (time.perf_counter() - t0) * 1e3
+                rows = [{"file": str(input_path), **{k: float(v[0]) for k, v in p.items()}, "latency_ms": ms}]
+            else:
+                raise ModelConfigError(f"predict {input_path}: no such file or directory")
+            for r in rows:
+                r["engine"] = predictor.engine
+            if out_file is not None:
+                import pyarrow as pa
+                import pyarrow.parquet as pq
+
+                from marsopnav.renderer.imageio import atomic_path
+
+                out_file.parent.mkdir(parents=True, exist_ok=True)
+                with atomic_path(out_file) as tmp:
+                    pq.write_table(pa.Table.from_pylist(rows), tmp)
+                typer.echo(f"wrote {len(rows)} prediction(s) to {out_file}")
+            elif as_json:
+                typer.echo(json.dumps(rows if len(rows) > 1 or input_path.is_dir() else rows[0], indent=1))
+            else:
+                for r in rows:
+                    name = r.get("file", r.get("sample_id"))
+                    typer.echo(f"{name}: centre ({r['center_x_px']:.2f} +- {r['sigma_center_x_px']:.2f}, "
+                               f"{r['center_y_px']:.2f} +- {r['sigma_center_y_px']:.2f}) px, radius "
+                               f"{r['radius_px']:.2f} +- {r['sigma_radius_px']:.2f} px  [{r['engine']}, "
+                               f"{r['latency_ms']:.2f} ms]")
+
+        run_guarded(go)
+
+    @app.command("evaluate")
+    def evaluate_cmd(
+        data_dir: Path = typer.Argument(..., help="A dataset directory written by `marsopnav render`."),
+        model: Optional[Path] = typer.Option(None, "--model", help="ONNX model or run directory (default: shipped)."),
+        report: Path = typer.Option(..., "--report", help="Directory for report.json, summary.md and plots."),
+        engine: str = typer.Option("onnxruntime", "--engine", help="onnxruntime, opencv or torch."),
+    ):
+        """Errors (RMSE, median, p95; binned by range, phase and each noise parameter) and sigma calibration."""
+        from marsopnav.cli import run_guarded
+
+        def go():
+            from .evaluate import evaluate, summary_markdown
+
+            result = evaluate(data_dir, model, report, engine=engine)
+            typer.echo(summary_markdown(result).split("\n## ")[0].rstrip())
+            typer.echo(f"report written to {report}")
+
+        run_guarded(go)

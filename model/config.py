@@ -1,0 +1,110 @@
+"""The configuration of a MarsNet (constructor arguments, input calibration, output calibration) and the named
+presets; torch-free, so a predictor on onnxruntime or OpenCV never imports torch. The network is in
+:mod:`marsopnav.model.network`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field
+
+from .errors import ModelConfigError
+
+#: Outputs in head order; the log-variances follow in the same order.
+OUTPUTS = ("center_x_px", "center_y_px", "radius_px")
+
+
+@dataclass(frozen=True)
+class MarsNetConfig:
+    """Constructor arguments of :class:`MarsNet`; everything a checkpoint needs to rebuild the net.
+
+    ``input_shape_px`` is (H, W) of the raw image; ``black_offset_dn`` and ``scale_dn`` the input normalisation.
+    """
+
+    name: str
+    input_shape_px: tuple[int, int] = (512, 512)
+    downsample: int = 1
+    widths: tuple[int, ...] = (16, 32, 64, 128, 256)
+    blocks_per_stage: int = 3
+    dropout: float = 0.5
+    leaky_slope: float = 0.01
+    black_offset_dn: float = 0.0
+    scale_dn: float = 255.0
+    calibration_log_var: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def total_stride(self) -> int:
+        return self.downsample * 2 ** len(self.widths)
+
+    def validate(self) -> "MarsNetConfig":
+        """Raise :class:`ModelConfigError` naming the first bad argument; return ``self`` when all are valid."""
+        h, w = self.input_shape_px
+        if self.downsample < 1:
+            raise ModelConfigError(f"downsample = {self.downsample}: must be >= 1")
+        if not self.widths or any(c < 1 for c in self.widths):
+            raise ModelConfigError(f"widths = {self.widths}: need at least one positive width")
+        if self.blocks_per_stage < 0:
+            raise ModelConfigError(f"blocks_per_stage = {self.blocks_per_stage}: must be >= 0")
+        if not 0.0 <= self.dropout < 1.0:
+            raise ModelConfigError(f"dropout = {self.dropout}: must lie in [0, 1)")
+        if not self.scale_dn > 0:
+            raise ModelConfigError(f"scale_dn = {self.scale_dn}: must be positive")
+        s = self.total_stride
+        if h < s or w < s or h % s or w % s:
+            raise ModelConfigError(f"{self.name}: input {h} x {w} px (H x W) is not a multiple of the total stride {s} "
+                                   f"(downsample {self.downsample} x 2^{len(self.widths)} down-convolutions)")
+        return self
+
+    def to_json(self) -> dict:
+        d = asdict(self)
+        d["input_shape_px"] = list(self.input_shape_px)
+        d["widths"] = list(self.widths)
+        d["calibration_log_var"] = list(self.calibration_log_var)
+        return d
+
+    @classmethod
+    def from_json(cls, d: dict) -> "MarsNetConfig":
+        d = dict(d)
+        d["input_shape_px"] = tuple(d["input_shape_px"])
+        d["widths"] = tuple(d["widths"])
+        d["calibration_log_var"] = tuple(d.get("calibration_log_var", (0.0, 0.0, 0.0)))
+        return cls(**d)
+
+    def architecture(self) -> dict:
+        """The arguments that fix the weights' shapes (what ``--resume`` must match)."""
+        return {k: v for k, v in self.to_json().items()
+                if k in ("name", "input_shape_px", "downsample", "widths", "blocks_per_stage", "dropout", "leaky_slope")}
+
+
+#: The named configurations. ``marsnet``: the paper's full-resolution net (dropout 1/2 in every block).
+#: ``marsnet-lite``: average-pools the input by 4 (512 x 512 -> 128 x 128) and uses narrow widths, so 40 epochs over a
+#: few thousand images train on a 2-core CPU in minutes, and one 512 x 512 frame runs in about a millisecond; its
+#: dropout is 0.05, since 1/2 in every block held the centre error far above a pixel in trials on the factory's
+#: Table 6 shards. The total stride 32 divides 512, and VMC's 640 x 480 too.
+PRESETS = {
+    "marsnet": dict(downsample=1, widths=(16, 32, 64, 128, 256), blocks_per_stage=3, dropout=0.5),
+    "marsnet-lite": dict(downsample=4, widths=(8, 16, 32), blocks_per_stage=3, dropout=0.05),
+}
+
+
+def model_config(name: str, input_shape_px, black_offset_dn: float = 0.0, scale_dn: float = 255.0,
+                 **overrides) -> MarsNetConfig:
+    """The named configuration for ``input_shape_px`` (H, W), validated; ``overrides`` replace preset arguments."""
+    if name not in PRESETS:
+        raise ModelConfigError(f"unknown model {name!r}: expected one of {', '.join(sorted(PRESETS))}")
+    args = dict(PRESETS[name], **overrides)
+    return MarsNetConfig(name=name, input_shape_px=tuple(int(v) for v in input_shape_px),
+                         black_offset_dn=float(black_offset_dn), scale_dn=float(scale_dn), **args).validate()
+
+
+def multiply_adds(config: MarsNetConfig) -> int:
+    """Multiply-adds of one forward pass (convolutions and the head; normalisation, pooling and BatchNorm left out)."""
+    h, w = config.input_shape_px
+    h, w = h // config.downsample, w // config.downsample
+    total, c_in = 0, 1
+    for c in config.widths:
+        h, w = math.ceil(h / 2), math.ceil(w / 2)
+        total += h * w * c_in * c * 9 + config.blocks_per_stage * 2 * h * w * c * c * 9
+        c_in = c
+    return total + c_in * h * w * 6

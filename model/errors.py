@@ -1,0 +1,17 @@
+"""Errors of the learning stage; each carries the exit code the command line uses (``marsopnav.scenes.errors``)."""
+
+from __future__ import annotations
+
+from marsopnav.scenes.errors import DataError, UserInputError
+
+
+class ModelConfigError(UserInputError):
+    """A bad model name or constructor argument, or a model that does not fit the data (exit 2)."""
+
+
+class TrainingDataError(UserInputError):
+    """Training or evaluation data the command cannot use: no shards, no valid samples, mixed resolutions (exit 2)."""
+
+
+class ModelFileError(DataError):
+    """A model file or checkpoint that is missing or unreadable (exit 1)."""

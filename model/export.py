@@ -1,0 +1,157 @@
+"""ONNX export of a trained MarsNet, the three-engine parity check, and the int8 model.
+
+Export (REFERENCE section 6, torch 2.13): eval mode, ``torch.onnx.export(dynamo=True, external_data=False)``, opset
+18, only the batch dimension dynamic. One input ``image_dn`` ``(B, 1, H, W)`` float32 raw DN; two outputs
+``mean_px`` ``(B, 3)`` and ``log_var_px2`` ``(B, 3)`` (x, y, r). The model's configuration (input size, the
+normalisation, the calibration) travels in the file's metadata under :data:`METADATA_KEY`, so a predictor needs only
+the ``.onnx``.
+
+Parity: torch, onnxruntime and OpenCV DNN must agree within :data:`PARITY_TOL` (1e-3 px on the mean, 1e-3 on the
+log-variance: float32 arithmetic in a different operation order differs by about 1e-5 px at these magnitudes, so
+1e-3 is loose enough for any correct graph and far below anything that matters to navigation).
+
+The int8 model is onnxruntime's static quantization (QDQ, per-channel int8 weights of the convolutions and the
+head, uint8 activations), calibrated
+on training images; its accuracy change is measured on the validation images and reported. It runs in onnxruntime
+only (OpenCV DNN does not load every QDQ pattern).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from .errors import ModelConfigError, ModelFileError
+from .network import MarsNet
+
+METADATA_KEY = "marsopnav.model_config"
+INPUT_NAME = "image_dn"
+OUTPUT_NAMES = ("mean_px", "log_var_px2")
+OPSET = 18
+PARITY_TOL = {"mean_px": 1e-3, "log_var_px2": 1e-3}
+#: Operators given int8 weights; BatchNorm follows a LeakyReLU here, so it cannot fold into a convolution and stays
+#: float.
+QUANTIZED_OPS = ("Conv", "Gemm", "MatMul")
+
+
+def export_onnx(model: MarsNet, path: Path) -> Path:
+    """Write ``model`` as a self-contained ONNX file at ``path`` (atomically); returns ``path``."""
+    try:
+        import onnxscript  # noqa: F401  (the dynamo exporter needs it)
+    except ImportError:
+        raise ModelConfigError("ONNX export needs the packages onnx and onnxscript: pip install 'marsopnav[dev]'") from None
+    from marsopnav.renderer.imageio import atomic_path
+
+    model = model.cpu().eval()
+    h, w = model.config.input_shape_px
+    example = torch.zeros(2, 1, h, w)
+    program = torch.onnx.export(model, (example,), None, dynamo=True, external_data=False, verbose=False,
+                                input_names=[INPUT_NAME], output_names=list(OUTPUT_NAMES), opset_version=OPSET,
+                                dynamic_shapes=({0: torch.export.Dim("batch")},))
+    program.model.metadata_props[METADATA_KEY] = json.dumps(model.config.to_json())
+    path = Path(path)
+    with atomic_path(path) as tmp:
+        staged = tmp.with_name(tmp.name + ".onnx")
+        try:
+            program.save(str(staged))
+            staged.rename(tmp)
+        finally:
+            staged.unlink(missing_ok=True)
+    return path
+
+
+def read_config_json(path: Path) -> dict:
+    """The model configuration stored in an exported ONNX file's metadata."""
+    import onnxruntime as ort
+
+    path = Path(path)
+    if not path.is_file():
+        raise ModelFileError(f"{path}: no such model file")
+    try:
+        sess = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    except Exception as exc:  # onnxruntime raises its own exception types for a bad file
+        raise ModelFileError(f"{path}: not a loadable ONNX model ({type(exc).__name__}: {exc})") from None
+    meta = sess.get_modelmeta().custom_metadata_map
+    if METADATA_KEY not in meta:
+        raise ModelFileError(f"{path}: an ONNX model without marsopnav metadata ({METADATA_KEY}); export it with "
+                             "marsopnav train")
+    return json.loads(meta[METADATA_KEY])
+
+
+class _Calibration:
+    """onnxruntime's calibration reader over a list of raw images."""
+
+    def __init__(self, images):
+        self.items = iter([{INPUT_NAME: np.asarray(im, np.float32)[None, None]} for im in images])
+
+    def get_next(self):
+        return next(self.items, None)
+
+
+def quantize_int8(fp32_path: Path, int8_path: Path, calibration_images) -> Path:
+    """Static int8 quantization of ``fp32_path`` calibrated on ``calibration_images`` (raw ``(H, W)`` DN)."""
+    from onnxruntime.quantization import CalibrationMethod, QuantFormat, QuantType, quantize_static
+    from onnxruntime.quantization.shape_inference import quant_pre_process
+
+    from marsopnav.renderer.imageio import atomic_path
+
+    int8_path = Path(int8_path)
+    pre = int8_path.with_name(f".{int8_path.stem}.pre-{os.getpid()}.onnx")
+    try:
+        quant_pre_process(str(fp32_path), str(pre), skip_symbolic_shape=True)
+        with atomic_path(int8_path) as tmp:
+            staged = tmp.with_name(tmp.name + ".onnx")
+            try:
+                quantize_static(str(pre), str(staged), _Calibration(calibration_images),
+                                quant_format=QuantFormat.QDQ, per_channel=True, weight_type=QuantType.QInt8,
+                                activation_type=QuantType.QUInt8, calibrate_method=CalibrationMethod.MinMax,
+                                op_types_to_quantize=list(QUANTIZED_OPS))
+                staged.rename(tmp)
+            finally:
+                staged.unlink(missing_ok=True)
+    finally:
+        pre.unlink(missing_ok=True)
+    return int8_path
+
+
+def export_run(model: MarsNet, out_dir: Path, val_images, train_images, val_labels_px, quantize: bool = True,
+               say=print) -> dict:
+    """Export ``model`` into ``out_dir/model.onnx``, check the engines on ``val_images``, and (``quantize``) write
+    ``out_dir/model-int8.onnx`` calibrated on ``train_images``. Returns the model card's ``export`` section."""
+    from .inference import load_predictor
+
+    out_dir = Path(out_dir)
+    t0 = time.perf_counter()
+    onnx_path = export_onnx(model, out_dir / "model.onnx")
+    info = {"onnx": onnx_path.name, "opset": OPSET, "bytes": onnx_path.stat().st_size,
+            "export_s": time.perf_counter() - t0, "dynamic_axes": ["batch"]}
+    images = np.stack([np.asarray(im, np.float32) for im in val_images])[:, None]
+    preds = {}
+    for engine in ("torch", "onnxruntime", "opencv"):
+        preds[engine] = load_predictor(onnx_path, engine=engine).predict_raw(images)
+    parity = {}
+    for engine in ("onnxruntime", "opencv"):
+        parity[engine] = {name: float(np.abs(preds[engine][k] - preds["torch"][k]).max())
+                          for k, name in enumerate(OUTPUT_NAMES)}
+    ok = all(parity[e][n] <= PARITY_TOL[n] for e in parity for n in OUTPUT_NAMES)
+    info["parity"] = {"images": int(len(images)), "max_abs_diff_vs_torch": parity, "tolerance": PARITY_TOL, "ok": ok}
+    say(f"exported {onnx_path} ({info['bytes'] / 1e6:.2f} MB); parity on {len(images)} validation images: "
+        + ", ".join(f"{e} {parity[e]['mean_px']:.1e} px / {parity[e]['log_var_px2']:.1e}" for e in parity)
+        + ("" if ok else "  ** ABOVE TOLERANCE **"))
+    if quantize:
+        int8 = quantize_int8(onnx_path, out_dir / "model-int8.onnx", train_images)
+        q = load_predictor(int8, engine="onnxruntime").predict_raw(images)
+        truth = np.asarray(val_labels_px, dtype=np.float64)
+        rmse = lambda m: np.sqrt(np.mean((m - truth) ** 2, axis=0)).tolist()  # noqa: E731
+        info["int8"] = {"onnx": int8.name, "bytes": int8.stat().st_size, "calibration_images": len(train_images),
+                        "val_rmse_px_fp32": rmse(preds["onnxruntime"][0]), "val_rmse_px_int8": rmse(q[0]),
+                        "max_abs_diff_mean_px": float(np.abs(q[0] - preds["onnxruntime"][0]).max())}
+        say(f"int8 model {int8} ({info['int8']['bytes'] / 1e6:.2f} MB): validation RMSE x, y, r "
+            f"{', '.join(f'{v:.2f}' for v in info['int8']['val_rmse_px_int8'])} px (fp32 "
+            f"{', '.join(f'{v:.2f}' for v in info['int8']['val_rmse_px_fp32'])} px)")
+    return info

@@ -1,0 +1,159 @@
+"""Running a trained MarsNet: one predictor interface over onnxruntime, OpenCV DNN and torch.
+
+``load_predictor(path)`` takes an exported ``.onnx`` (its configuration is in the file's metadata), a run directory
+(its ``model.onnx``) or a ``.pt`` checkpoint; ``None`` means the shipped default
+(:func:`marsopnav.model.default_model_path`). The torch engine needs the weights: a ``.pt`` path, or the ``.pt`` of
+the same name beside the ``.onnx`` (``model.onnx`` -> ``model.pt``), which ``marsopnav train`` writes.
+
+``predict(images)`` takes raw DN as the sensor recorded it: ``(H, W)`` or ``(B, H, W)`` (uint8, uint16 or float),
+or colour ``(H, W, 3)`` / ``(B, H, W, 3)`` R, G, B, converted to the mean of the channels
+(:func:`marsopnav.model.data.to_grey`); ``(H, W)`` must be the model's ``input_shape_px``. It returns float64
+arrays ``(B,)``: ``center_x_px``, ``center_y_px``, ``radius_px`` (the CAD circle, full-resolution pixels, the
+project's pixel convention) and ``sigma_center_x_px``, ``sigma_center_y_px``, ``sigma_radius_px`` (the calibrated
+one-sigma uncertainty, px).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from .data import LABELS, to_grey
+from .errors import ModelConfigError, ModelFileError
+from .config import MarsNetConfig
+
+ENGINES = ("onnxruntime", "opencv", "torch")
+SIGMA_KEYS = tuple(f"sigma_{k}" for k in LABELS)
+
+
+def default_model_path() -> Path:
+    """The shipped, trained ``marsnet-lite`` (package data ``marsopnav/model/default/marsnet-lite.onnx``)."""
+    return Path(__file__).resolve().parent / "default" / "marsnet-lite.onnx"
+
+
+def resolve_model_path(path=None) -> Path:
+    """An ``.onnx`` or ``.pt`` file from a file, a run directory or ``None`` (the default); checks it exists."""
+    p = default_model_path() if path is None else Path(path)
+    if p.is_dir():
+        p = p / "model.onnx"
+    if not p.is_file():
+        what = "the shipped default model" if path is None else "no such model file"
+        raise ModelFileError(f"{p}: {what} (missing)")
+    return p
+
+
+class Predictor:
+    """A loaded model on one engine; see the module docstring for :meth:`predict`."""
+
+    def __init__(self, path: Path, engine: str, config: MarsNetConfig, run):
+        self.path, self.engine, self.config, self._run = Path(path), engine, config, run
+
+    @property
+    def input_shape_px(self) -> tuple[int, int]:
+        """(H, W) of the images the model takes."""
+        return tuple(self.config.input_shape_px)
+
+    def as_input(self, images) -> np.ndarray:
+        """Raw images (see the module docstring) -> ``(B, 1, H, W)`` float32 DN, checking the size."""
+        a = np.asarray(images)
+        h, w = self.input_shape_px
+        if a.ndim == 3 and a.shape[-1] == 3 and a.shape[:2] == (h, w):
+            a = to_grey(a)[None]
+        elif a.ndim == 4 and a.shape[-1] == 3:
+            a = np.stack([to_grey(im) for im in a])
+        elif a.ndim == 2:
+            a = a[None]
+        if a.ndim != 3:
+            raise ModelConfigError(f"predict: images of shape {np.shape(images)}; expected (H, W), (B, H, W) or "
+                                   "colour (H, W, 3) / (B, H, W, 3)")
+        if a.shape[1:] != (h, w):
+            raise ModelConfigError(f"predict: images are {a.shape[2]} x {a.shape[1]} px (W x H) but the model "
+                                   f"{self.path.name} takes {w} x {h} px")
+        return np.ascontiguousarray(a[:, None], dtype=np.float32)
+
+    def predict_raw(self, x: np.ndarray, batch: int = 32) -> tuple[np.ndarray, np.ndarray]:
+        """``(B, 1, H, W)`` float32 DN -> (mean ``(B, 3)`` px, log-variance ``(B, 3)`` px^2), float64."""
+        means, lvs = [], []
+        for k in range(0, len(x), batch):
+            m, lv = self._run(np.ascontiguousarray(x[k:k + batch], dtype=np.float32))
+            means.append(np.asarray(m, np.float64))
+            lvs.append(np.asarray(lv, np.float64))
+        return np.concatenate(means), np.concatenate(lvs)
+
+    def predict(self, images) -> dict[str, np.ndarray]:
+        mean, lv = self.predict_raw(self.as_input(images))
+        sigma = np.exp(0.5 * lv)
+        out = {k: mean[:, i] for i, k in enumerate(LABELS)}
+        out.update({k: sigma[:, i] for i, k in enumerate(SIGMA_KEYS)})
+        return out
+
+
+def _torch_runner(weights: Path, threads):
+    import torch
+
+    from .network import MarsNet
+
+    try:
+        state = torch.load(weights, map_location="cpu", weights_only=False)
+        config = MarsNetConfig.from_json(state["config"])
+        model = MarsNet(config)
+        model.load_state_dict(state["model"])
+    except (OSError, RuntimeError, KeyError, EOFError) as exc:
+        raise ModelFileError(f"{weights}: not a marsopnav checkpoint ({exc})") from None
+    model.eval()
+    if threads:
+        torch.set_num_threads(threads)
+
+    def run(x):
+        with torch.no_grad():
+            m, lv = model(torch.from_numpy(x))
+        return m.numpy(), lv.numpy()
+
+    return config, run
+
+
+def load_predictor(path=None, engine: str = "onnxruntime", threads: int | None = None) -> Predictor:
+    """A :class:`Predictor` for the model at ``path`` (default: the shipped model) on ``engine``.
+
+    ``threads``: intra-op threads of the engine (None: its default).
+    """
+    from .export import INPUT_NAME, OUTPUT_NAMES, read_config_json
+
+    if engine not in ENGINES:
+        raise ModelConfigError(f"--engine {engine!r}: expected one of {', '.join(ENGINES)}")
+    p = resolve_model_path(path)
+    if engine == "torch":
+        weights = p if p.suffix == ".pt" else p.with_suffix(".pt")
+        if not weights.is_file():
+            raise ModelFileError(f"{weights}: the torch engine needs the checkpoint beside {p.name} (missing)")
+        config, run = _torch_runner(weights, threads)
+        return Predictor(p, engine, config, run)
+    if p.suffix == ".pt":
+        raise ModelConfigError(f"{p}: a checkpoint runs with --engine torch; onnxruntime and opencv take the .onnx")
+    config = MarsNetConfig.from_json(read_config_json(p))
+    if engine == "onnxruntime":
+        import onnxruntime as ort
+
+        opts = ort.SessionOptions()
+        if threads:
+            opts.intra_op_num_threads = threads
+            opts.inter_op_num_threads = 1
+        sess = ort.InferenceSession(str(p), opts, providers=["CPUExecutionProvider"])
+
+        def run(x):
+            return sess.run(list(OUTPUT_NAMES), {INPUT_NAME: x})
+    else:
+        import cv2
+
+        if threads:
+            cv2.setNumThreads(threads)
+        try:
+            net = cv2.dnn.readNetFromONNX(str(p))
+        except cv2.error as exc:
+            raise ModelFileError(f"{p}: OpenCV DNN cannot load this model ({exc})") from None
+
+        def run(x):
+            net.setInput(x, INPUT_NAME)
+            return net.forward(list(OUTPUT_NAMES))
+    return Predictor(p, engine, config, run)

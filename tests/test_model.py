@@ -1,0 +1,254 @@
+"""MarsNet: shapes, learning, the augmentation's labels, resume, ONNX parity across engines, bad inputs.
+
+One tiny Table 6-like dataset (64 x 64 px, 2 spp, Basilisk noise) is rendered per module by the factory itself;
+everything else trains on it for a few epochs.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from marsopnav.model.config import model_config
+from marsopnav.model.data import (dihedral_count, dihedral_image, dihedral_labels, dihedral_params, load_samples,
+                                  to_grey)
+from marsopnav.model.network import MarsNet
+
+CLI = str(Path(sys.executable).with_name("marsopnav"))
+#: Off-pointing widened from Table 6's 0.01 to 0.03 (about 7 deg, 7 px at 64 px) so the centres spread.
+TINY = ["job.episodes=4", "job.images_per_episode=5", "job.shard_size=10", "job.row_group_size=5",
+        "camera.resolution_px=[64,64]", "render.spp=2", "scene.mesh_level=4", "scene.albedo_map=none",
+        "job.attitude.off_pointing_mrp={dist='uniform',low=-0.03,high=0.03}"]
+#: Engines compute in float32 with different operation orders: about 1e-5 px apart at these magnitudes (issue 8
+#: asks for 1e-3 px on the mean and 1e-3 on the log-variance).
+PARITY_PX = 1e-3
+
+
+def cli(*args, timeout=600):
+    """The ``marsopnav`` script in a subprocess (the renderer wants its own process for its workers)."""
+    return subprocess.run([CLI, *map(str, args)], capture_output=True, text=True, timeout=timeout)
+
+
+def invoke(*args):
+    """A model command in this process (no interpreter and torch start-up per call): ``(exit code, stdout,
+    stderr)``."""
+    from typer.testing import CliRunner
+
+    from marsopnav.cli import app
+
+    r = CliRunner().invoke(app, [str(a) for a in args])
+    return r.exit_code, r.stdout, r.stderr
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    out = tmp_path_factory.mktemp("model") / "tiny"
+    r = cli("render", "quick", "--out", out, "--workers", "1", "--quiet", *[a for s in TINY for a in ("--set", s)])
+    assert r.returncode == 0, r.stderr
+    return out
+
+
+@pytest.fixture(scope="module")
+def run(tiny, tmp_path_factory):
+    """A 4-epoch CLI run on the tiny set (exports ONNX, int8, card)."""
+    out = tmp_path_factory.mktemp("model") / "run"
+    code, _, err = invoke("train", tiny, "--out", out, "--epochs", "4", "--val-fraction", "0.25", "--quiet",
+                          "--workers", "1")
+    assert code == 0, err[-3000:]
+    return out
+
+
+def rewrite_dataset(src: Path, dst: Path, change) -> Path:
+    """Copy a dataset, passing every row through ``change(row) -> row``; shards and manifest rewritten consistently."""
+    import pyarrow.parquet as pq
+
+    from marsopnav.datasets.shards import read_manifest, rows_to_table, write_manifest, write_shard
+
+    shutil.copytree(src, dst)
+    manifest = read_manifest(dst)
+    for name, entry in manifest["shards"].items():
+        pf = pq.ParquetFile(dst / name)
+        meta = {k.decode(): v.decode() for k, v in pf.schema_arrow.metadata.items()}
+        rows = [change(r) for r in pf.read().to_pylist()]
+        (dst / name).unlink()
+        manifest["shards"][name] = {**entry, **write_shard(dst, entry["index"], rows_to_table(rows, meta), 5)}
+    write_manifest(dst, manifest)
+    return dst
+
+
+# ---------------------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("shape", [(64, 64), (64, 96), (128, 128), (480, 640)])
+def test_output_shapes_for_several_input_sizes(shape):
+    model = MarsNet(model_config("marsnet-lite", shape, scale_dn=255.0)).eval()
+    with torch.no_grad():
+        mean, log_var = model(torch.rand(3, 1, *shape) * 255)
+    assert mean.shape == (3, 3) and log_var.shape == (3, 3)
+    assert torch.isfinite(mean).all() and torch.isfinite(log_var).all()
+    # An untrained head starts at the frame centre, (W - 1) / 2 and (H - 1) / 2.
+    assert abs(float(mean[0, 0]) - (shape[1] - 1) / 2) < 0.1 * shape[1]
+
+
+def test_the_paper_net_takes_full_frames_and_bad_sizes_are_refused():
+    from marsopnav.model.errors import ModelConfigError
+
+    model = MarsNet(model_config("marsnet", (64, 64))).eval()
+    with torch.no_grad():
+        assert model(torch.zeros(2, 1, 64, 64))[0].shape == (2, 3)
+    with pytest.raises(ModelConfigError, match="total stride 32"):
+        model_config("marsnet-lite", (100, 100))
+    with pytest.raises(ModelConfigError, match="unknown model 'resnet'"):
+        model_config("resnet", (64, 64))
+
+
+def test_flips_and_rotations_move_the_labels_with_the_disk(tiny):
+    """On a rendered frame: each dihedral transform moves the disk's intensity centroid exactly where
+    ``dihedral_labels`` moves a point (the pixel convention: x spans [-0.5, W - 0.5]), and the training path
+    (transforming the pooled image) equals pooling the transformed frame."""
+    from marsopnav.model.train import _augment, prepare_images
+
+    samples = load_samples([tiny])
+    image, label = samples.images[0].astype(np.float64), samples.labels[0]
+
+    def centroid(im):
+        jj, ii = np.indices(im.shape)
+        return np.array([(im * ii).sum(), (im * jj).sum()]) / im.sum()
+
+    c0 = centroid(image)
+    assert np.hypot(*(c0 - label[:2])) < label[2], "the frame shows the labelled disk"
+    model = MarsNet(model_config("marsnet-lite", image.shape, scale_dn=255.0))
+    pooled = prepare_images(model, [image])
+    seen = set()
+    for code in range(dihedral_count(image.shape)):
+        mirror, turns = dihedral_params(code, image.shape)
+        moved = np.ascontiguousarray(dihedral_image(image, mirror, turns))
+        seen.add(moved.tobytes())
+        np.testing.assert_allclose(centroid(moved), dihedral_labels(c0, mirror, turns, image.shape), atol=1e-9)
+        x, y = _augment(pooled, label[None].copy(), np.array([code]), image.shape)
+        np.testing.assert_allclose(x[0].numpy(), prepare_images(model, [moved])[0].numpy(), atol=1e-6)
+        np.testing.assert_allclose(y[0, :2], dihedral_labels(label[:2], mirror, turns, image.shape), atol=1e-12)
+        assert y[0, 2] == label[2]
+    assert len(seen) == 8, "the eight transforms of a square frame are distinct"
+    # Non-square frames keep their shape: only the mirror and the half turn.
+    assert dihedral_count((48, 64)) == 4
+    assert dihedral_labels([0.0, 0.0], False, 2, (48, 64)).tolist() == [63.0, 47.0]
+
+
+def test_a_short_run_learns(tiny, tmp_path):
+    """Without augmentation or dropout, 40 epochs on 15 frames bring the training Huber loss to a tenth of what
+    predicting the mean label would score (learning happens, not just a constant fit)."""
+    from marsopnav.model.train import TrainOptions, train
+
+    samples = load_samples([tiny])
+    mean_label = np.repeat(samples.labels.mean(0)[None], len(samples.labels), axis=0)
+    base = torch.nn.functional.huber_loss(torch.from_numpy(samples.labels), torch.from_numpy(mean_label),
+                                          reduction="none").sum(1).mean().item()
+    res = train(TrainOptions(data_dirs=(str(tiny),), out_dir=str(tmp_path / "learn"), epochs=40, lr=3e-3,
+                             val_fraction=0.25, augment=False, export=False, progress=False, workers=1,
+                             model_overrides={"dropout": 0.0}))
+    first, last = res.metrics[0]["train_huber"], res.metrics[-1]["train_huber"]
+    assert last < base / 10, (base, first, last)
+    assert last < first / 10, (first, last)
+
+
+def test_resume_equals_an_uninterrupted_run(tiny, tmp_path):
+    from marsopnav.model.train import CHECKPOINT, TrainOptions, train
+
+    common = dict(data_dirs=(str(tiny),), val_fraction=0.25, export=False, progress=False, workers=1, seed=3)
+    train(TrainOptions(out_dir=str(tmp_path / "a"), epochs=3, **common))
+    train(TrainOptions(out_dir=str(tmp_path / "b"), epochs=1, **common))
+    train(TrainOptions(out_dir=str(tmp_path / "b"), epochs=3, resume=True, **common))
+    a = torch.load(tmp_path / "a" / CHECKPOINT, weights_only=False)
+    b = torch.load(tmp_path / "b" / CHECKPOINT, weights_only=False)
+    assert a["epoch"] == b["epoch"] == 3
+    for k, v in a["model"].items():
+        assert torch.equal(v, b["model"][k]), k
+    assert [m["val_loss"] for m in a["metrics"]] == [m["val_loss"] for m in b["metrics"]]
+
+
+def test_run_directory_and_three_engines_agree(run, tiny):
+    for name in ("model.onnx", "model-int8.onnx", "model.pt", "metrics.jsonl", "curves.png", "model_card.json",
+                 "checkpoints/last.pt"):
+        assert (run / name).is_file(), name
+    card = json.loads((run / "model_card.json").read_text())
+    assert card["datasets"][0]["manifest_sha256"] and card["split"]["val_episodes"]
+    assert card["export"]["opset"] >= 17 and card["export"]["parity"]["ok"]
+    assert len((run / "metrics.jsonl").read_text().splitlines()) == 4
+
+    from marsopnav.model.inference import load_predictor
+
+    samples = load_samples([tiny])
+    images = np.stack(samples.images)
+    out = {e: load_predictor(run / "model.onnx", engine=e).predict(images) for e in ("torch", "onnxruntime", "opencv")}
+    for e in ("onnxruntime", "opencv"):
+        for k, v in out[e].items():
+            # 1e-3 in log-variance is 5e-4 relative in sigma.
+            tol = 5e-4 * out["torch"][k] if k.startswith("sigma") else PARITY_PX
+            assert np.all(np.abs(v - out["torch"][k]) <= tol), (e, k)
+    assert out["torch"]["center_x_px"].shape == (len(images),)
+    # A colour frame (R, G, B) is its channel mean.
+    rgb = np.repeat(samples.images[0][:, :, None], 3, axis=2)
+    p = load_predictor(run / "model.onnx").predict(rgb)
+    assert abs(p["center_x_px"][0] - out["onnxruntime"]["center_x_px"][0]) < 1e-4
+    assert np.array_equal(to_grey(rgb), samples.images[0].astype(np.float32))
+
+
+def test_predict_and_evaluate_commands(run, tiny, tmp_path):
+    import cv2
+    import pyarrow.parquet as pq
+
+    code, _, err = invoke("predict", tiny, "--model", run / "model.onnx", "--out", tmp_path / "p.parquet")
+    assert code == 0, err
+    t = pq.read_table(tmp_path / "p.parquet").to_pydict()
+    assert len(t["sample_id"]) == 20 and set(t["engine"]) == {"onnxruntime"}
+    for k in ("center_x_px", "center_y_px", "radius_px", "sigma_center_x_px", "sigma_center_y_px",
+              "sigma_radius_px", "latency_ms"):
+        assert np.isfinite(t[k]).all(), k
+    samples = load_samples([tiny])
+    cv2.imwrite(str(tmp_path / "f.png"), samples.images[0])
+    code, out, err = invoke("predict", tmp_path / "f.png", "--model", run, "--engine", "opencv", "--json")
+    assert code == 0, err
+    row = json.loads(out)
+    assert abs(row["center_x_px"] - t["center_x_px"][0]) < 1e-3 and row["engine"] == "opencv"
+    code, _, err = invoke("evaluate", tiny, "--model", run / "model.onnx", "--report", tmp_path / "rep")
+    assert code == 0, err
+    rep = json.loads((tmp_path / "rep" / "report.json").read_text())
+    assert rep["samples"] == 20 and len(rep["calibration"]["within_1_sigma"]) == 3
+    assert "drawn.sensor.gaussian" in rep["binned"] and (tmp_path / "rep" / "z_histogram.png").is_file()
+    assert (tmp_path / "rep" / "summary.md").read_text().startswith("# MarsNet evaluation")
+
+
+def test_bad_inputs_exit_2_with_a_message(run, tiny, tmp_path):
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    checks = [(("train", empty, "--out", tmp_path / "r1"), "no manifest.json"),
+              (("train", tiny, "--out", tmp_path / "r2", "--model", "resnet"), "--model 'resnet'"),
+              (("train", tiny, "--out", run, "--resume", "--model", "marsnet"), "another configuration"),
+              (("train", tiny, "--out", run), "already holds a run")]
+    invalid = rewrite_dataset(tiny, tmp_path / "invalid", lambda row: {**row, "valid": False})
+    checks.append((("train", invalid, "--out", tmp_path / "r3"), "no valid samples (20 invalid"))
+
+    def shrink(row):
+        from marsopnav.datasets import codec
+
+        small = np.ascontiguousarray(codec.decode(row["image"], row["image_shape"], row["image_dtype"])[::2, ::2])
+        return {**row, "image": codec.encode(small), "image_shape": [32, 32]}
+
+    small = rewrite_dataset(tiny, tmp_path / "small", shrink)
+    checks.append((("train", tiny, small, "--out", tmp_path / "r4"), "32 x 32 px (W x H), expected 64 x 64"))
+    checks.append((("evaluate", small, "--model", run, "--report", tmp_path / "e"), "takes 64 x 64 px"))
+    for args, needle in checks:
+        code, _, err = invoke(*args)
+        assert code == 2, (args, code, err[-2000:])
+        assert needle in " ".join(err.split()), (args, err[-2000:])
+    # The installed script maps the error to exit 2 the same way.
+    r = cli("train", empty, "--out", tmp_path / "r5")
+    assert r.returncode == 2 and "no manifest.json" in r.stderr
