@@ -2,8 +2,76 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import typer
 
 
 def register(app: typer.Typer) -> None:
     """Add this stage's commands to the top-level ``marsopnav`` app."""
+
+    @app.command("twin")
+    def twin(
+        image: Path = typer.Argument(..., help="The real frame: a headerless Bayer .raw (the camera's size and bit "
+                                               "depth) or a PNG/TIFF."),
+        camera: str = typer.Option("vmc", "--camera", help="Camera preset (renderer/presets/NAME.toml with [camera])."),
+        epoch: str = typer.Option(..., "--epoch", help="Capture time, ISO 8601 UTC (e.g. 2015-04-12T03:53:54)."),
+        out_dir: Path = typer.Option(..., "--out", "-o", help="Output directory (created if needed)."),
+        spp: int = typer.Option(16, "--spp", help="Samples per pixel of the twin's render."),
+        seed: int = typer.Option(0, "--seed", help="Seed of the render and the sensor noise."),
+        set_: list[str] = typer.Option([], "--set", help="Override a render key of the preset, e.g. "
+                                                         "--set scene.photometry=lambert (repeatable)."),
+    ):
+        """Rebuild a real frame's geometry from the image alone, render its twin through the camera preset, refine
+        pose and camera, and write real/twin/side-by-side/difference images, the measurement figures and
+        twin.json."""
+        from marsopnav.cli import out, run_guarded
+
+        def run():
+            from marsopnav.scenes.ephemeris import parse_utc
+            from marsopnav.scenes.errors import UserInputError
+
+            from .report import make_twin
+
+            if not image.is_file():
+                raise UserInputError(f"IMAGE {image}: no such file")
+            if spp < 1:
+                raise UserInputError(f"--spp {spp}: must be >= 1")
+            parse_utc(epoch)
+            rec = make_twin(image, camera, epoch, out_dir, set_, spp=spp, seed=seed)
+            p = rec["pose"]
+            c = rec["limb_circle_px"]
+            out.print(f"twin of {image.name}: range {p['range_km']:.0f} km, phase {p['phase_deg']:.1f} deg, "
+                      f"sub-spacecraft {p['sub_spacecraft_lon_deg']:.1f} E {p['sub_spacecraft_lat_deg']:.1f} N; "
+                      f"limb circle ({c['center_x_px']:.2f}, {c['center_y_px']:.2f}) r {c['radius_px']:.2f} px")
+            r = rec["residuals"]
+            out.print(f"  residual twin - real: {r['twin_minus_real_rms_dn']:.1f} DN rms "
+                      f"({r['twin_minus_real_rms_dn_lit']:.1f} "
+                      f"on the lit disk); lit-region IoU {rec['lit_region_iou']:.3f}; {rec['seconds_total']:.0f} s")
+            out.print(f"  {out_dir / 'twin.json'}")
+
+        run_guarded(run)
+
+    @app.command("validate")
+    def validate(
+        out_dir: Path = typer.Option(..., "--out", "-o", help="Output directory for report.md and its figures."),
+        quick: bool = typer.Option(False, "--quick", help="A reduced run (under a minute; no twin)."),
+    ):
+        """Re-run the project's fidelity checks and write DIR/report.md; exits 1 when a check fails."""
+        from marsopnav.cli import out, run_guarded
+
+        def run():
+            from .validate import run_checks, write_report
+
+            def show(c):
+                colour = {"pass": "green", "fail": "red", "skipped": "yellow"}[c.status]
+                out.print(f"[{colour}]{c.status:>7}[/] {c.name}: {c.value} (target: {c.target}; {c.seconds:.1f} s)",
+                          highlight=False)
+
+            checks = run_checks(out_dir, quick, show)
+            path = write_report(out_dir, checks, quick)
+            out.print(f"report: {path}")
+            if any(c.status == "fail" for c in checks):
+                raise typer.Exit(1)
+
+        run_guarded(run)

@@ -1,0 +1,335 @@
+"""The twin of a real frame: its geometry rebuilt from the image alone, rendered through the camera chain, refined.
+
+Steps (:func:`fit_geometry`, then :func:`marsopnav.fidelity.report.make_twin`):
+
+1. The Sun's position angle in the image from the disk's mean brightness gradient (it points from the terminator
+   to the lit limb), then the lit-limb points of the navigation layer (:func:`marsopnav.nav.limb.lit_limb_points`,
+   terminator rejected with that direction) and Mars' centre in frame C by its horizon method
+   (:func:`marsopnav.nav.limb.horizon_position`, on a sphere of the mean radius while the attitude is unknown).
+2. A coarse grid over the phase angle and the camera's azimuth about the Sun line
+   (:class:`marsopnav.fidelity.forward.Geometry`), each scored by the fast model's pixel residual with gain and sky
+   solved linearly: the terminator fixes the phase. Then the azimuth alone, scored by the normalised
+   cross-correlation of the band-pass detail (:func:`marsopnav.fidelity.measure.band_pass`): the albedo features
+   fix it, where the shading cannot.
+3. Least squares on the pixels (sub-sampled frame) of the fast model over the rest of the pose (phase, Sun angle,
+   azimuth), gain, sky level, PSF sigma and radial vignetting, Mars' centre held at the limb's; standard
+   deviations from the Jacobian at the solution scaled by the residual rms (they assume independent pixel
+   residuals, which model errors are not: read them as lower bounds). The horizon fit is then repeated on the IAU
+   ellipsoid with the fitted attitude, and its centre (and covariance) is the pose's.
+4. The Mitsuba render of that pose through the camera preset, whose exposure, PSF sigma, vignetting and sky are
+   refined by least squares on the full frame (:func:`refine_camera`), captured through the sensor (Bayer mosaic,
+   noise, 8 bits) and demosaiced by the same path as the real frame.
+
+The ephemeris gives the Sun's direction (frame N) at the epoch and the IAU model Mars' orientation; only the
+camera's pose is unknown.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from marsopnav.nav.limb import LimbFailure, LimbOptions, horizon_position, lit_limb_points
+from marsopnav.nav.measurement import CameraModel
+from marsopnav.renderer.camera import Intrinsics, Pose
+from marsopnav.scenes.constants import MARS_RADII_KM
+from marsopnav.scenes.errors import UserInputError
+
+from .forward import (
+    ChainModel,
+    Geometry,
+    Surface,
+    camera_image,
+    gaussian_blur,
+    pose_from_geometry,
+    radial_vignetting,
+    reflectance_image,
+)
+from .limb import Circle, LimbError, fit_circle
+from .measure import band_pass, good_rows, lit_mask
+
+#: Sphere radius for the first horizon fit, km, while the attitude (and so the ellipsoid's orientation) is unknown:
+#: the mean of the equatorial and polar radii.
+HORIZON_RADIUS_KM = 0.5 * (MARS_RADII_KM[0] + MARS_RADII_KM[2])
+
+#: Band of the albedo detail that places the map (Gaussian sigmas, full-resolution px), and the margin kept from
+#: the lit region's edge: on the real VMC frame the finer band (4-32 px) and the unmargined disk let the shading's
+#: mismatch at the limb pick the north-south mirror of the true pose (measured; the south polar cap decides).
+DETAIL_BAND_PX = (6.0, 48.0)
+DETAIL_MARGIN_PX = 16.0
+
+
+@dataclass(frozen=True)
+class TwinOptions:
+    """Options of :func:`fit_geometry`: ``fit_width_px`` and ``grid_width_px`` (the frame is area-averaged to about
+    this width for the least squares and for the coarse grid), ``supersample`` (sub-pixel rays per side in the fast
+    model), ``phase_grid_deg`` and ``azimuth_step_deg`` (coarse grid), ``azimuth_fine_step_deg`` (the detail
+    search), ``max_evaluations`` (least squares), ``psf_sigma_px`` (initial, full-resolution px), ``limb`` the
+    navigation layer's limb options."""
+
+    fit_width_px: int = 160
+    grid_width_px: int = 80
+    supersample: int = 2
+    phase_grid_deg: tuple = tuple(range(10, 160, 10))
+    azimuth_step_deg: float = 15.0
+    azimuth_fine_step_deg: float = 3.0
+    max_evaluations: int = 40
+    psf_sigma_px: float = 2.0
+    limb: LimbOptions = LimbOptions()
+
+    def __post_init__(self):
+        if self.fit_width_px < 16 or self.grid_width_px < 16 or self.supersample < 1:
+            raise UserInputError(f"TwinOptions: fit/grid widths >= 16 px and supersample >= 1 ({self})")
+        if not 0 < self.azimuth_step_deg <= 90 or not 0 < self.azimuth_fine_step_deg <= 30 or self.max_evaluations < 5:
+            raise UserInputError(f"TwinOptions: azimuth steps in (0, 90] and (0, 30], max_evaluations >= 5 ({self})")
+
+
+def downsample_intrinsics(intr: Intrinsics, factor: int) -> Intrinsics:
+    """Intrinsics of the frame area-averaged over ``factor x factor`` pixels (pixel centres move accordingly)."""
+    if factor == 1:
+        return intr
+    return Intrinsics(intr.width_px // factor, intr.height_px // factor, intr.fx_px / factor, intr.fy_px / factor,
+                      (intr.cx_px + 0.5) / factor - 0.5, (intr.cy_px + 0.5) / factor - 0.5,
+                      intr.pixel_pitch_mm * factor)
+
+
+def downsample_image(image: np.ndarray, factor: int) -> np.ndarray:
+    """Area average over ``factor x factor`` blocks (trailing rows and columns that do not fill a block dropped)."""
+    if factor == 1:
+        return np.asarray(image, dtype=np.float64)
+    h, w = image.shape[0] // factor, image.shape[1] // factor
+    block = np.asarray(image[: h * factor, : w * factor], dtype=np.float64)
+    return block.reshape(h, factor, w, factor).mean(axis=(1, 3))
+
+
+def nav_camera(intr: Intrinsics) -> CameraModel:
+    """The navigation layer's pinhole model of ``intr``."""
+    return CameraModel(intr.fx_px, intr.fy_px, intr.cx_px, intr.cy_px, intr.width_px, intr.height_px)
+
+
+@dataclass
+class FitResult:
+    """What :func:`fit_geometry` found: geometry and camera chain, their standard deviations (``sigma``), the pose,
+    the lit-limb points ``(N, 2)`` and their circle, Mars' centre in C from the horizon method (on the ellipsoid,
+    with the fitted attitude) and its covariance, and the fast model's residual rms (DN) at the fit's size."""
+
+    geometry: Geometry
+    camera: ChainModel
+    sigma: dict
+    pose: Pose
+    limb_points_px: np.ndarray
+    circle: Circle
+    r_cam_limb_km: np.ndarray
+    r_cam_limb_cov_km2: np.ndarray
+    residual_rms_dn: float
+    grid_best: list = field(default_factory=list)
+    azimuth_scan: list = field(default_factory=list)
+    sun_inertial: np.ndarray | None = None
+
+
+_NAMES = ("r_cam_x_km", "r_cam_y_km", "r_cam_z_km", "phase_deg", "sun_angle_deg", "azimuth_deg", "gain_dn",
+          "sky_dn", "psf_sigma_px", "vignetting")
+
+
+def _linear_gain_sky(model: np.ndarray, data: np.ndarray, weight: np.ndarray) -> tuple[float, float, float]:
+    """Least-squares ``data ~ g model + s`` over weighted pixels: ``(g, s, rms)``."""
+    w = weight.ravel()
+    a = np.stack([model.ravel(), np.ones(model.size)], axis=1) * w[:, None]
+    sol, *_ = np.linalg.lstsq(a, data.ravel() * w, rcond=None)
+    res = a @ sol - data.ravel() * w
+    return float(sol[0]), float(sol[1]), float(np.sqrt(np.sum(res**2) / max(np.sum(w**2), 1)))
+
+
+def sun_angle_from_gradient(image: np.ndarray, smoothing_px: float = 2.0, margin_px: int = 10) -> float:
+    """Position angle (deg, +x towards +y) of the mean brightness gradient over the lit disk's interior (``margin_px``
+    inside its boundary, so that the limb's own edge does not count): the direction from the terminator to the lit
+    limb, the Sun's projected direction."""
+    import cv2
+
+    img = cv2.GaussianBlur(np.asarray(image, dtype=np.float64), (0, 0), smoothing_px)
+    mask = lit_mask(img, 0.15).astype(np.uint8)
+    inner = cv2.erode(mask, np.ones((2 * margin_px + 1, 2 * margin_px + 1), np.uint8)).astype(bool)
+    if inner.sum() < 20:
+        raise LimbError("no lit disk large enough to find the Sun's direction")
+    gx = cv2.Sobel(img, cv2.CV_64F, 1, 0, ksize=3)[inner]
+    gy = cv2.Sobel(img, cv2.CV_64F, 0, 1, ksize=3)[inner]
+    return float(np.degrees(np.arctan2(gy.sum(), gx.sum())) % 360.0)
+
+
+def limb_and_centre(image: np.ndarray, intr: Intrinsics, sun_cam: np.ndarray, dcm_pc: np.ndarray,
+                    radii_km, options: LimbOptions) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The navigation layer's lit-limb points ``(N, 2)``, Mars' centre in frame C (km) and its covariance."""
+    cam = nav_camera(intr)
+    pts = lit_limb_points(image, cam, sun_cam, options)
+    try:
+        r_cam, cov, _ = horizon_position(pts, cam, dcm_pc, radii_km, options)
+    except LimbFailure as exc:
+        raise LimbError(f"no lit limb found in the frame: {exc}") from None
+    return pts, r_cam, cov
+
+
+def fit_geometry(image_dn: np.ndarray, intr: Intrinsics, surface: Surface,
+                 options: TwinOptions = TwinOptions()) -> FitResult:
+    """Fit a frame's pose and camera chain with the fast forward model (module docstring, steps 1-3).
+
+    ``image_dn`` ``(H, W)``: the frame's intensity (the mean of its demosaiced R, G, B), DN; ``intr`` its camera;
+    ``surface`` the scene at the frame's epoch (``sun_inertial`` from the ephemeris).
+    """
+    from scipy.optimize import least_squares
+
+    img = np.asarray(image_dn, dtype=np.float64)
+    if img.shape != (intr.height_px, intr.width_px):
+        raise UserInputError(f"the frame is {img.shape[1]} x {img.shape[0]} px, the camera {intr.width_px} x "
+                             f"{intr.height_px}")
+    rows_ok = good_rows(img)
+    clean = np.where(rows_ok[:, None], img, np.median(img))
+    sun_angle = sun_angle_from_gradient(clean)
+    a = np.radians(sun_angle)
+    sphere = (HORIZON_RADIUS_KM,) * 3
+    _, r_cam, _ = limb_and_centre(clean, intr, np.array([np.cos(a), np.sin(a), 0.0]), np.eye(3), sphere,
+                                  options.limb)
+    weight_full = np.broadcast_to(rows_ok[:, None], img.shape).astype(np.float64)
+
+    def level(width):
+        factor = max(1, int(round(intr.width_px / width)))
+        return factor, downsample_intrinsics(intr, factor), downsample_image(img, factor), \
+            (downsample_image(weight_full, factor) > 0.999).astype(float)
+
+    # 2. Coarse grid over phase and azimuth (the Sun's position angle from the gradient).
+    gf, gi, gimg, gw = level(options.grid_width_px)
+    sig = options.psf_sigma_px / gf
+    scores = []
+    for ph in options.phase_grid_deg:
+        for az in np.arange(0.0, 360.0, options.azimuth_step_deg):
+            geom = Geometry(tuple(r_cam), float(ph), sun_angle, float(az))
+            refl = gaussian_blur(reflectance_image(gi, pose_from_geometry(geom, surface.sun_inertial), surface,
+                                                   options.supersample), sig)
+            g, s, rms = _linear_gain_sky(refl, gimg, gw)
+            scores.append((rms, float(ph), float(az), g, s))
+    scores.sort()
+    _, ph0, az0, g0, s0 = scores[0]
+
+    ff, fi, fimg, fw = level(options.fit_width_px)
+
+    def unpack(p):
+        return Geometry.from_vector(p[:6]), ChainModel(float(p[6]), float(p[7]), float(p[8]), float(p[9]))
+
+    def model_image(p):
+        geom, cam = unpack(p)
+        refl = reflectance_image(fi, pose_from_geometry(geom, surface.sun_inertial), surface, options.supersample)
+        return camera_image(refl, fi, dataclasses.replace(cam, psf_sigma_px=cam.psf_sigma_px / ff))
+
+    def residual(p):
+        return ((model_image(p) - fimg) * fw).ravel()
+
+    lower = [-np.inf] * 3 + [0.5, -np.inf, -np.inf, 0.0, -np.inf, 0.05, -0.5]
+    upper = [np.inf] * 3 + [179.5, np.inf, np.inf, np.inf, np.inf, 30.0, 0.95]
+    x_scale = [5, 5, 20, 1, 1, 1, max(g0, 1e-6) * 0.05, 1, 0.2, 0.05]
+    p = np.array([*r_cam, ph0, sun_angle, az0, max(g0, 1e-6), s0, options.psf_sigma_px, 0.0])
+    def solve(free):
+        def residual_free(q):
+            full = p.copy()
+            full[free] = q
+            return residual(full)
+
+        sol = least_squares(residual_free, p[free], bounds=([lower[k] for k in free], [upper[k] for k in free]),
+                            x_scale=[x_scale[k] for k in free], diff_step=1e-4, max_nfev=options.max_evaluations)
+        p[free] = sol.x
+        return sol
+
+    # Mars' centre stays where the limb put it: the limb is the sharpest geometric evidence, while the pixel
+    # residual also answers to what the model lacks (halo, twilight), which would drag the disk by pixels.
+    # 3a. The shading alone (azimuth held), so that the detail search below sees the right disk.
+    solve([3, 4, 6, 7, 8, 9])
+    # 2b. The azimuth from the albedo detail.
+    from scipy.ndimage import binary_erosion
+
+    lit = (fimg > p[7] + 0.3 * (np.percentile(fimg, 99) - p[7])) & (fw > 0)
+    low, high = DETAIL_BAND_PX[0] / ff, DETAIL_BAND_PX[1] / ff
+    real_bp = band_pass(fimg, lit, low, high)
+    # Away from the limb and the frame's edge, where the shading's own mismatch would dominate the detail.
+    mask = binary_erosion(lit, iterations=max(1, int(round(DETAIL_MARGIN_PX / ff))))
+    if mask.sum() < 50:
+        mask = lit
+    scan = []
+    for az in np.arange(0.0, 360.0, options.azimuth_fine_step_deg):
+        q = p.copy()
+        q[5] = az
+        m = band_pass(model_image(q), lit, low, high)
+        x, y = real_bp[mask], m[mask]
+        x, y = x - x.mean(), y - y.mean()
+        scan.append((float(np.sum(x * y) / np.sqrt(np.sum(x * x) * np.sum(y * y) + 1e-300)), float(az)))
+    p[5] = max(scan)[1]
+    # 3b. Phase, Sun angle, azimuth and the chain together.
+    free = [3, 4, 5, 6, 7, 8, 9]
+    sol = solve(free)
+    # The horizon fit again, on the ellipsoid now that the attitude is known; its centre is the pose's.
+    pose = pose_from_geometry(Geometry.from_vector(p[:6]), surface.sun_inertial)
+    dcm_pc = surface.dcm_bn @ pose.dcm_cn.T
+    sun_cam = pose.dcm_cn @ np.asarray(surface.sun_inertial, dtype=float)
+    pts, r_limb, cov_limb = limb_and_centre(clean, intr, sun_cam, dcm_pc, surface.radii_km, options.limb)
+    p[:3] = r_limb
+    rms = float(np.sqrt(np.mean(residual(p) ** 2) * fw.size / float(np.sum(fw))))
+    sd = np.full(len(p), np.nan)
+    sd[:3] = np.sqrt(np.diag(cov_limb))
+    sd[free] = np.sqrt(np.clip(np.diag(np.linalg.pinv(sol.jac.T @ sol.jac)), 0, None)) * \
+        float(np.sqrt(2 * sol.cost / float(np.sum(fw))))
+    geom, cam = unpack(p)
+    pose = pose_from_geometry(geom, surface.sun_inertial)
+    return FitResult(geom, cam, {n: float(v) for n, v in zip(_NAMES, sd)}, pose, pts, fit_circle(pts), r_limb,
+                     cov_limb, rms,
+                     [{"rms_dn": r, "phase_deg": ph, "azimuth_deg": az} for r, ph, az, _, _ in scores[:5]],
+                     [{"ncc": c, "azimuth_deg": az} for c, az in scan], np.asarray(surface.sun_inertial, dtype=float))
+
+
+def limb_band(shape: tuple[int, int], points_px: np.ndarray, half_width_px: float = 12.0) -> np.ndarray:
+    """``(H, W)`` bool: pixels within ``half_width_px`` of a lit-limb point (where the PSF shows, and little else)."""
+    import cv2
+
+    seeds = np.full(shape, 255, np.uint8)
+    p = np.rint(np.asarray(points_px)).astype(int)
+    ok = (p[:, 0] >= 0) & (p[:, 0] < shape[1]) & (p[:, 1] >= 0) & (p[:, 1] < shape[0])
+    seeds[p[ok, 1], p[ok, 0]] = 0
+    return cv2.distanceTransform(seeds, cv2.DIST_L2, 5) <= half_width_px
+
+
+def refine_camera(electrons: np.ndarray, image_dn: np.ndarray, intr: Intrinsics, weight: np.ndarray,
+                  band: np.ndarray, sky_dn: float, start: ChainModel) -> tuple[ChainModel, dict, float]:
+    """The camera chain ``image_dn ~ gain x vignetting x blur(electrons) + sky`` for a rendered electron image
+    ``(H, W)`` (e-/s, the mean over colour channels), by least squares in two steps: the PSF sigma (with a gain)
+    on the lit-limb ``band`` only, where the edge shows it and the albedo map and halo matter least; then gain and
+    vignetting on all ``weight``-ed pixels with that sigma. The sky is held at the frame's measured dark level
+    ``sky_dn``, so that light the model lacks (a halo) shows as a residual instead of raising the sky. Returns the
+    chain, its standard deviations and the residual rms (DN) over ``weight``."""
+    from scipy.optimize import least_squares
+
+    e = np.asarray(electrons, dtype=np.float64)
+    scale = float(np.percentile(e, 99.5)) or 1.0
+    e = e / scale
+    data = np.asarray(image_dn, dtype=np.float64) - sky_dn
+    w = np.asarray(weight, dtype=np.float64)
+    wb = w * band
+    g0, _, _ = _linear_gain_sky(gaussian_blur(e, start.psf_sigma_px), data, w)
+    vig = radial_vignetting(intr, start.vignetting)
+
+    def edge_res(p):
+        return ((p[0] * gaussian_blur(e, p[1]) * vig - data) * wb).ravel()
+
+    s1 = least_squares(edge_res, [g0, start.psf_sigma_px], bounds=([0, 0.05], [np.inf, 30.0]),
+                       x_scale=[max(g0, 1) * 0.05, 0.2], diff_step=1e-4)
+    blurred = gaussian_blur(e, s1.x[1])
+
+    def all_res(p):
+        return ((p[0] * blurred * radial_vignetting(intr, p[1]) - data) * w).ravel()
+
+    s2 = least_squares(all_res, [s1.x[0], start.vignetting], bounds=([0, -0.5], [np.inf, 0.95]),
+                       x_scale=[max(g0, 1) * 0.05, 0.05], diff_step=1e-4)
+    rms = float(np.sqrt(2 * s2.cost / float(np.sum(w > 0))))
+    rms1 = float(np.sqrt(2 * s1.cost / max(float(np.sum(wb > 0)), 1)))
+    sd1 = np.sqrt(np.clip(np.diag(np.linalg.pinv(s1.jac.T @ s1.jac)), 0, None)) * rms1
+    sd2 = np.sqrt(np.clip(np.diag(np.linalg.pinv(s2.jac.T @ s2.jac)), 0, None)) * rms
+    cam = ChainModel(float(s2.x[0] / scale), float(sky_dn), float(s1.x[1]), float(s2.x[1]))
+    return cam, {"gain_dn_per_e_per_s": float(sd2[0] / scale), "psf_sigma_px": float(sd1[1]),
+                 "vignetting": float(sd2[1]), "edge_band_rms_dn": rms1}, rms

@@ -1,0 +1,267 @@
+"""``marsopnav validate``: the project's fidelity checks in one run, each with its target, pass or fail visibly.
+
+Each check is a function returning a :class:`Check` (value, target, passed, details); :func:`run_checks` runs them
+(a reduced size with ``quick``) and :func:`write_report` writes ``report.md`` with a table and the figures. The
+checks and where their targets come from:
+
+* ``radiometry``: the sub-solar pixel of a uniform Lambert sphere at zero phase against ``L = A E_band / pi``
+  (REFERENCE section 4; the render tests' 0.5 %).
+* ``label_geometry``: the navigation layer's lit-limb points of a PSF-free render against the exact limb conic of
+  the labels (:func:`marsopnav.nav.limb.limb_offsets_px`): median absolute offset below 0.5 px (a sub-pixel limb).
+* ``phase_curve``: the rendered V(1, alpha) of the default law against Mallama and Hilton (2018), rms 0.05 mag over
+  0-50 deg and 0.08 over 50-120 deg, and the geometric albedos (V only when quick) within 5 % of Mallama et al.
+  (2017) (the phase-curve command's aims).
+* ``emva_<preset>``: the EMVA 1288 characterisation of each physical sensor preset recovers its gain and read
+  noise within 3 % (the EMVA tests' tolerance; 6 % for the smaller quick measurement), the read noise only where
+  it exceeds 1 DN (below that the quantisation hides it).
+* ``mc_noise``: the Monte-Carlo noise of a uniform sphere falls at least as ``1 / sqrt(spp)`` (ratio >= 1.6 from 4
+  to 16 spp; stratified sampling does better) and at 16 spp lies below the photon shot noise of a pixel filled to
+  80 % of a 13,500 e- well (the cmos-space preset), so that a render's noise is the camera's.
+* ``twin``: the twin of the real VMC frame (``../shared/data/real``; not in quick mode): lit-region IoU >= 0.98,
+  lit-limb 10-90 % width within 20 % of the real, colour ratios within 5 % (issue 14's targets).
+* ``relief_haze_limb``: not implemented yet in this command (reported as skipped; the render tests cover them).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from marsopnav.renderer.config_schema import RenderImageConfig
+from marsopnav.renderer.setup import build_setup
+
+
+@dataclass
+class Check:
+    """One check's outcome: ``status`` is ``pass``, ``fail`` or ``skipped`` (with the reason in ``details``)."""
+
+    name: str
+    target: str
+    value: str
+    status: str
+    seconds: float = 0.0
+    details: dict = field(default_factory=dict)
+    figure: str | None = None
+
+
+def _setup(scene: dict, camera: dict, spp: int, seed: int = 0, sampler: str = "multijitter"):
+    data = {"scene": scene, "camera": camera, "render": {"spp": spp, "seed": seed, "sampler": sampler},
+            "sensor": {"mode": "none"}}
+    return build_setup(RenderImageConfig.model_validate(data))
+
+
+def _lambert_sphere(res: int, spp: int, seed: int, sun=(1.0, 0.0, 0.0), albedo: float = 0.3,
+                    sampler: str = "multijitter"):
+    r = 3396.19
+    return _setup({"albedo_map": "none", "reflectance_spectrum": "flat", "albedo": albedo, "radii_km": [r] * 3,
+                   "photometry": "lambert", "sun_direction": list(sun), "sun_distance_au": 1.0, "mesh_level": 6},
+                  {"position_km": [20000.0, 0.0, 0.0], "resolution_px": [res, res], "sensor_size_mm": [10.0, 10.0],
+                   "fov_deg": 55.0, "spectral_response": "flat:500:600"}, spp, seed, sampler)
+
+
+def check_radiometry(quick: bool) -> Check:
+    from marsopnav.scenes.spectra import solar_irradiance_1au, spectral_response
+
+    res = 33 if quick else 65
+    img = _lambert_sphere(res, 16 if quick else 64, 11).render().radiance_w_per_m2_sr
+    e_band = float(np.sum(spectral_response("flat:500:600") * solar_irradiance_1au()))
+    expected = 0.3 * e_band / np.pi
+    c = res // 2
+    err = float(img[c, c] / expected - 1.0)
+    return Check("radiometry", "|L / (A E / pi) - 1| <= 0.5 %", f"{100 * err:+.3f} %",
+                 "pass" if abs(err) <= 0.005 else "fail", details={"rendered": float(img[c, c]), "expected": expected})
+
+
+def check_label_geometry(quick: bool) -> Check:
+    from marsopnav.nav.limb import LimbOptions, limb_offsets_px, lit_limb_points
+    from marsopnav.nav.measurement import CameraModel
+
+    res = 96 if quick else 256
+    setup = _setup({"albedo_map": "none", "photometry": "lambert", "sun_direction": [0.8, 0.6, 0.0],
+                    "sun_distance_au": 1.5},
+                   {"position_km": [12000.0, 0.0, 0.0], "resolution_px": [res, res], "fov_deg": 45.0}, 16)
+    result = setup.render()
+    intr = setup.intrinsics
+    cam = CameraModel(intr.fx_px, intr.fy_px, intr.cx_px, intr.cy_px, intr.width_px, intr.height_px)
+    sun_cam = setup.pose.dcm_cn @ setup.sun_direction_inertial
+    pts = lit_limb_points(result.electrons_per_s, cam, sun_cam, LimbOptions())
+    r_true = -setup.pose.dcm_cn @ setup.pose.position_km
+    off = limb_offsets_px(pts, cam, r_true, setup.dcm_bn @ setup.pose.dcm_cn.T, setup.inputs.spec.radii_km)
+    med = float(np.median(np.abs(off))) if len(off) else float("nan")
+    return Check("label_geometry", "median |limb point - label conic| <= 0.5 px", f"{med:.3f} px ({len(off)} points)",
+                 "pass" if np.isfinite(med) and med <= 0.5 else "fail",
+                 details={"median_signed_px": float(np.median(off)) if len(off) else None})
+
+
+def check_phase_curve(quick: bool, out_dir: Path) -> Check:
+    from marsopnav.renderer.config_load import apply_overrides
+    from marsopnav.renderer.disk_photometry import render_disk_reflectance
+    from marsopnav.scenes.phase_curve import mallama_v, v_magnitude
+    from marsopnav.scenes.spectra import MARS_GEOMETRIC_ALBEDO
+
+    base = apply_overrides({"scene": {"albedo_map": "none"}, "camera": {"position_km": [20000.0, 0.0, 0.0]},
+                            "sensor": {"mode": "none"}}, [])
+
+    def build(data):
+        return build_setup(RenderImageConfig.model_validate(data))
+
+    phases = [0.0, 30.0, 60.0, 90.0] if quick else [0.0, 10, 20, 30, 40, 50, 60, 75, 90, 105, 120]
+    res, spp = (48, 16) if quick else (128, 64)
+    samples = render_disk_reflectance(base, phases, "V", res, spp, build)
+    alpha = np.array([s.phase_deg for s in samples])
+    resid = np.array([v_magnitude(s.p_phi) - mallama_v(a) for s, a in zip(samples, alpha)])
+    rms1 = float(np.sqrt(np.mean(resid[alpha <= 50] ** 2)))
+    rms2 = float(np.sqrt(np.mean(resid[(alpha > 50) & (alpha <= 120)] ** 2)))
+    bands = ["V"] if quick else list(MARS_GEOMETRIC_ALBEDO)
+    geo = {}
+    for b in bands:
+        p = render_disk_reflectance(base, [0.0], b, res, spp, build)[0].p_phi
+        geo[b] = float(100 * (p / MARS_GEOMETRIC_ALBEDO[b] - 1))
+    ok = rms1 < 0.05 and rms2 < 0.08 and all(abs(v) <= 5.0 for v in geo.values())
+    fig = _plot_phase(out_dir, alpha, resid)
+    return Check("phase_curve", "rms <= 0.05 mag (0-50 deg), <= 0.08 (50-120); albedos within 5 %",
+                 f"{rms1:.3f} / {rms2:.3f} mag; albedo errors " + ", ".join(f"{b} {v:+.1f} %" for b, v in geo.items()),
+                 "pass" if ok else "fail", details={"phase_deg": alpha.tolist(), "residual_mag": resid.tolist(),
+                                                    "albedo_error_pct": geo}, figure=fig)
+
+
+def _plot_phase(out_dir: Path, alpha, resid) -> str:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5, 3.2))
+    ax.plot(alpha, resid, "o-")
+    ax.axhline(0, color="k", lw=0.5)
+    ax.set_xlabel("phase, deg")
+    ax.set_ylabel("rendered - Mallama, mag")
+    ax.set_title("V(1, alpha) residual")
+    fig.tight_layout()
+    fig.savefig(out_dir / "phase_curve.png", dpi=90)
+    plt.close(fig)
+    return "phase_curve.png"
+
+
+def check_emva(preset: str, quick: bool) -> Check:
+    from marsopnav.renderer.emva import characterize
+    from marsopnav.renderer.sensor import load_preset, sensor_params_from_dict
+
+    params = sensor_params_from_dict(load_preset(preset))
+    size = 48 if quick else 96
+    r = characterize(params, np.random.default_rng(0), shape=(size, size), n_exposures=20 if quick else 40,
+                     n_fine=0 if quick else 49, n_stack=8 if quick else 16)
+    eg = float(r.gain_e_per_dn / params.gain_e_per_dn - 1)
+    er = float(r.read_noise_e / params.read_noise_e - 1)
+    tol = 0.03 if not quick else 0.06
+    # A read noise below the quantisation step (sigma_d / K < 1 DN, e.g. an 8-bit camera) is hidden by the
+    # quantisation noise (1/12 DN^2): EMVA 1288 cannot recover it, so only the gain is checked then.
+    measurable = params.read_noise_e / params.gain_e_per_dn >= 1.0
+    ok = abs(eg) <= tol and (abs(er) <= tol or not measurable)
+    noise = f"read noise {100 * er:+.2f} %" if measurable else (
+        f"read noise {params.read_noise_e / params.gain_e_per_dn:.2f} DN, below 1 DN: not measurable")
+    return Check(f"emva_{preset}", f"gain and read noise within {100 * tol:.0f} % "
+                 f"({'quick: 48 px, 20 exposures' if quick else '96 px, 89 exposures'})",
+                 f"gain {100 * eg:+.2f} %, {noise}", "pass" if ok else "fail",
+                 details={"gain_e_per_dn": float(r.gain_e_per_dn), "read_noise_e": float(r.read_noise_e)})
+
+
+def check_mc_noise(quick: bool) -> Check:
+    res = 48 if quick else 128
+
+    def noise(spp):
+        # Independent samples: a stratified sampler converges faster than 1 / sqrt(spp) on a smooth disk.
+        a, b = (_lambert_sphere(res, spp, seed, sun=(0.8, 0.6, 0.0), sampler="independent").render()
+                .radiance_w_per_m2_sr.astype(np.float64) for seed in (1, 2))
+        m = (a > 0.3 * a.max()) & (b > 0.3 * b.max())
+        return float(np.std((a - b)[m]) / np.sqrt(2) / np.mean(a[m]))
+
+    n4, n16 = noise(4), noise(16)
+    ratio = n4 / n16 if n16 > 0 else float("inf")
+    # Shot noise of the same pixels at the cmos-space preset's fill (80 % of 13,500 e-): the render's noise at
+    # 16 spp must stay below it, or the images' noise would be the renderer's, not the camera's.
+    shot = 1.0 / np.sqrt(0.8 * 13500.0)
+    ok = ratio >= 1.6 and n16 < shot
+    return Check("mc_noise", "noise falls at least as 1 / sqrt(spp) (4 -> 16 spp ratio >= 1.6) and is below the "
+                 "shot noise at 80 % of a 13.5 ke- well at 16 spp",
+                 f"ratio {ratio:.2f}; {100 * n4:.3f} % and {100 * n16:.3f} % (shot noise {100 * shot:.2f} %)",
+                 "pass" if ok else "fail", details={"noise_4": n4, "noise_16": n16, "shot_noise": shot})
+
+
+def real_frame_path() -> Path | None:
+    """The real VMC frame in ``../shared/data/real`` beside the repository, or None where it is absent."""
+    here = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "real"
+    found = sorted(here.glob("*VMC*.raw")) if here.is_dir() else []
+    return found[0] if found else None
+
+
+#: The real frame's capture time (its file name: 15-102 = 2015 day 102 = 12 April, 03:53:54 UTC).
+REAL_FRAME_EPOCH_UTC = "2015-04-12T03:53:54"
+
+
+def check_twin(out_dir: Path) -> Check:
+    from .report import make_twin
+
+    path = real_frame_path()
+    if path is None:
+        return Check("twin", "real frame present", "../shared/data/real absent", "skipped")
+    rec = make_twin(path, "vmc", REAL_FRAME_EPOCH_UTC, out_dir / "twin")
+    iou = rec["lit_region_iou"]
+    we = rec["edge_spread"]
+    wr = we["twin"]["width_10_90_px_median"] / we["real"]["width_10_90_px_median"] - 1
+    c = rec["colour"]
+    cr = max(abs(c["twin"][k] / c["real"][k] - 1) for k in ("r_over_g", "b_over_g"))
+    ok = iou >= 0.98 and abs(wr) <= 0.2 and cr <= 0.05
+    return Check("twin", "lit IoU >= 0.98, edge width within 20 %, R/G and B/G within 5 %",
+                 f"IoU {iou:.3f}, edge width {100 * wr:+.0f} %, colour {100 * cr:.0f} %",
+                 "pass" if ok else "fail", details={"twin_json": "twin/twin.json"}, figure="twin/side_by_side.png")
+
+
+def run_checks(out_dir: Path, quick: bool = False, on_check=None) -> list[Check]:
+    """Run every check (module docstring) into ``out_dir``; ``on_check(check)`` is called after each."""
+    from marsopnav.renderer.sensor import list_presets, load_preset
+
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    physical = [p for p in list_presets() if load_preset(p).get("mode", "physical") == "physical"]
+    jobs = [lambda: check_radiometry(quick), lambda: check_label_geometry(quick),
+            lambda: check_phase_curve(quick, out_dir), lambda: check_mc_noise(quick)]
+    jobs += [(lambda p=p: check_emva(p, quick)) for p in physical]
+    jobs.append(lambda: Check("relief_haze_limb", "topography and haze limb shifts against their labels",
+                              "not run by this command yet", "skipped",
+                              details={"reason": "covered by tests/test_relief_and_haze_render.py, not yet here"}))
+    jobs.append((lambda: Check("twin", "the real frame's twin", "not run with --quick", "skipped")) if quick else
+                (lambda: check_twin(out_dir)))
+    checks = []
+    for job in jobs:
+        t0 = time.perf_counter()
+        c = job()
+        c.seconds = time.perf_counter() - t0
+        checks.append(c)
+        if on_check is not None:
+            on_check(c)
+    return checks
+
+
+def write_report(out_dir: Path, checks: list[Check], quick: bool) -> Path:
+    """``report.md`` (and ``report.json``) of the checks in ``out_dir``."""
+    from marsopnav.renderer.imageio import write_json
+
+    mark = {"pass": "PASS", "fail": "**FAIL**", "skipped": "skipped"}
+    lines = [f"# marsopnav validate{' --quick' if quick else ''}", "",
+             f"{sum(c.status == 'pass' for c in checks)} passed, {sum(c.status == 'fail' for c in checks)} failed, "
+             f"{sum(c.status == 'skipped' for c in checks)} skipped.", "",
+             "| check | target | measured | result | s |", "|---|---|---|---|---|"]
+    for c in checks:
+        lines.append(f"| {c.name} | {c.target} | {c.value} | {mark[c.status]} | {c.seconds:.1f} |")
+    lines.append("")
+    for c in checks:
+        if c.figure:
+            lines += [f"## {c.name}", "", f"![{c.name}]({c.figure})", ""]
+    path = Path(out_dir) / "report.md"
+    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    write_json(Path(out_dir) / "report.json", {"quick": quick, "checks": [c.__dict__ for c in checks]})
+    return path
