@@ -12,7 +12,9 @@ For each dataset present: ``hough`` (Basilisk's flight settings) with the paper'
 per-image latency of each measured side by side in this one run. Checks (the issue's targets): Hough within a
 factor 1.5 of the paper's 1.60 % / 3.8 %; the best method <= 0.3 % position and <= 1.0 % velocity RMS; NEES inside
 its 95 % bounds at least 90 % of the time for every method. Prints a table and writes ``bench/results/nav.json``
-and a full nav-eval report per dataset under ``out/nav-bench/``.
+and a full nav-eval report per dataset under ``out/nav-bench/``. The limb detector's edge offset is calibrated on
+separate frames of other orbits with the same camera and sensor (``bench/nav-calib-basilisk.toml``,
+``bench/nav-calib-cmos.toml``, rendered to ``out/nav-calib-basilisk`` and ``out/nav-calib-cmos``).
 """
 
 from __future__ import annotations
@@ -32,9 +34,18 @@ PAPER_HOUGH = (1.60, 3.8)
 PAPER_CNN = (0.72, 1.73)
 
 
-def run_dataset(name: str, directory: Path, runs: int, limit: int | None) -> tuple[list[dict], dict]:
+def _complete(directory: Path) -> bool:
+    from marsopnav.datasets.shards import read_manifest
+
+    manifest = read_manifest(directory) if directory.is_dir() else None
+    return bool(manifest and manifest.get("complete"))
+
+
+def run_dataset(name: str, directory: Path, calibration_dir: Path, runs: int, limit: int | None,
+                ) -> tuple[list[dict], dict]:
     from marsopnav.nav.cnn import CNNOptions, load_cnn, model_available
-    from marsopnav.nav.evaluate import EvalOptions, evaluate, parse_methods
+    from marsopnav.nav.evaluate import EvalOptions, calibrate_limb, evaluate, parse_methods
+    from marsopnav.nav.limb import LimbOptions
     from marsopnav.nav.report import write_report
     from marsopnav.nav.sequences import check_sequences, iter_frames
     from marsopnav.nav.ukf import UKFOptions
@@ -45,13 +56,20 @@ def run_dataset(name: str, directory: Path, runs: int, limit: int | None) -> tup
     predictor = load_cnn(CNNOptions()) if cnn_ok else None
     sigma_deg = float(job.get("attitude", {}).get("star_tracker_sigma_deg", 1.0 / 3600.0))
     paper_filter = replace(UKFOptions(), noise_sf=5.0)
-    options = EvalOptions(runs=runs, star_tracker_sigma_deg=sigma_deg, ukf_by_method={"hough": paper_filter})
+    if _complete(calibration_dir):
+        calibration = calibrate_limb(list(iter_frames(calibration_dir)))
+    else:
+        calibration = {"offset_px": 0.0, "correlation_px": LimbOptions().correlation_px,
+                       "note": f"{calibration_dir} not rendered: no limb calibration"}
+    limb = LimbOptions(edge_offset_px=calibration["offset_px"], correlation_px=calibration["correlation_px"])
+    options = EvalOptions(runs=runs, star_tracker_sigma_deg=sigma_deg, limb=limb,
+                          ukf_by_method={"hough": paper_filter})
     t0 = time.perf_counter()
     frames = list(iter_frames(directory, limit))
     evaluation = evaluate(frames, methods, options, predictor)
     elapsed = time.perf_counter() - t0
     write_report(evaluation, frames, ROOT / "out" / "nav-bench" / name, str(directory),
-                 {"runs": runs, "cnn": "used" if cnn_ok else f"skipped: {cnn_why}"})
+                 {"runs": runs, "cnn": "used" if cnn_ok else f"skipped: {cnn_why}", "limb_calibration": calibration})
     rows = []
     for m, s in evaluation["summary"].items():
         rows.append({
@@ -74,6 +92,7 @@ def run_dataset(name: str, directory: Path, runs: int, limit: int | None) -> tup
         "best_vel_le_1.0_pct": bool(best["velocity_rms_percent"] <= 1.0),
         "nees_ge_90pct_every_method": {m: bool(s["nees_fraction_inside_95"] >= 0.9) for m, s in summary.items()},
         "cnn": "used" if cnn_ok else f"skipped: {cnn_why}",
+        "limb_calibration": calibration,
         "seconds": elapsed,
     }
     return rows, checks
@@ -87,11 +106,13 @@ def main() -> None:
     ap.add_argument("--limit", type=int, default=None, help="only the first N images of each sequence")
     args = ap.parse_args()
     rows, checks = [], {}
-    for name, directory in (("paper-reference", args.reference), ("cmos-space", args.cmos)):
+    cases = (("paper-reference", args.reference, ROOT / "out" / "nav-calib-basilisk"),
+             ("cmos-space", args.cmos, ROOT / "out" / "nav-calib-cmos"))
+    for name, directory, calibration_dir in cases:
         if not (directory / "manifest.json").exists():
             print(f"{name}: {directory} not rendered; skipped (see this file's docstring for the command)")
             continue
-        r, c = run_dataset(name, directory, args.runs, args.limit)
+        r, c = run_dataset(name, directory, calibration_dir, args.runs, args.limit)
         rows += r
         checks[name] = c
     if not rows:

@@ -20,6 +20,11 @@ def register(app: typer.Typer) -> None:
         model: Optional[Path] = typer.Option(None, "--model", help="ONNX model for cnn (default: the shipped one)."),
         report: Path = typer.Option(..., "--report", help="Directory for summary.json/.md, estimates.parquet, plots."),
         noise_sf: float = typer.Option(1.0, "--noise-sf", help="Basilisk's noiseSF of the UKF (the paper: 5)."),
+        limb_offset_px: Optional[float] = typer.Option(None, "--limb-offset-px",
+                                                       help="The limb detector's calibrated edge offset (px)."),
+        limb_calibration: Optional[Path] = typer.Option(
+            None, "--limb-calibration", help="Calibrate the limb edge offset on this dataset (known truth, same camera "
+                                             "and sensor, not the evaluated sequence)."),
         limit: Optional[int] = typer.Option(None, "--limit", help="Only the first N images (a quick look)."),
         quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
     ):
@@ -33,9 +38,10 @@ def register(app: typer.Typer) -> None:
             from rich.progress import Progress
 
             from .cnn import CNNOptions, load_cnn, model_available
-            from .evaluate import EvalOptions, evaluate, parse_methods
+            from .evaluate import EvalOptions, calibrate_limb, evaluate, parse_methods
+            from .limb import LimbOptions
             from .report import markdown, write_report
-            from .sequences import check_sequences, count_frames, iter_frames
+            from .sequences import check_sequences, count_frames, dataset_job, iter_frames
             from .ukf import UKFOptions
 
             job = check_sequences(seq_dir)
@@ -43,7 +49,15 @@ def register(app: typer.Typer) -> None:
             methods = parse_methods(method, cnn_ok)
             predictor = load_cnn(CNNOptions(model_path=str(model) if model else None)) if "cnn" in methods else None
             sigma_deg = float(job.get("attitude", {}).get("star_tracker_sigma_deg", 1.0 / 3600.0))
-            options = EvalOptions(runs=runs, seed=seed, star_tracker_sigma_deg=sigma_deg,
+            limb = LimbOptions()
+            calibration = None
+            if limb_calibration is not None:
+                dataset_job(limb_calibration)
+                calibration = calibrate_limb(list(iter_frames(limb_calibration)), limb)
+                limb = replace(limb, edge_offset_px=calibration["offset_px"], correlation_px=calibration["correlation_px"])
+            if limb_offset_px is not None:
+                limb = replace(limb, edge_offset_px=limb_offset_px)
+            options = EvalOptions(runs=runs, seed=seed, star_tracker_sigma_deg=sigma_deg, limb=limb.check(),
                                   ukf=replace(UKFOptions(), noise_sf=noise_sf)).check()
             n = count_frames(seq_dir) if limit is None else min(limit, count_frames(seq_dir))
             console = Console(stderr=True)
@@ -56,6 +70,7 @@ def register(app: typer.Typer) -> None:
                 task = bar.add_task(f"measuring ({', '.join(methods)})", total=len(frames))
                 evaluation = evaluate(frames, methods, options, predictor, progress=lambda: bar.advance(task))
             extra = {"job": job.get("name"), "runs": runs, "seed": seed, "noise_sf": noise_sf,
+                     "limb_edge_offset_px": limb.edge_offset_px, "limb_calibration": calibration,
                      "cnn": "used" if "cnn" in methods else f"skipped: {cnn_why}" if not cnn_ok else "not requested"}
             write_report(evaluation, frames, report, str(seq_dir), extra)
             typer.echo(markdown(evaluation["summary"], str(seq_dir)))

@@ -12,14 +12,17 @@ star-tracker error afresh (components of the error MRP normal with sigma ``star_
 factory draws it). Fault detection: a chi-square gate on each measurement's NIS (``gate_probability``, 3 degrees
 of freedom) and, with several methods, a cross-check: a measurement farther than the gate (in the summed
 covariance) from every other method's measurement of the same image, while those agree with each other, is rejected.
-After ``reacquire_after`` rejections in a row, the next measurement is taken unconditionally so that a filter
+With ``estimate_offset`` the filter carries the method's shared pixel offset as a seventh state
+(:class:`marsopnav.nav.ukf.SquareRootUKF`; prior sigma ``offset_sigma0_px``): the limb's residual edge offset and a
+circle's radius bias drift slowly along the orbit, and a filter that took them for white noise would grow
+overconfident. NEES is computed on the six orbit states. After ``reacquire_after`` rejections in a row, the next measurement is taken unconditionally so that a filter
 that has drifted can recover (counted as ``reacquisitions``).
 """
 
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from scipy.stats import chi2
@@ -30,8 +33,8 @@ from marsopnav.scenes.frames import dcm_from_mrp
 
 from .consistency import fraction_inside, normalized_error_squared, percent_error, rms
 from .hough import HOUGH_SETS, HoughOptions, NavOptionsError, hough_circle
-from .limb import LimbFailure, LimbOptions, limb_measurement
-from .measurement import Measurement, circle_to_position, to_inertial
+from .limb import LimbFailure, LimbOptions, limb_measurement, limb_offsets_px, lit_limb_points
+from .measurement import Measurement, circle_to_position_jacobian, to_inertial
 from .ukf import SquareRootUKF, UKFOptions
 
 METHODS = ("hough", "hough-tuned", "limb", "cnn")
@@ -66,6 +69,8 @@ class EvalOptions:
     limb: LimbOptions = LimbOptions()
     ukf: UKFOptions = UKFOptions()
     ukf_by_method: dict = field(default_factory=dict)
+    estimate_offset: bool = False
+    offset_sigma0_px: dict = field(default_factory=lambda: {"hough": 2.0, "hough-tuned": 1.0, "limb": 0.2, "cnn": 1.0})
 
     def check(self) -> "EvalOptions":
         if self.runs < 1:
@@ -92,8 +97,8 @@ def measure(method: str, frame, options: EvalOptions) -> Measurement | None:
         circle = hough_circle(frame.image, opts, _sun_in_image(frame))
         if circle is None:
             return None
-        r_cam, cov = circle_to_position(circle, opts.sigma_px**2 * np.eye(3), frame.camera)
-        return Measurement(method, r_cam, cov, circle)
+        r_cam, cov, jac = circle_to_position_jacobian(circle, opts.sigma_px**2 * np.eye(3), frame.camera)
+        return Measurement(method, r_cam, cov, circle, {}, jac[:, 2])
     if method == "limb":
         try:
             return limb_measurement(frame.image, frame.camera, frame.dcm_cn_estimated, frame.dcm_bn,
@@ -101,6 +106,43 @@ def measure(method: str, frame, options: EvalOptions) -> Measurement | None:
         except LimbFailure:
             return None
     raise NavOptionsError(f"unknown method {method!r}")
+
+
+def calibrate_limb(frames: list, options: LimbOptions = LimbOptions()) -> dict:
+    """The limb detector's edge offset and covariance scale, on frames of known truth (rendered apart from the
+    evaluated sequence: another orbit, the same camera and sensor).
+
+    ``offset_px`` (positive outwards): the median over all lit-limb points of the signed distance to the true limb
+    (:func:`marsopnav.nav.limb.limb_offsets_px`; points farther than 3 px, terminator or hot pixels, left out).
+    ``correlation_px``: the options' value times the mean single-frame NEES / 3 of the offset-corrected fixes, so
+    that the analytic covariance matches the scatter (edge errors share albedo features along several pixels of
+    the limb, more than the smoothing alone makes them share). Also ``frames``, ``points``, ``nees_mean`` and
+    the offsets' 10th/90th percentiles.
+    """
+    offsets = []
+    good = [f for f in frames if f.valid]
+    for f in good:
+        pts = lit_limb_points(f.image, f.camera, f.dcm_cn_estimated @ f.sun_direction_inertial,
+                              replace(options, edge_offset_px=0.0))
+        if len(pts):
+            off = limb_offsets_px(pts, f.camera, -f.dcm_cn_true @ f.r_true_km, f.dcm_bn @ f.dcm_cn_true.T)
+            offsets.append(off[np.abs(off) < 3.0])
+    allv = np.concatenate(offsets) if offsets else np.zeros(0)
+    if not allv.size:
+        raise NavOptionsError("limb calibration: no frame of the calibration set gave lit-limb points")
+    corrected = replace(options, edge_offset_px=float(np.median(allv)))
+    nees = []
+    for f in good:
+        try:
+            m = limb_measurement(f.image, f.camera, f.dcm_cn_estimated, f.dcm_bn, f.sun_direction_inertial, corrected)
+        except LimbFailure:
+            continue
+        e = m.r_cam_km + f.dcm_cn_true @ f.r_true_km
+        nees.append(float(normalized_error_squared(e, m.cov_cam_km2)))
+    scale = float(np.mean(nees)) / 3.0 if nees else 1.0
+    return {"offset_px": corrected.edge_offset_px, "correlation_px": options.correlation_px * max(scale, 1.0),
+            "nees_mean": float(np.mean(nees)) if nees else float("nan"), "frames": len(good), "points": int(allv.size),
+            "p10_px": float(np.percentile(allv, 10)), "p90_px": float(np.percentile(allv, 90))}
 
 
 @dataclass
@@ -203,7 +245,11 @@ def run_filter(track: MethodTrack, frames: list, options: EvalOptions, rejected_
             else:
                 err0 = rng.multivariate_normal(np.zeros(6), p0)
             x0 = np.concatenate([first.r_true_km, first.v_true_km_per_s]) + err0
-            ukf = SquareRootUKF(x0, p0, ukf_options, mars_pole_inertial(parse_utc(first.epoch_utc)))
+            p_start = p0
+            if options.estimate_offset:
+                x0 = np.append(x0, 0.0)
+                p_start = np.diag(np.append(np.diag(p0), options.offset_sigma0_px.get(track.method, 1.0) ** 2))
+            ukf = SquareRootUKF(x0, p_start, ukf_options, mars_pole_inertial(parse_utc(first.epoch_utc)))
             t_prev = first.time_s
             streak = 0
             for i in idx:
@@ -213,8 +259,14 @@ def run_filter(track: MethodTrack, frames: list, options: EvalOptions, rejected_
                 meas = track.measurements[i]
                 dcm = _attitude_for_run(f, run, rng, options.star_tracker_sigma_deg)
                 if meas is not None and not rejected_by_cross_check[i]:
-                    z, r_cov = to_inertial(meas.r_cam_km, meas.cov_cam_km2, dcm, sigma_att)
-                    used, value = ukf.update(z, r_cov, gate=None if streak >= options.reacquire_after else gate)
+                    if options.estimate_offset and meas.bias_direction_cam_km is not None:
+                        z, r_cov = to_inertial(meas.r_cam_km, meas.white_cov_cam_km2, dcm, sigma_att)
+                        d_n = -dcm.T @ meas.bias_direction_cam_km
+                    else:
+                        z, r_cov = to_inertial(meas.r_cam_km, meas.cov_cam_km2, dcm, sigma_att)
+                        d_n = None
+                    used, value = ukf.update(z, r_cov, gate=None if streak >= options.reacquire_after else gate,
+                                             bias_direction_km=d_n)
                     nis[run, i] = value
                     if used:
                         reacq += streak >= options.reacquire_after
@@ -225,10 +277,10 @@ def run_filter(track: MethodTrack, frames: list, options: EvalOptions, rejected_
                         status[run, i] = "rejected"
                 elif meas is not None:
                     status[run, i] = "rejected"
-                r_est[run, i], v_est[run, i] = ukf.x[:3], ukf.x[3:]
-                cov[run, i] = ukf.P
-                err = ukf.x - np.concatenate([f.r_true_km, f.v_true_km_per_s])
-                nees[run, i] = normalized_error_squared(err, ukf.P)
+                r_est[run, i], v_est[run, i] = ukf.x[:3], ukf.x[3:6]
+                cov[run, i] = ukf.P[:6, :6]
+                err = ukf.x[:6] - np.concatenate([f.r_true_km, f.v_true_km_per_s])
+                nees[run, i] = normalized_error_squared(err, cov[run, i])
             fallbacks += ukf.fallbacks
     return FilterResult(track.method, r_est, v_est, cov, nees, nis, status, int(reacq), int(fallbacks))
 

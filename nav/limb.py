@@ -4,7 +4,8 @@ Frames and pixels: :mod:`marsopnav.scenes.frames` (frame C: +z boresight, +x rig
 integer coordinates, ``image[row, column]``); Mars' body frame P is the IAU frame B. Lengths in km, pixels in px.
 
 1. Limb points (:func:`lit_limb_points`). The image is smoothed with a Gaussian of ``smoothing_sigma_px``; the disk
-   is Otsu's threshold's largest connected component (isolated hot pixels and cosmic-ray hits fall away); its
+   is the largest connected component above ``threshold_fraction`` of Otsu's threshold (Otsu alone cuts the dim
+   lit limb near the terminator off a linear image) (isolated hot pixels and cosmic-ray hits fall away); its
    boundary pixels are candidates. A candidate's outward normal ``m`` is minus the image gradient; its surface
    normal at the limb is ``K^-1 (m, 0)`` made perpendicular to the line of sight, and the candidate is kept only
    where that normal faces the Sun (``n . s_C > sun_margin``, ``s_C = [CN] s_N`` from the ephemeris and the
@@ -23,11 +24,18 @@ integer coordinates, ``image[row, column]``); Mars' body frame P is the IAU fram
    ``P_n = sigma^2 (H^T W H)^-1``, ``W = diag(1 / sigma_i^2)`` (sigma_i at 1 px);
    ``dr'/dn = (I - n n^T / (n^T n - 1)) / sqrt(n^T n - 1)``; ``P_C = B^-1 (dr'/dn) P_n (dr'/dn)^T B^-T``.
    ``sigma`` is the RMS of the fit's normalised residuals (floored at ``edge_sigma_floor_px``), multiplied by
-   ``sqrt(correlation_px)`` because the smoothing makes about that many neighbouring points share their noise.
+   ``sqrt(correlation_px)`` because about that many neighbouring points share their error: the smoothing (about
+   2 px) and the albedo features along the limb; the default 8 is the order that ``nav.evaluate.calibrate_limb``
+   measures on rendered frames (12 on the paper's Basilisk frames).
    A limb offset common to all points (photometry near the limb, the PSF, the sensor's encoding), of standard
    deviation ``radius_bias_sigma_px``, adds the rank-one term ``b^2 dr dr^T``, ``dr`` the change of the solution when
    every inlier moves 1 px outwards: with only the lit part of the limb this is a range error and a shift of the
-   centre towards the Sun, as a lit-limb bias does.
+   centre towards the Sun, as a lit-limb bias does. ``dr`` is returned (``Measurement.bias_direction_cam_km``) so
+   that a filter can estimate the offset as a state instead.
+   ``edge_offset_px`` moves every point inwards by a calibrated amount: the detector's offset for one camera and
+   encoding, measured on rendered frames of known truth (:func:`limb_offsets_px`, ``bench/nav.py``), never on the
+   sequence being evaluated. The paper's 8-bit Basilisk frames (sRGB-encoded, noise and box blur added after the
+   encoding) put the slope maximum about 0.2 px outside the limb.
 4. Robustness: RANSAC (Fischler and Bolles 1981) over minimal sets of ``ransac_sample`` points, inliers within
    ``ransac_threshold_px`` of the fitted horizon; the final fit uses the largest inlier set.
 """
@@ -50,26 +58,28 @@ from .measurement import CameraModel, Measurement, position_to_circle
 class LimbOptions:
     """Settings of the limb method (see the module docstring for what each does)."""
 
-    smoothing_sigma_px: float = 1.0
+    smoothing_sigma_px: float = 0.7
     profile_half_length_px: float = 4.0
     profile_step_px: float = 0.25
     sun_margin: float = 0.2
+    threshold_fraction: float = 0.3
     border_px: int = 3
     min_points: int = 20
     ransac_iterations: int = 60
     ransac_sample: int = 5
     ransac_threshold_px: float = 1.0
     edge_sigma_floor_px: float = 0.05
-    correlation_px: float = 2.0
+    correlation_px: float = 8.0
     radius_bias_sigma_px: float = 0.1
-    srgb_uint8: bool = True
+    srgb_uint8: bool = False
+    edge_offset_px: float = 0.0
     seed: int = 0
 
     def check(self) -> "LimbOptions":
         if self.radius_bias_sigma_px < 0:
             raise NavOptionsError(f"LimbOptions.radius_bias_sigma_px = {self.radius_bias_sigma_px} must be >= 0")
         for key in ("smoothing_sigma_px", "profile_half_length_px", "profile_step_px", "ransac_threshold_px",
-                    "edge_sigma_floor_px", "correlation_px"):
+                    "edge_sigma_floor_px", "correlation_px", "threshold_fraction"):
             if not getattr(self, key) > 0:
                 raise NavOptionsError(f"LimbOptions.{key} = {getattr(self, key)} must be positive")
         if self.ransac_sample < 3 or self.min_points < self.ransac_sample or self.ransac_iterations < 1:
@@ -89,8 +99,9 @@ def _srgb_to_linear(v: np.ndarray) -> np.ndarray:
 
 
 def _float_image(image: np.ndarray, srgb_uint8: bool) -> np.ndarray:
-    """A linear-intensity float image ``(H, W)``: colour averaged; 8-bit sRGB-encoded images (the paper-basilisk
-    mode writes the render that way) decoded, because the encoding's curve moves a blurred edge outwards."""
+    """A float image ``(H, W)``, colour averaged; with ``srgb_uint8`` an 8-bit image is decoded from sRGB to linear
+    intensity (right for a clean sRGB render; the paper's Basilisk frames blur after encoding, and decoding them
+    moves the edge 0.7 px inwards, so it is off by default)."""
     img = np.asarray(image)
     out = img.astype(np.float64)
     if img.dtype == np.uint8 and srgb_uint8:
@@ -107,7 +118,7 @@ def lit_limb_points(image: np.ndarray, camera: CameraModel, sun_direction_cam: n
     smooth = cv2.GaussianBlur(_float_image(image, options.srgb_uint8), (0, 0), options.smoothing_sigma_px)
     gray8 = to_gray8(smooth)
     level, _ = cv2.threshold(gray8, 0, 255, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
-    mask = (gray8 > level).astype(np.uint8)
+    mask = (gray8 > options.threshold_fraction * level).astype(np.uint8)
     count, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
     if count < 2:
         return np.zeros((0, 2))
@@ -153,6 +164,7 @@ def lit_limb_points(image: np.ndarray, camera: CameraModel, sun_direction_cam: n
     frac = np.clip(frac, -0.5, 0.5)
     t_star = t[k] + frac * options.profile_step_px
     good = (k > 1) & (k < len(t) - 2) & (y1 > 0)
+    t_star = t_star - options.edge_offset_px
     pts = np.column_stack([cols + t_star * m[:, 0], rows + t_star * m[:, 1]])[good]
     inside = (pts[:, 0] > b) & (pts[:, 0] < w - 1 - b) & (pts[:, 1] > b) & (pts[:, 1] < h - 1 - b)
     return pts[inside]
@@ -231,18 +243,29 @@ def horizon_position(points_px: np.ndarray, camera: CameraModel, dcm_pc: np.ndar
     b_inv = np.linalg.inv(b_mat)
     r_cam = b_inv @ r_scaled
     cov = b_inv @ jac @ cov_n @ jac.T @ b_inv.T
-    if options.radius_bias_sigma_px > 0:
-        # A limb offset shared by all points: move every inlier 1 px outwards (away from the fitted centre) and
-        # refit with the same weights; the change, scaled by the offset's sigma, is its (rank-one) covariance.
-        outward = pts[inl] - camera.project(r_cam)
-        outward /= np.linalg.norm(outward, axis=1, keepdims=True)
-        s_shift, _ = _scaled_rays(pts[inl] + outward, camera, b_mat)
-        n_shift = _solve_n(s_shift, 1.0 / sig**2)
-        if n_shift @ n_shift > 1.0:
-            dr = b_inv @ (n_shift / np.sqrt(n_shift @ n_shift - 1.0)) - r_cam
-            cov = cov + options.radius_bias_sigma_px**2 * np.outer(dr, dr)
-    stats = {"points": int(len(pts)), "inliers": int(inl.sum()), "edge_sigma_px": edge_sigma_px}
+    # A limb offset shared by all points: move every inlier 1 px outwards (away from the fitted centre) and refit
+    # with the same weights; the change is the solution's sensitivity to the offset, km per px (frame C).
+    outward = pts[inl] - camera.project(r_cam)
+    outward /= np.linalg.norm(outward, axis=1, keepdims=True)
+    s_shift, _ = _scaled_rays(pts[inl] + outward, camera, b_mat)
+    n_shift = _solve_n(s_shift, 1.0 / sig**2)
+    dr = b_inv @ (n_shift / np.sqrt(n_shift @ n_shift - 1.0)) - r_cam if n_shift @ n_shift > 1.0 else np.zeros(3)
+    cov = cov + options.radius_bias_sigma_px**2 * np.outer(dr, dr)
+    stats = {"points": int(len(pts)), "inliers": int(inl.sum()), "edge_sigma_px": edge_sigma_px,
+             "offset_sensitivity_km_per_px": dr.tolist()}
     return r_cam, 0.5 * (cov + cov.T), stats
+
+
+def limb_offsets_px(points_px: np.ndarray, camera: CameraModel, r_cam_true_km: np.ndarray, dcm_pc_true: np.ndarray,
+                    radii_km=MARS_RADII_KM) -> np.ndarray:
+    """Signed distance (px, positive outwards, first order) of each point ``(N, 2)`` from the true limb of Mars at
+    ``r_cam_true_km`` (frame C), with frame C -> B by ``dcm_pc_true``: ``-(s_i^T n - 1) / sigma_i`` (module
+    docstring, steps 2-3; a ray that misses the ellipsoid has ``s_i^T n < 1``)."""
+    b_mat = np.diag(1.0 / np.asarray(radii_km, dtype=float)) @ np.asarray(dcm_pc_true, dtype=float)
+    r_scaled = b_mat @ np.asarray(r_cam_true_km, dtype=float)
+    n = r_scaled / np.sqrt(r_scaled @ r_scaled - 1.0)
+    s, norms = _scaled_rays(np.asarray(points_px, dtype=float).reshape(-1, 2), camera, b_mat)
+    return -(s @ n - 1.0) / _sigma_per_px(n, s, norms, b_mat, camera)
 
 
 def limb_measurement(image: np.ndarray, camera: CameraModel, dcm_cn: np.ndarray, dcm_bn: np.ndarray,
@@ -258,4 +281,5 @@ def limb_measurement(image: np.ndarray, camera: CameraModel, dcm_cn: np.ndarray,
     sun_cam = c_cn @ np.asarray(sun_direction_inertial, dtype=float)
     pts = lit_limb_points(image, camera, sun_cam, options)
     r_cam, cov, stats = horizon_position(pts, camera, np.asarray(dcm_bn, dtype=float) @ c_cn.T, radii_km, options)
-    return Measurement("limb", r_cam, cov, position_to_circle(r_cam, camera), stats)
+    return Measurement("limb", r_cam, cov, position_to_circle(r_cam, camera), stats,
+                       np.asarray(stats["offset_sensitivity_km_per_px"]), options.radius_bias_sigma_px)

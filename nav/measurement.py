@@ -60,6 +60,18 @@ class Measurement:
     cov_cam_km2: np.ndarray
     circle_px: np.ndarray
     info: dict = field(default_factory=dict)
+    #: Sensitivity of ``r_cam_km`` to the method's shared pixel offset (a limb offset, a radius bias), km per px,
+    #: frame C; ``cov_cam_km2`` includes ``bias_sigma_px^2 d d^T`` of it.
+    bias_direction_cam_km: np.ndarray | None = None
+    bias_sigma_px: float = 0.0
+
+    @property
+    def white_cov_cam_km2(self) -> np.ndarray:
+        """The covariance without the shared-offset term (for a filter that estimates the offset as a state)."""
+        if self.bias_direction_cam_km is None:
+            return self.cov_cam_km2
+        d = self.bias_direction_cam_km
+        return self.cov_cam_km2 - self.bias_sigma_px**2 * np.outer(d, d)
 
 
 def circle_to_position(circle_px, cov_circle_px2, camera: CameraModel,
@@ -68,6 +80,13 @@ def circle_to_position(circle_px, cov_circle_px2, camera: CameraModel,
 
     ``circle_px = (x, y, rho)`` and its ``(3, 3)`` covariance in px^2. Equations: module docstring.
     """
+    r, cov, _ = circle_to_position_jacobian(circle_px, cov_circle_px2, camera, radius_km)
+    return r, cov
+
+
+def circle_to_position_jacobian(circle_px, cov_circle_px2, camera: CameraModel,
+                                radius_km: float = MARS_EQUATORIAL_RADIUS_KM):
+    """:func:`circle_to_position` and its Jacobian ``d r / d (x, y, rho)`` (km per px, ``(3, 3)``)."""
     x, y, rho = (float(v) for v in circle_px)
     if not rho > 0:
         raise ValueError(f"the circle's radius must be positive, got {rho} px")
@@ -83,7 +102,7 @@ def circle_to_position(circle_px, cov_circle_px2, camera: CameraModel,
         -radius_km / (t * t * np.sqrt(1.0 + t * t)) * d / camera.fx_px,
     ])
     cov = jac @ np.asarray(cov_circle_px2, dtype=float) @ jac.T
-    return range_km * d, 0.5 * (cov + cov.T)
+    return range_km * d, 0.5 * (cov + cov.T), jac
 
 
 def position_to_circle(r_cam_km: np.ndarray, camera: CameraModel,

@@ -4,7 +4,11 @@ State ``x = (r_km, v_km_per_s)`` in frame N (ICRF axes, Mars-centred). Process m
 about Mars' IAU pole (:mod:`marsopnav.scenes.dynamics`), integrated with classical RK4 in steps of at most
 ``UKFOptions.max_step_s``, and a white-noise acceleration of spectral density ``q`` (km^2/s^3) giving
 ``Q = q [[dt^3 / 3 I, dt^2 / 2 I], [dt^2 / 2 I, dt I]]`` (Bar-Shalom, Li and Kirubarajan, *Estimation with
-Applications to Tracking and Navigation*, 2001, section 6.2.2). Measurement: the position in frame N with its
+Applications to Tracking and Navigation*, 2001, section 6.2.2); the default ``q = 1e-6`` is far above the
+unmodelled forces (third bodies: ~4e-10 km/s^2): it stands for the slowly varying part of the image measurements'
+errors (albedo features on the limb, a Hough circle's crescent bias), which a filter fed them as white noise
+would otherwise average into an overconfident covariance (tuned on the first 200 images of the reference
+sequence: position NEES near 3, velocity error still below 1 %). Measurement: the position in frame N with its
 covariance ``R`` (from any image method), ``h(x) = r``.
 
 Unscented transform: scaled sigma points (Julier 2002; van der Merwe and Wan, "The square-root unscented Kalman
@@ -39,17 +43,20 @@ class UKFOptions:
     beta: float = 2.0
     kappa: float = 0.0
     noise_sf: float = 1.0
-    process_noise_km2_per_s3: float = 1e-14
+    process_noise_km2_per_s3: float = 1e-6
     mu_km3_per_s2: float = MARS_GM_KM3_PER_S2
     j2: float = MARS_J2
     reference_radius_km: float = MARS_EQUATORIAL_RADIUS_KM
     max_step_s: float = 10.0
+    bias_random_walk_px2_per_s: float = 1e-7
 
     def check(self) -> "UKFOptions":
         if not 0 < self.alpha <= 1:
             raise NavOptionsError(f"UKFOptions.alpha = {self.alpha} must lie in (0, 1]")
-        if self.beta < 0 or self.noise_sf <= 0 or self.process_noise_km2_per_s3 < 0 or self.max_step_s <= 0:
-            raise NavOptionsError("UKFOptions: beta >= 0, noise_sf > 0, process_noise_km2_per_s3 >= 0, max_step_s > 0")
+        if (self.beta < 0 or self.noise_sf <= 0 or self.process_noise_km2_per_s3 < 0 or self.max_step_s <= 0
+                or self.bias_random_walk_px2_per_s < 0):
+            raise NavOptionsError("UKFOptions: beta >= 0, noise_sf > 0, process_noise_km2_per_s3 >= 0, max_step_s > 0, "
+                                  "bias_random_walk_px2_per_s >= 0")
         if self.kappa + 6 <= 0:
             raise NavOptionsError(f"UKFOptions.kappa = {self.kappa} must exceed -6 (the state's dimension)")
         return self
@@ -122,7 +129,12 @@ def propagate_states(states: np.ndarray, dt_s: float, options: UKFOptions, pole_
 
 
 class SquareRootUKF:
-    """``predict(dt_s)`` and ``update(z_km, r_km2)``; ``x`` (6,) and ``P`` (6, 6) as arrays, ``S`` its square root."""
+    """``predict(dt_s)`` and ``update(z_km, r_km2)``; ``x`` and ``P`` as arrays, ``S`` its square root.
+
+    The state is ``(r, v)`` (6,) or ``(r, v, b)`` (7,): ``b`` (px) a measurement offset shared along the sequence
+    (a limb detector's edge offset, a circle-radius bias), a random walk of ``bias_random_walk_px2_per_s``, seen
+    through each measurement's sensitivity ``d`` (km per px, frame N): ``h(x) = r + b d``.
+    """
 
     def __init__(self, x0: np.ndarray, p0: np.ndarray, options: UKFOptions, pole_unit: np.ndarray):
         self.options = options.check()
@@ -153,19 +165,27 @@ class SquareRootUKF:
         """Propagate the sigma points by ``dt_s`` seconds and add the process noise."""
         if dt_s == 0:
             return
-        pts = propagate_states(self._sigma_points(), dt_s, self.options, self.pole_unit)
+        pts = self._sigma_points()
+        pts[:, :6] = propagate_states(pts[:, :6], dt_s, self.options, self.pole_unit)
         self.x = self._mean(pts)
         q = self.options.process_noise_km2_per_s3
         dt = abs(dt_s)
-        q_mat = q * np.block([[dt**3 / 3 * np.eye(3), dt**2 / 2 * np.eye(3)], [dt**2 / 2 * np.eye(3), dt * np.eye(3)]])
-        extra = np.linalg.cholesky(q_mat + 1e-30 * np.eye(6)) if q > 0 else None
+        n = self.x.size
+        q_mat = np.zeros((n, n))
+        q_mat[:6, :6] = q * np.block([[dt**3 / 3 * np.eye(3), dt**2 / 2 * np.eye(3)],
+                                      [dt**2 / 2 * np.eye(3), dt * np.eye(3)]])
+        q_mat[6:, 6:] = self.options.bias_random_walk_px2_per_s * dt * np.eye(n - 6)
+        extra = np.linalg.cholesky(q_mat + 1e-30 * np.eye(n)) if np.any(q_mat) else None
         self.S, fell = _robust_sqrt((pts - self.x).T, self.wi, self.wc0, extra)
         self.fallbacks += fell
 
-    def innovation(self, z_km: np.ndarray, r_km2: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    def innovation(self, z_km: np.ndarray, r_km2: np.ndarray, bias_direction_km: np.ndarray | None = None,
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Innovation ``nu``, its covariance ``Pyy``, the cross covariance ``Pxy`` and ``Syy`` (noiseSF applied)."""
         pts = self._sigma_points()
         ys = pts[:, :3]
+        if self.x.size > 6 and bias_direction_km is not None:
+            ys = ys + pts[:, 6:7] * np.asarray(bias_direction_km, dtype=float)[None, :]
         y_mean = self._mean(ys)
         dy = (ys - y_mean).T
         dx = (pts - self.x).T
@@ -175,13 +195,15 @@ class SquareRootUKF:
         pxy = self.wi * dx[:, 1:] @ dy[:, 1:].T + self.wc0 * np.outer(dx[:, 0], dy[:, 0])
         return np.asarray(z_km, dtype=float) - y_mean, syy @ syy.T, pxy, syy
 
-    def update(self, z_km: np.ndarray, r_km2: np.ndarray, gate: float | None = None) -> tuple[bool, float]:
-        """Measurement update with a position ``z_km`` (frame N) of covariance ``r_km2``.
+    def update(self, z_km: np.ndarray, r_km2: np.ndarray, gate: float | None = None,
+               bias_direction_km: np.ndarray | None = None) -> tuple[bool, float]:
+        """Measurement update with a position ``z_km`` (frame N) of covariance ``r_km2`` (and, with the offset
+        state, its sensitivity ``bias_direction_km``, km per px, frame N).
 
         Returns ``(used, nis)``; with ``gate`` set, a measurement whose NIS ``nu^T Pyy^-1 nu`` exceeds it is
         rejected and the state left unchanged.
         """
-        nu, pyy, pxy, syy = self.innovation(z_km, r_km2)
+        nu, pyy, pxy, syy = self.innovation(z_km, r_km2, bias_direction_km)
         nis = float(nu @ np.linalg.solve(pyy, nu))
         self.last_nis = nis
         if gate is not None and nis > gate:

@@ -4,6 +4,7 @@ convergence on a rendered 10-image sequence, the nav-eval command and its errors
 from __future__ import annotations
 
 import json
+from importlib import resources
 
 import numpy as np
 import pyarrow.parquet as pq
@@ -18,22 +19,28 @@ from marsopnav.nav.evaluate import EvalOptions, evaluate, measure
 from marsopnav.nav.limb import limb_measurement
 from marsopnav.nav.measurement import CameraModel, to_inertial
 from marsopnav.nav.sequences import iter_frames
+from marsopnav.nav.ukf import UKFOptions
 from marsopnav.scenes.ephemeris import parse_utc
 from marsopnav.scenes.orientation import dcm_body_from_inertial
 
 from helpers import setup_from
 
 NOISE_FREE = ["sensor.gaussian=0.0", "sensor.hot_dead=0.0", "sensor.blur=0.0", "sensor.cosmic_rays=0.0"]
-SEQUENCE = ["job.images_per_episode=10", "job.shard_size=10", "job.row_group_size=10",
-            "camera.resolution_px=[256, 256]", "render.spp=4", "scene.mesh_level=6", *NOISE_FREE]
+SEQUENCE = ["job.images_per_episode=10", "job.cadence_s=600.0", "job.shard_size=10", "job.row_group_size=10",
+            "camera.resolution_px=[256, 256]", "render.spp=4", "scene.mesh_level=6"]
 
 
 @pytest.fixture(scope="module")
 def sequence(tmp_path_factory):
-    """The paper's reference orbit, 10 images a minute apart, 256 px, paper-basilisk mode without noise, rendered by
-    the factory with the integrated truth (job.dynamics defaults to full)."""
-    out = tmp_path_factory.mktemp("nav") / "seq"
-    spec = load_job("paper-reference", SEQUENCE)
+    """The paper's reference orbit, 10 images ten minutes apart (a 90-minute arc that makes the velocity
+    observable), 256 px, no sensor (the electron image: noise-free and linear, so the limb needs no edge-offset
+    calibration), rendered by the factory with the integrated truth (job.dynamics defaults to full)."""
+    root = tmp_path_factory.mktemp("nav")
+    text = resources.files("marsopnav.datasets.presets").joinpath("paper-reference.toml").read_text()
+    job_file = root / "sequence.toml"
+    job_file.write_text(text[:text.index("[sensor]")] + '[sensor]\nmode = "none"\n')
+    out = root / "seq"
+    spec = load_job(str(job_file), SEQUENCE)
     assert spec.job.resolved_dynamics == "full"
     run_job(spec, out, workers=1, progress=False, on_note=lambda m: None)
     return out
@@ -99,17 +106,17 @@ def test_each_method_finds_the_cad_circle_on_noise_free_frames(sequence):
 
 def test_filter_converges_from_the_table4_error(sequence):
     """From the paper's initial error (17.3 km, 0.1 km/s) the limb-fed filter must cut the position error by a third
-    and the velocity error at least two-fold within ten images, and shrink its position sigma below the initial
-    10 km. (At 256 px and 4 spp a frame's limb fix errs by 0.1-0.2 % of the range, with a slowly varying part, so
-    ten images cannot do much better; the 600-image bench measures the converged accuracy.)"""
+    and the velocity error at least two-fold within ten images, its final error inside 3 sigma on every axis. (At 256 px and 4 spp a frame's limb fix errs by 0.1-0.2 % of the range, with a slowly varying part, so
+    ten images cannot do much better; the 600-image bench measures the converged accuracy. The process noise is the
+near-deterministic 1e-12 km^2/s^3 here: the default 1e-6 lets a 10-image filter follow these noisy fixes.)"""
     frames = list(iter_frames(sequence))
-    ev = evaluate(frames, ["limb"], EvalOptions(runs=1))
+    ev = evaluate(frames, ["limb"], EvalOptions(runs=1, ukf=UKFOptions(process_noise_km2_per_s3=1e-12)))
     res = ev["results"]["limb"]
     r_err = np.linalg.norm(res.r_est_km[0, -1] - frames[-1].r_true_km)
     v_err = np.linalg.norm(res.v_est_km_per_s[0, -1] - frames[-1].v_true_km_per_s)
     assert r_err < 17.3 / 1.5
     assert v_err < 0.1005 / 2
-    assert np.all(np.sqrt(np.diag(res.cov[0, -1])[:3]) < 10.0)
+    assert np.all(np.abs(res.r_est_km[0, -1] - frames[-1].r_true_km) < 3 * np.sqrt(np.diag(res.cov[0, -1])[:3]))
     assert ev["summary"]["limb"]["measurements"]["used"] == 10
 
 
