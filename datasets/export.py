@@ -6,22 +6,27 @@
   the spacecraft's inertial position in metres; ``OUT/labels.csv`` carries every scalar label as well.
 * ``hf``: ``OUT/data/train-00000.parquet``... with an ``image`` struct ``{bytes: PNG, path}`` (the layout that
   ``datasets.load_dataset("parquet", data_files=...)`` decodes as an Image feature) and the scalar labels.
+
+An export is written into a temporary directory beside ``OUT`` and renamed onto it only when complete: a damaged
+or missing shard (named in the :class:`ShardError`) leaves no partial export behind.
 """
 
 from __future__ import annotations
 
 import csv
 import json
+import os
+import shutil
 from pathlib import Path
 
 import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from .inspect import iter_samples
-from .shards import IMAGE_COLUMNS, ShardError, decode_column, read_manifest, shard_files
+from .shards import IMAGE_COLUMNS, DatasetShards, ShardError, ShardReader, dataset_shards
 
 FORMATS = ("png", "hf")
+PATH_KEYS = {"csv", "images", "files"}
 BASILISK_COLUMNS = ["Filename", "Valid", "X_p", "Y_p", "rho_p", "r_BN_N_1", "r_BN_N_2", "r_BN_N_3"]
 
 
@@ -34,8 +39,8 @@ def _png_bytes(image: np.ndarray) -> bytes:
     return buf.tobytes()
 
 
-def _scalar_columns(directory: Path) -> list[str]:
-    schema = pq.read_schema(shard_files(directory)[0])
+def _scalar_columns(shards: DatasetShards) -> list[str]:
+    schema = ShardReader(shards.paths[0]).schema()
     out = []
     for f in schema:
         if f.name in IMAGE_COLUMNS or f.name.endswith("_shape") or f.name.endswith("_dtype"):
@@ -46,8 +51,12 @@ def _scalar_columns(directory: Path) -> list[str]:
     return out
 
 
-def _columns_without_electrons(directory: Path) -> list[str]:
-    return [n for n in pq.read_schema(shard_files(directory)[0]).names if not n.startswith("electrons")]
+def _rows(shards: DatasetShards, columns: list[str]):
+    """``(reader, row)`` for every sample in order (images still encoded)."""
+    for reader in shards.readers():
+        for g in range(reader.num_row_groups):
+            for row in reader.read(g, columns).to_pylist():
+                yield reader, row
 
 
 def export(directory: Path, fmt: str, out: Path) -> dict:
@@ -55,22 +64,33 @@ def export(directory: Path, fmt: str, out: Path) -> dict:
     directory, out = Path(directory), Path(out)
     if fmt not in FORMATS:
         raise ShardError(f"--format {fmt!r}: expected one of {', '.join(FORMATS)}")
-    if read_manifest(directory) is None:
-        raise ShardError(f"{directory} is not a marsopnav dataset (no manifest.json)")
-    if out.exists() and any(out.iterdir()):
-        raise ShardError(f"--out {out} is not empty; choose an empty directory")
-    first = pq.read_table(shard_files(directory)[0], columns=["image_dtype"]).column(0)[0].as_py()
+    if out.exists() and (not out.is_dir() or any(out.iterdir())):
+        raise ShardError(f"--out {out} is not an empty directory; choose an empty or new one")
+    shards = dataset_shards(directory)
+    columns = [n for n in ShardReader(shards.paths[0]).schema().names if not n.startswith("electrons")]
+    first = ShardReader(shards.paths[0]).read(0, ["image_dtype"]).column(0)[0].as_py()
     if first not in ("uint8", "uint16"):
         raise ShardError(f"{directory} stores {first} images (sensor mode 'none'); PNG and HF exports need the 8- or "
                          "16-bit images of a physical or paper-basilisk sensor")
-    out.mkdir(parents=True, exist_ok=True)
-    scalars = _scalar_columns(directory)
-    if fmt == "png":
-        return _export_png(directory, out, scalars)
-    return _export_hf(directory, out, scalars)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(f".{out.name}.partial-{os.getpid()}")
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir()
+    try:
+        scalars = _scalar_columns(shards)
+        info = (_export_png if fmt == "png" else _export_hf)(shards, tmp, scalars, columns)
+        if out.exists():
+            out.rmdir()  # empty, checked above
+        os.replace(tmp, out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    for key in PATH_KEYS.intersection(info):  # relative to the export's root
+        info[key] = [str(out / p) for p in info[key]] if isinstance(info[key], list) else str(out / info[key])
+    return info
 
 
-def _export_png(directory: Path, out: Path, scalars: list[str]) -> dict:
+def _export_png(shards: DatasetShards, out: Path, scalars: list[str], columns: list[str]) -> dict:
     from marsopnav.renderer.imageio import write_png
 
     images = out / "images"
@@ -81,14 +101,14 @@ def _export_png(directory: Path, out: Path, scalars: list[str]) -> dict:
         wb.writerow(BASILISK_COLUMNS)
         wl = csv.DictWriter(fl, fieldnames=["Filename"] + scalars, extrasaction="ignore")
         wl.writeheader()
-        for row in iter_samples(directory, _columns_without_electrons(directory)):
+        for reader, row in _rows(shards, columns):
             name = f"{row['sample_id']:08d}.png"
-            write_png(images / name, decode_column(row))
+            write_png(images / name, reader.decode(row))
             r_m = np.asarray(row["position_km"]) * 1e3
             wb.writerow([name, int(bool(row["valid"])), row["center_x_px"], row["center_y_px"], row["radius_px"], *r_m])
             wl.writerow({"Filename": name, **{k: row[k] for k in scalars}})
             n += 1
-    return {"format": "png", "samples": n, "csv": str(out / "data.csv"), "images": str(images)}
+    return {"format": "png", "samples": n, "csv": "data.csv", "images": "images"}
 
 
 def _hf_features(table: pa.Table) -> dict:
@@ -101,25 +121,26 @@ def _hf_features(table: pa.Table) -> dict:
     return feats
 
 
-def _export_hf(directory: Path, out: Path, scalars: list[str]) -> dict:
+def _export_hf(shards: DatasetShards, out: Path, scalars: list[str], columns: list[str]) -> dict:
     data = out / "data"
     data.mkdir()
     written = []
     image_type = pa.struct([("bytes", pa.binary()), ("path", pa.string())])
-    for k, shard in enumerate(shard_files(directory)):
-        pf = pq.ParquetFile(shard)
+    n = 0
+    for k, reader in enumerate(shards.readers()):
         batches = []
-        for rg in range(pf.num_row_groups):
-            for row in pf.read_row_group(rg, columns=_columns_without_electrons(directory)).to_pylist():
-                img = decode_column(row)
+        for g in range(reader.num_row_groups):
+            for row in reader.read(g, columns).to_pylist():
+                img = reader.decode(row)
                 batches.append({"image": {"bytes": _png_bytes(img), "path": f"{row['sample_id']:08d}.png"},
                                 **{c: row[c] for c in scalars}})
-        columns = {"image": pa.array([b["image"] for b in batches], type=image_type)}
+        columns_out = {"image": pa.array([b["image"] for b in batches], type=image_type)}
         for c in scalars:
-            columns[c] = pa.array([b[c] for b in batches])
-        table = pa.table(columns)
+            columns_out[c] = pa.array([b[c] for b in batches])
+        table = pa.table(columns_out)
         table = table.replace_schema_metadata({b"huggingface": json.dumps({"info": {"features": _hf_features(table)}}).encode()})
         path = data / f"train-{k:05d}.parquet"
         pq.write_table(table, path, compression="zstd")
-        written.append(str(path))
-    return {"format": "hf", "files": written}
+        written.append(str(path.relative_to(out)))
+        n += len(batches)
+    return {"format": "hf", "samples": n, "files": written}

@@ -1,4 +1,8 @@
-"""Inspection of a dataset directory: counts, schema, label ranges and histograms, verification, contact sheets."""
+"""Inspection of a dataset directory: counts, schema, label ranges and histograms, verification, contact sheets.
+
+The summary reads the shards the manifest lists (page checksums verified) and reports missing ones: a dataset is
+``complete`` only when the manifest says so and every listed shard is on disk.
+"""
 
 from __future__ import annotations
 
@@ -6,10 +10,10 @@ from pathlib import Path
 
 import numpy as np
 import pyarrow as pa
-import pyarrow.parquet as pq
 
 from .shards import (
-    MANIFEST, IMAGE_COLUMNS, ShardError, decode_column, invalid_reason, read_manifest, shard_files, verify_shard,
+    IMAGE_COLUMNS, MANIFEST, DatasetShards, ShardError, ShardReader, dataset_shards, invalid_reason, read_manifest,
+    shard_files, verify_shard,
 )
 
 #: Label columns summarized and plotted (the drawn noise parameters are added automatically).
@@ -17,32 +21,24 @@ SUMMARY_COLUMNS = ("range_km", "radius_px", "phase_deg", "center_x_px", "center_
                    "exposure_s")
 
 
-def _label_table(directory: Path) -> pa.Table:
-    files = shard_files(directory)
-    if not files:
-        raise ShardError(f"{directory} holds no shards")
+def _label_table(shards: DatasetShards) -> pa.Table:
     tables = []
-    for f in files:
-        try:
-            schema = pq.read_schema(f)
-            cols = [n for n in schema.names if n not in IMAGE_COLUMNS]
-            tables.append(pq.read_table(f, columns=cols))
-        except (OSError, pa.ArrowException) as exc:
-            raise ShardError(f"{f.name}: unreadable Parquet ({exc}); run inspect --verify") from None
+    for reader in shards.readers():
+        cols = [n for n in reader.schema().names if n not in IMAGE_COLUMNS]
+        tables.extend(reader.read(g, cols) for g in range(reader.num_row_groups))
     try:
         return pa.concat_tables(tables, promote_options="permissive")
     except pa.ArrowException as exc:
-        raise ShardError(f"{directory}: shards disagree on their columns ({exc})") from None
+        raise ShardError(f"{shards.directory}: shards disagree on their columns ({exc})") from None
 
 
 def summarize(directory: Path, bins: int = 10) -> dict:
     """Counts, schema, per-column ranges and histograms, and the invalid samples with their reasons."""
     directory = Path(directory)
-    manifest = read_manifest(directory)
-    if manifest is None:
-        raise ShardError(f"{directory} has no {MANIFEST}: not a marsopnav dataset")
-    t = _label_table(directory)
-    schema = pq.read_schema(shard_files(directory)[0])
+    shards = dataset_shards(directory, allow_missing=True, warn=False)
+    manifest = shards.manifest
+    t = _label_table(shards)
+    schema = ShardReader(shards.paths[0]).schema()
     candidates = list(SUMMARY_COLUMNS) + [n for n in t.column_names if n.startswith("drawn.")]
     numeric = [c for c in candidates if c in t.column_names
                and (pa.types.is_floating(t.schema.field(c).type) or pa.types.is_integer(t.schema.field(c).type))]
@@ -52,7 +48,10 @@ def summarize(directory: Path, bins: int = 10) -> dict:
         x = x[np.isfinite(x)]
         if x.size == 0:
             continue
-        counts, edges = np.histogram(x, bins=bins)
+        lo, hi = float(x.min()), float(x.max())
+        if hi - lo <= 1e-9 * max(1.0, abs(lo), abs(hi)):  # equal up to rounding: one bin around the value
+            lo, hi = lo - 0.5, hi + 0.5
+        counts, edges = np.histogram(x, bins=bins, range=(lo, hi))
         stats[c] = {"min": float(x.min()), "max": float(x.max()), "mean": float(x.mean()), "std": float(x.std()),
                     "histogram": {"counts": counts.tolist(), "edges": edges.tolist()}}
     rows = t.select(["sample_id", "valid", "in_shadow", "disk_in_frame", "lit_disk_visible"]).to_pylist()
@@ -61,11 +60,13 @@ def summarize(directory: Path, bins: int = 10) -> dict:
         "directory": str(directory),
         "job": manifest["job"]["job"]["name"],
         "job_sha256": manifest["job_sha256"],
-        "complete": manifest["complete"],
+        "complete": bool(manifest["complete"]) and not shards.missing,
         "samples_expected": manifest["n_samples"],
         "samples_present": t.num_rows,
         "shards_expected": manifest["n_shards"],
-        "shards_present": len(manifest["shards"]),
+        "shards_present": len(shards.paths),
+        "shards_missing": shards.missing,
+        "shards_unlisted": shards.unlisted,
         "counts": manifest.get("counts", {}),
         "schema": {f.name: str(f.type) for f in schema},
         "disk_in_frame": {k: int(v) for k, v in zip(*np.unique(t.column("disk_in_frame").to_numpy(zero_copy_only=False),
@@ -93,14 +94,6 @@ def verify(directory: Path) -> list[str]:
     return problems
 
 
-def iter_samples(directory: Path, columns: list[str] | None = None):
-    """Rows of every shard in sample order (dicts; images still encoded)."""
-    for f in shard_files(directory):
-        pf = pq.ParquetFile(f)
-        for rg in range(pf.num_row_groups):
-            yield from pf.read_row_group(rg, columns=columns).to_pylist()
-
-
 def to_display(image: np.ndarray) -> np.ndarray:
     """8-bit grey view of a DN or electron image (linear stretch to the 99.9th percentile)."""
     img = image.astype(np.float64)
@@ -111,16 +104,15 @@ def to_display(image: np.ndarray) -> np.ndarray:
     return np.clip((img - lo) / (hi - lo) * 255, 0, 255).astype(np.uint8)
 
 
-def _picked_rows(directory: Path, picks: set, columns: list[str]):
-    """The rows whose ``sample_id`` is in ``picks``, reading only the row groups that hold them."""
-    for f in shard_files(directory):
-        pf = pq.ParquetFile(f)
-        for rg in range(pf.num_row_groups):
-            ids = pf.read_row_group(rg, columns=["sample_id"]).column(0).to_pylist()
+def _picked_rows(shards: DatasetShards, picks: set, columns: list[str]):
+    """``(reader, row)`` for the rows whose ``sample_id`` is in ``picks``, reading only the row groups that hold them."""
+    for reader in shards.readers():
+        for g in range(reader.num_row_groups):
+            ids = reader.read(g, ["sample_id"]).column(0).to_pylist()
             wanted = [k for k, sid in enumerate(ids) if sid in picks]
             if wanted:
-                table = pf.read_row_group(rg, columns=columns)
-                yield from table.take(wanted).to_pylist()
+                for row in reader.read(g, columns).take(wanted).to_pylist():
+                    yield reader, row
 
 
 def contact_sheet(directory: Path, path: Path, n: int = 16, tile_px: int = 256) -> Path:
@@ -131,12 +123,12 @@ def contact_sheet(directory: Path, path: Path, n: int = 16, tile_px: int = 256) 
     wanted = ["sample_id", "image", "image_shape", "image_dtype", "center_x_px", "center_y_px", "radius_px",
               "ellipse_center_x_px", "ellipse_center_y_px", "ellipse_semi_major_px", "ellipse_semi_minor_px",
               "ellipse_angle_deg", "phase_deg", "range_km", "valid"]
-    manifest = read_manifest(directory)
-    total = manifest["n_samples"] if manifest else 0
+    shards = dataset_shards(directory, allow_missing=True, warn=False)
+    total = shards.manifest["n_samples"]
     picks = set(np.linspace(0, max(total - 1, 0), num=min(n, max(total, 1))).round().astype(int).tolist())
     tiles = []
-    for row in _picked_rows(directory, picks, wanted):
-        img = to_display(decode_column(row))
+    for reader, row in _picked_rows(shards, picks, wanted):
+        img = to_display(reader.decode(row))
         h, w = img.shape
         scale = tile_px / max(h, w)
         tile = cv2.cvtColor(cv2.resize(img, (round(w * scale), round(h * scale)), interpolation=cv2.INTER_AREA),
@@ -146,7 +138,7 @@ def contact_sheet(directory: Path, path: Path, n: int = 16, tile_px: int = 256) 
             # Image pixel centres are at integers and so are the tile's: x_tile = (x + 0.5) scale - 0.5.
             return int(round(((v + 0.5) * scale - 0.5) * 16))  # 4 fractional bits
 
-        if np.isfinite(row["center_x_px"]):
+        if row["center_x_px"] is not None and np.isfinite(row["center_x_px"]):
             cv2.circle(tile, (px(row["center_x_px"]), px(row["center_y_px"])), int(round(row["radius_px"] * scale * 16)),
                        (0, 200, 0), 1, cv2.LINE_AA, 4)
         if row["ellipse_semi_major_px"] is not None and np.isfinite(row["ellipse_semi_major_px"] or np.nan):

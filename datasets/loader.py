@@ -5,6 +5,10 @@ Both return ``(image, labels)``: the image as stored (NumPy; ``uint16`` DN from 
 render) and a dict of the requested label columns. Random access reads one Parquet row group (16-32 samples) and keeps the last few
 decoded in memory, so nearby indices are cheap. Files are opened lazily in each process, so the objects can be
 handed to ``torch.utils.data.DataLoader`` workers.
+
+What is read is what the manifest lists: a missing shard is an error (or, with ``allow_missing=True``, a warning
+with the count), a shard-named file the manifest does not list is ignored with a warning, and every page's
+checksum is verified as it is read; a failure names the file and the samples (:class:`ShardError`).
 """
 
 from __future__ import annotations
@@ -14,55 +18,52 @@ from collections import OrderedDict
 from pathlib import Path
 
 import numpy as np
-import pyarrow.parquet as pq
 
-from .shards import ShardError, decode_column, read_manifest, shard_files
+from .shards import ShardReader, dataset_shards
 
 DEFAULT_LABELS = ("sample_id", "center_x_px", "center_y_px", "radius_px", "valid", "range_km", "phase_deg")
 
 
 class _Index:
-    """Global sample order -> (shard file, row group, row in group)."""
+    """Global sample order -> (shard file, row group, row in group), from the manifest's shards."""
 
-    def __init__(self, directory: Path):
+    def __init__(self, directory: Path, allow_missing: bool = False):
         self.directory = Path(directory)
-        if read_manifest(self.directory) is None:
-            raise ShardError(f"{directory} is not a marsopnav dataset (no manifest.json)")
-        self.files = shard_files(self.directory)
-        if not self.files:
-            raise ShardError(f"{directory} holds no shards")
+        shards = dataset_shards(self.directory, allow_missing=allow_missing)
+        self.files, self.first_sample = shards.paths, shards.first_sample
         self.locations = []
         for fi, f in enumerate(self.files):
-            md = pq.ParquetFile(f).metadata
-            for rg in range(md.num_row_groups):
-                for r in range(md.row_group(rg).num_rows):
-                    self.locations.append((fi, rg, r))
+            reader = ShardReader(f, self.first_sample[fi])
+            for rg, n in enumerate(reader.group_rows):
+                self.locations.extend((fi, rg, r) for r in range(n))
+            reader.close()
 
 
 class _OpenFiles:
-    """At most ``limit`` open Parquet files (least recently used closed first): a dataset may have thousands."""
+    """At most ``limit`` open shards (least recently used closed first): a dataset may have thousands."""
 
-    def __init__(self, paths, limit: int = 16):
-        self.paths, self.limit, self.open = paths, limit, OrderedDict()
+    def __init__(self, index: _Index, limit: int = 16):
+        self.index, self.limit, self.open = index, limit, OrderedDict()
 
-    def get(self, fi: int) -> pq.ParquetFile:
-        pf = self.open.get(fi)
-        if pf is None:
-            pf = self.open[fi] = pq.ParquetFile(self.paths[fi])
+    def get(self, fi: int) -> ShardReader:
+        reader = self.open.get(fi)
+        if reader is None:
+            reader = self.open[fi] = ShardReader(self.index.files[fi], self.index.first_sample[fi])
             while len(self.open) > self.limit:
                 self.open.popitem(last=False)[1].close()
         else:
             self.open.move_to_end(fi)
-        return pf
+        return reader
 
 
 class ShardDataset:
     """Map-style dataset over a dataset directory: ``ds[i] -> (image, labels)``."""
 
-    def __init__(self, directory, labels=DEFAULT_LABELS, cache_row_groups: int = 4, transform=None):
-        self.index = _Index(directory)
+    def __init__(self, directory, labels=DEFAULT_LABELS, cache_row_groups: int = 4, transform=None,
+                 allow_missing: bool = False):
+        self.index = _Index(directory, allow_missing)
         self.labels = tuple(labels)
-        self.columns = ["image", "image_shape", "image_dtype", *[c for c in self.labels if c not in ("image",)]]
+        self.columns = list(dict.fromkeys(["image", "image_shape", "image_dtype", "sample_id", *self.labels]))
         self.cache_size = cache_row_groups
         self.transform = transform
         self._pid = None
@@ -72,11 +73,11 @@ class ShardDataset:
 
     def _group(self, fi: int, rg: int):
         if self._pid != os.getpid():  # a new process (DataLoader worker): fresh handles and cache
-            self._pid, self._files, self._cache = os.getpid(), _OpenFiles(self.index.files), OrderedDict()
+            self._pid, self._files, self._cache = os.getpid(), _OpenFiles(self.index), OrderedDict()
         key = (fi, rg)
         table = self._cache.get(key)
         if table is None:
-            table = self._files.get(fi).read_row_group(rg, columns=self.columns)
+            table = self._files.get(fi).read(rg, columns=self.columns)
             self._cache[key] = table
             while len(self._cache) > self.cache_size:
                 self._cache.popitem(last=False)
@@ -89,14 +90,15 @@ class ShardDataset:
             raise IndexError(f"sample {i} out of range (0..{len(self) - 1})")
         fi, rg, r = self.index.locations[i]
         row = self._group(fi, rg).slice(r, 1).to_pylist()[0]
-        image = decode_column(row)
+        image = self._files.get(fi).decode(row)
         labels = {k: row[k] for k in self.labels}
         if self.transform is not None:
             return self.transform(image, labels)
         return image, labels
 
 
-def iterable(directory, labels=DEFAULT_LABELS, shuffle: bool = False, seed: int = 0, transform=None):
+def iterable(directory, labels=DEFAULT_LABELS, shuffle: bool = False, seed: int = 0, transform=None,
+             allow_missing: bool = False):
     """A ``torch.utils.data.IterableDataset`` streaming whole row groups; DataLoader workers split the row groups.
 
     With ``shuffle``, the row-group order and the rows within each group are permuted (seeded by ``seed`` and
@@ -104,9 +106,9 @@ def iterable(directory, labels=DEFAULT_LABELS, shuffle: bool = False, seed: int 
     """
     import torch.utils.data as tud
 
-    index = _Index(directory)
+    index = _Index(directory, allow_missing)
     groups = sorted({(fi, rg) for fi, rg, _ in index.locations})
-    columns = ["image", "image_shape", "image_dtype", *labels]
+    columns = list(dict.fromkeys(["image", "image_shape", "image_dtype", "sample_id", *labels]))
 
     class ShardIterable(tud.IterableDataset):
         def __init__(self):
@@ -124,13 +126,14 @@ def iterable(directory, labels=DEFAULT_LABELS, shuffle: bool = False, seed: int 
                 rng.shuffle(order)
             if info is not None:
                 order = order[info.id::info.num_workers]
-            files = _OpenFiles(index.files)
+            files = _OpenFiles(index)
             for fi, rg in order:
-                rows = files.get(fi).read_row_group(rg, columns=columns).to_pylist()
+                reader = files.get(fi)
+                rows = reader.read(rg, columns=columns).to_pylist()
                 if shuffle:
                     rows = [rows[k] for k in rng.permutation(len(rows))]
                 for row in rows:
-                    image = decode_column(row)
+                    image = reader.decode(row)
                     lab = {k: row[k] for k in labels}
                     yield transform(image, lab) if transform is not None else (image, lab)
 

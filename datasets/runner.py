@@ -8,14 +8,17 @@
   must be on storage every node sees.
 
 The driver alone writes the manifest, after each finished shard. Resume (``--resume``) removes partial files,
-adopts finished shards that the manifest missed (killed between the rename and the manifest update) after checking
-them, drops manifest entries whose file is gone or altered, and renders what is left.
+checks every listed shard against the manifest's sha256 (a same-size corruption is caught; hashing is cheap next to
+a render) and renders again what differs or is gone, adopts finished shards that the manifest missed (killed
+between the rename and the manifest update) after checking them, rebuilds a deleted manifest from the job carried
+in the shards' metadata, and renders what is left.
 """
 
 from __future__ import annotations
 
 import os
 import queue as _queue
+import socket
 import threading
 import time
 from dataclasses import dataclass
@@ -74,8 +77,15 @@ def _prepare(spec: JobSpec, out: Path, resume: bool) -> tuple[dict, list[int], l
         write_manifest(out, manifest)
         return manifest, list(range(spec.job.n_shards)), notes
     if manifest is None:
-        if any(SHARD_RE.match(p.name) for p in entries):
-            raise RunError(f"{out} has shards but no {MANIFEST}; it was not written by marsopnav render")
+        found = [p for p in entries if SHARD_RE.match(p.name)]
+        if found:
+            others = sorted({_shard_job(p) for p in found} - {sha})
+            if others:
+                raise RunError(f"{out} has shards of another job (job_sha256 {others[0][:12]}...) and no {MANIFEST}; "
+                               "resume with the same job file, presets and --set options, or choose another directory")
+            notes.append(f"{MANIFEST} is missing: rebuilding it from the {len(found)} shards, which carry this job")
+        else:
+            notes.append(f"no job to resume in {out}: starting it there")
         manifest = new_manifest(job_json, sha, spec.job.n_samples, spec.job.n_shards)
     elif manifest.get("job_sha256") != sha:
         raise RunError(
@@ -88,12 +98,13 @@ def _prepare(spec: JobSpec, out: Path, resume: bool) -> tuple[dict, list[int], l
             notes.append(f"removed partial file {p.name}")
     shards = manifest["shards"]
     for name, entry in list(shards.items()):
-        # Shards appear by atomic rename, so a finished one is whole; its size catches a truncated or replaced file
-        # without reading every byte (inspect --verify checks the sha256 and page checksums).
         path = out / name
-        if not path.exists() or path.stat().st_size != entry["bytes"]:
-            notes.append(f"{name} is missing or altered: rendering it again")
-            path.unlink(missing_ok=True)
+        if not path.exists():
+            notes.append(f"{name} is missing: rendering it again")
+            del shards[name]
+        elif path.stat().st_size != entry["bytes"] or sha256_file(path) != entry["sha256"]:
+            notes.append(f"{name} differs from its sha256 in the manifest: rendering it again")
+            path.unlink()
             del shards[name]
     for path in shard_files(out):
         if path.name in shards:
@@ -108,6 +119,15 @@ def _prepare(spec: JobSpec, out: Path, resume: bool) -> tuple[dict, list[int], l
     done = {e["index"] for e in shards.values()}
     write_manifest(out, manifest)
     return manifest, [k for k in range(spec.job.n_shards) if k not in done], notes
+
+
+def _shard_job(path: Path) -> str:
+    """The job fingerprint in a shard's metadata ("" when unreadable)."""
+    try:
+        meta = pq.read_schema(path).metadata or {}
+    except (OSError, pa.ArrowException):
+        return ""
+    return meta.get(b"marsopnav.job_sha256", b"").decode()
 
 
 def _adopt(path: Path, spec: JobSpec) -> dict | None:
@@ -130,21 +150,51 @@ def _adopt(path: Path, spec: JobSpec) -> dict | None:
             "bytes": path.stat().st_size, "stats": dict(shard_stats(rows), render_s=0.0)}
 
 
+def _human_bytes(n: float) -> str:
+    for unit in ("B", "kB", "MB", "GB", "TB"):
+        if n < 1000 or unit == "TB":
+            return f"{n:.3g} {unit}"
+        n /= 1000.0
+
+
+def _human_time(seconds: float) -> str:
+    if seconds < 120:
+        return f"{seconds:.0f} s"
+    if seconds < 7200:
+        return f"{seconds / 60:.0f} min"
+    if seconds < 2 * 86400:
+        return f"{seconds / 3600:.1f} h"
+    return f"{seconds / 86400:.1f} days"
+
+
+def expected_size_note(entry: dict, n_samples: int, todo_samples: int, parallel: int) -> str:
+    """One line after the first finished shard: the dataset's expected size on disk and the time still to go,
+    extrapolated from that shard's bytes and render time per sample over ``parallel`` workers."""
+    per_sample_bytes = entry["bytes"] / entry["rows"]
+    per_sample_s = entry.get("stats", {}).get("render_s", 0.0) / entry["rows"]
+    remaining = max(todo_samples - entry["rows"], 0) * per_sample_s / max(parallel, 1)
+    return (f"first shard: {entry['rows']} samples in {_human_bytes(entry['bytes'])}; the dataset of {n_samples} "
+            f"samples will take about {_human_bytes(per_sample_bytes * n_samples)} and {_human_time(remaining)} more")
+
+
 def default_workers() -> int:
     return max(1, os.cpu_count() or 1)
 
 
 def run_job(spec: JobSpec, out: Path, workers: int | None = None, engine: str = "local", resume: bool = False,
             ray_address: str | None = None, threads_per_worker: int | None = None, recycle_after: int = 8,
-            progress: bool = True, on_note=print) -> RunSummary:
+            progress: bool = True, on_note=print, ray_timeout_s: float = 30.0) -> RunSummary:
     """Render the job into ``out`` (see the module docstring); raises :class:`RunError` on a refusal or failure."""
     if engine not in ENGINES:
         raise RunError(f"--engine {engine!r}: expected one of {', '.join(ENGINES)}")
     out = Path(out)
+    for flag, value in (("--workers", workers), ("--threads-per-worker", threads_per_worker)):
+        if value is not None and (isinstance(value, bool) or not isinstance(value, int) or value < 1):
+            raise RunError(f"{flag} {value!r}: need an integer of at least 1")
     workers = workers or default_workers()
-    if workers < 1:
-        raise RunError(f"--workers {workers}: need at least 1")
     threads = threads_per_worker or max(1, (os.cpu_count() or 1) // workers)
+    if engine == "ray" and ray_address:
+        _check_reachable(ray_address, ray_timeout_s)
     manifest, todo, notes = _prepare(spec, out, resume)
     for n in notes:
         on_note(n)
@@ -152,7 +202,8 @@ def run_job(spec: JobSpec, out: Path, workers: int | None = None, engine: str = 
     todo_samples = sum(len(range(k * spec.job.shard_size, min((k + 1) * spec.job.shard_size, spec.job.n_samples)))
                        for k in todo)
     t0 = time.perf_counter()
-    bar = _Progress(todo_samples, enabled=progress)
+    bar = _Progress(spec.job.n_samples, spec.job.n_samples - todo_samples, enabled=progress, on_note=on_note)
+    first = []
 
     def finished(entry: dict) -> None:
         manifest["shards"][entry["file"]] = entry
@@ -161,6 +212,9 @@ def run_job(spec: JobSpec, out: Path, workers: int | None = None, engine: str = 
         write_manifest(out, manifest)
         if engine == "ray":
             bar.advance(entry["rows"])
+        if not first:
+            first.append(entry)
+            bar.note(expected_size_note(entry, spec.job.n_samples, todo_samples, min(workers, len(todo))))
 
     try:
         if todo:
@@ -196,7 +250,7 @@ def _run_local(job_json, base_dir, todo, out, workers, threads, recycle_after, b
 
         reader = threading.Thread(target=drain, daemon=True)
         reader.start()
-        pool = ctx.Pool(processes=workers, initializer=init_process, initargs=(threads, q),
+        pool = ctx.Pool(processes=workers, initializer=init_process, initargs=(threads, q, True),
                         maxtasksperchild=recycle_after)
         try:
             tasks = [(job_json, base_dir, k, str(out)) for k in todo]
@@ -214,6 +268,21 @@ def _run_local(job_json, base_dir, todo, out, workers, threads, recycle_after, b
         finally:
             stop.set()
             reader.join(timeout=2)
+
+
+def _check_reachable(address: str, timeout_s: float) -> None:
+    """Fail within ``timeout_s`` naming ``address`` when nothing answers there (Ray itself retries for minutes)."""
+    if address == "auto":
+        return
+    hostport = address.split("://", 1)[-1]
+    host, _, port = hostport.rpartition(":")
+    if not host or not port.isdigit():
+        raise RunError(f"--ray-address {address!r}: expected HOST:PORT (or ray://HOST:PORT, or auto)")
+    try:
+        socket.create_connection((host, int(port)), timeout=timeout_s).close()
+    except OSError as exc:
+        raise RunError(f"--ray-address {address}: no Ray cluster answers there within {timeout_s:g} s "
+                       f"({exc.strerror or exc}); start one with `ray start --head` or leave the option out") from None
 
 
 def _ray_task(job_json, base_dir, shard, out, threads):
@@ -254,13 +323,17 @@ def _run_ray(job_json, base_dir, todo, out, workers, threads, address, finished)
 
 
 class _Progress:
-    """One rich progress bar: images done, images per second, ETA (thread-safe ``advance``)."""
+    """One rich progress bar over the whole dataset: images done of the total (``done`` of them before this run),
+    images per second, ETA (thread-safe ``advance``)."""
 
-    def __init__(self, total: int, enabled: bool = True):
-        self.enabled = enabled and total > 0
+    def __init__(self, total: int, done: int = 0, enabled: bool = True, on_note=print):
+        self.enabled = enabled and total > done
+        self.on_note = on_note
         self.lock = threading.Lock()
         if self.enabled:
-            from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+            from rich.progress import (
+                BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn,
+            )
 
             self.t0 = time.perf_counter()
             self.done = 0
@@ -269,7 +342,7 @@ class _Progress:
                 TextColumn("{task.fields[rate]}"), TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn(),
                 transient=False,
             )
-            self.task = self.progress.add_task("render", total=total, rate="")
+            self.task = self.progress.add_task("render", total=total, completed=done, rate="")
             self.progress.start()
 
     def advance(self, n: int) -> None:
@@ -279,6 +352,13 @@ class _Progress:
             self.done += n
             rate = self.done / max(time.perf_counter() - self.t0, 1e-9)
             self.progress.update(self.task, advance=n, rate=f"{rate:.2f} img/s")
+
+    def note(self, text: str) -> None:
+        """A line above the bar (or through ``on_note`` when the bar is off)."""
+        if self.enabled:
+            self.progress.console.print(f"  {text}", highlight=False)
+        else:
+            self.on_note(text)
 
     def close(self) -> None:
         if self.enabled:

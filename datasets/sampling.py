@@ -19,7 +19,6 @@ components normal with standard deviation ``star_tracker_sigma / 4`` (a small MR
 
 from __future__ import annotations
 
-import datetime as _dt
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
@@ -30,6 +29,7 @@ from marsopnav.renderer.config_load import format_validation_error, set_key
 from marsopnav.renderer.config_schema import ConfigError, RenderImageConfig, SceneConfig
 from marsopnav.scenes.constants import MARS_EQUATORIAL_RADIUS_KM
 from marsopnav.scenes.dynamics import episode_trajectory
+from marsopnav.scenes.ephemeris import utc_plus_seconds
 from marsopnav.scenes.frames import dcm_from_mrp, dcm_look_at, mrp_from_dcm
 from marsopnav.scenes.orbits import OrbitalElements, elements_from_state, propagate_kepler, state_from_elements
 
@@ -107,14 +107,6 @@ def orbit_state(spec, orbit: EpisodeOrbit, index: int) -> tuple[np.ndarray, np.n
     return r[index].copy(), v[index].copy()
 
 
-def epoch_plus(utc_iso: str, seconds: float) -> str:
-    """ISO UTC string ``seconds`` after ``utc_iso`` (civil arithmetic; leap seconds inside a job are ignored)."""
-    t = _dt.datetime.fromisoformat(utc_iso.strip().removesuffix("Z").replace(" ", "T"))
-    if t.tzinfo is not None:
-        t = t.astimezone(_dt.timezone.utc).replace(tzinfo=None)
-    return (t + _dt.timedelta(seconds=seconds)).isoformat(timespec="microseconds")
-
-
 @dataclass
 class _State:
     """Where and when an image is taken: the orbit (Kepler) or a trajectory row gives it."""
@@ -133,7 +125,7 @@ def _orbit_state(spec, episode: int, index: int, orbit: EpisodeOrbit | None) -> 
     orbit = orbit or episode_orbit(spec, episode)
     time_s = index * j.cadence_s
     r, v = orbit_state(spec, orbit, index)
-    epoch = epoch_plus(spec.base.get("scene", {}).get("epoch_utc", SceneConfig().epoch_utc), time_s)
+    epoch = utc_plus_seconds(spec.base.get("scene", {}).get("epoch_utc", SceneConfig().epoch_utc), time_s)
     return _State(episode * j.images_per_episode + index, time_s, epoch, r, v, orbit)
 
 

@@ -19,6 +19,8 @@ import hashlib
 import json
 import re
 import time
+import warnings
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -126,9 +128,11 @@ def write_shard(directory: Path, index: int, table: pa.Table, row_group_size: in
     """Write ``table`` as shard ``index`` atomically; returns its manifest entry (name, rows, sha256, bytes)."""
     final = Path(directory) / shard_name(index)
     compression = {name: ("NONE" if name in IMAGE_COLUMNS else "ZSTD") for name in table.column_names}
+    # No min/max statistics of image blobs: they would copy two images into every page header and the footer.
+    stats = [name for name in table.column_names if name not in IMAGE_COLUMNS]
     with atomic_path(final, durable=True) as tmp:
         with pq.ParquetWriter(tmp, table.schema, compression=compression, write_page_checksum=True,
-                              use_dictionary=False, write_statistics=True) as writer:
+                              use_dictionary=False, write_statistics=stats) as writer:
             writer.write_table(table, row_group_size=row_group_size)
     return {"file": final.name, "index": index, "rows": table.num_rows, "sha256": sha256_file(final),
             "bytes": final.stat().st_size}
@@ -190,11 +194,126 @@ def summarize_counts(manifest: dict) -> dict:
 
 
 def shard_files(directory: Path) -> list[Path]:
+    """Every file named like a shard in ``directory`` (listed by the manifest or not); readers use
+    :func:`dataset_shards`."""
     return sorted(p for p in Path(directory).iterdir() if SHARD_RE.match(p.name))
 
 
-def open_shard(path: Path, verify_checksums: bool = False) -> pq.ParquetFile:
-    return pq.ParquetFile(path, page_checksum_verification=verify_checksums)
+@dataclass
+class DatasetShards:
+    """The shards of a dataset as its manifest lists them, in sample order.
+
+    ``paths[k]`` holds samples from ``first_sample[k]``; ``missing`` names the job's shards that are not there
+    (unrendered, deleted, or on disk without a manifest entry); ``unlisted`` the shard-named files the manifest
+    does not list (ignored)."""
+
+    directory: Path
+    manifest: dict
+    paths: list[Path] = field(default_factory=list)
+    first_sample: list[int] = field(default_factory=list)
+    missing: list[str] = field(default_factory=list)
+    unlisted: list[str] = field(default_factory=list)
+
+    def readers(self):
+        """A :class:`ShardReader` for each shard in sample order, each closed once the next is asked for."""
+        for path, first in zip(self.paths, self.first_sample):
+            reader = ShardReader(path, first)
+            try:
+                yield reader
+            finally:
+                reader.close()
+
+
+def dataset_shards(directory: Path, allow_missing: bool = False, warn: bool = True) -> DatasetShards:
+    """The manifest's shards of ``directory``; :class:`ShardError` when one is missing unless ``allow_missing``
+    (then a warning gives the count). Files the manifest does not list are ignored, with a warning."""
+    directory = Path(directory)
+    manifest = read_manifest(directory)
+    if manifest is None:
+        raise ShardError(f"{directory} is not a marsopnav dataset (no {MANIFEST})")
+    try:
+        shard_size = int(manifest["job"]["job"]["shard_size"])
+        n_shards = int(manifest["n_shards"])
+        entries = sorted(manifest["shards"].values(), key=lambda e: e["index"])
+    except (KeyError, TypeError, ValueError) as exc:
+        raise ShardError(f"{directory / MANIFEST} lacks {exc}: not a manifest of this marsopnav version") from None
+    out = DatasetShards(directory, manifest)
+    for e in entries:
+        path = directory / e["file"]
+        if path.exists():
+            out.paths.append(path)
+            out.first_sample.append(int(e["index"]) * shard_size)
+    present = {p.name for p in out.paths}
+    out.missing = [shard_name(k) for k in range(n_shards) if shard_name(k) not in present]
+    out.unlisted = sorted(p.name for p in shard_files(directory) if p.name not in manifest["shards"])
+    if out.unlisted and warn:
+        warnings.warn(f"{directory}: ignoring {len(out.unlisted)} shard file(s) the manifest does not list "
+                      f"({', '.join(out.unlisted[:3])}{', ...' if len(out.unlisted) > 3 else ''}); --resume adopts "
+                      "or redoes them", stacklevel=2)
+    if out.missing:
+        shown = ", ".join(out.missing[:3]) + (", ..." if len(out.missing) > 3 else "")
+        if not allow_missing:
+            raise ShardError(f"{directory}: {len(out.missing)} of {n_shards} shards missing ({shown}); complete or "
+                             "repair the job with marsopnav render --resume, or read with allow_missing=True")
+        if warn:
+            warnings.warn(f"{directory}: reading without {len(out.missing)} of {n_shards} missing shards ({shown})",
+                          stacklevel=2)
+    if not out.paths:
+        raise ShardError(f"{directory} holds no shards")
+    return out
+
+
+class ShardReader:
+    """One shard opened for reading with its page checksums verified (pyarrow ``page_checksum_verification``).
+
+    Every failure (a bad checksum, a truncated file, an undecodable image) raises :class:`ShardError` naming the
+    file and the samples concerned; ``first_sample`` is the sample id of the shard's first row.
+    """
+
+    def __init__(self, path: Path, first_sample: int = 0):
+        self.path, self.first_sample = Path(path), int(first_sample)
+        try:
+            self.file = pq.ParquetFile(self.path, page_checksum_verification=True)
+        except (OSError, pa.ArrowException) as exc:
+            raise ShardError(f"{self.path}: not a readable Parquet shard ({type(exc).__name__}: {exc}); "
+                             "run marsopnav inspect --verify") from None
+        md = self.file.metadata
+        self.group_rows = [md.row_group(g).num_rows for g in range(md.num_row_groups)]
+        self.group_start = np.concatenate([[0], np.cumsum(self.group_rows)]).astype(int).tolist()
+
+    @property
+    def num_row_groups(self) -> int:
+        return len(self.group_rows)
+
+    @property
+    def num_rows(self) -> int:
+        return self.group_start[-1]
+
+    def samples(self, group: int) -> str:
+        """``samples A-B``: the sample ids of row group ``group``."""
+        a = self.first_sample + self.group_start[group]
+        return f"sample {a}" if self.group_rows[group] == 1 else f"samples {a}-{a + self.group_rows[group] - 1}"
+
+    def read(self, group: int, columns: list[str] | None = None) -> pa.Table:
+        """Row group ``group`` (checksums verified)."""
+        try:
+            return self.file.read_row_group(group, columns=columns)
+        except (OSError, pa.ArrowException) as exc:
+            raise ShardError(f"{self.path}: {self.samples(group)} unreadable ({type(exc).__name__}: {exc}); "
+                             "run marsopnav inspect --verify") from None
+
+    def schema(self) -> pa.Schema:
+        return self.file.schema_arrow
+
+    def decode(self, row: dict, name: str = "image") -> np.ndarray:
+        """The image ``name`` of a row read from this shard; a corrupt blob names the file and the sample."""
+        try:
+            return decode_column(row, name)
+        except codec.CodecError as exc:
+            raise ShardError(f"{self.path}: sample {row.get('sample_id', '?')} {name}: {exc}") from None
+
+    def close(self) -> None:
+        self.file.close()
 
 
 def decode_column(table_or_row: dict, name: str = "image") -> np.ndarray:
@@ -212,7 +331,7 @@ def verify_shard(path: Path, entry: dict | None, job_sha256: str | None) -> list
         if digest != entry["sha256"]:
             problems.append(f"{path.name}: sha256 {digest[:12]}... differs from the manifest's {entry['sha256'][:12]}...")
     try:
-        pf = open_shard(path, verify_checksums=True)
+        pf = pq.ParquetFile(path, page_checksum_verification=True)
         meta = {k.decode(): v.decode() for k, v in (pf.schema_arrow.metadata or {}).items()}
         if job_sha256 is not None and meta.get("marsopnav.job_sha256") != job_sha256:
             problems.append(f"{path.name}: belongs to another job (job_sha256 {meta.get('marsopnav.job_sha256')})")

@@ -21,9 +21,15 @@ from .shards import dataset_metadata, invalid_reason, rows_to_table, write_shard
 _STATE: dict = {"progress": None, "spec": None}
 
 
-def init_process(threads: int | None, progress_queue=None) -> None:
-    """Per-process set-up: Dr.Jit's thread count (it ignores OMP_NUM_THREADS) and the progress queue."""
+def init_process(threads: int | None, progress_queue=None, ignore_sigint: bool = False) -> None:
+    """Per-process set-up: Dr.Jit's thread count (it ignores OMP_NUM_THREADS), the progress queue and, in a local
+    pool, Ctrl-C left to the driver (which stops the pool and says how to resume) instead of a traceback per worker."""
+    import signal
+
     import drjit as dr
+
+    if ignore_sigint:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
 
     if threads:
         dr.set_thread_count(int(threads))

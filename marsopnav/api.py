@@ -22,6 +22,7 @@ is a thin layer over these functions.
 from __future__ import annotations
 
 import os
+import tempfile
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -46,9 +47,14 @@ def check_output_directory(path, option: str = "out") -> Path:
     if path.exists() and not path.is_dir():
         raise OutputDirectoryError(f"{option} {path} exists and is not a directory")
     existing = next(p for p in (path, *path.absolute().parents) if p.exists())
-    if not os.access(existing, os.W_OK | os.X_OK):
-        what = "is not writable" if existing == path else f"cannot be created: {existing} is not writable"
-        raise OutputDirectoryError(f"{option} {path} {what}")
+    what = "is not writable" if existing == path else f"cannot be created: {existing} is not writable"
+    if not existing.is_dir():
+        raise OutputDirectoryError(f"{option} {path} cannot be created: {existing} is not a directory")
+    try:  # a probe, not os.access: root passes access() on read-only file systems and sysfs
+        with tempfile.TemporaryFile(dir=existing):
+            pass
+    except OSError as exc:
+        raise OutputDirectoryError(f"{option} {path} {what} ({exc.strerror or exc})") from None
     return path
 
 
@@ -86,7 +92,10 @@ class Frame:
         from marsopnav.outputs import write_render_outputs
 
         target = check_output_directory(out, option)
-        target.mkdir(parents=True, exist_ok=True)
+        try:
+            target.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise OutputDirectoryError(f"{option} {target} cannot be created: {exc.strerror or exc}") from None
         self.paths = write_render_outputs(target, self.config, *self._parts)
         return self.paths
 

@@ -15,11 +15,12 @@ from marsopnav.scenes.errors import MarsOpNavError, UserInputError
 app = typer.Typer(
     add_completion=False,
     no_args_is_help=True,
+    rich_markup_mode=None,  # plain help: "[sensor]" stays a word, not a markup tag
     help="marsopnav: physically based Mars images and labels for optical navigation.",
     context_settings={"help_option_names": ["-h", "--help"]},
 )
-err = Console(stderr=True)
-out = Console()
+err = Console(stderr=True, soft_wrap=True)  # one message, one line: never wrapped for a pipe
+out = Console(soft_wrap=True)
 
 SET_HELP = "Override a config key with a TOML value, e.g. --set camera.fov_deg=30 (repeatable)."
 
@@ -33,9 +34,10 @@ def _fail(message: str, code: int = 2) -> None:
     raise typer.Exit(code)
 
 
-def run_guarded(fn):
+def run_guarded(fn, interrupted: str = "interrupted"):
     """Run ``fn`` turning the project's errors into one clear line and their exit status: any
-    :class:`MarsOpNavError` exits with its ``exit_code`` (2: the user's input, 1: data on disk, 3: the machine)."""
+    :class:`MarsOpNavError` exits with its ``exit_code`` (2: the user's input, 1: data on disk, 3: the machine);
+    Ctrl-C prints ``interrupted`` and exits 130."""
     from pydantic import ValidationError
 
     from marsopnav.renderer.config_load import format_validation_error
@@ -48,6 +50,9 @@ def run_guarded(fn):
         _fail(format_validation_error(exc), 2)
     except OSError as exc:
         _fail(f"{exc.filename or ''} {exc.strerror or exc}".strip(), 1)
+    except KeyboardInterrupt:
+        err.print(interrupted, highlight=False)
+        raise typer.Exit(130) from None
 
 
 def version_callback(value: bool):
@@ -64,15 +69,14 @@ def main_callback(
 
 
 def _prepare_out_dir(path: Path) -> Path:
-    if path.exists() and not path.is_dir():
-        raise UserError(f"--out {path} exists and is not a directory")
-    path.mkdir(parents=True, exist_ok=True)
-    probe = path / ".marsopnav-write-test"
+    """``--out``, checked before anything is made (:func:`marsopnav.api.check_output_directory`), then created."""
+    from marsopnav.api import OutputDirectoryError, check_output_directory
+
+    check_output_directory(path, "--out")
     try:
-        probe.write_bytes(b"")
-        probe.unlink()
+        path.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
-        raise UserError(f"--out {path} is not writable: {exc.strerror}") from None
+        raise OutputDirectoryError(f"--out {path} cannot be created: {exc.strerror or exc}") from None
     return path
 
 
@@ -116,11 +120,15 @@ def render_job(
     set_: list[str] = typer.Option([], "--set", help="Override a key, e.g. --set job.episodes=2 --set camera.resolution_px=[128,128]."),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
 ):
-    """Render a Monte-Carlo job into checksummed Parquet shards with a manifest."""
+    """Render a job (Monte-Carlo orbits, or a trajectory from a file or SPICE kernels) into checksummed Parquet
+    shards with a manifest."""
 
     def go():
         from marsopnav.api import load_job, render_job as run
 
+        for flag, value in (("--workers", workers), ("--threads-per-worker", threads)):
+            if value is not None and value < 1:
+                raise UserError(f"{flag} {value}: need at least 1")
         spec = load_job(job, set_)
         j = spec.job
         out.print(f"job {j.name}: {spec.describe()} = {j.n_samples} samples in {j.n_shards} shards -> {out_dir}")
@@ -136,7 +144,8 @@ def render_job(
         )
         out.print(f"  shards and manifest: {summary.directory}")
 
-    run_guarded(go)
+    run_guarded(go, interrupted=f"interrupted: the finished shards in {out_dir} are kept; run the same command "
+                                "with --resume to complete the job")
 
 
 @app.command("inspect")
@@ -190,6 +199,12 @@ def _print_summary(summary: dict) -> None:
     out.print(f"[bold]{summary['directory']}[/]: job {summary['job']} ({summary['job_sha256'][:12]}...), "
               f"{summary['samples_present']}/{summary['samples_expected']} samples in "
               f"{summary['shards_present']}/{summary['shards_expected']} shards, complete={summary['complete']}")
+    if summary["shards_missing"]:
+        shown = ", ".join(summary["shards_missing"][:5]) + (" ..." if len(summary["shards_missing"]) > 5 else "")
+        out.print(f"[bold red]{len(summary['shards_missing'])} shards missing[/]: {shown} (render --resume repairs)")
+    if summary["shards_unlisted"]:
+        out.print(f"ignored {len(summary['shards_unlisted'])} shard files the manifest does not list: "
+                  f"{', '.join(summary['shards_unlisted'][:5])}")
     c = summary["counts"]
     out.print(f"valid {c.get('valid', 0)}, invalid {c.get('invalid', 0)} (in shadow {c.get('in_shadow', 0)}, "
               f"out of frame {c.get('out_of_frame', 0)}, unlit {c.get('unlit', 0)}); orbit redraws "
@@ -214,10 +229,11 @@ def _print_summary(summary: dict) -> None:
 @app.command("export")
 def export_cmd(
     directory: Path = typer.Argument(..., help="Dataset directory."),
-    fmt: str = typer.Option(..., "--format", "-f", help="png (PNG-16 + Basilisk data.csv) or hf (Hugging Face Parquet)."),
+    fmt: str = typer.Option(..., "--format", "-f", help="png (the stored DN images as 8- or 16-bit PNG, with Basilisk's data.csv) or hf (Hugging Face Parquet)."),
     out_dir: Path = typer.Option(..., "--out", "-o", help="Empty output directory."),
 ):
-    """Export a dataset as PNG files with Basilisk's data.csv, or as Hugging Face-style Parquet."""
+    """Export a dataset as PNG files with Basilisk's data.csv, or as Hugging Face-style Parquet (written whole or not
+    at all: a damaged shard leaves no partial export)."""
 
     def go():
         from marsopnav.datasets.export import export
@@ -240,6 +256,8 @@ def _load_sensor(path: Path, pixel_pitch_um: float | None):
 
     if not path.exists() and str(path) in list_presets():
         table = {"preset": str(path)}
+    elif not path.exists():
+        raise UserError(f"{path} is neither a sensor TOML file nor a preset; presets: {', '.join(list_presets())}")
     else:
         data = read_toml(path)
         if "sensor" not in data:
@@ -319,6 +337,8 @@ def sensor_emva(
         from marsopnav.renderer.emva import characterize, comparison_rows, plot_photon_transfer
         from marsopnav.renderer.imageio import write_json
 
+        if not 8 <= size <= 4096:
+            raise UserError(f"--size {size}: the square frame must be 8 to 4096 px on a side")
         params = _load_sensor(sensor, None)
         target = _prepare_out_dir(out_dir)
         result = characterize(params, np.random.default_rng(seed), shape=(size, size))
@@ -349,7 +369,7 @@ def phase_curve_cmd(
     out_dir: Path = typer.Option(..., "--out", "-o", help="Output directory for phase_curve.json and phase_curve.png."),
     law: Optional[str] = typer.Option(None, "--law", help="Photometric law (default: the config's, i.e. the fitted Hapke law)."),
     config: Optional[Path] = typer.Option(None, "--config", help="Render config whose [scene] to use (default: embedded)."),
-    phases: str = typer.Option(DEFAULT_PHASES, "--phases", help="Comma-separated phase angles, deg (0-120)."),
+    phases: str = typer.Option(DEFAULT_PHASES, "--phases", help="Comma-separated phase angles, deg, 0-180 (Mallama's curve, the reference, covers 0-120)."),
     albedo_map: str = typer.Option("none", "--albedo-map", help="none (the disk mean, as the fit) or viking."),
     resolution: int = typer.Option(128, "--resolution", help="Image size, px."),
     spp: int = typer.Option(64, "--spp", help="Samples per pixel."),

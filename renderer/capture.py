@@ -9,6 +9,9 @@ image is the electron rate itself (float32).
 
 With distortion on, the labels gain the distorted CAD centre and 72 points of the distorted limb (the ideal labels
 stay as they are).
+
+The three detector modes share one small protocol, :class:`Detector` (``record``): :class:`PhysicalDetector`,
+:class:`BasiliskDetector` and :class:`NoDetector`; :func:`detector` picks one for a sensor's parameters.
 """
 
 from __future__ import annotations
@@ -16,6 +19,7 @@ from __future__ import annotations
 import dataclasses
 import json
 from dataclasses import dataclass, field
+from typing import Protocol
 
 import numpy as np
 
@@ -87,40 +91,90 @@ def capture(electrons_per_s: np.ndarray, labels, intr: Intrinsics, optics: Optic
         else:
             cols.update(center_x_distorted_px=None, center_y_distorted_px=None)
         try:
+            if not np.all(np.isfinite(labels.conic)):
+                raise ValueError("Mars is behind the camera")
             limb = distort_limb(labels.conic, intr, optics.distortion, n=LIMB_POINTS)
             cols["limb_distorted_px"] = np.asarray(limb, dtype=float).ravel().tolist()
         except ValueError:
-            cols["limb_distorted_px"] = None  # the limb is not an ellipse in the image (a hyperbola near Mars)
+            cols["limb_distorted_px"] = None  # no ellipse in the image (behind the camera, or a hyperbola near Mars)
     if optics.psf_kernel is not None:
         img = _per_channel(lambda x: apply_psf(x, optics.psf_kernel), img)
     if optics.vignetting_map is not None:
         img = img * (optics.vignetting_map if img.ndim == 2 else optics.vignetting_map[:, :, None])
-    rate = np.asarray(attitude_rate_deg_per_s, dtype=float)
-    if sensor is None:
-        cols.update(sensor_mode="none", exposure_s=float("nan"))
-        return Capture(img.astype(np.float32), cols)
-    if isinstance(sensor, BasiliskParams):
+    image, recorded = detector(sensor).record(img, intr, np.asarray(attitude_rate_deg_per_s, dtype=float), rng)
+    cols.update(recorded)
+    return Capture(image, cols)
+
+
+class Detector(Protocol):
+    """A detector mode: the image it records of an electron-rate image (after the optics) and its columns."""
+
+    def record(self, img: np.ndarray, intr: Intrinsics, attitude_rate_deg_per_s: np.ndarray,
+               rng: np.random.Generator) -> tuple[np.ndarray, dict]: ...
+
+
+@dataclass(frozen=True)
+class NoDetector:
+    """``sensor.mode = "none"``: the electron rate itself (float32, e-/s)."""
+
+    def record(self, img, intr, attitude_rate_deg_per_s, rng):
+        return img.astype(np.float32), {"sensor_mode": "none", "exposure_s": float("nan")}
+
+
+@dataclass(frozen=True)
+class BasiliskDetector:
+    """The ``paper-basilisk`` mode: tone-mapped to 8 bits, then Basilisk's corruptions (uint8)."""
+
+    params: BasiliskParams
+
+    def record(self, img, intr, attitude_rate_deg_per_s, rng):
         img8 = tonemap_preview(img)
         if img8.ndim == 3:  # Basilisk works on OpenCV's BGR order
-            out, info = corrupt(np.ascontiguousarray(img8[:, :, ::-1]), sensor, rng)
+            out, info = corrupt(np.ascontiguousarray(img8[:, :, ::-1]), self.params, rng)
             out = np.ascontiguousarray(out[:, :, ::-1])
         else:
-            out, info = corrupt(img8, sensor, rng)
-        cols.update(sensor_mode="basilisk", exposure_s=float("nan"), sensor=json.dumps(dataclasses.asdict(sensor)))
+            out, info = corrupt(img8, self.params, rng)
+        cols = {"sensor_mode": "basilisk", "exposure_s": float("nan"),
+                "sensor": json.dumps(dataclasses.asdict(self.params))}
         cols.update(_scalars(info, "sensor_"))
-        return Capture(out, cols)
-    if not isinstance(sensor, SensorParams):
+        return out, cols
+
+
+@dataclass(frozen=True)
+class PhysicalDetector:
+    """A physical sensor (:func:`marsopnav.renderer.sensor.expose`, uint16 DN), with motion smear over the
+    exposure and the RGGB mosaic of a colour render. Auto-exposure is chosen here (the smear needs its length) and
+    recorded as ``sensor_auto_exposure`` and ``sensor_auto_exposure_capped`` (at ``auto_exposure_max_s``)."""
+
+    params: SensorParams
+
+    def record(self, img, intr, attitude_rate_deg_per_s, rng):
+        p, rate = self.params, attitude_rate_deg_per_s
+        auto = p.exposure_s is None
+        exposure = auto_exposure(img, p) if auto else p.exposure_s
+        cols: dict = {}
+        if np.any(rate[:2] != 0):
+            kernel = motion_smear_kernel(image_rate_px_per_s(rate[:2], intr.fx_px), exposure)
+            img = _per_channel(lambda x: apply_psf(x, kernel), img)
+        if img.ndim == 3:
+            img = bayer_mosaic(np.moveaxis(img, 2, 0)).astype(np.float32)
+            cols["cfa"] = "rggb"
+        dn, info = expose(img, p, rng, exposure_s=exposure)
+        info.update(auto_exposure=auto, auto_exposure_capped=bool(auto and exposure >= p.auto_exposure_max_s))
+        cols.update(sensor_mode="physical", exposure_s=float(exposure), sensor=json.dumps(dataclasses.asdict(p)),
+                    roll_smear_px=roll_smear_px(rate[2], exposure, intr))
+        cols.update(_scalars(info, "sensor_"))
+        return dn, cols
+
+
+_DETECTORS = {SensorParams: PhysicalDetector, BasiliskParams: BasiliskDetector}
+
+
+def detector(sensor) -> Detector:
+    """The detector for a sensor's parameters: ``SensorParams``, ``BasiliskParams`` or ``None`` (no sensor)."""
+    if sensor is None:
+        return NoDetector()
+    kind = _DETECTORS.get(type(sensor))
+    if kind is None:
         raise TypeError(f"unknown sensor {type(sensor).__name__}")
-    exposure = sensor.exposure_s if sensor.exposure_s is not None else auto_exposure(img, sensor)
-    if np.any(rate[:2] != 0):
-        kernel = motion_smear_kernel(image_rate_px_per_s(rate[:2], intr.fx_px), exposure)
-        img = _per_channel(lambda x: apply_psf(x, kernel), img)
-    if img.ndim == 3:
-        img = bayer_mosaic(np.moveaxis(img, 2, 0)).astype(np.float32)
-        cols["cfa"] = "rggb"
-    dn, info = expose(img, sensor, rng, exposure_s=exposure)
-    cols.update(sensor_mode="physical", exposure_s=float(exposure), sensor=json.dumps(dataclasses.asdict(sensor)),
-                roll_smear_px=roll_smear_px(rate[2], exposure, intr))
-    cols.update(_scalars(info, "sensor_"))
-    cols["sensor_auto_exposure"] = sensor.exposure_s is None
-    return Capture(dn, cols)
+    return kind(sensor)

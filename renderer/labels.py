@@ -11,6 +11,9 @@ Frames and pixel conventions: :mod:`marsopnav.scenes.frames`. Inputs are the cam
   in pixels the conic is ``C = K^-T M K^-1``, scaled so its largest element is 1 in magnitude and signed so that
   ``u^T C u < 0`` inside the disk (at the projected centre).
 * ``phase_deg``: angle at Mars between the directions to the Sun and to the camera.
+* Mars behind the camera (its centre at ``z <= 0`` in frame C): the image-plane labels (CAD circle, ellipse,
+  conic) do not exist and are all NaN (null in JSON); the tangent cone's conic would otherwise trace a ghost limb
+  from the cone's other nappe. The geometric labels (range, phase, pose, Sun) stay.
 """
 
 from __future__ import annotations
@@ -166,11 +169,12 @@ def compute_labels(
     range_km = float(np.linalg.norm(p_n))
 
     # Basilisk CAD circle (spherical Mars, centre = projected direction of the centre).
-    if r_cam[2] > 0:
+    in_front_of_camera = bool(r_cam[2] > 0)
+    if in_front_of_camera:
         cx, cy = intr.project(r_cam)
+        radius_px = float(intr.fx_px * np.tan(np.arcsin(min(cad_radius_km / range_km, 1.0))))
     else:
-        cx, cy = np.nan, np.nan
-    radius_px = float(intr.fx_px * np.tan(np.arcsin(min(cad_radius_km / range_km, 1.0))))
+        cx, cy, radius_px = np.nan, np.nan, np.nan
 
     # Exact limb conic of the ellipsoid.
     c_cb = c_cn @ dcm_bn.T
@@ -180,14 +184,17 @@ def compute_labels(
     conic = k_inv.T @ m @ k_inv
     conic = conic / np.max(np.abs(conic))
     # Sign: negative inside the disk (at the projected centre).
-    if r_cam[2] > 0:
+    ellipse = Ellipse(np.nan, np.nan, np.nan, np.nan, np.nan)
+    if in_front_of_camera:
         u0 = np.array([cx, cy, 1.0])
         if u0 @ conic @ u0 > 0:
             conic = -conic
-    try:
-        ellipse = conic_to_ellipse(conic)
-    except (ValueError, np.linalg.LinAlgError):
-        ellipse = Ellipse(np.nan, np.nan, np.nan, np.nan, np.nan)
+        try:
+            ellipse = conic_to_ellipse(conic)
+        except (ValueError, np.linalg.LinAlgError):
+            pass  # a hyperbola: Mars so close that its limb is no ellipse in the image
+    else:
+        conic = np.full((3, 3), np.nan)
 
     # Limb curve, lighting and visibility in frame B.
     p_b = dcm_bn @ p_n

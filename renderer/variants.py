@@ -8,6 +8,8 @@ how to get the fast one. ``cuda_ad_spectral`` is used only when asked for, and o
 from __future__ import annotations
 
 import functools
+import re
+import sys
 import warnings
 
 from marsopnav.scenes.errors import MarsOpNavError
@@ -85,10 +87,35 @@ def _warn_fallback(why: str) -> None:
 
 
 def activate(requested: str = "auto"):
-    """Resolve and set the Mitsuba variant; returns the ``mitsuba`` module."""
+    """Resolve and set the Mitsuba variant; returns the ``mitsuba`` module. Mitsuba's log lines lose their colour
+    codes when stderr is not a terminal (a log file or a pipe)."""
     import mitsuba as mi
 
     variant = resolve_variant(requested)
     if mi.variant() != variant:
         mi.set_variant(variant)
+        if not sys.stderr.isatty():
+            _plain_log(mi)
     return mi
+
+
+_PLAIN: list = []
+
+
+def _plain_log(mi) -> None:
+    """Replace Mitsuba's colouring stream appender by one writing plain lines to stderr (once per process)."""
+    if _PLAIN:
+        return
+    ansi = re.compile(r"\x1b\[[0-9;]*m")
+
+    class PlainAppender(mi.Appender):
+        def append(self, level, text):
+            sys.stderr.write(ansi.sub("", text).rstrip("\n") + "\n")
+
+        def log_progress(self, progress, name, formatted, eta, ptr=None):
+            pass
+
+    _PLAIN.append(PlainAppender())  # kept alive here: the logger holds only a reference
+    logger = mi.logger()
+    logger.clear_appenders()
+    logger.add_appender(_PLAIN[0])

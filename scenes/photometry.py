@@ -235,11 +235,6 @@ class Lambert:
     def params(self) -> dict:
         return {"law": self.name}
 
-    @staticmethod
-    def geometric_albedo_factor() -> float:
-        """Geometric albedo per unit law albedo: ``p = 2 A / 3``."""
-        return 2.0 / 3.0
-
 
 @dataclass(frozen=True)
 class LommelSeeliger:

@@ -99,3 +99,27 @@ def test_disk_in_frame_partial_and_none():
     edge = dcm_look_at(r, [0, 12000.0, 0], [0, 0, 1])  # centre 31 deg off axis, limb 21 deg
     lab = compute_labels(PAPER, Pose(r, edge), np.eye(3), [1, 0, 0], 1.5)
     assert lab.disk_in_frame == "partial" and not lab.center_in_frame
+
+
+def test_labels_of_mars_behind_the_camera_are_all_null():
+    """Issue 11 item 6: looking away from Mars, the CAD circle, ellipse and conic are NaN (null in JSON and in the
+    contact sheet), not the tangent cone's ghost ellipse; the geometric labels stay."""
+    import json
+
+    from marsopnav.renderer.imageio import _finite
+
+    r = np.array([0.0, 0.0, 20000.0])
+    away = dcm_look_at(r, 2 * r, [1.0, 0.0, 0.0])  # boresight along +z, Mars' centre straight behind
+    lab = compute_labels(PAPER, Pose(r, away), np.eye(3), [1, 0, 0], 1.5)
+    d = lab.to_dict()
+    image_plane = ["center_x_px", "center_y_px", "radius_px", "ellipse_center_x_px", "ellipse_center_y_px",
+                   "ellipse_semi_major_px", "ellipse_semi_minor_px", "ellipse_angle_deg"]
+    assert all(np.isnan(d[k]) for k in image_plane)
+    assert np.all(np.isnan(d["conic_px"]))
+    assert not lab.valid and lab.disk_in_frame == "none"
+    assert lab.range_km == pytest.approx(20000.0) and np.isfinite(lab.phase_deg)
+    as_json = _finite(json.loads(json.dumps(d)))
+    assert all(as_json[k] is None for k in image_plane) and as_json["conic_px"] == [[None] * 3] * 3
+    # Turned towards Mars again, the same pose gives finite labels.
+    lab = compute_labels(PAPER, Pose(r, dcm_look_at(r, np.zeros(3), [1.0, 0.0, 0.0])), np.eye(3), [1, 0, 0], 1.5)
+    assert np.isfinite(lab.ellipse.semi_major_px) and np.all(np.isfinite(lab.conic))
