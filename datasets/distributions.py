@@ -69,8 +69,16 @@ class Normal(_Dist):
         return self.low, self.high
 
     def support(self) -> list:
-        lo = self.mean - SUPPORT_SIGMAS * self.std if self.low is None else max(self.low, self.mean - SUPPORT_SIGMAS * self.std)
-        hi = self.mean + SUPPORT_SIGMAS * self.std if self.high is None else min(self.high, self.mean + SUPPORT_SIGMAS * self.std)
+        lo = (
+            self.mean - SUPPORT_SIGMAS * self.std
+            if self.low is None
+            else max(self.low, self.mean - SUPPORT_SIGMAS * self.std)
+        )
+        hi = (
+            self.mean + SUPPORT_SIGMAS * self.std
+            if self.high is None
+            else min(self.high, self.mean + SUPPORT_SIGMAS * self.std)
+        )
         return [lo, self.mean, hi] if self.std > 0 else [self.mean]
 
 

@@ -70,8 +70,10 @@ def export(directory: Path, fmt: str, out: Path) -> dict:
     columns = [n for n in ShardReader(shards.paths[0]).schema().names if not n.startswith("electrons")]
     first = ShardReader(shards.paths[0]).read(0, ["image_dtype"]).column(0)[0].as_py()
     if first not in ("uint8", "uint16"):
-        raise ShardError(f"{directory} stores {first} images (sensor mode 'none'); PNG and HF exports need the 8- or "
-                         "16-bit images of a physical or paper-basilisk sensor")
+        raise ShardError(
+            f"{directory} stores {first} images (sensor mode 'none'); PNG and HF exports need the 8- or "
+            "16-bit images of a physical or paper-basilisk sensor"
+        )
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_name(f".{out.name}.partial-{os.getpid()}")
     shutil.rmtree(tmp, ignore_errors=True)
@@ -113,7 +115,13 @@ def _export_png(shards: DatasetShards, out: Path, scalars: list[str], columns: l
 
 def _hf_features(table: pa.Table) -> dict:
     """Hugging Face ``Features`` JSON for the table: ``image`` as an Image feature, scalars as Values."""
-    names = {pa.float64(): "float64", pa.int64(): "int64", pa.int32(): "int32", pa.bool_(): "bool", pa.string(): "string"}
+    names = {
+        pa.float64(): "float64",
+        pa.int64(): "int64",
+        pa.int32(): "int32",
+        pa.bool_(): "bool",
+        pa.string(): "string",
+    }
     feats = {"image": {"_type": "Image"}}
     for f in table.schema:
         if f.name != "image":
@@ -132,13 +140,19 @@ def _export_hf(shards: DatasetShards, out: Path, scalars: list[str], columns: li
         for g in range(reader.num_row_groups):
             for row in reader.read(g, columns).to_pylist():
                 img = reader.decode(row)
-                batches.append({"image": {"bytes": _png_bytes(img), "path": f"{row['sample_id']:08d}.png"},
-                                **{c: row[c] for c in scalars}})
+                batches.append(
+                    {
+                        "image": {"bytes": _png_bytes(img), "path": f"{row['sample_id']:08d}.png"},
+                        **{c: row[c] for c in scalars},
+                    }
+                )
         columns_out = {"image": pa.array([b["image"] for b in batches], type=image_type)}
         for c in scalars:
             columns_out[c] = pa.array([b[c] for b in batches])
         table = pa.table(columns_out)
-        table = table.replace_schema_metadata({b"huggingface": json.dumps({"info": {"features": _hf_features(table)}}).encode()})
+        table = table.replace_schema_metadata(
+            {b"huggingface": json.dumps({"info": {"features": _hf_features(table)}}).encode()}
+        )
         path = data / f"train-{k:05d}.parquet"
         pq.write_table(table, path, compression="zstd")
         written.append(str(path.relative_to(out)))

@@ -12,13 +12,28 @@ import numpy as np
 import pyarrow as pa
 
 from .shards import (
-    IMAGE_COLUMNS, MANIFEST, DatasetShards, ShardError, ShardReader, dataset_shards, invalid_reason, read_manifest,
-    shard_files, verify_shard,
+    IMAGE_COLUMNS,
+    MANIFEST,
+    DatasetShards,
+    ShardError,
+    ShardReader,
+    dataset_shards,
+    invalid_reason,
+    read_manifest,
+    shard_files,
+    verify_shard,
 )
 
 #: Label columns summarized and plotted (the drawn noise parameters are added automatically).
-SUMMARY_COLUMNS = ("range_km", "radius_px", "phase_deg", "center_x_px", "center_y_px", "lit_limb_fraction",
-                   "exposure_s")
+SUMMARY_COLUMNS = (
+    "range_km",
+    "radius_px",
+    "phase_deg",
+    "center_x_px",
+    "center_y_px",
+    "lit_limb_fraction",
+    "exposure_s",
+)
 
 
 def _label_table(shards: DatasetShards) -> pa.Table:
@@ -40,8 +55,12 @@ def summarize(directory: Path, bins: int = 10) -> dict:
     t = _label_table(shards)
     schema = ShardReader(shards.paths[0]).schema()
     candidates = list(SUMMARY_COLUMNS) + [n for n in t.column_names if n.startswith("drawn.")]
-    numeric = [c for c in candidates if c in t.column_names
-               and (pa.types.is_floating(t.schema.field(c).type) or pa.types.is_integer(t.schema.field(c).type))]
+    numeric = [
+        c
+        for c in candidates
+        if c in t.column_names
+        and (pa.types.is_floating(t.schema.field(c).type) or pa.types.is_integer(t.schema.field(c).type))
+    ]
     stats = {}
     for c in numeric:
         x = np.asarray(t.column(c).to_numpy(zero_copy_only=False), dtype=float)
@@ -52,8 +71,13 @@ def summarize(directory: Path, bins: int = 10) -> dict:
         if hi - lo <= 1e-9 * max(1.0, abs(lo), abs(hi)):  # equal up to rounding: one bin around the value
             lo, hi = lo - 0.5, hi + 0.5
         counts, edges = np.histogram(x, bins=bins, range=(lo, hi))
-        stats[c] = {"min": float(x.min()), "max": float(x.max()), "mean": float(x.mean()), "std": float(x.std()),
-                    "histogram": {"counts": counts.tolist(), "edges": edges.tolist()}}
+        stats[c] = {
+            "min": float(x.min()),
+            "max": float(x.max()),
+            "mean": float(x.mean()),
+            "std": float(x.std()),
+            "histogram": {"counts": counts.tolist(), "edges": edges.tolist()},
+        }
     rows = t.select(["sample_id", "valid", "in_shadow", "disk_in_frame", "lit_disk_visible"]).to_pylist()
     invalid = [{"sample_id": r["sample_id"], "reason": invalid_reason(r)} for r in rows if not r["valid"]]
     return {
@@ -69,8 +93,10 @@ def summarize(directory: Path, bins: int = 10) -> dict:
         "shards_unlisted": shards.unlisted,
         "counts": manifest.get("counts", {}),
         "schema": {f.name: str(f.type) for f in schema},
-        "disk_in_frame": {k: int(v) for k, v in zip(*np.unique(t.column("disk_in_frame").to_numpy(zero_copy_only=False),
-                                                                return_counts=True))},
+        "disk_in_frame": {
+            k: int(v)
+            for k, v in zip(*np.unique(t.column("disk_in_frame").to_numpy(zero_copy_only=False), return_counts=True))
+        },
         "columns": stats,
         "invalid": invalid,
     }
@@ -90,7 +116,9 @@ def verify(directory: Path) -> list[str]:
         problems.append(f"{name}: on disk but not in the manifest (an interrupted run: --resume adopts or redoes it)")
     if not manifest.get("complete"):
         missing = manifest["n_shards"] - len(manifest["shards"])
-        problems.append(f"the job is incomplete: {missing} of {manifest['n_shards']} shards not rendered (use --resume)")
+        problems.append(
+            f"the job is incomplete: {missing} of {manifest['n_shards']} shards not rendered (use --resume)"
+        )
     return problems
 
 
@@ -105,7 +133,7 @@ def to_display(image: np.ndarray) -> np.ndarray:
 
 
 def _picked_rows(shards: DatasetShards, picks: set, columns: list[str]):
-    """``(reader, row)`` for the rows whose ``sample_id`` is in ``picks``, reading only the row groups that hold them."""
+    """``(reader, row)`` for the rows whose ``sample_id`` is in ``picks``, reading only the row groups holding them."""
     for reader in shards.readers():
         for g in range(reader.num_row_groups):
             ids = reader.read(g, ["sample_id"]).column(0).to_pylist()
@@ -120,9 +148,23 @@ def contact_sheet(directory: Path, path: Path, n: int = 16, tile_px: int = 256) 
     import cv2
 
     directory = Path(directory)
-    wanted = ["sample_id", "image", "image_shape", "image_dtype", "center_x_px", "center_y_px", "radius_px",
-              "ellipse_center_x_px", "ellipse_center_y_px", "ellipse_semi_major_px", "ellipse_semi_minor_px",
-              "ellipse_angle_deg", "phase_deg", "range_km", "valid"]
+    wanted = [
+        "sample_id",
+        "image",
+        "image_shape",
+        "image_dtype",
+        "center_x_px",
+        "center_y_px",
+        "radius_px",
+        "ellipse_center_x_px",
+        "ellipse_center_y_px",
+        "ellipse_semi_major_px",
+        "ellipse_semi_minor_px",
+        "ellipse_angle_deg",
+        "phase_deg",
+        "range_km",
+        "valid",
+    ]
     shards = dataset_shards(directory, allow_missing=True, warn=False)
     total = shards.manifest["n_samples"]
     picks = set(np.linspace(0, max(total - 1, 0), num=min(n, max(total, 1))).round().astype(int).tolist())
@@ -131,22 +173,43 @@ def contact_sheet(directory: Path, path: Path, n: int = 16, tile_px: int = 256) 
         img = to_display(reader.decode(row))
         h, w = img.shape
         scale = tile_px / max(h, w)
-        tile = cv2.cvtColor(cv2.resize(img, (round(w * scale), round(h * scale)), interpolation=cv2.INTER_AREA),
-                            cv2.COLOR_GRAY2BGR)
+        tile = cv2.cvtColor(
+            cv2.resize(img, (round(w * scale), round(h * scale)), interpolation=cv2.INTER_AREA), cv2.COLOR_GRAY2BGR
+        )
 
-        def px(v):
+        def px(v, scale=scale):
             # Image pixel centres are at integers and so are the tile's: x_tile = (x + 0.5) scale - 0.5.
             return int(round(((v + 0.5) * scale - 0.5) * 16))  # 4 fractional bits
 
         if row["center_x_px"] is not None and np.isfinite(row["center_x_px"]):
-            cv2.circle(tile, (px(row["center_x_px"]), px(row["center_y_px"])), int(round(row["radius_px"] * scale * 16)),
-                       (0, 200, 0), 1, cv2.LINE_AA, 4)
+            cv2.circle(
+                tile,
+                (px(row["center_x_px"]), px(row["center_y_px"])),
+                int(round(row["radius_px"] * scale * 16)),
+                (0, 200, 0),
+                1,
+                cv2.LINE_AA,
+                4,
+            )
         if row["ellipse_semi_major_px"] is not None and np.isfinite(row["ellipse_semi_major_px"] or np.nan):
-            cv2.ellipse(tile, (px(row["ellipse_center_x_px"]), px(row["ellipse_center_y_px"])),
-                        (int(round(row["ellipse_semi_major_px"] * scale * 16)),
-                         int(round(row["ellipse_semi_minor_px"] * scale * 16))),
-                        row["ellipse_angle_deg"], 0, 360, (0, 0, 230), 1, cv2.LINE_AA, 4)
-        text = f"#{row['sample_id']} {row['range_km']:.0f} km {row['phase_deg']:.0f} deg" + ("" if row["valid"] else " INVALID")
+            cv2.ellipse(
+                tile,
+                (px(row["ellipse_center_x_px"]), px(row["ellipse_center_y_px"])),
+                (
+                    int(round(row["ellipse_semi_major_px"] * scale * 16)),
+                    int(round(row["ellipse_semi_minor_px"] * scale * 16)),
+                ),
+                row["ellipse_angle_deg"],
+                0,
+                360,
+                (0, 0, 230),
+                1,
+                cv2.LINE_AA,
+                4,
+            )
+        text = f"#{row['sample_id']} {row['range_km']:.0f} km {row['phase_deg']:.0f} deg" + (
+            "" if row["valid"] else " INVALID"
+        )
         cv2.putText(tile, text, (4, 14), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 255, 255), 1, cv2.LINE_AA)
         tiles.append(tile)
     if not tiles:
@@ -156,7 +219,7 @@ def contact_sheet(directory: Path, path: Path, n: int = 16, tile_px: int = 256) 
     sheet = np.zeros((rows_n * tile_px, cols * tile_px, 3), np.uint8)
     for k, tile in enumerate(tiles):
         r, c = divmod(k, cols)
-        sheet[r * tile_px:r * tile_px + tile.shape[0], c * tile_px:c * tile_px + tile.shape[1]] = tile
+        sheet[r * tile_px : r * tile_px + tile.shape[0], c * tile_px : c * tile_px + tile.shape[1]] = tile
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     if not cv2.imwrite(str(path), sheet):

@@ -55,7 +55,12 @@ from typing import Literal
 from pydantic import Field, PrivateAttr, ValidationError, field_validator, model_validator
 
 from marsopnav.renderer.config_load import (
-    RENDER_TABLES, apply_overrides, format_validation_error, merge_tables, read_toml, set_key,
+    RENDER_TABLES,
+    apply_overrides,
+    format_validation_error,
+    merge_tables,
+    read_toml,
+    set_key,
 )
 from marsopnav.renderer.config_schema import CameraConfig, ConfigError, SceneConfig, Strict
 from marsopnav.renderer.variants import VariantUnavailable, resolve_variant
@@ -116,8 +121,9 @@ class OrbitDispersion(_Strict):
 class AttitudeSpec(_Strict):
     """Pointing: Mars-centre tracking with a dispersed off-pointing and star-tracker knowledge noise."""
 
-    off_pointing_mrp: Distribution = Field(default_factory=lambda: {"dist": "fixed", "value": 0.0},
-                                           validate_default=True)
+    off_pointing_mrp: Distribution = Field(
+        default_factory=lambda: {"dist": "fixed", "value": 0.0}, validate_default=True
+    )
     star_tracker_sigma_deg: float = Field(default=1.0 / 3600.0, ge=0.0)
     up: tuple[float, float, float] = (0.0, 0.0, 1.0)
 
@@ -171,13 +177,17 @@ class JobTable(_Strict):
     def _orbits_or_trajectory(self):
         given = [k for k in ("episodes", "images_per_episode", "orbit", "dynamics") if getattr(self, k) is not None]
         if self.trajectory is not None and given:
-            raise ValueError(f"job.{given[0]}: a [job.trajectory] gives the images (its rows, episodes and states); "
-                             "remove job.episodes, job.images_per_episode, job.dynamics and [job.orbit]")
+            raise ValueError(
+                f"job.{given[0]}: a [job.trajectory] gives the images (its rows, episodes and states); "
+                "remove job.episodes, job.images_per_episode, job.dynamics and [job.orbit]"
+            )
         if self.trajectory is None:
             missing = [k for k in ("episodes", "images_per_episode", "orbit") if getattr(self, k) is None]
             if missing:
-                raise ValueError(f"job.{missing[0]} is missing: a job needs episodes, images_per_episode and "
-                                 "[job.orbit], or a [job.trajectory]")
+                raise ValueError(
+                    f"job.{missing[0]} is missing: a job needs episodes, images_per_episode and "
+                    "[job.orbit], or a [job.trajectory]"
+                )
         return self
 
     @field_validator("dispersions", "episode_dispersions", mode="before")
@@ -192,10 +202,14 @@ class JobTable(_Strict):
                 head = key.split(".")[0]
                 if head not in RENDER_TABLES:
                     raise ValueError(
-                        f"job.{table} key {key!r} must start with one of {', '.join(RENDER_TABLES)} (a render-config key)"
+                        f"job.{table} key {key!r} must start with one of {', '.join(RENDER_TABLES)} "
+                        "(a render-config key)"
                     )
-                if key.split(".")[1] in ("position_km", "attitude_mrp", "attitude_quaternion", "orbit", "look_at_km",
-                                         "up") and head == "camera":
+                if (
+                    key.split(".")[1]
+                    in ("position_km", "attitude_mrp", "attitude_quaternion", "orbit", "look_at_km", "up")
+                    and head == "camera"
+                ):
                     raise ValueError(f"job.{table} key {key!r}: the camera pose comes from job.orbit and job.attitude")
                 if key in ("render.seed", "scene.epoch_utc"):
                     raise ValueError(f"job.{table} key {key!r} is set per sample by the job (seed stream, cadence)")
@@ -244,8 +258,11 @@ class JobSpec:
             cam = self._base_table(CameraConfig, "camera")
             pitch_mm = cam.sensor_size_mm[0] / cam.resolution_px[0]
             width, height = loaded.camera["resolution_px"]
-            for key, value in (("resolution_px", [width, height]), ("sensor_size_mm", [pitch_mm * width, pitch_mm * height]),
-                               ("fov_deg", loaded.camera["fov_deg"])):
+            for key, value in (
+                ("resolution_px", [width, height]),
+                ("sensor_size_mm", [pitch_mm * width, pitch_mm * height]),
+                ("fov_deg", loaded.camera["fov_deg"]),
+            ):
                 set_key(self.base, f"camera.{key}", value, f"{traj.source} (IK)")
 
     def _base_table(self, model, table: str):
@@ -294,14 +311,16 @@ class JobSpec:
         return hashlib.sha256(self.to_json().encode()).hexdigest()
 
     @classmethod
-    def from_dict(cls, data: dict, source: str = "job", base_dir: Path | None = None) -> "JobSpec":
+    def from_dict(cls, data: dict, source: str = "job", base_dir: Path | None = None) -> JobSpec:
         data = dict(data)
         if "job" not in data:
             raise ConfigError(f"{source}: no [job] table; a job file needs [job] with episodes and images_per_episode")
         job_data = data.pop("job")
         unknown = sorted(set(data) - set(RENDER_TABLES) - {"base"})
         if unknown:
-            raise ConfigError(f"{source}: unknown table(s) {', '.join(unknown)}; expected [job] and {', '.join(RENDER_TABLES)}")
+            raise ConfigError(
+                f"{source}: unknown table(s) {', '.join(unknown)}; expected [job] and {', '.join(RENDER_TABLES)}"
+            )
         try:
             job = JobTable.model_validate(job_data)
         except ValidationError as exc:
@@ -312,15 +331,18 @@ class JobSpec:
         return spec
 
     @classmethod
-    def from_json(cls, text: str, base_dir: Path | None = None) -> "JobSpec":
+    def from_json(cls, text: str, base_dir: Path | None = None) -> JobSpec:
         d = json.loads(text)
         return cls(JobTable.model_validate(d["job"]), d["base"], "job", base_dir or Path.cwd())
 
 
 def preset_names() -> list[str]:
     """Job presets shipped with the project."""
-    return sorted(p.name.removesuffix(".toml") for p in resources.files("marsopnav.datasets.presets").iterdir()
-                  if p.name.endswith(".toml"))
+    return sorted(
+        p.name.removesuffix(".toml")
+        for p in resources.files("marsopnav.datasets.presets").iterdir()
+        if p.name.endswith(".toml")
+    )
 
 
 def load_job(name_or_path, overrides=None, base_dir: Path | None = None) -> JobSpec:
@@ -365,4 +387,3 @@ def _resolve_base(data: dict, base_dir: Path) -> dict:
     ref = Path(data.pop("base"))
     base = read_toml(ref if ref.is_absolute() else base_dir / ref)
     return merge_tables(base, data)
-

@@ -2,9 +2,9 @@
 
 Both return ``(image, labels)``: the image as stored (NumPy; ``uint16`` DN from a physical sensor, ``uint8`` in the
 ``paper-basilisk`` mode, ``float32`` e-/s with no sensor; ``(H, W)``, or ``(H, W, 3)`` RGB for a colour Basilisk
-render) and a dict of the requested label columns. Random access reads one Parquet row group (16-32 samples) and keeps the last few
-decoded in memory, so nearby indices are cheap. Files are opened lazily in each process, so the objects can be
-handed to ``torch.utils.data.DataLoader`` workers.
+render) and a dict of the requested label columns. Random access reads one Parquet row group (16-32 samples) and
+keeps the last few decoded in memory, so nearby indices are cheap. Files are opened lazily in each process, so the
+objects can be handed to ``torch.utils.data.DataLoader`` workers.
 
 What is read is what the manifest lists: a missing shard is an error (or, with ``allow_missing=True``, a warning
 with the count), a shard-named file the manifest does not list is ignored with a warning, and every page's
@@ -59,8 +59,9 @@ class _OpenFiles:
 class ShardDataset:
     """Map-style dataset over a dataset directory: ``ds[i] -> (image, labels)``."""
 
-    def __init__(self, directory, labels=DEFAULT_LABELS, cache_row_groups: int = 4, transform=None,
-                 allow_missing: bool = False):
+    def __init__(
+        self, directory, labels=DEFAULT_LABELS, cache_row_groups: int = 4, transform=None, allow_missing: bool = False
+    ):
         self.index = _Index(directory, allow_missing)
         self.labels = tuple(labels)
         self.columns = list(dict.fromkeys(["image", "image_shape", "image_dtype", "sample_id", *self.labels]))
@@ -97,8 +98,9 @@ class ShardDataset:
         return image, labels
 
 
-def iterable(directory, labels=DEFAULT_LABELS, shuffle: bool = False, seed: int = 0, transform=None,
-             allow_missing: bool = False):
+def iterable(
+    directory, labels=DEFAULT_LABELS, shuffle: bool = False, seed: int = 0, transform=None, allow_missing: bool = False
+):
     """A ``torch.utils.data.IterableDataset`` streaming whole row groups; DataLoader workers split the row groups.
 
     With ``shuffle``, the row-group order and the rows within each group are permuted (seeded by ``seed`` and
@@ -125,7 +127,7 @@ def iterable(directory, labels=DEFAULT_LABELS, shuffle: bool = False, seed: int 
             if shuffle:
                 rng.shuffle(order)
             if info is not None:
-                order = order[info.id::info.num_workers]
+                order = order[info.id :: info.num_workers]
             files = _OpenFiles(index)
             for fi, rg in order:
                 reader = files.get(fi)

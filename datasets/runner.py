@@ -31,8 +31,16 @@ from marsopnav.scenes.errors import DataError, UserInputError
 
 from .jobspec import JobSpec
 from .shards import (
-    MANIFEST, PARTIAL_RE, SHARD_RE, ShardError, new_manifest, read_manifest, sha256_file, shard_files,
-    summarize_counts, write_manifest,
+    MANIFEST,
+    PARTIAL_RE,
+    SHARD_RE,
+    ShardError,
+    new_manifest,
+    read_manifest,
+    sha256_file,
+    shard_files,
+    summarize_counts,
+    write_manifest,
 )
 from .worker import init_process, render_shard, render_shard_task, shard_stats
 
@@ -72,7 +80,9 @@ def _prepare(spec: JobSpec, out: Path, resume: bool) -> tuple[dict, list[int], l
     if not resume:
         if entries:
             what = "a manifest" if manifest else f"{len(entries)} entries"
-            raise RunError(f"--out {out} is not empty ({what}); add --resume to complete that job, or choose an empty directory")
+            raise RunError(
+                f"--out {out} is not empty ({what}); add --resume to complete that job, or choose an empty directory"
+            )
         manifest = new_manifest(job_json, sha, spec.job.n_samples, spec.job.n_shards)
         write_manifest(out, manifest)
         return manifest, list(range(spec.job.n_shards)), notes
@@ -81,8 +91,10 @@ def _prepare(spec: JobSpec, out: Path, resume: bool) -> tuple[dict, list[int], l
         if found:
             others = sorted({_shard_job(p) for p in found} - {sha})
             if others:
-                raise RunError(f"{out} has shards of another job (job_sha256 {others[0][:12]}...) and no {MANIFEST}; "
-                               "resume with the same job file, presets and --set options, or choose another directory")
+                raise RunError(
+                    f"{out} has shards of another job (job_sha256 {others[0][:12]}...) and no {MANIFEST}; "
+                    "resume with the same job file, presets and --set options, or choose another directory"
+                )
             notes.append(f"{MANIFEST} is missing: rebuilding it from the {len(found)} shards, which carry this job")
         else:
             notes.append(f"no job to resume in {out}: starting it there")
@@ -146,8 +158,14 @@ def _adopt(path: Path, spec: JobSpec) -> dict | None:
         return None
     except OSError as exc:
         raise RunFailed(f"cannot read {path}: {exc}; fix the storage and resume again") from None
-    return {"file": path.name, "index": index, "rows": expected, "sha256": sha256_file(path),
-            "bytes": path.stat().st_size, "stats": dict(shard_stats(rows), render_s=0.0)}
+    return {
+        "file": path.name,
+        "index": index,
+        "rows": expected,
+        "sha256": sha256_file(path),
+        "bytes": path.stat().st_size,
+        "stats": dict(shard_stats(rows), render_s=0.0),
+    }
 
 
 def _human_bytes(n: float) -> str:
@@ -173,17 +191,29 @@ def expected_size_note(entry: dict, n_samples: int, todo_samples: int, parallel:
     per_sample_bytes = entry["bytes"] / entry["rows"]
     per_sample_s = entry.get("stats", {}).get("render_s", 0.0) / entry["rows"]
     remaining = max(todo_samples - entry["rows"], 0) * per_sample_s / max(parallel, 1)
-    return (f"first shard: {entry['rows']} samples in {_human_bytes(entry['bytes'])}; the dataset of {n_samples} "
-            f"samples will take about {_human_bytes(per_sample_bytes * n_samples)} and {_human_time(remaining)} more")
+    return (
+        f"first shard: {entry['rows']} samples in {_human_bytes(entry['bytes'])}; the dataset of {n_samples} "
+        f"samples will take about {_human_bytes(per_sample_bytes * n_samples)} and {_human_time(remaining)} more"
+    )
 
 
 def default_workers() -> int:
     return max(1, os.cpu_count() or 1)
 
 
-def run_job(spec: JobSpec, out: Path, workers: int | None = None, engine: str = "local", resume: bool = False,
-            ray_address: str | None = None, threads_per_worker: int | None = None, recycle_after: int = 8,
-            progress: bool = True, on_note=print, ray_timeout_s: float = 30.0) -> RunSummary:
+def run_job(
+    spec: JobSpec,
+    out: Path,
+    workers: int | None = None,
+    engine: str = "local",
+    resume: bool = False,
+    ray_address: str | None = None,
+    threads_per_worker: int | None = None,
+    recycle_after: int = 8,
+    progress: bool = True,
+    on_note=print,
+    ray_timeout_s: float = 30.0,
+) -> RunSummary:
     """Render the job into ``out`` (see the module docstring); raises :class:`RunError` on a refusal or failure."""
     if engine not in ENGINES:
         raise RunError(f"--engine {engine!r}: expected one of {', '.join(ENGINES)}")
@@ -199,8 +229,9 @@ def run_job(spec: JobSpec, out: Path, workers: int | None = None, engine: str = 
     for n in notes:
         on_note(n)
     job_json, base_dir = spec.to_json(), str(spec.base_dir)
-    todo_samples = sum(len(range(k * spec.job.shard_size, min((k + 1) * spec.job.shard_size, spec.job.n_samples)))
-                       for k in todo)
+    todo_samples = sum(
+        len(range(k * spec.job.shard_size, min((k + 1) * spec.job.shard_size, spec.job.n_samples))) for k in todo
+    )
     t0 = time.perf_counter()
     bar = _Progress(spec.job.n_samples, spec.job.n_samples - todo_samples, enabled=progress, on_note=on_note)
     first = []
@@ -250,8 +281,9 @@ def _run_local(job_json, base_dir, todo, out, workers, threads, recycle_after, b
 
         reader = threading.Thread(target=drain, daemon=True)
         reader.start()
-        pool = ctx.Pool(processes=workers, initializer=init_process, initargs=(threads, q, True),
-                        maxtasksperchild=recycle_after)
+        pool = ctx.Pool(
+            processes=workers, initializer=init_process, initargs=(threads, q, True), maxtasksperchild=recycle_after
+        )
         try:
             tasks = [(job_json, base_dir, k, str(out)) for k in todo]
             for entry in pool.imap_unordered(render_shard_task, tasks):
@@ -262,8 +294,10 @@ def _run_local(job_json, base_dir, todo, out, workers, threads, recycle_after, b
             pool.terminate()
             pool.join()
             if isinstance(exc, OSError):
-                raise RunFailed(f"writing a shard in {out} failed: {exc.strerror or exc}; finished shards are intact, "
-                               "fix the cause and run again with --resume") from None
+                raise RunFailed(
+                    f"writing a shard in {out} failed: {exc.strerror or exc}; finished shards are intact, "
+                    "fix the cause and run again with --resume"
+                ) from None
             raise
         finally:
             stop.set()
@@ -281,8 +315,10 @@ def _check_reachable(address: str, timeout_s: float) -> None:
     try:
         socket.create_connection((host, int(port)), timeout=timeout_s).close()
     except OSError as exc:
-        raise RunError(f"--ray-address {address}: no Ray cluster answers there within {timeout_s:g} s "
-                       f"({exc.strerror or exc}); start one with `ray start --head` or leave the option out") from None
+        raise RunError(
+            f"--ray-address {address}: no Ray cluster answers there within {timeout_s:g} s "
+            f"({exc.strerror or exc}); start one with `ray start --head` or leave the option out"
+        ) from None
 
 
 def _ray_task(job_json, base_dir, shard, out, threads):
@@ -314,8 +350,10 @@ def _run_ray(job_json, base_dir, todo, out, workers, threads, address, finished)
                     ray.cancel(p, force=True)
                 cause = exc.cause if hasattr(exc, "cause") else exc
                 if isinstance(cause, OSError):
-                    raise RunFailed(f"writing a shard in {out} failed: {cause.strerror or cause}; finished shards are "
-                                   "intact, fix the cause and run again with --resume") from None
+                    raise RunFailed(
+                        f"writing a shard in {out} failed: {cause.strerror or cause}; finished shards are "
+                        "intact, fix the cause and run again with --resume"
+                    ) from None
                 raise RunFailed(f"a Ray task failed: {cause}") from None
     finally:
         if started_here:
@@ -332,14 +370,25 @@ class _Progress:
         self.lock = threading.Lock()
         if self.enabled:
             from rich.progress import (
-                BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn,
+                BarColumn,
+                MofNCompleteColumn,
+                Progress,
+                TextColumn,
+                TimeElapsedColumn,
+                TimeRemainingColumn,
             )
 
             self.t0 = time.perf_counter()
             self.done = 0
             self.progress = Progress(
-                TextColumn("[bold]rendering"), BarColumn(), MofNCompleteColumn(), TextColumn("images"),
-                TextColumn("{task.fields[rate]}"), TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn(),
+                TextColumn("[bold]rendering"),
+                BarColumn(),
+                MofNCompleteColumn(),
+                TextColumn("images"),
+                TextColumn("{task.fields[rate]}"),
+                TimeElapsedColumn(),
+                TextColumn("ETA"),
+                TimeRemainingColumn(),
                 transient=False,
             )
             self.task = self.progress.add_task("render", total=total, completed=done, rate="")

@@ -80,14 +80,17 @@ def episode_orbit(spec, episode: int) -> EpisodeOrbit:
     r_min = MARS_EQUATORIAL_RADIUS_KM + j.min_periapsis_altitude_km
     for attempt in range(j.orbit_resample_limit + 1):
         rng = _rng(j.seed, ORBIT_STREAM, episode, attempt)
-        values = {k: float(draw_value(getattr(j.orbit, k), rng)) for k in
-                  ("a_km", "e", "i_deg", "raan_deg", "argp_deg", "true_anomaly_deg")}
+        values = {
+            k: float(draw_value(getattr(j.orbit, k), rng))
+            for k in ("a_km", "e", "i_deg", "raan_deg", "argp_deg", "true_anomaly_deg")
+        }
         a, e = values["a_km"], values["e"]
         if 0 <= e < 1 and a > 0 and a * (1 - e) >= r_min and a * (1 + e) <= j.max_apoapsis_km:
             return EpisodeOrbit(OrbitalElements(**values), attempt + 1, values)
     raise ConfigError(
         f"job.orbit: {j.orbit_resample_limit + 1} draws in a row for episode {episode} gave orbits that hit Mars "
-        f"(periapsis below {r_min:.0f} km) or leave it (apoapsis beyond {j.max_apoapsis_km:.0f} km); check the distributions"
+        f"(periapsis below {r_min:.0f} km) or leave it (apoapsis beyond {j.max_apoapsis_km:.0f} km); "
+        "check the distributions"
     )
 
 
@@ -102,8 +105,7 @@ def orbit_state(spec, orbit: EpisodeOrbit, index: int) -> tuple[np.ndarray, np.n
         return r[0], v[0]
     r0, v0 = state_from_elements(orbit.elements)
     epoch = spec.base.get("scene", {}).get("epoch_utc", SceneConfig().epoch_utc)
-    r, v = episode_trajectory(tuple(r0.tolist()), tuple(v0.tolist()), epoch, j.images_per_episode, j.cadence_s,
-                              "full")
+    r, v = episode_trajectory(tuple(r0.tolist()), tuple(v0.tolist()), epoch, j.images_per_episode, j.cadence_s, "full")
     return r[index].copy(), v[index].copy()
 
 
@@ -161,9 +163,10 @@ def plan_sample(spec, episode: int, index: int, orbit: EpisodeOrbit | None = Non
         try:
             dcm_nominal = dcm_look_at(r, np.zeros(3), np.asarray(j.attitude.up, dtype=float))
         except ValueError as exc:  # the same rule as camera.up in a render config
-            raise ConfigError(f"{spec.source}: job.attitude.up = {list(j.attitude.up)} at episode {episode}, image "
-                              f"{index} (camera at {np.round(r, 1).tolist()} km): {exc}; choose another up direction"
-                              ) from None
+            raise ConfigError(
+                f"{spec.source}: job.attitude.up = {list(j.attitude.up)} at episode {episode}, image "
+                f"{index} (camera at {np.round(r, 1).tolist()} km): {exc}; choose another up direction"
+            ) from None
         dcm_true = dcm_from_mrp(off) @ dcm_nominal
     delta = rng.normal(0.0, np.radians(j.attitude.star_tracker_sigma_deg) / 4.0, 3)
     dcm_est = dcm_from_mrp(delta) @ dcm_true
@@ -189,12 +192,24 @@ def plan_sample(spec, episode: int, index: int, orbit: EpisodeOrbit | None = Non
     try:
         cfg = RenderImageConfig.model_validate(data)
     except ValidationError as exc:
-        raise ConfigError(format_validation_error(exc, f"{spec.source} (sample episode {episode}, image {index})")) from None
+        raise ConfigError(
+            format_validation_error(exc, f"{spec.source} (sample episode {episode}, image {index})")
+        ) from None
     return SamplePlan(
-        sample_id=state.sample_id, episode=episode, index=index, time_s=time_s, orbit=orbit,
-        position_km=r, velocity_km_per_s=v, attitude_mrp=mrp_from_dcm(dcm_true),
-        attitude_mrp_estimated=mrp_from_dcm(dcm_est), off_pointing_mrp=off, drawn=drawn, render_seed=render_seed,
-        noise_rng=rng, config=cfg,
+        sample_id=state.sample_id,
+        episode=episode,
+        index=index,
+        time_s=time_s,
+        orbit=orbit,
+        position_km=r,
+        velocity_km_per_s=v,
+        attitude_mrp=mrp_from_dcm(dcm_true),
+        attitude_mrp_estimated=mrp_from_dcm(dcm_est),
+        off_pointing_mrp=off,
+        drawn=drawn,
+        render_seed=render_seed,
+        noise_rng=rng,
+        config=cfg,
     )
 
 
@@ -203,7 +218,7 @@ def sample_config(spec, episode: int, index: int) -> RenderImageConfig:
     return plan_sample(spec, episode, index).config
 
 
-def check_job(spec: "JobSpec") -> None:
+def check_job(spec: JobSpec) -> None:
     """Validate a job before anything renders: the base config and every dispersion on the first sample, then each
     dispersion at every extreme of its support (:meth:`Distribution.support`) against the field's own bounds and
     type. :class:`ConfigError` names the dispersion, the value it can reach and what the field accepts."""
@@ -218,8 +233,10 @@ def check_job(spec: "JobSpec") -> None:
                     RenderImageConfig.model_validate(trial)
                 except ValidationError as exc:
                     why = format_validation_error(exc).replace("\n", "; ")
-                    raise ConfigError(f"{spec.source}: job.{table} {key!r} = {_describe(dist)} can draw {value!r}, "
-                                      f"which the config rejects: {why}") from None
+                    raise ConfigError(
+                        f"{spec.source}: job.{table} {key!r} = {_describe(dist)} can draw {value!r}, "
+                        f"which the config rejects: {why}"
+                    ) from None
 
 
 def _describe(dist) -> str:

@@ -131,11 +131,22 @@ def write_shard(directory: Path, index: int, table: pa.Table, row_group_size: in
     # No min/max statistics of image blobs: they would copy two images into every page header and the footer.
     stats = [name for name in table.column_names if name not in IMAGE_COLUMNS]
     with atomic_path(final, durable=True) as tmp:
-        with pq.ParquetWriter(tmp, table.schema, compression=compression, write_page_checksum=True,
-                              use_dictionary=False, write_statistics=stats) as writer:
+        with pq.ParquetWriter(
+            tmp,
+            table.schema,
+            compression=compression,
+            write_page_checksum=True,
+            use_dictionary=False,
+            write_statistics=stats,
+        ) as writer:
             writer.write_table(table, row_group_size=row_group_size)
-    return {"file": final.name, "index": index, "rows": table.num_rows, "sha256": sha256_file(final),
-            "bytes": final.stat().st_size}
+    return {
+        "file": final.name,
+        "index": index,
+        "rows": table.num_rows,
+        "sha256": sha256_file(final),
+        "bytes": final.stat().st_size,
+    }
 
 
 # ---------------------------------------------------------------------------------------------------------
@@ -175,8 +186,16 @@ def new_manifest(job_json: str, job_sha256: str, n_samples: int, n_shards: int) 
 
 def summarize_counts(manifest: dict) -> dict:
     """Totals over the finished shards: rendered, valid, invalid (by reason) and resampled orbits."""
-    totals = {"rendered": 0, "valid": 0, "invalid": 0, "in_shadow": 0, "out_of_frame": 0, "unlit": 0,
-              "orbit_redraws": 0, "render_s": 0.0}
+    totals = {
+        "rendered": 0,
+        "valid": 0,
+        "invalid": 0,
+        "in_shadow": 0,
+        "out_of_frame": 0,
+        "unlit": 0,
+        "orbit_redraws": 0,
+        "render_s": 0.0,
+    }
     episodes_seen = {}
     for entry in manifest["shards"].values():
         st = entry.get("stats", {})
@@ -247,17 +266,23 @@ def dataset_shards(directory: Path, allow_missing: bool = False, warn: bool = Tr
     out.missing = [shard_name(k) for k in range(n_shards) if shard_name(k) not in present]
     out.unlisted = sorted(p.name for p in shard_files(directory) if p.name not in manifest["shards"])
     if out.unlisted and warn:
-        warnings.warn(f"{directory}: ignoring {len(out.unlisted)} shard file(s) the manifest does not list "
-                      f"({', '.join(out.unlisted[:3])}{', ...' if len(out.unlisted) > 3 else ''}); --resume adopts "
-                      "or redoes them", stacklevel=2)
+        warnings.warn(
+            f"{directory}: ignoring {len(out.unlisted)} shard file(s) the manifest does not list "
+            f"({', '.join(out.unlisted[:3])}{', ...' if len(out.unlisted) > 3 else ''}); --resume adopts "
+            "or redoes them",
+            stacklevel=2,
+        )
     if out.missing:
         shown = ", ".join(out.missing[:3]) + (", ..." if len(out.missing) > 3 else "")
         if not allow_missing:
-            raise ShardError(f"{directory}: {len(out.missing)} of {n_shards} shards missing ({shown}); complete or "
-                             "repair the job with marsopnav render --resume, or read with allow_missing=True")
+            raise ShardError(
+                f"{directory}: {len(out.missing)} of {n_shards} shards missing ({shown}); complete or "
+                "repair the job with marsopnav render --resume, or read with allow_missing=True"
+            )
         if warn:
-            warnings.warn(f"{directory}: reading without {len(out.missing)} of {n_shards} missing shards ({shown})",
-                          stacklevel=2)
+            warnings.warn(
+                f"{directory}: reading without {len(out.missing)} of {n_shards} missing shards ({shown})", stacklevel=2
+            )
     if not out.paths:
         raise ShardError(f"{directory} holds no shards")
     return out
@@ -275,8 +300,10 @@ class ShardReader:
         try:
             self.file = pq.ParquetFile(self.path, page_checksum_verification=True)
         except (OSError, pa.ArrowException) as exc:
-            raise ShardError(f"{self.path}: not a readable Parquet shard ({type(exc).__name__}: {exc}); "
-                             "run marsopnav inspect --verify") from None
+            raise ShardError(
+                f"{self.path}: not a readable Parquet shard ({type(exc).__name__}: {exc}); "
+                "run marsopnav inspect --verify"
+            ) from None
         md = self.file.metadata
         self.group_rows = [md.row_group(g).num_rows for g in range(md.num_row_groups)]
         self.group_start = np.concatenate([[0], np.cumsum(self.group_rows)]).astype(int).tolist()
@@ -299,8 +326,10 @@ class ShardReader:
         try:
             return self.file.read_row_group(group, columns=columns)
         except (OSError, pa.ArrowException) as exc:
-            raise ShardError(f"{self.path}: {self.samples(group)} unreadable ({type(exc).__name__}: {exc}); "
-                             "run marsopnav inspect --verify") from None
+            raise ShardError(
+                f"{self.path}: {self.samples(group)} unreadable ({type(exc).__name__}: {exc}); "
+                "run marsopnav inspect --verify"
+            ) from None
 
     def schema(self) -> pa.Schema:
         return self.file.schema_arrow
@@ -329,7 +358,9 @@ def verify_shard(path: Path, entry: dict | None, job_sha256: str | None) -> list
     if entry is not None:
         digest = sha256_file(path)
         if digest != entry["sha256"]:
-            problems.append(f"{path.name}: sha256 {digest[:12]}... differs from the manifest's {entry['sha256'][:12]}...")
+            problems.append(
+                f"{path.name}: sha256 {digest[:12]}... differs from the manifest's {entry['sha256'][:12]}..."
+            )
     try:
         pf = pq.ParquetFile(path, page_checksum_verification=True)
         meta = {k.decode(): v.decode() for k, v in (pf.schema_arrow.metadata or {}).items()}

@@ -68,19 +68,27 @@ def sample_row(spec: JobSpec, plan, store_electrons: bool) -> dict:
     row.update({k: v for k, v in lab.items()})
     row["conic_px"] = np.asarray(lab["conic_px"]).ravel().tolist()
     row["dcm_cn"] = np.asarray(lab["dcm_cn"]).ravel().tolist()
-    row.update({
-        "velocity_km_per_s": plan.velocity_km_per_s.tolist(),
-        "attitude_mrp_estimated": plan.attitude_mrp_estimated.tolist(),
-        "off_pointing_mrp": plan.off_pointing_mrp.tolist(),
-        "orbit_attempts": plan.orbit.attempts,
-        **{f"orbit_{k}": float(v) for k, v in vars(plan.orbit.elements).items()},
-        "fx_px": intr.fx_px, "fy_px": intr.fy_px, "cx_px": intr.cx_px, "cy_px": intr.cy_px,
-        "width_px": intr.width_px, "height_px": intr.height_px, "pixel_pitch_mm": intr.pixel_pitch_mm,
-        "focal_length_mm": intr.focal_length_mm, "aperture_area_m2": setup.aperture_area_m2,
-        "spectral_response": plan.config.camera.spectral_response,
-        "render_seed": plan.render_seed,
-        "mitsuba_variant": result.variant,
-    })
+    row.update(
+        {
+            "velocity_km_per_s": plan.velocity_km_per_s.tolist(),
+            "attitude_mrp_estimated": plan.attitude_mrp_estimated.tolist(),
+            "off_pointing_mrp": plan.off_pointing_mrp.tolist(),
+            "orbit_attempts": plan.orbit.attempts,
+            **{f"orbit_{k}": float(v) for k, v in vars(plan.orbit.elements).items()},
+            "fx_px": intr.fx_px,
+            "fy_px": intr.fy_px,
+            "cx_px": intr.cx_px,
+            "cy_px": intr.cy_px,
+            "width_px": intr.width_px,
+            "height_px": intr.height_px,
+            "pixel_pitch_mm": intr.pixel_pitch_mm,
+            "focal_length_mm": intr.focal_length_mm,
+            "aperture_area_m2": setup.aperture_area_m2,
+            "spectral_response": plan.config.camera.spectral_response,
+            "render_seed": plan.render_seed,
+            "mitsuba_variant": result.variant,
+        }
+    )
     row.update(shot.columns)
     for key, value in plan.drawn.items():
         row[f"drawn.{key}"] = value
@@ -99,7 +107,6 @@ def shard_stats(rows: list[dict]) -> dict:
         "unlit": int(sum(x == "unlit" for x in reasons)),
         "orbit_attempts": {str(r["episode"]): int(r["orbit_attempts"]) for r in rows},
     }
-
 
 
 def render_shard(job_json: str, base_dir: str, shard: int, out_dir: str) -> dict:

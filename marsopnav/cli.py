@@ -63,7 +63,9 @@ def version_callback(value: bool):
 
 @app.callback()
 def main_callback(
-    version: bool = typer.Option(False, "--version", callback=version_callback, is_eager=True, help="Print the version."),
+    version: bool = typer.Option(
+        False, "--version", callback=version_callback, is_eager=True, help="Print the version."
+    ),
 ):
     """Render labelled Mars images in physical units, build datasets, train and evaluate navigation."""
 
@@ -82,7 +84,9 @@ def _prepare_out_dir(path: Path) -> Path:
 
 @app.command("render-image")
 def render_image(
-    config: Optional[Path] = typer.Argument(None, help="TOML config; omitted: the embedded default (the paper's camera on its reference orbit)."),
+    config: Optional[Path] = typer.Argument(
+        None, help="TOML config; omitted: the embedded default (the paper's camera on its reference orbit)."
+    ),
     out_dir: Path = typer.Option(..., "--out", "-o", help="Output directory (created if needed)."),
     set_: list[str] = typer.Option([], "--set", help=SET_HELP),
 ):
@@ -110,21 +114,30 @@ def render_image(
 
 @app.command("render")
 def render_job(
-    job: str = typer.Argument(..., help="Job TOML file or preset name (paper-table5, paper-table6, paper-reference, quick)."),
+    job: str = typer.Argument(
+        ..., help="Job TOML file or preset name (paper-table5, paper-table6, paper-reference, quick)."
+    ),
     out_dir: Path = typer.Option(..., "--out", "-o", help="Dataset directory (must be empty unless --resume)."),
     workers: Optional[int] = typer.Option(None, "--workers", "-w", help="Parallel workers (default: one per core)."),
     engine: str = typer.Option("local", "--engine", help="local (spawned process pool) or ray."),
-    ray_address: Optional[str] = typer.Option(None, "--ray-address", help="Address of a running Ray cluster (default: start a local one)."),
+    ray_address: Optional[str] = typer.Option(
+        None, "--ray-address", help="Address of a running Ray cluster (default: start a local one)."
+    ),
     resume: bool = typer.Option(False, "--resume", help="Complete an interrupted job in DIR (removes partial files)."),
-    threads: Optional[int] = typer.Option(None, "--threads-per-worker", help="Dr.Jit threads per worker (default: cores / workers)."),
-    set_: list[str] = typer.Option([], "--set", help="Override a key, e.g. --set job.episodes=2 --set camera.resolution_px=[128,128]."),
+    threads: Optional[int] = typer.Option(
+        None, "--threads-per-worker", help="Dr.Jit threads per worker (default: cores / workers)."
+    ),
+    set_: list[str] = typer.Option(
+        [], "--set", help="Override a key, e.g. --set job.episodes=2 --set camera.resolution_px=[128,128]."
+    ),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
 ):
     """Render a job (Monte-Carlo orbits, or a trajectory from a file or SPICE kernels) into checksummed Parquet
     shards with a manifest."""
 
     def go():
-        from marsopnav.api import load_job, render_job as run
+        from marsopnav.api import load_job
+        from marsopnav.api import render_job as run
 
         for flag, value in (("--workers", workers), ("--threads-per-worker", threads)):
             if value is not None and value < 1:
@@ -132,8 +145,17 @@ def render_job(
         spec = load_job(job, set_)
         j = spec.job
         out.print(f"job {j.name}: {spec.describe()} = {j.n_samples} samples in {j.n_shards} shards -> {out_dir}")
-        summary = run(spec, out_dir, workers=workers, engine=engine, resume=resume, ray_address=ray_address,
-                      threads_per_worker=threads, progress=not quiet, on_note=lambda m: out.print(f"  {m}"))
+        summary = run(
+            spec,
+            out_dir,
+            workers=workers,
+            engine=engine,
+            resume=resume,
+            ray_address=ray_address,
+            threads_per_worker=threads,
+            progress=not quiet,
+            on_note=lambda m: out.print(f"  {m}"),
+        )
         c = summary.counts
         rate = summary.samples_rendered / summary.elapsed_s if summary.elapsed_s > 0 else 0.0
         out.print(
@@ -144,16 +166,23 @@ def render_job(
         )
         out.print(f"  shards and manifest: {summary.directory}")
 
-    run_guarded(go, interrupted=f"interrupted: the finished shards in {out_dir} are kept; run the same command "
-                                "with --resume to complete the job")
+    run_guarded(
+        go,
+        interrupted=f"interrupted: the finished shards in {out_dir} are kept; run the same command "
+        "with --resume to complete the job",
+    )
 
 
 @app.command("inspect")
 def inspect_cmd(
     directory: Path = typer.Argument(..., help="Dataset directory."),
-    verify: bool = typer.Option(False, "--verify", help="Check every shard's sha256 and page checksums and decode every image."),
+    verify: bool = typer.Option(
+        False, "--verify", help="Check every shard's sha256 and page checksums and decode every image."
+    ),
     as_json: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
-    contact_sheet: Optional[Path] = typer.Option(None, "--contact-sheet", help="Write a PNG grid of samples with their labels drawn."),
+    contact_sheet: Optional[Path] = typer.Option(
+        None, "--contact-sheet", help="Write a PNG grid of samples with their labels drawn."
+    ),
     plots: Optional[Path] = typer.Option(None, "--plots", help="Write label histograms (PNG) into this directory."),
 ):
     """Counts, schema, label ranges and histograms; --verify exits non-zero naming each bad shard."""
@@ -196,19 +225,25 @@ def inspect_cmd(
 def _print_summary(summary: dict) -> None:
     from rich.table import Table
 
-    out.print(f"[bold]{summary['directory']}[/]: job {summary['job']} ({summary['job_sha256'][:12]}...), "
-              f"{summary['samples_present']}/{summary['samples_expected']} samples in "
-              f"{summary['shards_present']}/{summary['shards_expected']} shards, complete={summary['complete']}")
+    out.print(
+        f"[bold]{summary['directory']}[/]: job {summary['job']} ({summary['job_sha256'][:12]}...), "
+        f"{summary['samples_present']}/{summary['samples_expected']} samples in "
+        f"{summary['shards_present']}/{summary['shards_expected']} shards, complete={summary['complete']}"
+    )
     if summary["shards_missing"]:
         shown = ", ".join(summary["shards_missing"][:5]) + (" ..." if len(summary["shards_missing"]) > 5 else "")
         out.print(f"[bold red]{len(summary['shards_missing'])} shards missing[/]: {shown} (render --resume repairs)")
     if summary["shards_unlisted"]:
-        out.print(f"ignored {len(summary['shards_unlisted'])} shard files the manifest does not list: "
-                  f"{', '.join(summary['shards_unlisted'][:5])}")
+        out.print(
+            f"ignored {len(summary['shards_unlisted'])} shard files the manifest does not list: "
+            f"{', '.join(summary['shards_unlisted'][:5])}"
+        )
     c = summary["counts"]
-    out.print(f"valid {c.get('valid', 0)}, invalid {c.get('invalid', 0)} (in shadow {c.get('in_shadow', 0)}, "
-              f"out of frame {c.get('out_of_frame', 0)}, unlit {c.get('unlit', 0)}); orbit redraws "
-              f"{c.get('orbit_redraws', 0)}; disk in frame {summary['disk_in_frame']}")
+    out.print(
+        f"valid {c.get('valid', 0)}, invalid {c.get('invalid', 0)} (in shadow {c.get('in_shadow', 0)}, "
+        f"out of frame {c.get('out_of_frame', 0)}, unlit {c.get('unlit', 0)}); orbit redraws "
+        f"{c.get('orbit_redraws', 0)}; disk in frame {summary['disk_in_frame']}"
+    )
     t = Table(title="labels and drawn parameters")
     for col in ("column", "min", "mean", "max", "histogram (10 bins)"):
         t.add_column(col)
@@ -229,7 +264,12 @@ def _print_summary(summary: dict) -> None:
 @app.command("export")
 def export_cmd(
     directory: Path = typer.Argument(..., help="Dataset directory."),
-    fmt: str = typer.Option(..., "--format", "-f", help="png (the stored DN images as 8- or 16-bit PNG, with Basilisk's data.csv) or hf (Hugging Face Parquet)."),
+    fmt: str = typer.Option(
+        ...,
+        "--format",
+        "-f",
+        help="png (the stored DN images as 8- or 16-bit PNG, with Basilisk's data.csv) or hf (Hugging Face Parquet).",
+    ),
     out_dir: Path = typer.Option(..., "--out", "-o", help="Empty output directory."),
 ):
     """Export a dataset as PNG files with Basilisk's data.csv, or as Hugging Face-style Parquet (written whole or not
@@ -250,9 +290,10 @@ app.add_typer(sensor_app, name="sensor")
 
 def _load_sensor(path: Path, pixel_pitch_um: float | None):
     """A physical SensorParams from a TOML file with a [sensor] table (or a preset name)."""
+    from pydantic import ValidationError
+
     from marsopnav.config import ConfigError, SensorConfig, format_validation_error, read_toml
     from marsopnav.renderer.sensor import SensorParams, list_presets
-    from pydantic import ValidationError
 
     if not path.exists() and str(path) in list_presets():
         table = {"preset": str(path)}
@@ -269,7 +310,9 @@ def _load_sensor(path: Path, pixel_pitch_um: float | None):
     except ValidationError as exc:
         raise ConfigError(format_validation_error(exc, str(path))) from None
     if not isinstance(params, SensorParams):
-        raise UserError(f"{path}: lab characterization needs a physical sensor (mode = \"physical\"), not {cfg.resolved_mode!r}")
+        raise UserError(
+            f'{path}: lab characterization needs a physical sensor (mode = "physical"), not {cfg.resolved_mode!r}'
+        )
     return params
 
 
@@ -282,7 +325,9 @@ def sensor_flat(
     out_dir: Path = typer.Option(..., "--out", "-o", help="Output directory (flat_NNN.png, dark_NNN.png)."),
     dark: int = typer.Option(0, "--dark", help="Also take this many dark frames."),
     size: str = typer.Option("128x128", "--size", help="Frame size WxH, px."),
-    seed: int = typer.Option(0, "--seed", help="Seed of the frames' temporal noise (the fixed pattern comes from sensor.serial)."),
+    seed: int = typer.Option(
+        0, "--seed", help="Seed of the frames' temporal noise (the fixed pattern comes from sensor.serial)."
+    ),
 ):
     """Simulate flat (uniformly lit) and dark frames, saved as 16-bit PNG, as a lab takes them."""
 
@@ -309,11 +354,21 @@ def sensor_flat(
                 write_png(target / f"dark_{k:03d}.png", f)
         import dataclasses
 
-        write_json(target / "frames.json", {"sensor": dataclasses.asdict(params), "electrons_per_s": electrons_per_s,
-                                            "exposure_s": exposure_s, "flat_frames": frames, "dark_frames": dark,
-                                            "size_px": [w, h], "seed": seed})
-        out.print(f"{frames} flat and {dark} dark frames ({w}x{h}, uint16 DN) in {target}; mean flat "
-                  f"{flats.mean():.1f} DN")
+        write_json(
+            target / "frames.json",
+            {
+                "sensor": dataclasses.asdict(params),
+                "electrons_per_s": electrons_per_s,
+                "exposure_s": exposure_s,
+                "flat_frames": frames,
+                "dark_frames": dark,
+                "size_px": [w, h],
+                "seed": seed,
+            },
+        )
+        out.print(
+            f"{frames} flat and {dark} dark frames ({w}x{h}, uint16 DN) in {target}; mean flat {flats.mean():.1f} DN"
+        )
 
     run_guarded(go)
 
@@ -321,7 +376,9 @@ def sensor_flat(
 @sensor_app.command("emva")
 def sensor_emva(
     sensor: Path = typer.Argument(..., help="Sensor TOML file with a [sensor] table, or a preset name."),
-    out_dir: Path = typer.Option(Path("out/emva"), "--out", "-o", help="Where to write the photon-transfer plot and JSON."),
+    out_dir: Path = typer.Option(
+        Path("out/emva"), "--out", "-o", help="Where to write the photon-transfer plot and JSON."
+    ),
     size: int = typer.Option(128, "--size", help="Frame size (square), px."),
     seed: int = typer.Option(0, "--seed", help="Seed of the simulated measurement."),
 ):
@@ -367,9 +424,17 @@ DEFAULT_PHASES = "0,1,2,5,10,15,20,25,30,35,40,45,50,55,60,65,70,75,80,85,90,95,
 @photometry_app.command("phase-curve")
 def phase_curve_cmd(
     out_dir: Path = typer.Option(..., "--out", "-o", help="Output directory for phase_curve.json and phase_curve.png."),
-    law: Optional[str] = typer.Option(None, "--law", help="Photometric law (default: the config's, i.e. the fitted Hapke law)."),
-    config: Optional[Path] = typer.Option(None, "--config", help="Render config whose [scene] to use (default: embedded)."),
-    phases: str = typer.Option(DEFAULT_PHASES, "--phases", help="Comma-separated phase angles, deg, 0-180 (Mallama's curve, the reference, covers 0-120)."),
+    law: Optional[str] = typer.Option(
+        None, "--law", help="Photometric law (default: the config's, i.e. the fitted Hapke law)."
+    ),
+    config: Optional[Path] = typer.Option(
+        None, "--config", help="Render config whose [scene] to use (default: embedded)."
+    ),
+    phases: str = typer.Option(
+        DEFAULT_PHASES,
+        "--phases",
+        help="Comma-separated phase angles, deg, 0-180 (Mallama's curve, the reference, covers 0-120).",
+    ),
     albedo_map: str = typer.Option("none", "--albedo-map", help="none (the disk mean, as the fit) or viking."),
     resolution: int = typer.Option(128, "--resolution", help="Image size, px."),
     spp: int = typer.Option(64, "--spp", help="Samples per pixel."),
@@ -390,8 +455,10 @@ def phase_curve_cmd(
         sets = list(set_) + [f"scene.albedo_map={albedo_map}"] + ([f"scene.photometry={law}"] if law else [])
         target = _prepare_out_dir(out_dir)
         report = phase_curve_report(config, sets, alphas, resolution, spp, target)
-        out.print(f"law {report['law']}: rms {report['rms_0_50_mag']:.4f} mag over 0-50 deg (aim 0.05), "
-                  f"{report['rms_50_120_mag']:.4f} over 50-120 deg (aim 0.08)")
+        out.print(
+            f"law {report['law']}: rms {report['rms_0_50_mag']:.4f} mag over 0-50 deg (aim 0.05), "
+            f"{report['rms_50_120_mag']:.4f} over 50-120 deg (aim 0.08)"
+        )
         for band, g in report["geometric_albedo"].items():
             out.print(f"  {band}: p = {g['rendered']:.4f} (Mallama 2017: {g['mallama']}, {g['error_pct']:+.2f} %)")
         out.print(f"  {target / 'phase_curve.json'}\n  {target / 'phase_curve.png'}")
@@ -400,9 +467,9 @@ def phase_curve_cmd(
 
 
 # Each later stage keeps its commands beside itself; this file only assembles them.
+from marsopnav.fidelity.cli import register as _register_fidelity  # noqa: E402
 from marsopnav.model.cli import register as _register_model  # noqa: E402
 from marsopnav.nav.cli import register as _register_nav  # noqa: E402
-from marsopnav.fidelity.cli import register as _register_fidelity  # noqa: E402
 
 _register_model(app)
 _register_nav(app)

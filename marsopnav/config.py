@@ -18,26 +18,85 @@ from pathlib import Path
 from pydantic import ValidationError
 
 from marsopnav.renderer.config_load import (
-    RENDER_TABLES, apply_overrides, format_validation_error, merge_tables, parse_value, read_toml, set_key,
+    RENDER_TABLES,
+    apply_overrides,
+    format_validation_error,
+    merge_tables,
+    parse_value,
+    read_toml,
+    set_key,
 )
 from marsopnav.renderer.config_schema import (
-    DEFAULT_F_NUMBER, DEFAULT_FOV_DEG, EXCLUSIVE_KEYS, SENSOR_MODES, AtmosphereConfig, CameraConfig, ConfigError,
-    OpticsConfig, OrbitConfig, PhotometryConfig, RenderConfig, RenderImageConfig, SceneConfig, SensorConfig, Strict,
+    DEFAULT_F_NUMBER,
+    DEFAULT_FOV_DEG,
+    EXCLUSIVE_KEYS,
+    SENSOR_MODES,
+    AtmosphereConfig,
+    CameraConfig,
+    ConfigError,
+    OpticsConfig,
+    OrbitConfig,
+    PhotometryConfig,
+    RenderConfig,
+    RenderImageConfig,
+    SceneConfig,
+    SensorConfig,
+    Strict,
     camera_position_km,
 )
 from marsopnav.renderer.setup import (
-    RenderSetup, albedo_map_array, aperture_area_m2, aperture_diameter_mm, build_setup, camera_attitude, dem_array,
-    effective_wavelength_nm, intrinsics, optics_setup, response_array, sun_geometry,
+    RenderSetup,
+    albedo_map_array,
+    aperture_area_m2,
+    aperture_diameter_mm,
+    build_setup,
+    camera_attitude,
+    dem_array,
+    effective_wavelength_nm,
+    intrinsics,
+    optics_setup,
+    response_array,
+    sun_geometry,
 )
 
 __all__ = [
-    "RENDER_TABLES", "apply_overrides", "format_validation_error", "merge_tables", "parse_value", "read_toml",
-    "set_key", "DEFAULT_F_NUMBER", "DEFAULT_FOV_DEG", "EXCLUSIVE_KEYS", "SENSOR_MODES", "AtmosphereConfig",
-    "CameraConfig", "ConfigError", "OpticsConfig", "OrbitConfig", "PhotometryConfig", "RenderConfig",
-    "RenderImageConfig", "SceneConfig", "SensorConfig", "Strict", "camera_position_km", "RenderSetup",
-    "albedo_map_array", "aperture_area_m2", "aperture_diameter_mm", "build_setup", "camera_attitude", "dem_array",
-    "effective_wavelength_nm", "intrinsics", "optics_setup", "response_array", "sun_geometry",
-    "default_config_data", "load_render_config",
+    "RENDER_TABLES",
+    "apply_overrides",
+    "format_validation_error",
+    "merge_tables",
+    "parse_value",
+    "read_toml",
+    "set_key",
+    "DEFAULT_F_NUMBER",
+    "DEFAULT_FOV_DEG",
+    "EXCLUSIVE_KEYS",
+    "SENSOR_MODES",
+    "AtmosphereConfig",
+    "CameraConfig",
+    "ConfigError",
+    "OpticsConfig",
+    "OrbitConfig",
+    "PhotometryConfig",
+    "RenderConfig",
+    "RenderImageConfig",
+    "SceneConfig",
+    "SensorConfig",
+    "Strict",
+    "camera_position_km",
+    "RenderSetup",
+    "albedo_map_array",
+    "aperture_area_m2",
+    "aperture_diameter_mm",
+    "build_setup",
+    "camera_attitude",
+    "dem_array",
+    "effective_wavelength_nm",
+    "intrinsics",
+    "optics_setup",
+    "response_array",
+    "sun_geometry",
+    "default_config_data",
+    "load_render_config",
 ]
 
 
@@ -47,8 +106,9 @@ def default_config_data() -> dict:
     return tomllib.loads(text)
 
 
-def load_render_config(path: Path | str | dict | None = None, overrides: list[str] | None = None,
-                       base_dir: Path | None = None) -> tuple[RenderImageConfig, Path]:
+def load_render_config(
+    path: Path | str | dict | None = None, overrides: list[str] | None = None, base_dir: Path | None = None
+) -> tuple[RenderImageConfig, Path]:
     """Validated config from a TOML file ``path``, an already-parsed ``dict``, or (``None``) the embedded default,
     with ``--set`` overrides; also the base directory against which relative paths in it resolve (the file's
     directory, else ``base_dir``, else the working directory)."""

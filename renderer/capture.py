@@ -2,8 +2,9 @@
 
 Order (REFERENCE section 5, and :mod:`marsopnav.renderer.optics`): Brown-Conrady distortion (the ideal pinhole
 render resampled, flux conserved), the PSF, any extra vignetting map, motion smear over the exposure (physical
-sensors only: the smear's length is rate times exposure), then the detector: :func:`marsopnav.renderer.sensor.expose` for a physical sensor (uint16 DN), or for the ``paper-basilisk``
-mode the render tone-mapped to 8 bits (linear scale putting the 99.5th percentile of lit pixels at white, sRGB
+sensors only: the smear's length is rate times exposure), then the detector:
+:func:`marsopnav.renderer.sensor.expose` for a physical sensor (uint16 DN), or for the ``paper-basilisk`` mode the
+render tone-mapped to 8 bits (linear scale putting the 99.5th percentile of lit pixels at white, sRGB
 encoded, as a display render) and :func:`marsopnav.renderer.basilisk_camera.corrupt` (uint8). With no sensor the
 image is the electron rate itself (float32).
 
@@ -27,7 +28,13 @@ from .basilisk_camera import BasiliskParams, corrupt
 from .camera import Intrinsics
 from .imageio import tonemap_preview
 from .optics import (
-    BrownConrady, apply_psf, distort_image, distort_limb, distorted_center, image_rate_px_per_s, motion_smear_kernel,
+    BrownConrady,
+    apply_psf,
+    distort_image,
+    distort_limb,
+    distorted_center,
+    image_rate_px_per_s,
+    motion_smear_kernel,
     roll_smear_px,
 )
 from .sensor import SensorParams, auto_exposure, bayer_mosaic, expose
@@ -71,8 +78,15 @@ def _per_channel(fn, img: np.ndarray) -> np.ndarray:
     return np.stack([np.asarray(fn(img[:, :, k]), dtype=np.float32) for k in range(img.shape[2])], axis=2)
 
 
-def capture(electrons_per_s: np.ndarray, labels, intr: Intrinsics, optics: OpticsSetup, sensor,
-            attitude_rate_deg_per_s, rng: np.random.Generator) -> Capture:
+def capture(
+    electrons_per_s: np.ndarray,
+    labels,
+    intr: Intrinsics,
+    optics: OpticsSetup,
+    sensor,
+    attitude_rate_deg_per_s,
+    rng: np.random.Generator,
+) -> Capture:
     """The image a camera with ``optics`` and ``sensor`` records of ``electrons_per_s`` (e-/s per pixel).
 
     A colour render ``(H, W, 3)`` (R, G, B behind a colour filter array) passes the optics per channel, then a
@@ -80,9 +94,16 @@ def capture(electrons_per_s: np.ndarray, labels, intr: Intrinsics, optics: Optic
     and columns); the ``paper-basilisk`` mode corrupts the tone-mapped colour image, as Basilisk does.
     """
     img = np.asarray(electrons_per_s, dtype=np.float32)
-    cols: dict = {"optics_psf": optics.psf_name, "distortion": [optics.distortion.k1, optics.distortion.k2,
-                                                                optics.distortion.k3, optics.distortion.p1,
-                                                                optics.distortion.p2]}
+    cols: dict = {
+        "optics_psf": optics.psf_name,
+        "distortion": [
+            optics.distortion.k1,
+            optics.distortion.k2,
+            optics.distortion.k3,
+            optics.distortion.p1,
+            optics.distortion.p2,
+        ],
+    }
     if not optics.distortion.is_identity:
         img = _per_channel(lambda x: distort_image(x, intr, optics.distortion), img)
         if np.isfinite(labels.center_x_px):
@@ -109,8 +130,9 @@ def capture(electrons_per_s: np.ndarray, labels, intr: Intrinsics, optics: Optic
 class Detector(Protocol):
     """A detector mode: the image it records of an electron-rate image (after the optics) and its columns."""
 
-    def record(self, img: np.ndarray, intr: Intrinsics, attitude_rate_deg_per_s: np.ndarray,
-               rng: np.random.Generator) -> tuple[np.ndarray, dict]: ...
+    def record(
+        self, img: np.ndarray, intr: Intrinsics, attitude_rate_deg_per_s: np.ndarray, rng: np.random.Generator
+    ) -> tuple[np.ndarray, dict]: ...
 
 
 @dataclass(frozen=True)
@@ -134,8 +156,11 @@ class BasiliskDetector:
             out = np.ascontiguousarray(out[:, :, ::-1])
         else:
             out, info = corrupt(img8, self.params, rng)
-        cols = {"sensor_mode": "basilisk", "exposure_s": float("nan"),
-                "sensor": json.dumps(dataclasses.asdict(self.params))}
+        cols = {
+            "sensor_mode": "basilisk",
+            "exposure_s": float("nan"),
+            "sensor": json.dumps(dataclasses.asdict(self.params)),
+        }
         cols.update(_scalars(info, "sensor_"))
         return out, cols
 
@@ -161,8 +186,12 @@ class PhysicalDetector:
             cols["cfa"] = "rggb"
         dn, info = expose(img, p, rng, exposure_s=exposure)
         info.update(auto_exposure=auto, auto_exposure_capped=bool(auto and exposure >= p.auto_exposure_max_s))
-        cols.update(sensor_mode="physical", exposure_s=float(exposure), sensor=json.dumps(dataclasses.asdict(p)),
-                    roll_smear_px=roll_smear_px(rate[2], exposure, intr))
+        cols.update(
+            sensor_mode="physical",
+            exposure_s=float(exposure),
+            sensor=json.dumps(dataclasses.asdict(p)),
+            roll_smear_px=roll_smear_px(rate[2], exposure, intr),
+        )
         cols.update(_scalars(info, "sensor_"))
         return dn, cols
 

@@ -147,8 +147,14 @@ class AtmosphereConfig(Strict):
     def build(self):
         from marsopnav.scenes.atmosphere import DustHaze
 
-        return DustHaze(self.optical_depth, self.scale_height_km, self.single_scattering_albedo, self.asymmetry,
-                        self.top_km, self.layers)
+        return DustHaze(
+            self.optical_depth,
+            self.scale_height_km,
+            self.single_scattering_albedo,
+            self.asymmetry,
+            self.top_km,
+            self.layers,
+        )
 
 
 class SceneConfig(Strict):
@@ -259,14 +265,21 @@ class CameraConfig(Strict):
         try:
             self.intrinsics()
         except ValueError as exc:
-            raise ValueError(f"camera.sensor_size_mm = {list(self.sensor_size_mm)} and camera.resolution_px = "
-                             f"{list(self.resolution_px)}: {exc}") from None
+            raise ValueError(
+                f"camera.sensor_size_mm = {list(self.sensor_size_mm)} and camera.resolution_px = "
+                f"{list(self.resolution_px)}: {exc}"
+            ) from None
         return self
 
     def intrinsics(self) -> Intrinsics:
         """Pinhole intrinsics (:meth:`Intrinsics.from_fov` checks the pixels are square)."""
-        return Intrinsics.from_fov(self.resolution_px, self.sensor_size_mm, fov_deg=self.fov_deg,
-                                   focal_length_mm=self.focal_length_mm, principal_point_px=self.principal_point_px)
+        return Intrinsics.from_fov(
+            self.resolution_px,
+            self.sensor_size_mm,
+            fov_deg=self.fov_deg,
+            focal_length_mm=self.focal_length_mm,
+            principal_point_px=self.principal_point_px,
+        )
 
     def aperture_diameter_mm(self, intr: Intrinsics) -> float:
         """Entrance-pupil diameter, mm, from ``aperture_mm`` or ``f_number``."""
@@ -319,7 +332,7 @@ class SensorConfig(Strict):
         extra = dict(self.model_extra or {})
         if mode == "none":
             if extra:
-                raise ValueError(f"sensor.mode = \"none\" takes no other keys, got {sorted(extra)}")
+                raise ValueError(f'sensor.mode = "none" takes no other keys, got {sorted(extra)}')
             return None
         if mode == "basilisk":
             base = load_preset(self.preset) if self.preset is not None else {}
@@ -346,13 +359,22 @@ class OpticsConfig(Strict):
     distortion: dict[str, float] = Field(default_factory=dict)
 
     def __hash__(self) -> int:
-        return hash((self.psf, self.psf_sigma_px, self.defocus_radius_px, self.vignetting,
-                     tuple(sorted(self.distortion.items()))))
+        return hash(
+            (
+                self.psf,
+                self.psf_sigma_px,
+                self.defocus_radius_px,
+                self.vignetting,
+                tuple(sorted(self.distortion.items())),
+            )
+        )
 
     @field_validator("psf")
     @classmethod
     def _psf(cls, v: str) -> str:
-        if v not in ("none", "gaussian", "airy", "defocus") and not v.lower().endswith((".npy", ".png", ".tif", ".tiff", ".exr")):
+        if v not in ("none", "gaussian", "airy", "defocus") and not v.lower().endswith(
+            (".npy", ".png", ".tif", ".tiff", ".exr")
+        ):
             raise ValueError("expected none, gaussian, airy, defocus or a kernel file (.npy or an image)")
         return v
 
@@ -396,8 +418,10 @@ class RenderImageConfig(Strict):
     @model_validator(mode="after")
     def _smear_needs_exposure(self):
         if any(self.camera.attitude_rate_deg_per_s) and self.sensor.resolved_mode != "physical":
-            raise ValueError(f"camera.attitude_rate_deg_per_s = {list(self.camera.attitude_rate_deg_per_s)} needs a "
-                             f"physical sensor (smear = rate x exposure), not sensor mode {self.sensor.resolved_mode!r}")
+            raise ValueError(
+                f"camera.attitude_rate_deg_per_s = {list(self.camera.attitude_rate_deg_per_s)} needs a "
+                f"physical sensor (smear = rate x exposure), not sensor mode {self.sensor.resolved_mode!r}"
+            )
         return self
 
     @model_validator(mode="after")
@@ -413,7 +437,9 @@ class RenderImageConfig(Strict):
             try:
                 dcm_look_at(r, np.asarray(cam.look_at_km), np.asarray(cam.up))
             except ValueError as exc:
-                raise ValueError(f"camera.look_at_km = {list(cam.look_at_km)}, camera.up = {list(cam.up)}: {exc}") from None
+                raise ValueError(
+                    f"camera.look_at_km = {list(cam.look_at_km)}, camera.up = {list(cam.up)}: {exc}"
+                ) from None
         return self
 
 

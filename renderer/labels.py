@@ -147,7 +147,9 @@ class Labels:
 
 
 def _inside_frame(xy: np.ndarray, intr: Intrinsics) -> np.ndarray:
-    return (xy[:, 0] >= -0.5) & (xy[:, 0] <= intr.width_px - 0.5) & (xy[:, 1] >= -0.5) & (xy[:, 1] <= intr.height_px - 0.5)
+    return (
+        (xy[:, 0] >= -0.5) & (xy[:, 0] <= intr.width_px - 0.5) & (xy[:, 1] >= -0.5) & (xy[:, 1] <= intr.height_px - 0.5)
+    )
 
 
 def compute_labels(
@@ -224,8 +226,14 @@ def compute_labels(
     elif np.any(limb_inside):
         disk_in_frame = "partial"
     else:
-        corners = np.array([[-0.5, -0.5], [intr.width_px - 0.5, -0.5], [-0.5, intr.height_px - 0.5],
-                            [intr.width_px - 0.5, intr.height_px - 0.5]])
+        corners = np.array(
+            [
+                [-0.5, -0.5],
+                [intr.width_px - 0.5, -0.5],
+                [-0.5, intr.height_px - 0.5],
+                [intr.width_px - 0.5, intr.height_px - 0.5],
+            ]
+        )
         rays_c = intr.rays(corners[:, 0], corners[:, 1])
         hits = np.isfinite(ray_ellipsoid(p_b, rays_c @ c_cb, radii))
         disk_in_frame = "partial" if np.all(hits) else "none"
@@ -255,8 +263,15 @@ def compute_labels(
     )
 
 
-def topography_limb_deviation(intr: Intrinsics, pose: Pose, dcm_bn: np.ndarray, dem_m: np.ndarray,
-                              radii_km=MARS_RADII_KM, n_limb: int = 720, max_angle_deg: float = 7.0) -> dict:
+def topography_limb_deviation(
+    intr: Intrinsics,
+    pose: Pose,
+    dcm_bn: np.ndarray,
+    dem_m: np.ndarray,
+    radii_km=MARS_RADII_KM,
+    n_limb: int = 720,
+    max_angle_deg: float = 7.0,
+) -> dict:
     """How far relief moves the limb from the reference ellipsoid's, in pixels (positive outwards).
 
     For each point ``X`` of the reference limb, surface points across the limb in the plane of the line of sight,
@@ -295,5 +310,9 @@ def topography_limb_deviation(intr: Intrinsics, pose: Pose, dcm_bn: np.ndarray, 
     relief_km = surface_radius_km(dem_m, lon, lat) - r_ref
     excess_km = (r_x[:, None] + relief_km) * np.cos(delta)[None, :] - r_x[:, None]
     dev_px = np.max(excess_km, axis=1) * intr.fx_px / dist
-    return {"max_abs_px": float(np.max(np.abs(dev_px))), "max_out_px": float(np.max(dev_px)),
-            "max_in_px": float(np.min(dev_px)), "mean_px": float(np.mean(dev_px))}
+    return {
+        "max_abs_px": float(np.max(np.abs(dev_px))),
+        "max_out_px": float(np.max(dev_px)),
+        "max_in_px": float(np.min(dev_px)),
+        "mean_px": float(np.mean(dev_px)),
+    }

@@ -166,8 +166,9 @@ def optics_setup(cfg: RenderImageConfig, intr: Intrinsics, wavelength_nm: float,
 
 
 @functools.lru_cache(maxsize=8)
-def _optics_setup(oc: OpticsConfig, intr: Intrinsics, wavelength_nm: float, aperture_mm: float,
-                  base_dir: Path) -> OpticsSetup:
+def _optics_setup(
+    oc: OpticsConfig, intr: Intrinsics, wavelength_nm: float, aperture_mm: float, base_dir: Path
+) -> OpticsSetup:
     from . import optics as op
 
     try:
@@ -209,13 +210,28 @@ class RenderSetup:
     def render(self):
         from .render import render
 
-        return render(self.inputs, self.intrinsics, self.pose, self.dcm_bn, self.sun_direction_inertial,
-                      self.sun_distance_au, self.aperture_area_m2, seed=self.seed)
+        return render(
+            self.inputs,
+            self.intrinsics,
+            self.pose,
+            self.dcm_bn,
+            self.sun_direction_inertial,
+            self.sun_distance_au,
+            self.aperture_area_m2,
+            seed=self.seed,
+        )
 
     def capture(self, result, rng: np.random.Generator) -> Capture:
         """Optics and sensor applied to a render of this setup (:mod:`marsopnav.renderer.capture`)."""
-        return capture(result.electrons_per_s, result.labels, self.intrinsics, self.optics, self.sensor,
-                       self.attitude_rate_deg_per_s, rng)
+        return capture(
+            result.electrons_per_s,
+            result.labels,
+            self.intrinsics,
+            self.optics,
+            self.sensor,
+            self.attitude_rate_deg_per_s,
+            rng,
+        )
 
 
 def build_setup(cfg: RenderImageConfig, base_dir: Path | None = None) -> RenderSetup:
@@ -236,8 +252,10 @@ def build_setup(cfg: RenderImageConfig, base_dir: Path | None = None) -> RenderS
         albedo_v = mars_albedo_v(law) if sc.albedo is None else sc.albedo
         shape = albedo_shape(law, sc.reflectance_spectrum)
     except ValueError as exc:
-        raise ConfigError(f"scene.photometry = {law.params()} cannot reproduce Mars' geometric albedos ({exc}); "
-                          "set scene.albedo (and scene.reflectance_spectrum) explicitly") from None
+        raise ConfigError(
+            f"scene.photometry = {law.params()} cannot reproduce Mars' geometric albedos ({exc}); "
+            "set scene.albedo (and scene.reflectance_spectrum) explicitly"
+        ) from None
     relative_map, map_key = albedo_map_array(sc, base_dir)
     amap = None if relative_map is None else _modulation(law, albedo_v, sc.reflectance_spectrum, map_key, relative_map)
     dem, dem_key = dem_array(sc, base_dir)
@@ -275,7 +293,17 @@ def build_setup(cfg: RenderImageConfig, base_dir: Path | None = None) -> RenderS
         sensor = cfg.sensor.build(pixel_pitch_um=intr.pixel_pitch_mm * 1000.0)
     except (SensorError, BasiliskError) as exc:
         raise ConfigError(str(exc)) from None
-    return RenderSetup(inputs, intr, pose, epoch, dcm_body_from_inertial(epoch.days_tdb_since_j2000), sun_dir, sun_au,
-                       aperture_area_m2(cam, intr), rd.seed,
-                       optics=optics_setup(cfg, intr, effective_wavelength_nm(response, shape), base_dir),
-                       sensor=sensor, attitude_rate_deg_per_s=tuple(cam.attitude_rate_deg_per_s))
+    return RenderSetup(
+        inputs,
+        intr,
+        pose,
+        epoch,
+        dcm_body_from_inertial(epoch.days_tdb_since_j2000),
+        sun_dir,
+        sun_au,
+        aperture_area_m2(cam, intr),
+        rd.seed,
+        optics=optics_setup(cfg, intr, effective_wavelength_nm(response, shape), base_dir),
+        sensor=sensor,
+        attitude_rate_deg_per_s=tuple(cam.attitude_rate_deg_per_s),
+    )

@@ -40,17 +40,21 @@ def test_bad_values_are_named(setting, needle):
 
 def test_camera_inside_mars_is_rejected(tmp_path):
     # --set camera.position_km replaces the default's camera.orbit (an exclusive pair).
-    with pytest.raises(ConfigError, match=r"camera.position_km puts the camera at \[1000.0, 0.0, 0.0\] km, inside Mars"):
+    with pytest.raises(
+        ConfigError, match=r"camera.position_km puts the camera at \[1000.0, 0.0, 0.0\] km, inside Mars"
+    ):
         load_render_config(None, ["camera.position_km=[1000.0, 0.0, 0.0]"])
     cfg = tmp_path / "c.toml"
-    cfg.write_text("[camera.orbit]\na_km = 3000.0\ne = 0.0\ni_deg = 0.0\nraan_deg = 0.0\nargp_deg = 0.0\ntrue_anomaly_deg = 0.0\n")
+    cfg.write_text(
+        "[camera.orbit]\na_km = 3000.0\ne = 0.0\ni_deg = 0.0\nraan_deg = 0.0\nargp_deg = 0.0\ntrue_anomaly_deg = 0.0\n"
+    )
     with pytest.raises(ConfigError, match=r"c.toml: .*camera.orbit puts the camera .* inside Mars"):
         load_render_config(cfg)
 
 
 def test_cli_exits_non_zero_naming_the_file_and_key(tmp_path):
     cfg = tmp_path / "bad.toml"
-    cfg.write_text('[camera]\nposition_km = [20000.0, 0.0, 0.0]\nfov_deg = 200.0\n')
+    cfg.write_text("[camera]\nposition_km = [20000.0, 0.0, 0.0]\nfov_deg = 200.0\n")
     r = run_cli("render-image", str(cfg), "--out", str(tmp_path / "o"))
     assert r.returncode == 2
     assert "bad.toml" in r.stderr and "camera.fov_deg = 200.0" in r.stderr
@@ -74,8 +78,20 @@ def test_render_image_writes_physical_outputs(tmp_path):
     preview = read_png(out / "preview.png")
     assert preview.dtype == np.uint8 and preview.shape == (96, 96)
     labels = json.loads((out / "labels.json").read_text())
-    for key in ("center_x_px", "center_y_px", "radius_px", "ellipse_semi_major_px", "conic_px", "r_cam_km",
-                "range_km", "phase_deg", "lit_limb_fraction", "disk_in_frame", "valid", "sun_direction_cam"):
+    for key in (
+        "center_x_px",
+        "center_y_px",
+        "radius_px",
+        "ellipse_semi_major_px",
+        "conic_px",
+        "r_cam_km",
+        "range_km",
+        "phase_deg",
+        "lit_limb_fraction",
+        "disk_in_frame",
+        "valid",
+        "sun_direction_cam",
+    ):
         assert key in labels
     assert labels["metadata"]["config"]["camera"]["resolution_px"] == [96, 96]
     # The paper's first reference-orbit point: range 10,433 km (Table 1 elements).
@@ -101,15 +117,18 @@ def test_help_reads_well():
     assert "--out" in r.stdout and "--set" in r.stdout
 
 
-@pytest.mark.parametrize("setting, needle", [
-    ("sensor.gain_e_per_dn=-2.0", "sensor.gain_e_per_dn = -2.0"),
-    ("sensor.bit_depth=40", "sensor.bit_depth = 40"),
-    ("sensor.full_well_e=5.0", "sensor.full_well_e = 5.0: must exceed sensor.read_noise_e"),
-    ("sensor.preset='nope'", "sensor.preset"),
-    ("optics.psf='blurry'", "optics.psf = 'blurry'"),
-    ("optics.distortion={k9=1.0}", "optics.distortion.k9"),
-    ("scene.photometry={law='lommel_seeliger',b=1.0}", "need 0 <= b < 1"),
-])
+@pytest.mark.parametrize(
+    "setting, needle",
+    [
+        ("sensor.gain_e_per_dn=-2.0", "sensor.gain_e_per_dn = -2.0"),
+        ("sensor.bit_depth=40", "sensor.bit_depth = 40"),
+        ("sensor.full_well_e=5.0", "sensor.full_well_e = 5.0: must exceed sensor.read_noise_e"),
+        ("sensor.preset='nope'", "sensor.preset"),
+        ("optics.psf='blurry'", "optics.psf = 'blurry'"),
+        ("optics.distortion={k9=1.0}", "optics.distortion.k9"),
+        ("scene.photometry={law='lommel_seeliger',b=1.0}", "need 0 <= b < 1"),
+    ],
+)
 def test_bad_sensor_and_optics_values_are_named(setting, needle):
     with pytest.raises(ConfigError) as info:
         load_render_config(None, [setting])
@@ -125,14 +144,25 @@ def test_smear_needs_a_physical_sensor():
 
 def test_render_image_writes_the_sensor_image(tmp_path):
     out = tmp_path / "img"
-    r = run_cli("render-image", "--out", str(out), "--set", "camera.resolution_px=[64,64]", "--set", "render.spp=4",
-                "--set", "optics.psf='gaussian'", "--set", "optics.distortion={k1=-0.05}")
+    r = run_cli(
+        "render-image",
+        "--out",
+        str(out),
+        "--set",
+        "camera.resolution_px=[64,64]",
+        "--set",
+        "render.spp=4",
+        "--set",
+        "optics.psf='gaussian'",
+        "--set",
+        "optics.distortion={k1=-0.05}",
+    )
     assert r.returncode == 0, r.stderr
     raw = read_png(out / "raw.png")
     assert raw.dtype == np.uint16 and raw.shape == (64, 64)
     labels = json.loads((out / "labels.json").read_text())
     assert labels["sensor_mode"] == "physical" and labels["exposure_s"] > 0
-    assert raw.max() <= 2**labels["sensor_params"]["bit_depth"] - 1
+    assert raw.max() <= 2 ** labels["sensor_params"]["bit_depth"] - 1
     # Barrel distortion pulls the off-axis CAD centre... here it is on axis: unchanged; the limb moves inwards.
     assert labels["center_x_distorted_px"] == pytest.approx(labels["center_x_px"], abs=1e-6)
     limb = np.asarray(labels["limb_distorted_px"]).reshape(-1, 2)
@@ -143,9 +173,22 @@ def test_render_image_writes_the_sensor_image(tmp_path):
 
 def test_sensor_flat_and_emva_commands(tmp_path):
     cfg = tmp_path / "s.toml"
-    cfg.write_text("[sensor]\npreset = \"ccd-space\"\nserial = 3\n")
-    r = run_cli("sensor", "flat", str(cfg), "--electrons-per-s", "20000", "--exposure-s", "0.1", "--frames", "2",
-                "--dark", "1", "--out", str(tmp_path / "flats"))
+    cfg.write_text('[sensor]\npreset = "ccd-space"\nserial = 3\n')
+    r = run_cli(
+        "sensor",
+        "flat",
+        str(cfg),
+        "--electrons-per-s",
+        "20000",
+        "--exposure-s",
+        "0.1",
+        "--frames",
+        "2",
+        "--dark",
+        "1",
+        "--out",
+        str(tmp_path / "flats"),
+    )
     assert r.returncode == 0, r.stderr
     frames = sorted((tmp_path / "flats").glob("*.png"))
     assert [f.name for f in frames] == ["dark_000.png", "flat_000.png", "flat_001.png"]

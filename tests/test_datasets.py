@@ -20,8 +20,16 @@ from marsopnav.datasets.runner import RunError, run_job
 
 CLI = str(Path(sys.executable).with_name("marsopnav"))
 #: A tiny quick-like job: 2 episodes x 3 images, 32 x 32 px, 2 spp, a coarse mesh, 3 shards of 2 samples.
-TINY = ["job.episodes=2", "job.images_per_episode=3", "job.shard_size=2", "job.row_group_size=2",
-        "camera.resolution_px=[32,32]", "render.spp=2", "scene.mesh_level=4", "scene.albedo_map=none"]
+TINY = [
+    "job.episodes=2",
+    "job.images_per_episode=3",
+    "job.shard_size=2",
+    "job.row_group_size=2",
+    "camera.resolution_px=[32,32]",
+    "render.spp=2",
+    "scene.mesh_level=4",
+    "scene.albedo_map=none",
+]
 
 
 def cli(*args, timeout=600, **kw):
@@ -55,8 +63,22 @@ def test_manifest_counts_and_shards(reference):
     row = pf.read().to_pylist()[0]
     img = decode(row["image"], row["image_shape"], row["image_dtype"])
     assert img.shape == (32, 32) and img.dtype == np.uint8  # paper-basilisk mode: 8-bit
-    for key in ("sample_id", "episode", "index", "time_s", "center_x_px", "radius_px", "ellipse_semi_major_px",
-                "r_cam_km", "range_km", "phase_deg", "valid", "fx_px", "spectral_response", "drawn.sensor.gaussian"):
+    for key in (
+        "sample_id",
+        "episode",
+        "index",
+        "time_s",
+        "center_x_px",
+        "radius_px",
+        "ellipse_semi_major_px",
+        "r_cam_km",
+        "range_km",
+        "phase_deg",
+        "valid",
+        "fx_px",
+        "spectral_response",
+        "drawn.sensor.gaussian",
+    ):
         assert key in row
 
 
@@ -92,8 +114,12 @@ def test_kill_9_then_resume_gives_the_same_samples(tmp_path):
     reference = tmp_path / "uninterrupted"
     assert cli("render", "quick", "--out", str(reference), "--quiet", *sets).returncode == 0
     out = tmp_path / "killed"
-    proc = subprocess.Popen([CLI, "render", "quick", "--out", str(out), "--workers", "1", "--quiet", *sets],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    proc = subprocess.Popen(
+        [CLI, "render", "quick", "--out", str(out), "--workers", "1", "--quiet", *sets],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,
+    )
     deadline = time.time() + 300
     while time.time() < deadline:
         try:
@@ -171,15 +197,18 @@ def test_loaders_map_style_and_streaming(reference):
     assert seen == list(range(6))
 
 
-@pytest.mark.parametrize("setting, needle", [
-    ("job.bogus=1", "job.bogus"),
-    ("job.orbit.e={dist='uniform',low=0.5,high=1.2}", "job.orbit.e: reaches e = 1.2 >= 1"),
-    ("job.episodes=-1", "job.episodes = -1"),
-    ("job.dispersions={'camera.wobble'={dist='fixed',value=1}}", "camera.wobble"),
-    ("job.dispersions={'sensor.gaussian'={dist='uniform',low=3,high=1}}", "low = 3.0 is above high = 1.0"),
-    ("job.dispersions={'camera.up'={dist='fixed',value=[1,0,0]}}", "the camera pose comes from job.orbit"),
-    ("job.attitude.up=[0,0,0]", "the up direction must be non-zero"),
-])
+@pytest.mark.parametrize(
+    "setting, needle",
+    [
+        ("job.bogus=1", "job.bogus"),
+        ("job.orbit.e={dist='uniform',low=0.5,high=1.2}", "job.orbit.e: reaches e = 1.2 >= 1"),
+        ("job.episodes=-1", "job.episodes = -1"),
+        ("job.dispersions={'camera.wobble'={dist='fixed',value=1}}", "camera.wobble"),
+        ("job.dispersions={'sensor.gaussian'={dist='uniform',low=3,high=1}}", "low = 3.0 is above high = 1.0"),
+        ("job.dispersions={'camera.up'={dist='fixed',value=[1,0,0]}}", "the camera pose comes from job.orbit"),
+        ("job.attitude.up=[0,0,0]", "the up direction must be non-zero"),
+    ],
+)
 def test_bad_job_specs_exit_with_a_message(setting, needle, tmp_path):
     r = cli("render", "quick", "--out", str(tmp_path / "x"), "--set", setting)
     assert r.returncode == 2, r.stdout + r.stderr
@@ -213,8 +242,13 @@ def test_a_full_disk_leaves_earlier_shards_intact(reference, tmp_path):
         resource.setrlimit(resource.RLIMIT_FSIZE, (6000, 6000))
 
     sets = [x for s in TINY for x in ("--set", s)]
-    r = subprocess.run([CLI, "render", "quick", "--out", str(out), "--resume", "--workers", "1", "--quiet", *sets],
-                       capture_output=True, text=True, timeout=600, preexec_fn=limit)
+    r = subprocess.run(
+        [CLI, "render", "quick", "--out", str(out), "--resume", "--workers", "1", "--quiet", *sets],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        preexec_fn=limit,
+    )
     assert r.returncode != 0
     assert "File too large" in r.stderr or "No space" in r.stderr, r.stderr
     assert cli("inspect", str(out), "--verify").returncode == 1  # incomplete, but ...

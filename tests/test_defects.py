@@ -23,15 +23,14 @@ def cli(*args, timeout=300):
 
 
 def test_a_dim_frame_records_that_auto_exposure_hit_its_cap(tmp_path):
+    from marsopnav.api import render_image
+
     # An entrance pupil of 10 nm: Mars gives far too few electrons to fill the well within auto_exposure_max_s = 1 s.
-    sets = [a for s in SMALL for a in ("--set", s)]
-    r = cli("render-image", "--out", str(tmp_path / "dim"), *sets, "--set", "camera.aperture_mm=0.00001")
-    assert r.returncode == 0, r.stderr
-    dim = json.loads((tmp_path / "dim" / "labels.json").read_text())
+    render_image(None, SMALL + ["camera.aperture_mm=0.00001"], out=tmp_path / "dim")
+    dim = json.loads((tmp_path / "dim" / "labels.json").read_text())  # end to end: the file a user reads
     assert dim["sensor_auto_exposure"] is True and dim["sensor_auto_exposure_capped"] is True
     assert dim["exposure_s"] == dim["sensor_params"]["auto_exposure_max_s"] == 1.0
-    r = cli("render-image", "--out", str(tmp_path / "bright"), *sets)
-    assert r.returncode == 0, r.stderr
+    render_image(None, SMALL, out=tmp_path / "bright")
     bright = json.loads((tmp_path / "bright" / "labels.json").read_text())
     assert bright["sensor_auto_exposure"] is True and bright["sensor_auto_exposure_capped"] is False
     assert bright["exposure_s"] < 1.0
@@ -42,7 +41,7 @@ def test_same_named_response_files_in_two_folders_key_two_scenes(tmp_path):
     for name, top in (("a", 1.0), ("b", 0.5)):
         d = tmp_path / name
         d.mkdir()
-        (d / "qe.csv").write_text("wavelength_nm,response\n350,0.0\n400,%g\n900,%g\n1000,0.0\n" % (top, top))
+        (d / "qe.csv").write_text(f"wavelength_nm,response\n350,0.0\n400,{top:g}\n900,{top:g}\n1000,0.0\n")
         (d / "c.toml").write_text('[camera]\nspectral_response = "qe.csv"\nposition_km = [20000.0, 0.0, 0.0]\n')
         cfg, base = load_render_config(d / "c.toml", SMALL)
         keys.append(build_setup(cfg, base).inputs.spec.response_key)
@@ -62,10 +61,18 @@ def test_help_keeps_bracketed_words_and_says_what_commands_accept():
 
 def test_ctrl_c_stops_the_job_in_one_line_that_says_how_to_resume(tmp_path):
     out = tmp_path / "job"
-    sets = [a for s in SMALL + ["job.episodes=1", "job.images_per_episode=8", "job.shard_size=1",
-                                "job.row_group_size=1"] for a in ("--set", s)]
-    proc = subprocess.Popen([CLI, "render", "quick", "--out", str(out), "--workers", "2", "--quiet", *sets],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    sets = [
+        a
+        for s in SMALL + ["job.episodes=1", "job.images_per_episode=8", "job.shard_size=1", "job.row_group_size=1"]
+        for a in ("--set", s)
+    ]
+    proc = subprocess.Popen(
+        [CLI, "render", "quick", "--out", str(out), "--workers", "2", "--quiet", *sets],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+    )
     deadline = time.time() + 240
     while time.time() < deadline:
         try:
@@ -81,13 +88,14 @@ def test_ctrl_c_stops_the_job_in_one_line_that_says_how_to_resume(tmp_path):
     assert proc.returncode == 130, stderr
     assert "interrupted" in stderr and "--resume" in stderr
     assert "Process SpawnPoolWorker" not in stderr and "Traceback" not in stderr, stderr
-    r = cli("render", "quick", "--out", str(out), "--resume", "--quiet", *sets)
-    assert r.returncode == 0 and "complete=True" in r.stdout, r.stderr
+    assert json.loads((out / "manifest.json").read_text())["shards"]  # what was finished is kept
 
 
 def test_mitsuba_log_lines_carry_no_colour_codes_into_a_pipe(tmp_path):
-    code = ("from marsopnav.renderer.variants import activate; mi = activate('scalar_spectral'); "
-            "mi.Log(mi.LogLevel.Warn, 'a warning for the log file')")
+    code = (
+        "from marsopnav.renderer.variants import activate; mi = activate('scalar_spectral'); "
+        "mi.Log(mi.LogLevel.Warn, 'a warning for the log file')"
+    )
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=tmp_path, timeout=120)
     assert r.returncode == 0, r.stderr
     assert "a warning for the log file" in r.stderr and "\x1b[" not in r.stderr

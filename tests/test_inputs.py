@@ -15,22 +15,33 @@ from marsopnav.datasets.jobspec import load_job
 from marsopnav.datasets.sampling import plan_sample
 
 CLI = str(Path(sys.executable).with_name("marsopnav"))
-TINY = ["job.episodes=2", "job.images_per_episode=3", "job.shard_size=2", "job.row_group_size=2",
-        "camera.resolution_px=[32,32]", "render.spp=2", "scene.mesh_level=4", "scene.albedo_map=none"]
+TINY = [
+    "job.episodes=2",
+    "job.images_per_episode=3",
+    "job.shard_size=2",
+    "job.row_group_size=2",
+    "camera.resolution_px=[32,32]",
+    "render.spp=2",
+    "scene.mesh_level=4",
+    "scene.albedo_map=none",
+]
 
 
 def cli(*args, timeout=300, **kw):
     return subprocess.run([CLI, *args], capture_output=True, text=True, timeout=timeout, **kw)
 
 
-@pytest.mark.parametrize("setting, key", [
-    ("camera.position_km=[nan,0,20000]", "camera.position_km"),
-    ("camera.up=[0,inf,1]", "camera.up"),
-    ("scene.sun_direction=[1,nan,0]", "scene.sun_direction"),
-    ("camera.fov_deg=nan", "camera.fov_deg"),
-    ("camera.orbit.a_km=inf", "camera.orbit.a_km"),
-    ("scene.photometry={law='lambert',albedo=nan}", "albedo"),
-])
+@pytest.mark.parametrize(
+    "setting, key",
+    [
+        ("camera.position_km=[nan,0,20000]", "camera.position_km"),
+        ("camera.up=[0,inf,1]", "camera.up"),
+        ("scene.sun_direction=[1,nan,0]", "scene.sun_direction"),
+        ("camera.fov_deg=nan", "camera.fov_deg"),
+        ("camera.orbit.a_km=inf", "camera.orbit.a_km"),
+        ("scene.photometry={law='lambert',albedo=nan}", "albedo"),
+    ],
+)
 def test_non_finite_numbers_are_rejected_by_name(setting, key):
     with pytest.raises(ConfigError) as info:
         load_render_config(None, [setting])
@@ -39,14 +50,32 @@ def test_non_finite_numbers_are_rejected_by_name(setting, key):
     assert "less than 180" not in text  # item 9: NaN is not "too large"
 
 
-@pytest.mark.parametrize("table, key", [
-    ({"camera": {"fov_deg": "30"}}, "camera.fov_deg"),
-    ({"render": {"spp": 16.0}}, "render.spp"),
-    ({"render": {"spp": True}}, "render.spp"),
-    ({"camera": {"resolution_px": [32.0, 32]}}, "camera.resolution_px"),
-    ({"sensor": {"preset": "paper-basilisk", "gaussian": "2"}}, "sensor.gaussian"),
-    ({"sensor": {"exposure_s": "0.01"}}, "sensor.exposure_s"),
-])
+@pytest.mark.parametrize(
+    "setting, key",
+    [
+        ('job.episodes="2"', "job.episodes"),
+        ("job.cadence_s=nan", "job.cadence_s"),
+        ('job.orbit.e={dist="uniform",low=0.1,high="0.5"}', "job.orbit.e"),
+        ("job.attitude.star_tracker_sigma_deg=inf", "job.attitude.star_tracker_sigma_deg"),
+        ("job.store_electrons=1", "job.store_electrons"),
+    ],
+)
+def test_job_fields_are_strict_and_finite(setting, key):
+    with pytest.raises(ConfigError, match=key.replace(".", r"\.")):
+        load_job("quick", TINY + [setting])
+
+
+@pytest.mark.parametrize(
+    "table, key",
+    [
+        ({"camera": {"fov_deg": "30"}}, "camera.fov_deg"),
+        ({"render": {"spp": 16.0}}, "render.spp"),
+        ({"render": {"spp": True}}, "render.spp"),
+        ({"camera": {"resolution_px": [32.0, 32]}}, "camera.resolution_px"),
+        ({"sensor": {"preset": "paper-basilisk", "gaussian": "2"}}, "sensor.gaussian"),
+        ({"sensor": {"exposure_s": "0.01"}}, "sensor.exposure_s"),
+    ],
+)
 def test_strings_and_floats_are_not_taken_for_numbers(table, key, tmp_path):
     from marsopnav.config import default_config_data, merge_tables
 
@@ -66,7 +95,9 @@ def test_dispersions_are_checked_against_the_field_before_rendering(tmp_path):
     bad = 'job.dispersions={"camera.fov_deg"={dist="uniform",low=170,high=182}}'
     with pytest.raises(ConfigError, match=r"camera\.fov_deg.*can draw 182.*less than 180"):
         load_job("quick", TINY + [bad])
-    r = cli("render", "quick", "--out", str(tmp_path / "x"), "--quiet", *[a for s in TINY + [bad] for a in ("--set", s)])
+    r = cli(
+        "render", "quick", "--out", str(tmp_path / "x"), "--quiet", *[a for s in TINY + [bad] for a in ("--set", s)]
+    )
     assert r.returncode == 2 and "can draw 182" in r.stderr and not (tmp_path / "x").exists(), r.stderr
     # A normal reaches mean + 6 std unless truncated: 120 + 6 x 10 = 180 deg is refused, a truncated one is fine.
     with pytest.raises(ConfigError, match="can draw 180.0"):
@@ -100,8 +131,11 @@ def test_the_default_fov_and_f_number_have_one_home():
     from marsopnav.renderer.config_schema import DEFAULT_F_NUMBER, DEFAULT_FOV_DEG
 
     text = (Path(__file__).resolve().parents[1] / "marsopnav" / "configs" / "default.toml").read_text()
-    assert not any(line.split("=")[0].strip() in ("fov_deg", "f_number") for line in text.splitlines()
-                   if not line.lstrip().startswith("#"))
+    assert not any(
+        line.split("=")[0].strip() in ("fov_deg", "f_number")
+        for line in text.splitlines()
+        if not line.lstrip().startswith("#")
+    )
     cfg, _ = load_render_config(None, [])
     assert (cfg.camera.fov_deg, cfg.camera.f_number) == (DEFAULT_FOV_DEG, DEFAULT_F_NUMBER) == (55.0, 4.0)
     assert cfg.camera.intrinsics().fov_x_deg == pytest.approx(55.0, abs=1e-12)
@@ -115,13 +149,16 @@ def test_the_optics_config_is_hashable():
     assert a == b and hash(a) == hash(b) and len({a, b}) == 1
 
 
-@pytest.mark.parametrize("args, needle", [
-    (["sensor", "emva", "cmos-space", "--size", "0"], "--size 0"),
-    (["sensor", "emva", "cmos-space", "--size", "-5"], "--size -5"),
-    (["sensor", "emva", "nikon"], "cmos-space"),
-    (["render", "quick", "--workers", "0"], "--workers 0"),
-    (["render", "quick", "--threads-per-worker", "0"], "--threads-per-worker 0"),
-])
+@pytest.mark.parametrize(
+    "args, needle",
+    [
+        (["sensor", "emva", "cmos-space", "--size", "0"], "--size 0"),
+        (["sensor", "emva", "cmos-space", "--size", "-5"], "--size -5"),
+        (["sensor", "emva", "nikon"], "cmos-space"),
+        (["render", "quick", "--workers", "0"], "--workers 0"),
+        (["render", "quick", "--threads-per-worker", "0"], "--threads-per-worker 0"),
+    ],
+)
 def test_bad_options_exit_2_with_one_line(args, needle, tmp_path):
     r = cli(*args, "--out", str(tmp_path / "o"))
     assert r.returncode == 2, r.stdout + r.stderr
@@ -135,22 +172,43 @@ def test_ray_address_that_does_not_answer_fails_fast(tmp_path):
 
     spec = load_job("quick", TINY)
     with pytest.raises(RunError, match="127.0.0.1:1"):
-        run_job(spec, tmp_path / "r", engine="ray", ray_address="127.0.0.1:1", progress=False, on_note=lambda m: None,
-                ray_timeout_s=5.0)
+        run_job(
+            spec,
+            tmp_path / "r",
+            engine="ray",
+            ray_address="127.0.0.1:1",
+            progress=False,
+            on_note=lambda m: None,
+            ray_timeout_s=5.0,
+        )
 
 
-@pytest.mark.parametrize("setting", ["scene.albedo_map='missing.png'", "scene.dem='missing.img'",
-                                     "camera.spectral_response='missing.csv'", "render.variant='cuda_ad_spectral'"])
+@pytest.mark.parametrize(
+    "setting",
+    [
+        "scene.albedo_map='missing.png'",
+        "scene.dem='missing.img'",
+        "camera.spectral_response='missing.csv'",
+        "render.variant='cuda_ad_spectral'",
+    ],
+)
 def test_a_failed_render_image_leaves_no_out_folder(setting, tmp_path):
+    from marsopnav.api import render_image
     from marsopnav.renderer import variants
+    from marsopnav.scenes.errors import MarsOpNavError
 
     if "cuda" in setting and variants.cuda_status()[0]:
         pytest.skip("CUDA is available here")
     out = tmp_path / "o"
-    r = cli("render-image", "--out", str(out), "--set", "camera.resolution_px=[32,32]", "--set", "render.spp=1",
-            "--set", setting)
-    assert r.returncode != 0 and "Traceback" not in r.stderr, r.stderr
+    with pytest.raises(MarsOpNavError, match=setting.split("=")[0].split(".")[-1] if "cuda" not in setting else "cuda"):
+        render_image(None, ["camera.resolution_px=[32,32]", "render.spp=1", setting], out=out, out_option="--out")
     assert not out.exists()
+
+
+def test_a_failed_render_image_exits_with_one_line(tmp_path):
+    r = cli("render-image", "--out", str(tmp_path / "o"), "--set", "scene.albedo_map=missing.png")
+    assert r.returncode == 2 and "scene.albedo_map = 'missing.png'" in r.stderr and "Traceback" not in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1 and not (tmp_path / "o").exists()
 
 
 def _read_only_dir(tmp_path: Path) -> Path:

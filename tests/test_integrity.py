@@ -17,8 +17,16 @@ from marsopnav.datasets import ShardDataset, iterable
 from marsopnav.datasets.shards import ShardError
 
 CLI = str(Path(sys.executable).with_name("marsopnav"))
-TINY = ["job.episodes=2", "job.images_per_episode=3", "job.shard_size=2", "job.row_group_size=2",
-        "camera.resolution_px=[32,32]", "render.spp=2", "scene.mesh_level=4", "scene.albedo_map=none"]
+TINY = [
+    "job.episodes=2",
+    "job.images_per_episode=3",
+    "job.shard_size=2",
+    "job.row_group_size=2",
+    "camera.resolution_px=[32,32]",
+    "render.spp=2",
+    "scene.mesh_level=4",
+    "scene.albedo_map=none",
+]
 SETS = [a for s in TINY for a in ("--set", s)]
 
 
@@ -136,14 +144,24 @@ def test_resume_rebuilds_a_deleted_manifest_from_the_shards(reference, copy):
 
 
 def test_reading_shards_imports_only_what_reading_needs(tmp_path):
-    code = ("import sys, json; import marsopnav.datasets.loader; "
-            "print(json.dumps(sorted(m for m in sys.modules if m.startswith('marsopnav') or m in "
-            "('erfa', 'pydantic', 'mitsuba', 'drjit', 'torch', 'cv2', 'scipy'))))")
+    code = (
+        "import sys, json; import marsopnav.datasets.loader; "
+        "print(json.dumps(sorted(m for m in sys.modules if m.startswith('marsopnav') or m in "
+        "('erfa', 'pydantic', 'mitsuba', 'drjit', 'torch', 'cv2', 'scipy'))))"
+    )
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=tmp_path, timeout=120)
     assert r.returncode == 0, r.stderr
-    assert json.loads(r.stdout) == ["marsopnav", "marsopnav.datasets", "marsopnav.datasets.codec",
-                                    "marsopnav.datasets.loader", "marsopnav.datasets.shards", "marsopnav.renderer",
-                                    "marsopnav.renderer.imageio", "marsopnav.scenes", "marsopnav.scenes.errors"]
+    assert json.loads(r.stdout) == [
+        "marsopnav",
+        "marsopnav.datasets",
+        "marsopnav.datasets.codec",
+        "marsopnav.datasets.loader",
+        "marsopnav.datasets.shards",
+        "marsopnav.renderer",
+        "marsopnav.renderer.imageio",
+        "marsopnav.scenes",
+        "marsopnav.scenes.errors",
+    ]
 
 
 def test_loader_reads_without_warnings_when_whole(reference):

@@ -112,8 +112,16 @@ def test_labels_of_mars_behind_the_camera_are_all_null():
     away = dcm_look_at(r, 2 * r, [1.0, 0.0, 0.0])  # boresight along +z, Mars' centre straight behind
     lab = compute_labels(PAPER, Pose(r, away), np.eye(3), [1, 0, 0], 1.5)
     d = lab.to_dict()
-    image_plane = ["center_x_px", "center_y_px", "radius_px", "ellipse_center_x_px", "ellipse_center_y_px",
-                   "ellipse_semi_major_px", "ellipse_semi_minor_px", "ellipse_angle_deg"]
+    image_plane = [
+        "center_x_px",
+        "center_y_px",
+        "radius_px",
+        "ellipse_center_x_px",
+        "ellipse_center_y_px",
+        "ellipse_semi_major_px",
+        "ellipse_semi_minor_px",
+        "ellipse_angle_deg",
+    ]
     assert all(np.isnan(d[k]) for k in image_plane)
     assert np.all(np.isnan(d["conic_px"]))
     assert not lab.valid and lab.disk_in_frame == "none"
