@@ -249,7 +249,7 @@ def test_a_full_disk_leaves_earlier_shards_intact(reference, tmp_path):
         timeout=600,
         preexec_fn=limit,
     )
-    assert r.returncode != 0
+    assert r.returncode == 1, r.stderr  # data on disk (a failed write), not the user's input (2)
     assert "File too large" in r.stderr or "No space" in r.stderr, r.stderr
     assert cli("inspect", str(out), "--verify").returncode == 1  # incomplete, but ...
     kept = json.loads((out / "manifest.json").read_text())
