@@ -2,8 +2,8 @@
 
 Datasets (render them first, under ``nice``, in the background):
 
-    nice -n 10 .venv/bin/marsopnav render paper-reference --out out/paper-reference           # Table 7 noise, Basilisk mode
-    nice -n 10 .venv/bin/marsopnav render bench/nav-cmos-space.toml --out out/paper-reference-cmos   # physical sensor
+    nice -n 10 .venv/bin/marsopnav render paper-reference --out out/paper-reference    # Table 7 noise, Basilisk mode
+    nice -n 10 .venv/bin/marsopnav render bench/nav-cmos-space.toml --out out/paper-reference-cmos  # physical
 
     .venv/bin/python bench/nav.py [--runs 10] [--reference DIR] [--cmos DIR] [--limit N]
 
@@ -76,7 +76,8 @@ def run_dataset(name: str, directory: Path, calibration_dir: Path, runs: int, li
             "dataset": name, "method": m, "images": s["images"],
             "pos_rms_pct": s["position_rms_percent"], "vel_rms_pct": s["velocity_rms_percent"],
             "nees_in_95": s["nees_fraction_inside_95"], "nis_in_95": s["nis_fraction_inside_95"],
-            "cad_center_rmse_px": s["cad_center_error_px"]["rmse"], "cad_radius_rmse_px": s["cad_radius_error_px"]["rmse"],
+            "cad_center_rmse_px": s["cad_center_error_px"]["rmse"],
+            "cad_radius_rmse_px": s["cad_radius_error_px"]["rmse"],
             "rejected": s["measurements"]["rejected"], "none": s["measurements"]["none"],
             "ms_per_image": s["ms_per_image"]["mean"],
         })

@@ -54,7 +54,8 @@ def register(app: typer.Typer) -> None:
             if limb_calibration is not None:
                 dataset_job(limb_calibration)
                 calibration = calibrate_limb(list(iter_frames(limb_calibration)), limb)
-                limb = replace(limb, edge_offset_px=calibration["offset_px"], correlation_px=calibration["correlation_px"])
+                limb = replace(limb, edge_offset_px=calibration["offset_px"],
+                               correlation_px=calibration["correlation_px"])
             if limb_offset_px is not None:
                 limb = replace(limb, edge_offset_px=limb_offset_px)
             options = EvalOptions(runs=runs, seed=seed, star_tracker_sigma_deg=sigma_deg, limb=limb.check(),

@@ -38,8 +38,10 @@ class CNNOptions:
 def model_available(path: str | None = None) -> tuple[bool, str]:
     """Whether a CNN model can be loaded here (``path``, or the shipped default), and why not."""
     try:
-        from marsopnav.model import inference  # noqa: F401
-        from marsopnav.model import default_model_path
+        from marsopnav.model import (
+            default_model_path,
+            inference,  # noqa: F401
+        )
     except ImportError as exc:
         return False, f"marsopnav.model has no inference back end yet ({exc})"
     p = Path(path) if path else default_model_path()

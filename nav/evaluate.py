@@ -15,7 +15,8 @@ covariance) from every other method's measurement of the same image, while those
 With ``estimate_offset`` the filter carries the method's shared pixel offset as a seventh state
 (:class:`marsopnav.nav.ukf.SquareRootUKF`; prior sigma ``offset_sigma0_px``): the limb's residual edge offset and a
 circle's radius bias drift slowly along the orbit, and a filter that took them for white noise would grow
-overconfident. NEES is computed on the six orbit states. After ``reacquire_after`` rejections in a row, the next measurement is taken unconditionally so that a filter
+overconfident. NEES is computed on the six orbit states. After ``reacquire_after`` rejections in a row, the next
+measurement is taken unconditionally so that a filter
 that has drifted can recover (counted as ``reacquisitions``).
 """
 
@@ -72,7 +73,7 @@ class EvalOptions:
     estimate_offset: bool = False
     offset_sigma0_px: dict = field(default_factory=lambda: {"hough": 2.0, "hough-tuned": 1.0, "limb": 0.2, "cnn": 1.0})
 
-    def check(self) -> "EvalOptions":
+    def check(self) -> EvalOptions:
         if self.runs < 1:
             raise NavOptionsError(f"--runs {self.runs}: at least one run")
         if not 0 < self.gate_probability < 1:
@@ -174,6 +175,11 @@ def measure_all(frames: list, methods: list[str], options: EvalOptions, cnn_pred
     return tracks
 
 
+def _agree(a: Measurement, b: Measurement, gate: float) -> bool:
+    d = a.r_cam_km - b.r_cam_km
+    return bool(normalized_error_squared(d, a.cov_cam_km2 + b.cov_cam_km2) <= gate)
+
+
 def _cross_check(tracks: dict[str, MethodTrack], frames: list, gate: float) -> dict[str, np.ndarray]:
     """Per method, frames whose measurement disagrees with all others while the others agree (frame C)."""
     names = list(tracks)
@@ -185,13 +191,10 @@ def _cross_check(tracks: dict[str, MethodTrack], frames: list, gate: float) -> d
         if len(meas) < 3:
             continue
 
-        def agree(a, b):
-            d = meas[a].r_cam_km - meas[b].r_cam_km
-            return normalized_error_squared(d, meas[a].cov_cam_km2 + meas[b].cov_cam_km2) <= gate
-
+        ok = {(a, b): _agree(meas[a], meas[b], gate) for a in meas for b in meas if a != b}
         for m in meas:
             others = [o for o in meas if o != m]
-            if not any(agree(m, o) for o in others) and all(agree(a, b) for a in others for b in others if a < b):
+            if not any(ok[m, o] for o in others) and all(ok[a, b] for a in others for b in others if a < b):
                 flags[m][i] = True
     return flags
 
@@ -238,7 +241,7 @@ def run_filter(track: MethodTrack, frames: list, options: EvalOptions, rejected_
     p0 = np.diag([P0_SIGMA_R_KM**2] * 3 + [P0_SIGMA_V_KM_PER_S**2] * 3)
     for run in range(runs):
         rng = np.random.default_rng(np.random.SeedSequence(options.seed, spawn_key=(run,)))
-        for episode, idx in sorted(episodes.items()):
+        for _, idx in sorted(episodes.items()):
             first = frames[idx[0]]
             if run == 0:
                 err0 = np.concatenate([TABLE4_R_ERROR_KM, TABLE4_V_ERROR_KM_PER_S])

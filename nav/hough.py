@@ -48,7 +48,7 @@ class HoughOptions:
     refine: bool = False
     sigma_px: float = 2.0
 
-    def check(self) -> "HoughOptions":
+    def check(self) -> HoughOptions:
         for key in ("dp", "min_dist_px", "sigma_px"):
             if not getattr(self, key) > 0:
                 raise NavOptionsError(f"HoughOptions.{key} = {getattr(self, key)} must be positive")

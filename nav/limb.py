@@ -8,7 +8,8 @@ integer coordinates, ``image[row, column]``); Mars' body frame P is the IAU fram
    lit limb near the terminator off a linear image) (isolated hot pixels and cosmic-ray hits fall away); its
    boundary pixels are candidates. A candidate's outward normal ``m`` is minus the image gradient; its surface
    normal at the limb is ``K^-1 (m, 0)`` made perpendicular to the line of sight, and the candidate is kept only
-   where that normal faces the Sun (``n . s_C > sun_margin``, ``s_C = [CN] s_N`` from the ephemeris and the
+   where that normal faces the Sun (``n . s_C > min(sun_margin, sun_margin_fraction sin(phase))``,
+   ``s_C = [CN] s_N`` from the ephemeris and the
    star tracker's attitude): the terminator, whose normals face away from the Sun, is rejected. Each point is moved
    to the sub-pixel maximum of the intensity slope along ``m`` (parabola through the three samples around the
    largest drop of a profile sampled every ``profile_step_px``).
@@ -63,6 +64,7 @@ class LimbOptions:
     profile_step_px: float = 0.25
     sun_margin: float = 0.2
     threshold_fraction: float = 0.3
+    sun_margin_fraction: float = 0.5
     border_px: int = 3
     min_points: int = 20
     ransac_iterations: int = 60
@@ -75,7 +77,7 @@ class LimbOptions:
     edge_offset_px: float = 0.0
     seed: int = 0
 
-    def check(self) -> "LimbOptions":
+    def check(self) -> LimbOptions:
         if self.radius_bias_sigma_px < 0:
             raise NavOptionsError(f"LimbOptions.radius_bias_sigma_px = {self.radius_bias_sigma_px} must be >= 0")
         for key in ("smoothing_sigma_px", "profile_half_length_px", "profile_step_px", "ransac_threshold_px",
@@ -83,7 +85,8 @@ class LimbOptions:
             if not getattr(self, key) > 0:
                 raise NavOptionsError(f"LimbOptions.{key} = {getattr(self, key)} must be positive")
         if self.ransac_sample < 3 or self.min_points < self.ransac_sample or self.ransac_iterations < 1:
-            raise NavOptionsError("LimbOptions: ransac_sample >= 3, min_points >= ransac_sample, ransac_iterations >= 1")
+            raise NavOptionsError("LimbOptions: ransac_sample >= 3, min_points >= ransac_sample, "
+                                  "ransac_iterations >= 1")
         if not -1.0 < self.sun_margin < 1.0:
             raise NavOptionsError(f"LimbOptions.sun_margin = {self.sun_margin} must lie in (-1, 1)")
         return self
@@ -147,7 +150,11 @@ def lit_limb_points(image: np.ndarray, camera: CameraModel, sun_direction_cam: n
     normal = e - np.sum(e * los, axis=1, keepdims=True) * los
     normal /= np.linalg.norm(normal, axis=1, keepdims=True)
     s = np.asarray(sun_direction_cam, dtype=float)
-    lit = normal @ (s / np.linalg.norm(s)) > options.sun_margin
+    s = s / np.linalg.norm(s)
+    # n . s at the limb is at most the Sun's component across the line of sight (sin(phase)): near zero phase a
+    # fixed margin would keep only a short arc, so the margin shrinks with it.
+    sin_phase = float(np.linalg.norm(s - (s @ los.mean(axis=0)) * los.mean(axis=0)))
+    lit = normal @ s > min(options.sun_margin, options.sun_margin_fraction * sin_phase)
     rows, cols, m = rows[lit], cols[lit], m[lit]
     if len(rows) == 0:
         return np.zeros((0, 2))
@@ -178,7 +185,8 @@ def _scaled_rays(points_px: np.ndarray, camera: CameraModel, b_mat: np.ndarray) 
     return sp / norms[:, None], norms
 
 
-def _sigma_per_px(n: np.ndarray, s: np.ndarray, norms: np.ndarray, b_mat: np.ndarray, camera: CameraModel) -> np.ndarray:
+def _sigma_per_px(n: np.ndarray, s: np.ndarray, norms: np.ndarray, b_mat: np.ndarray,
+                  camera: CameraModel) -> np.ndarray:
     """``sigma_i`` of ``y_i = s_i^T n`` per pixel of image noise (module docstring, step 3)."""
     v = (n[None, :] - s * (s @ n)[:, None]) / norms[:, None]
     w = v @ b_mat @ np.linalg.inv(camera.k)

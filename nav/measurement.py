@@ -28,7 +28,7 @@ from marsopnav.scenes.frames import skew
 
 @dataclass(frozen=True)
 class CameraModel:
-    """Pinhole intrinsics in pixels (frame C, pixel centres at integers): ``K = [[fx, 0, cx], [0, fy, cy], [0, 0, 1]]``."""
+    """Pinhole intrinsics in px (frame C, pixel centres at integers): ``K = [[fx, 0, cx], [0, fy, cy], [0, 0, 1]]``."""
 
     fx_px: float
     fy_px: float

@@ -4,12 +4,12 @@ State ``x = (r_km, v_km_per_s)`` in frame N (ICRF axes, Mars-centred). Process m
 about Mars' IAU pole (:mod:`marsopnav.scenes.dynamics`), integrated with classical RK4 in steps of at most
 ``UKFOptions.max_step_s``, and a white-noise acceleration of spectral density ``q`` (km^2/s^3) giving
 ``Q = q [[dt^3 / 3 I, dt^2 / 2 I], [dt^2 / 2 I, dt I]]`` (Bar-Shalom, Li and Kirubarajan, *Estimation with
-Applications to Tracking and Navigation*, 2001, section 6.2.2); the default ``q = 1e-6`` is far above the
+Applications to Tracking and Navigation*, 2001, section 6.2.2). The default ``q = 1e-8`` is far above the
 unmodelled forces (third bodies: ~4e-10 km/s^2): it stands for the slowly varying part of the image measurements'
-errors (albedo features on the limb, a Hough circle's crescent bias), which a filter fed them as white noise
-would otherwise average into an overconfident covariance (tuned on the first 200 images of the reference
-sequence: position NEES near 3, velocity error still below 1 %). Measurement: the position in frame N with its
-covariance ``R`` (from any image method), ``h(x) = r``.
+errors (albedo features and photometry on the limb, a Hough circle's crescent bias) that white measurement noise
+does not describe; larger values (1e-6) bring the NEES closer to its bounds but let the velocity follow the fixes'
+errors (4 % instead of 1 % RMS on the physical-sensor reference sequence, measured). Measurement: the position in
+frame N with its covariance ``R`` (from any image method), ``h(x) = r``.
 
 Unscented transform: scaled sigma points (Julier 2002; van der Merwe and Wan, "The square-root unscented Kalman
 filter for state and parameter estimation", ICASSP 2001), ``lambda = alpha^2 (n + kappa) - n``, ``gamma =
@@ -43,14 +43,14 @@ class UKFOptions:
     beta: float = 2.0
     kappa: float = 0.0
     noise_sf: float = 1.0
-    process_noise_km2_per_s3: float = 1e-6
+    process_noise_km2_per_s3: float = 1e-8
     mu_km3_per_s2: float = MARS_GM_KM3_PER_S2
     j2: float = MARS_J2
     reference_radius_km: float = MARS_EQUATORIAL_RADIUS_KM
     max_step_s: float = 10.0
     bias_random_walk_px2_per_s: float = 1e-7
 
-    def check(self) -> "UKFOptions":
+    def check(self) -> UKFOptions:
         if not 0 < self.alpha <= 1:
             raise NavOptionsError(f"UKFOptions.alpha = {self.alpha} must lie in (0, 1]")
         if (self.beta < 0 or self.noise_sf <= 0 or self.process_noise_km2_per_s3 < 0 or self.max_step_s <= 0

@@ -66,7 +66,9 @@ def test_zonal_acceleration_is_the_gradient_of_the_potential():
     def potential(x):
         rn = np.linalg.norm(x)
         s = x @ pole / rn
-        return -MU * (MARS_J2 * R**2 * 0.5 * (3 * s * s - 1) / rn**3 + MARS_J3 * R**3 * 0.5 * (5 * s**3 - 3 * s) / rn**4)
+        v2 = MARS_J2 * R**2 * 0.5 * (3 * s * s - 1) / rn**3
+        v3 = MARS_J3 * R**3 * 0.5 * (5 * s**3 - 3 * s) / rn**4
+        return -MU * (v2 + v3)
 
     x = np.array([4100.0, -2200.0, 3000.0])
     h = 1e-3

@@ -27,7 +27,9 @@ def test_pixel_line_jacobian_matches_finite_differences():
     for k in range(3):
         e = np.zeros(3)
         e[k] = h
-        fd = (circle_to_position(circle + e, np.eye(3), CAMERA)[0] - circle_to_position(circle - e, np.eye(3), CAMERA)[0]) / (2 * h)
+        plus = circle_to_position(circle + e, np.eye(3), CAMERA)[0]
+        minus = circle_to_position(circle - e, np.eye(3), CAMERA)[0]
+        fd = (plus - minus) / (2 * h)
         sigma = np.zeros((3, 3))
         sigma[k, k] = 1.0
         _, cov = circle_to_position(circle, sigma, CAMERA)
@@ -68,7 +70,8 @@ def test_horizon_solution_is_exact_on_the_ellipsoid_limb():
 def test_horizon_covariance_matches_monte_carlo_and_ransac_drops_outliers():
     """Points with 0.3 px Gaussian noise, 300 trials: the empirical covariance of the estimate agrees with the
     analytic one (correlation factor 1, no bias term) to 25 % on its trace (sampling error of a 300-trial variance is
-    ~8 %, and the analytic form is first order); 15 % gross outliers (5-40 px off the limb, across it) leave the solution within 3 sigma."""
+    ~8 %, and the analytic form is first order); 15 % gross outliers (5-40 px off the limb, across it) leave the
+    solution within 3 sigma."""
     pts, dcm_cn, dcm_bn, p_n = _limb_scene()
     dcm_pc = dcm_bn @ dcm_cn.T
     opts = LimbOptions(correlation_px=1.0, radius_bias_sigma_px=0.0, edge_sigma_floor_px=0.01, ransac_iterations=20)

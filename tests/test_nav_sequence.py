@@ -9,6 +9,7 @@ from importlib import resources
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
+from helpers import setup_from
 from typer.testing import CliRunner
 
 from marsopnav.cli import app
@@ -22,8 +23,6 @@ from marsopnav.nav.sequences import iter_frames
 from marsopnav.nav.ukf import UKFOptions
 from marsopnav.scenes.ephemeris import parse_utc
 from marsopnav.scenes.orientation import dcm_body_from_inertial
-
-from helpers import setup_from
 
 NOISE_FREE = ["sensor.gaussian=0.0", "sensor.hot_dead=0.0", "sensor.blur=0.0", "sensor.cosmic_rays=0.0"]
 SEQUENCE = ["job.images_per_episode=10", "job.cadence_s=600.0", "job.shard_size=10", "job.row_group_size=10",
@@ -106,9 +105,10 @@ def test_each_method_finds_the_cad_circle_on_noise_free_frames(sequence):
 
 def test_filter_converges_from_the_table4_error(sequence):
     """From the paper's initial error (17.3 km, 0.1 km/s) the limb-fed filter must cut the position error by a third
-    and the velocity error at least two-fold within ten images, its final error inside 3 sigma on every axis. (At 256 px and 4 spp a frame's limb fix errs by 0.1-0.2 % of the range, with a slowly varying part, so
-    ten images cannot do much better; the 600-image bench measures the converged accuracy. The process noise is the
-near-deterministic 1e-12 km^2/s^3 here: the default 1e-6 lets a 10-image filter follow these noisy fixes.)"""
+    and the velocity error at least two-fold within ten images, its final error inside 3 sigma on every axis. (At
+    256 px and 4 spp a frame's limb fix errs by 0.1-0.2 % of the range, with a slowly varying part, so ten images
+    cannot do much better; the 600-image bench measures the converged accuracy. The process noise is the
+    near-deterministic 1e-12 km^2/s^3 here: the default lets a 10-image filter follow these noisy fixes.)"""
     frames = list(iter_frames(sequence))
     ev = evaluate(frames, ["limb"], EvalOptions(runs=1, ukf=UKFOptions(process_noise_km2_per_s3=1e-12)))
     res = ev["results"]["limb"]
