@@ -30,7 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .constants import MARS_EQUATORIAL_RADIUS_KM, MARS_GM_KM3_PER_S2, MARS_J2, SECONDS_PER_DAY
-from .ephemeris import Epoch, EphemerisError, _de421
+from .ephemeris import EphemerisError, Epoch, _de421
 from .orientation import dcm_body_from_inertial
 
 #: Mars J3 (unnormalised, reference radius 3396.19 km): about 3.15e-5 (GMM-3 / MRO120 family, REFERENCE section 8).
