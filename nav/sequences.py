@@ -13,9 +13,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import pyarrow.parquet as pq
 
-from marsopnav.datasets.shards import ShardError, decode_column, read_manifest, shard_files
+from marsopnav.datasets.shards import ShardError, dataset_shards, read_manifest
 from marsopnav.scenes.ephemeris import parse_utc, sun_direction_and_distance
 from marsopnav.scenes.errors import UserInputError
 from marsopnav.scenes.frames import dcm_from_mrp
@@ -76,19 +75,18 @@ def check_sequences(directory: Path) -> dict:
     if per_episode < 2:
         raise SequenceError(f"{directory}: images_per_episode = {per_episode}; nav-eval needs sequences (episodes of "
                             "more than one image, e.g. the paper-reference preset)")
-    if not shard_files(Path(directory)):
-        raise SequenceError(f"{directory} holds no shards yet")
+    dataset_shards(Path(directory))  # a missing or unlisted shard is named here (ShardError, exit 1)
     return job
 
 
-def _frame(row: dict) -> Frame:
+def _frame(row: dict, image: np.ndarray) -> Frame:
     cam = CameraModel(row["fx_px"], row["fy_px"], row["cx_px"], row["cy_px"], int(row["width_px"]),
                       int(row["height_px"]))
     epoch = parse_utc(row["epoch_utc"])
     sun, _ = sun_direction_and_distance(epoch)
     return Frame(
         sample_id=int(row["sample_id"]), episode=int(row["episode"]), index=int(row["index"]),
-        time_s=float(row["time_s"]), epoch_utc=row["epoch_utc"], image=decode_column(row), camera=cam,
+        time_s=float(row["time_s"]), epoch_utc=row["epoch_utc"], image=image, camera=cam,
         dcm_cn_estimated=dcm_from_mrp(row["attitude_mrp_estimated"]), dcm_cn_true=dcm_from_mrp(row["attitude_mrp"]),
         dcm_bn=dcm_body_from_inertial(epoch.days_tdb_since_j2000), sun_direction_inertial=sun,
         r_true_km=np.asarray(row["position_km"], dtype=float), v_true_km_per_s=np.asarray(row["velocity_km_per_s"]),
@@ -98,21 +96,21 @@ def _frame(row: dict) -> Frame:
 
 
 def count_frames(directory: Path) -> int:
-    """Number of samples in the dataset's shards."""
-    return sum(pq.ParquetFile(f).metadata.num_rows for f in shard_files(Path(directory)))
+    """Number of samples in the dataset's shards (as the manifest lists them)."""
+    return sum(reader.num_rows for reader in dataset_shards(Path(directory)).readers())
 
 
 def iter_frames(directory: Path, limit: int | None = None):
-    """Frames in sample order, decoded one row group at a time (``limit``: stop after that many)."""
+    """Frames in sample order, decoded one row group at a time with page checksums verified (``limit``: stop after
+    that many). A missing, corrupt or foreign shard raises ``ShardError`` naming the file and the samples."""
     seen = 0
-    for f in shard_files(Path(directory)):
-        pf = pq.ParquetFile(f)
-        missing = sorted(set(COLUMNS) - set(pf.schema_arrow.names))
+    for reader in dataset_shards(Path(directory)).readers():
+        missing = sorted(set(COLUMNS) - set(reader.schema().names))
         if missing:
-            raise SequenceError(f"{f}: lacks the columns {', '.join(missing)} that nav-eval needs")
-        for rg in range(pf.metadata.num_row_groups):
-            for row in pf.read_row_group(rg, columns=list(COLUMNS)).to_pylist():
+            raise SequenceError(f"{reader.path}: lacks the columns {', '.join(missing)} that nav-eval needs")
+        for group in range(reader.num_row_groups):
+            for row in reader.read(group, columns=list(COLUMNS)).to_pylist():
                 if limit is not None and seen >= limit:
                     return
                 seen += 1
-                yield _frame(row)
+                yield _frame(row, reader.decode(row))
