@@ -276,12 +276,15 @@ def _assemble(raw: _Raw, reference_epoch_utc: str, radii_km, ephemeris: str) -> 
             raise TrajectoryError(f"{raw.source}: column epoch_utc must hold ISO 8601 UTC text, e.g. "
                                   "2019-12-12T18:00:00")
         time_s = np.empty(n)
+        instants = []
         for row, text in enumerate(texts):
             try:
-                time_s[row] = (utc_datetime(text) - reference).total_seconds()
+                instants.append(utc_datetime(text))
             except EphemerisError as exc:
                 raise TrajectoryError(f"{raw.where(row, 'epoch_utc')}: {exc}") from None
-        epochs = tuple(str(t) for t in texts)
+            time_s[row] = (instants[-1] - reference).total_seconds()
+        # One spelling for every source (the form utc_plus_seconds writes), whatever the file's ("Z", offsets).
+        epochs = tuple(t.isoformat(timespec="microseconds") for t in instants)
 
     if "episode" in raw.columns:
         episode_f = _numeric(raw, "episode")

@@ -54,6 +54,7 @@ def test_csv_and_parquet_agree_and_flat_parquet_and_timestamps_are_read(tmp_path
                              "z_km": r[:, 2]}), tmp_path / "flat.parquet")
     c = read_trajectory(tmp_path / "flat.parquet", EPOCH)
     np.testing.assert_array_equal(c.time_s, cols["time_s"])
+    assert c.epoch_utc == a.epoch_utc  # one spelling of the instants, whatever the source
     np.testing.assert_array_equal(c.position_km, r)
     assert c.attitude_mrp is None and c.velocity_km_per_s is None
 
