@@ -40,9 +40,10 @@ def register(app: typer.Typer) -> None:
             parse_utc(epoch)
             rec = make_twin(image, camera, epoch, out_dir, set_, spp=spp, seed=seed)
             p = rec["pose"]
+            lat = p["sub_spacecraft_lat_deg"]
             c = rec["limb_circle_px"]
             out.print(f"twin of {image.name}: range {p['range_km']:.0f} km, phase {p['phase_deg']:.1f} deg, "
-                      f"sub-spacecraft {p['sub_spacecraft_lon_deg']:.1f} E {p['sub_spacecraft_lat_deg']:.1f} N; "
+                      f"sub-spacecraft {p['sub_spacecraft_lon_deg']:.1f} E {abs(lat):.1f} {'N' if lat >= 0 else 'S'}; "
                       f"limb circle ({c['center_x_px']:.2f}, {c['center_y_px']:.2f}) r {c['radius_px']:.2f} px")
             r = rec["residuals"]
             out.print(f"  residual twin - real: {r['twin_minus_real_rms_dn']:.1f} DN rms "

@@ -77,7 +77,9 @@ def sun_line_profile(image: np.ndarray, circle: Circle, sun_angle_deg: float, sa
         inside = (x >= 0) & (x <= img.shape[1] - 1) & (y >= 0) & (y <= img.shape[0] - 1)
         v = map_coordinates(img, [y, x], order=1, mode="nearest")
         vals.append(np.where(inside, v, np.nan))
-    prof = np.nanmean(np.stack(vals), axis=0) - sky
+    stack = np.stack(vals)
+    seen = np.isfinite(stack).sum(axis=0)
+    prof = np.where(seen > 0, np.nansum(stack, axis=0) / np.maximum(seen, 1), np.nan) - sky
     peak = np.nanmax(prof)
     prof = prof / peak if peak > 0 else prof
 

@@ -34,7 +34,7 @@ from . import measure
 from .forward import Surface, gaussian_blur, radial_vignetting
 from .presets import camera_preset
 from .realframe import Frame, demosaic, load_frame
-from .twin import TwinOptions, fit_geometry, limb_band, nav_camera, refine_camera
+from .twin import TwinOptions, fit_geometry, nav_camera, psf_for_edge_width, refine_camera
 
 
 def twin_tables(camera: str, epoch_utc: str, overrides: list[str] | None = None, pose: Pose | None = None,
@@ -78,25 +78,58 @@ def _write_rgb(path: Path, rgb8: np.ndarray) -> None:
     cv2.imwrite(str(path), np.ascontiguousarray(rgb8[:, :, ::-1]))
 
 
-def methods_on_frame(frame_grey: np.ndarray, intr, fit) -> dict:
-    """The navigation layer's measurement methods on a frame: ``{method: {center_x_px, center_y_px, radius_px}}``
-    (``error`` instead when a method gives no measurement; CAD circles for limb and CNN, the fitted circle for
-    Hough)."""
+def methods_on_frame(frame_grey: np.ndarray, intr, dcm_cn: np.ndarray, dcm_bn: np.ndarray, sun_inertial: np.ndarray,
+                     radii_km) -> dict:
+    """The navigation layer's measurement methods on a frame ``(H, W)`` (DN), the attitude ``dcm_cn`` standing for
+    the star tracker's: ``{method: {center_x_px, center_y_px, radius_px}}`` (``error`` instead when a method gives
+    no measurement; the CAD circle for limb and CNN, the fitted circle for Hough)."""
     from marsopnav.nav.hough import HOUGH_SETS, hough_circle
-    from marsopnav.nav.measurement import position_to_circle
+    from marsopnav.nav.limb import LimbFailure, limb_measurement
 
     cam = nav_camera(intr)
     out = {}
     img8 = np.clip(np.rint(frame_grey), 0, 255).astype(np.uint8)
-    sun_cam = fit.pose.dcm_cn @ fit.sun_inertial
+    sun_cam = dcm_cn @ sun_inertial
     sun_img = sun_cam[:2] / max(np.linalg.norm(sun_cam[:2]), 1e-12)
     for name, opts in HOUGH_SETS.items():
         c = hough_circle(img8, opts, sun_img)
         out[f"hough_{name}"] = ({"error": "no circle found"} if c is None else
                                 {"center_x_px": float(c[0]), "center_y_px": float(c[1]), "radius_px": float(c[2])})
-    c = position_to_circle(fit.r_cam_limb_km, cam)
-    out["limb"] = {"center_x_px": float(c[0]), "center_y_px": float(c[1]), "radius_px": float(c[2])}
+    try:
+        m = limb_measurement(np.asarray(frame_grey, dtype=np.float64), cam, dcm_cn, dcm_bn, sun_inertial,
+                             radii_km=radii_km)
+        out["limb"] = {"center_x_px": float(m.circle_px[0]), "center_y_px": float(m.circle_px[1]),
+                       "radius_px": float(m.circle_px[2])}
+    except LimbFailure as exc:
+        out["limb"] = {"error": str(exc)}
     out["cnn"] = _cnn_on_frame(frame_grey, cam)
+    return out
+
+
+def method_errors(methods: dict, truth: dict) -> dict:
+    """Per method: centre offset ``(dx, dy)``, its length and the radius error (px) against ``truth``."""
+    out = {}
+    for name, m in methods.items():
+        if "error" in m:
+            out[name] = {"error": m["error"]}
+            continue
+        dx, dy = m["center_x_px"] - truth["center_x_px"], m["center_y_px"] - truth["center_y_px"]
+        out[name] = {"dx_px": dx, "dy_px": dy, "center_error_px": float(np.hypot(dx, dy)),
+                     "radius_error_px": m["radius_px"] - truth["radius_px"]}
+    return out
+
+
+def sim_to_real_gap(real_errors: dict, twin_errors: dict) -> dict:
+    """Per method: the real frame's centre and radius errors minus the twin's (px, magnitudes): what the method
+    loses on the real frame that it does not lose on its render."""
+    out = {}
+    for name in real_errors:
+        r, t = real_errors[name], twin_errors.get(name, {})
+        if "error" in r or "error" in t:
+            out[name] = {"error": r.get("error") or t.get("error")}
+            continue
+        out[name] = {"center_gap_px": r["center_error_px"] - t["center_error_px"],
+                     "radius_gap_px": abs(r["radius_error_px"]) - abs(t["radius_error_px"])}
     return out
 
 
@@ -151,10 +184,12 @@ def make_twin(image: Path, camera: str, epoch_utc: str, out_dir: Path, overrides
         e = np.repeat(e[:, :, None], 3, axis=2)
     rows_ok = measure.good_rows(grey)
     weight = np.broadcast_to(rows_ok[:, None], grey.shape).astype(float)
-    circle = fit.circle
-    dark_dn = measure.background(grey, circle, rows_ok)["dark_dn"]
-    band = limb_band(grey.shape, fit.limb_points_px)
-    chain, chain_sd, chain_rms = refine_camera(e.mean(axis=2), grey, intr, weight, band, dark_dn, fit.camera)
+    dark_dn = measure.background(grey, fit.circle, rows_ok)["dark_dn"]
+    angles = limb_angles(fit)
+    clean = np.where(rows_ok[:, None], grey, np.median(grey))
+    real_width = measure.edge_spread(clean, fit.circle, angles)["width_10_90_px_median"]
+    sigma_px = psf_for_edge_width(e.mean(axis=2), fit.circle, angles, real_width)
+    chain, chain_sd, chain_rms = refine_camera(e.mean(axis=2), grey, intr, weight, dark_dn, sigma_px, fit.camera)
 
     # The twin through the sensor: exposure from the fitted gain (DN per e-/s) times the sensor's e-/DN.
     sensor = setup.sensor
@@ -166,6 +201,8 @@ def make_twin(image: Path, camera: str, epoch_utc: str, out_dir: Path, overrides
     rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(10,)))
     shot = capture(result.electrons_per_s, result.labels, intr, optics, sensor, (0.0, 0.0, 0.0), rng)
     mosaic = np.asarray(shot.image, dtype=np.float32)
+    full_scale = float(2 ** getattr(sensor, "bit_depth", 8) - 1)
+    saturated = float(np.mean(mosaic >= full_scale))
     twin_rgb = demosaic(mosaic) if mosaic.ndim == 2 else np.moveaxis(mosaic, 2, 0)
     twin_grey = twin_rgb.mean(axis=0)
 
@@ -180,10 +217,26 @@ def make_twin(image: Path, camera: str, epoch_utc: str, out_dir: Path, overrides
 
     record = measurements(frame, grey, twin_rgb, twin_grey, mosaic if mosaic.ndim == 2 else None, lambert_grey,
                           fit, rows_ok)
+    # The best estimate of the real frame's truth: the CAD circle of the fitted pose (the twin's own label), with the
+    # horizon fit's covariance carried to pixels (centre: f sigma_xy / z; radius: its range term).
+    lab = result.labels
+    r_cam = np.asarray(fit.geometry.r_cam_km)
+    sig = np.sqrt(np.diag(fit.r_cam_limb_cov_km2))
+    truth = {"center_x_px": float(lab.center_x_px), "center_y_px": float(lab.center_y_px),
+             "radius_px": float(lab.radius_px),
+             "sigma_center_px": float(intr.fx_px * np.hypot(sig[0], sig[1]) / r_cam[2]),
+             "sigma_radius_px": float(lab.radius_px * sig[2] / np.linalg.norm(r_cam)),
+             "how": "CAD circle of the twin's fitted pose (horizon fit on the IAU ellipsoid with the fitted attitude); "
+                    "sigma from the horizon fit's covariance only (the fast model's systematic errors are not in it)"}
+    radii = setup.inputs.spec.radii_km
+    real_methods = methods_on_frame(grey, intr, fit.pose.dcm_cn, setup.dcm_bn, surface.sun_inertial, radii)
+    twin_methods = methods_on_frame(twin_grey, intr, fit.pose.dcm_cn, setup.dcm_bn, surface.sun_inertial, radii)
     lon, lat = planetocentric_lonlat_deg(setup.dcm_bn @ fit.pose.position_km)
     sun_cam = fit.pose.dcm_cn @ surface.sun_inertial
     diff = twin_grey - grey
     lit = measure.lit_mask(grey) & rows_ok[:, None]
+    record["sim_to_real_gap_px"] = sim_to_real_gap(method_errors(real_methods, truth),
+                                                   method_errors(twin_methods, truth))
     record.update({
         "image": str(image), "camera": camera, "epoch_utc": epoch_utc,
         "pose": {"position_km": fit.pose.position_km.tolist(), "dcm_cn": fit.pose.dcm_cn.tolist(),
@@ -199,14 +252,19 @@ def make_twin(image: Path, camera: str, epoch_utc: str, out_dir: Path, overrides
                 "r_cam_limb_sigma_km": np.sqrt(np.diag(fit.r_cam_limb_cov_km2)).tolist(),
                 "seconds": t_fit},
         "camera_fitted": {"exposure_gain_dn_per_e_per_s": chain.gain_dn, "sky_dn": chain.sky_dn,
-                          "psf_sigma_px": chain.psf_sigma_px, "vignetting_at_corner": chain.vignetting,
-                          "sigma": chain_sd, "exposure_s": getattr(sensor, "exposure_s", None)},
+                          "psf_sigma_px": chain.psf_sigma_px, "psf_from": "the real lit limb's 10-90 % width",
+                          "vignetting_at_corner": chain.vignetting,
+                          "sigma": chain_sd, "exposure_s": getattr(sensor, "exposure_s", None),
+                          "twin_saturated_fraction": saturated},
         "residuals": {"noiseless_chain_rms_dn": chain_rms,
                       "twin_minus_real_rms_dn": float(np.sqrt(np.mean(diff[rows_ok] ** 2))),
                       "twin_minus_real_rms_dn_lit": float(np.sqrt(np.mean(diff[lit] ** 2))),
                       "twin_minus_real_mean_dn_lit": float(np.mean(diff[lit]))},
         "limb_circle_px": fit.circle.as_dict(),
-        "methods": methods_on_frame(grey, intr, fit),
+        "methods": real_methods,
+        "truth_estimate": truth,
+        "method_errors": {"real": method_errors(real_methods, truth), "twin": method_errors(twin_methods, truth)},
+        "methods_on_twin": twin_methods,
         "render": {"variant": result.variant, "spp": cfg.render.spp, "seconds": result.render_time_s,
                    "law": cfg.scene.photometry.law, "albedo_map": cfg.scene.albedo_map},
         "seconds_total": time.perf_counter() - t0,
@@ -235,12 +293,20 @@ def _diverging(x: np.ndarray) -> np.ndarray:
     return (255 * np.stack([r, g, b], axis=2)).astype(np.uint8)
 
 
+def limb_angles(fit, count: int = 180) -> np.ndarray:
+    """Up to ``count`` distinct position angles (rad, about the limb circle's centre) of the fit's lit-limb points:
+    where the edge is scanned, on the real frame and on its twin alike."""
+    c = fit.circle
+    a = np.unique(np.round(np.arctan2(fit.limb_points_px[:, 1] - c.center_y_px,
+                                      fit.limb_points_px[:, 0] - c.center_x_px), 2))
+    return a[:: max(1, len(a) // count)]
+
+
 def measurements(frame: Frame, grey: np.ndarray, twin_rgb: np.ndarray, twin_grey: np.ndarray,
                  twin_mosaic: np.ndarray | None, lambert_grey: np.ndarray, fit, rows_ok: np.ndarray) -> dict:
     """The real-versus-twin numbers of :mod:`marsopnav.fidelity.measure` (part of ``twin.json``)."""
     circle = fit.circle
-    angles = np.arctan2(fit.limb_points_px[:, 1] - circle.center_y_px, fit.limb_points_px[:, 0] - circle.center_x_px)
-    angles = np.unique(np.round(angles, 2))[:: max(1, len(np.unique(np.round(angles, 2))) // 180)]
+    angles = limb_angles(fit)
     clean = np.where(rows_ok[:, None], grey, np.median(grey))
     twin_clean = np.where(rows_ok[:, None], twin_grey, np.median(twin_grey))
     edge = {"real": measure.edge_spread(clean, circle, angles), "twin": measure.edge_spread(twin_clean, circle, angles)}
@@ -261,10 +327,14 @@ def measurements(frame: Frame, grey: np.ndarray, twin_rgb: np.ndarray, twin_grey
     colour = {"real": measure.colour_ratios(frame.rgb_dn, interior, sky_r, frame.mosaic_dn),
               "twin": measure.colour_ratios(twin_rgb, interior, sky_t, twin_mosaic)}
     detail = measure.albedo_detail(clean, twin_clean, interior)
-    lit_twin = measure.lit_mask(twin_clean) & rows_ok[:, None]
-    iou = float(np.sum(lit_real & lit_twin) / max(np.sum(lit_real | lit_twin), 1))
+    iou = {}
+    for frac in (0.1, 0.25):
+        a = measure.lit_mask(clean, frac) & rows_ok[:, None]
+        b = measure.lit_mask(twin_clean, frac) & rows_ok[:, None]
+        iou[f"{frac:.2f}"] = float(np.sum(a & b) / max(np.sum(a | b), 1))
     return {"edge_spread": edge, "sun_line": sun, "colour": colour,
-            "background": {"real": bg_real, "twin": bg_twin}, "albedo_detail": detail, "lit_region_iou": iou}
+            "background": {"real": bg_real, "twin": bg_twin}, "albedo_detail": detail, "lit_region_iou": iou["0.25"],
+            "lit_region_iou_by_threshold": iou}
 
 
 def write_figures(out_dir: Path, record: dict, grey: np.ndarray, twin_grey: np.ndarray) -> list[str]:

@@ -16,9 +16,10 @@ Steps (:func:`fit_geometry`, then :func:`marsopnav.fidelity.report.make_twin`):
    deviations from the Jacobian at the solution scaled by the residual rms (they assume independent pixel
    residuals, which model errors are not: read them as lower bounds). The horizon fit is then repeated on the IAU
    ellipsoid with the fitted attitude, and its centre (and covariance) is the pose's.
-4. The Mitsuba render of that pose through the camera preset, whose exposure, PSF sigma, vignetting and sky are
-   refined by least squares on the full frame (:func:`refine_camera`), captured through the sensor (Bayer mosaic,
-   noise, 8 bits) and demosaiced by the same path as the real frame.
+4. The Mitsuba render of that pose through the camera preset: its PSF sigma set so that its lit-limb 10-90 %
+   width equals the real frame's (:func:`psf_for_edge_width`), its exposure and vignetting refined by least squares
+   on the full frame with the sky at the frame's dark level (:func:`refine_camera`), then captured through the
+   sensor (Bayer mosaic, noise, 8 bits) and demosaiced by the same path as the real frame.
 
 The ephemeris gives the Sun's direction (frame N) at the epoch and the IAU model Mars' orientation; only the
 camera's pose is unknown.
@@ -58,6 +59,9 @@ HORIZON_RADIUS_KM = 0.5 * (MARS_RADII_KM[0] + MARS_RADII_KM[2])
 #: the lit region's edge: on the real VMC frame the finer band (4-32 px) and the unmargined disk let the shading's
 #: mismatch at the limb pick the north-south mirror of the true pose (measured; the south polar cap decides).
 DETAIL_BAND_PX = (6.0, 48.0)
+
+#: Initial extra vignetting at the frame's corner (a small fall-off, not 0: see :func:`fit_geometry`).
+VIGNETTING_START = 0.02
 DETAIL_MARGIN_PX = 16.0
 
 
@@ -224,10 +228,14 @@ def fit_geometry(image_dn: np.ndarray, intr: Intrinsics, surface: Surface,
     def residual(p):
         return ((model_image(p) - fimg) * fw).ravel()
 
-    lower = [-np.inf] * 3 + [0.5, -np.inf, -np.inf, 0.0, -np.inf, 0.05, -0.5]
+    # Vignetting only darkens (>= 0): a brighter edge of the real frame is the scene's mismatch, not the lens's.
+    lower = [-np.inf] * 3 + [0.5, -np.inf, -np.inf, 0.0, -np.inf, 0.05, 0.0]
     upper = [np.inf] * 3 + [179.5, np.inf, np.inf, np.inf, np.inf, 30.0, 0.95]
     x_scale = [5, 5, 20, 1, 1, 1, max(g0, 1e-6) * 0.05, 1, 0.2, 0.05]
-    p = np.array([*r_cam, ph0, sun_angle, az0, max(g0, 1e-6), s0, options.psf_sigma_px, 0.0])
+    # No parameter starts at exactly 0: SciPy's finite-difference step is proportional to sign(x), so a parameter at
+    # 0 would never move (measured with SciPy 1.17 for the vignetting).
+    p = np.array([*r_cam, ph0, sun_angle, az0, max(g0, 1e-6), s0 if s0 != 0 else 0.1, options.psf_sigma_px,
+                  VIGNETTING_START])
     def solve(free):
         def residual_free(q):
             full = p.copy()
@@ -284,52 +292,52 @@ def fit_geometry(image_dn: np.ndarray, intr: Intrinsics, surface: Surface,
                      [{"ncc": c, "azimuth_deg": az} for c, az in scan], np.asarray(surface.sun_inertial, dtype=float))
 
 
-def limb_band(shape: tuple[int, int], points_px: np.ndarray, half_width_px: float = 12.0) -> np.ndarray:
-    """``(H, W)`` bool: pixels within ``half_width_px`` of a lit-limb point (where the PSF shows, and little else)."""
-    import cv2
+def psf_for_edge_width(electrons: np.ndarray, circle: Circle, angles_rad: np.ndarray, target_width_px: float,
+                       lo_px: float = 0.05, hi_px: float = 12.0) -> float:
+    """The Gaussian PSF sigma (px) that gives a rendered electron image ``(H, W)`` the lit-limb 10-90 % width
+    ``target_width_px`` measured on the real frame (same scans: ``circle``, ``angles_rad``; the width is independent
+    of gain and sky). Brent's root of ``width(sigma) - target``; the bracket's end when the render's own edge is
+    already wider (``lo_px``) or the target is out of reach (``hi_px``)."""
+    from scipy.optimize import brentq
 
-    seeds = np.full(shape, 255, np.uint8)
-    p = np.rint(np.asarray(points_px)).astype(int)
-    ok = (p[:, 0] >= 0) & (p[:, 0] < shape[1]) & (p[:, 1] >= 0) & (p[:, 1] < shape[0])
-    seeds[p[ok, 1], p[ok, 0]] = 0
-    return cv2.distanceTransform(seeds, cv2.DIST_L2, 5) <= half_width_px
+    from .measure import edge_spread
+
+    e = np.asarray(electrons, dtype=np.float64)
+
+    def gap(sigma):
+        w = edge_spread(gaussian_blur(e, sigma), circle, angles_rad)["width_10_90_px_median"]
+        return (w if np.isfinite(w) else 0.0) - target_width_px
+
+    g_lo, g_hi = gap(lo_px), gap(hi_px)
+    if g_lo >= 0:
+        return lo_px
+    if g_hi <= 0:
+        return hi_px
+    return float(brentq(gap, lo_px, hi_px, xtol=0.02))
 
 
 def refine_camera(electrons: np.ndarray, image_dn: np.ndarray, intr: Intrinsics, weight: np.ndarray,
-                  band: np.ndarray, sky_dn: float, start: ChainModel) -> tuple[ChainModel, dict, float]:
-    """The camera chain ``image_dn ~ gain x vignetting x blur(electrons) + sky`` for a rendered electron image
-    ``(H, W)`` (e-/s, the mean over colour channels), by least squares in two steps: the PSF sigma (with a gain)
-    on the lit-limb ``band`` only, where the edge shows it and the albedo map and halo matter least; then gain and
-    vignetting on all ``weight``-ed pixels with that sigma. The sky is held at the frame's measured dark level
-    ``sky_dn``, so that light the model lacks (a halo) shows as a residual instead of raising the sky. Returns the
-    chain, its standard deviations and the residual rms (DN) over ``weight``."""
+                  sky_dn: float, psf_sigma_px: float, start: ChainModel) -> tuple[ChainModel, dict, float]:
+    """Gain and vignetting of ``image_dn ~ gain x vignetting x blur(electrons) + sky`` for a rendered electron image
+    ``(H, W)`` (e-/s, the mean over colour channels), by least squares on the ``weight``-ed pixels, with the PSF
+    sigma given (from the edge width: :func:`psf_for_edge_width`) and the sky held at the frame's measured dark
+    level ``sky_dn``, so that light the model lacks (a halo, the map's contrast) shows as a residual instead of
+    blurring the twin or raising its sky. Returns the chain, standard deviations and the residual rms (DN)."""
     from scipy.optimize import least_squares
 
     e = np.asarray(electrons, dtype=np.float64)
     scale = float(np.percentile(e, 99.5)) or 1.0
-    e = e / scale
+    blurred = gaussian_blur(e / scale, psf_sigma_px)
     data = np.asarray(image_dn, dtype=np.float64) - sky_dn
     w = np.asarray(weight, dtype=np.float64)
-    wb = w * band
-    g0, _, _ = _linear_gain_sky(gaussian_blur(e, start.psf_sigma_px), data, w)
-    vig = radial_vignetting(intr, start.vignetting)
+    g0, _, _ = _linear_gain_sky(blurred, data, w)
 
-    def edge_res(p):
-        return ((p[0] * gaussian_blur(e, p[1]) * vig - data) * wb).ravel()
-
-    s1 = least_squares(edge_res, [g0, start.psf_sigma_px], bounds=([0, 0.05], [np.inf, 30.0]),
-                       x_scale=[max(g0, 1) * 0.05, 0.2], diff_step=1e-4)
-    blurred = gaussian_blur(e, s1.x[1])
-
-    def all_res(p):
+    def residual(p):
         return ((p[0] * blurred * radial_vignetting(intr, p[1]) - data) * w).ravel()
 
-    s2 = least_squares(all_res, [s1.x[0], start.vignetting], bounds=([0, -0.5], [np.inf, 0.95]),
-                       x_scale=[max(g0, 1) * 0.05, 0.05], diff_step=1e-4)
-    rms = float(np.sqrt(2 * s2.cost / float(np.sum(w > 0))))
-    rms1 = float(np.sqrt(2 * s1.cost / max(float(np.sum(wb > 0)), 1)))
-    sd1 = np.sqrt(np.clip(np.diag(np.linalg.pinv(s1.jac.T @ s1.jac)), 0, None)) * rms1
-    sd2 = np.sqrt(np.clip(np.diag(np.linalg.pinv(s2.jac.T @ s2.jac)), 0, None)) * rms
-    cam = ChainModel(float(s2.x[0] / scale), float(sky_dn), float(s1.x[1]), float(s2.x[1]))
-    return cam, {"gain_dn_per_e_per_s": float(sd2[0] / scale), "psf_sigma_px": float(sd1[1]),
-                 "vignetting": float(sd2[1]), "edge_band_rms_dn": rms1}, rms
+    sol = least_squares(residual, [g0, max(start.vignetting, VIGNETTING_START)], bounds=([0, 0.0], [np.inf, 0.95]),
+                        x_scale=[max(g0, 1e-6) * 0.05, 0.05], diff_step=1e-4)
+    rms = float(np.sqrt(2 * sol.cost / float(np.sum(w > 0))))
+    sd = np.sqrt(np.clip(np.diag(np.linalg.pinv(sol.jac.T @ sol.jac)), 0, None)) * rms
+    cam = ChainModel(float(sol.x[0] / scale), float(sky_dn), float(psf_sigma_px), float(sol.x[1]))
+    return cam, {"gain_dn_per_e_per_s": float(sd[0] / scale), "vignetting": float(sd[1])}, rms

@@ -19,7 +19,9 @@ checks and where their targets come from:
   80 % of a 13,500 e- well (the cmos-space preset), so that a render's noise is the camera's.
 * ``twin``: the twin of the real VMC frame (``../shared/data/real``; not in quick mode): lit-region IoU >= 0.98,
   lit-limb 10-90 % width within 20 % of the real, colour ratios within 5 % (issue 14's targets).
-* ``relief_haze_limb``: not implemented yet in this command (reported as skipped; the render tests cover them).
+* ``relief_limb``: a 20 km mountain on the limb moves the rendered limb as its label says, within 0.3 px.
+* ``haze_attenuation``: an absorbing haze dims the surface by ``exp(-2 tau)`` seen and lit from overhead, within
+  2 % (the haze's limb glow is measured by ``twin``'s halo rings, not checked here).
 """
 
 from __future__ import annotations
@@ -191,6 +193,68 @@ def check_mc_noise(quick: bool) -> Check:
                  "pass" if ok else "fail", details={"noise_4": n4, "noise_16": n16, "shot_noise": shot})
 
 
+def _body_render(position_b, sun_b, scene: dict, res: int, spp: int, fov_deg: float, look_at_b=None,
+                 epoch_utc: str = "2019-12-12T18:00:00"):
+    """A render with positions and the Sun given in Mars' body frame (converted to frame N at ``epoch_utc``)."""
+    from marsopnav.scenes.ephemeris import parse_utc
+    from marsopnav.scenes.orientation import dcm_body_from_inertial
+
+    bn = dcm_body_from_inertial(parse_utc(epoch_utc).days_tdb_since_j2000)
+    sc = {"epoch_utc": epoch_utc, "albedo_map": "none", "reflectance_spectrum": "flat", "albedo": 0.5,
+          "sun_direction": (bn.T @ np.asarray(sun_b, dtype=float)).tolist(), "sun_distance_au": 1.0, **scene}
+    cam = {"position_km": (bn.T @ np.asarray(position_b, dtype=float)).tolist(), "resolution_px": [res, res],
+           "fov_deg": fov_deg, "spectral_response": "flat:500:600", "up": (bn.T @ np.array([0.0, 0.0, 1.0])).tolist()}
+    if look_at_b is not None:
+        cam["look_at_km"] = (bn.T @ np.asarray(look_at_b, dtype=float)).tolist()
+    return _setup(sc, cam, spp).render()
+
+
+def check_relief_limb(quick: bool, work_dir: Path) -> Check:
+    """A 20 km Gaussian mountain on the limb (Lommel-Seeliger at near-zero phase: a uniformly bright disk, so the
+    covered fraction of a pixel is its brightness over the disk's): the limb's outward shift per image row,
+    measured as the extra coverage, against the label ``limb_topography_max_out_px``; within 0.3 px (the render
+    tests' tolerance: partly covered pixels and the mesh's chords; quick mode: a coarser mesh, level 7)."""
+    from marsopnav.scenes.topography import synthetic_dem
+
+    r_km, d = 3396.19, 12000.0
+    dem = work_dir / "mountain.img"
+    synthetic_dem(360, lon_deg=0.0, lat_deg=0.0, height_m=20000, sigma_deg=3.0).astype(">i2").tofile(dem)
+    p_hat = np.array([r_km / d, -np.sqrt(1 - (r_km / d) ** 2), 0.0])
+    res, spp = (96, 16) if quick else (160, 64)
+    view = dict(res=res, spp=spp, fov_deg=20.0 * res / 160, look_at_b=[r_km, 0.0, 0.0])
+    law = {"photometry": "lommel_seeliger"}
+    flat = _body_render(d * p_hat, p_hat, law, **view)
+    relief = _body_render(d * p_hat, p_hat, {**law, "dem": str(dem), "mesh_level": 7 if quick else 8}, **view)
+    a, b = flat.radiance_w_per_m2_sr.astype(np.float64), relief.radiance_w_per_m2_sr.astype(np.float64)
+    full = float(np.median(a[a > 0.5 * a.max()]))
+    shift = ((b - a) / full).sum(axis=1)
+    label = float(relief.labels.extra["limb_topography_max_out_px"])
+    err = float(shift.max() - label)
+    return Check("relief_limb", "limb shift by relief = its label within 0.3 px",
+                 f"measured {shift.max():.2f} px, label {label:.2f} px ({err:+.2f})",
+                 "pass" if abs(err) <= 0.3 else "fail", details={"measured_px": float(shift.max()), "label_px": label})
+
+
+def check_haze_attenuation(quick: bool) -> Check:
+    """A purely absorbing haze of optical depth 0.3 seen and lit from overhead dims the surface by
+    ``exp(-tau (1/mu0 + 1/mu)) = exp(-2 tau)``; within 2 % (the render tests' tolerance: the layers' ray-offset
+    correction and the Monte-Carlo noise), 3 % in quick mode (64 spp)."""
+    pos = np.array([20000.0, 0.0, 0.0])
+    sun = pos / np.linalg.norm(pos)
+    res, spp = 33, (64 if quick else 1024)
+    tol = 0.03 if quick else 0.02  # at 64 spp the Monte-Carlo noise of the 81-pixel mean is about 1 %
+    base = {"photometry": "lambert"}
+    clear = _body_render(pos, sun, base, res, spp, 5.0).radiance_w_per_m2_sr
+    tau = 0.3
+    hazy = _body_render(pos, sun, {**base, "atmosphere": {"optical_depth": tau, "single_scattering_albedo": 0.0}},
+                        res, spp, 5.0).radiance_w_per_m2_sr
+    ratio = float(hazy[12:21, 12:21].mean() / clear[12:21, 12:21].mean())
+    err = ratio / np.exp(-2 * tau) - 1
+    return Check("haze_attenuation", f"absorbing haze: surface x exp(-2 tau) within {100 * tol:.0f} %",
+                 f"{100 * err:+.2f} % (ratio {ratio:.4f}, expected {np.exp(-2 * tau):.4f}, {spp} spp)",
+                 "pass" if abs(err) <= tol else "fail", details={"ratio": ratio})
+
+
 def real_frame_path() -> Path | None:
     """The real VMC frame in ``../shared/data/real`` beside the repository, or None where it is absent."""
     here = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "real"
@@ -227,18 +291,20 @@ def run_checks(out_dir: Path, quick: bool = False, on_check=None) -> list[Check]
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     physical = [p for p in list_presets() if load_preset(p).get("mode", "physical") == "physical"]
-    jobs = [lambda: check_radiometry(quick), lambda: check_label_geometry(quick),
-            lambda: check_phase_curve(quick, out_dir), lambda: check_mc_noise(quick)]
-    jobs += [(lambda p=p: check_emva(p, quick)) for p in physical]
-    jobs.append(lambda: Check("relief_haze_limb", "topography and haze limb shifts against their labels",
-                              "not run by this command yet", "skipped",
-                              details={"reason": "covered by tests/test_relief_and_haze_render.py, not yet here"}))
-    jobs.append((lambda: Check("twin", "the real frame's twin", "not run with --quick", "skipped")) if quick else
-                (lambda: check_twin(out_dir)))
+    jobs = [("radiometry", lambda: check_radiometry(quick)), ("label_geometry", lambda: check_label_geometry(quick)),
+            ("phase_curve", lambda: check_phase_curve(quick, out_dir)), ("mc_noise", lambda: check_mc_noise(quick))]
+    jobs += [(f"emva_{p}", lambda p=p: check_emva(p, quick)) for p in physical]
+    jobs += [("relief_limb", lambda: check_relief_limb(quick, out_dir)),
+             ("haze_attenuation", lambda: check_haze_attenuation(quick))]
+    jobs.append(("twin", (lambda: Check("twin", "the real frame's twin", "not run with --quick", "skipped")) if quick
+                 else (lambda: check_twin(out_dir))))
     checks = []
-    for job in jobs:
+    for name, job in jobs:
         t0 = time.perf_counter()
-        c = job()
+        try:
+            c = job()
+        except Exception as exc:  # a check that cannot run fails visibly, and the others still run
+            c = Check(name, "runs to completion", f"error: {type(exc).__name__}: {exc}", "fail")
         c.seconds = time.perf_counter() - t0
         checks.append(c)
         if on_check is not None:

@@ -139,3 +139,15 @@ def test_validate_quick_writes_a_report(tmp_path):
     assert "| radiometry |" in text and "| emva_vmc |" in text and "| twin |" in text
     assert res.exit_code == (1 if "**FAIL**" in text else 0), res.output
     assert "**FAIL**" not in text, text
+
+
+def test_sim2real_job_uses_the_vmc_camera():
+    from marsopnav.datasets.jobspec import load_job
+    from marsopnav.fidelity.presets import camera_preset
+
+    spec = load_job("vmc-sim2real", [])
+    vmc = camera_preset("vmc")
+    assert spec.base["camera"] == vmc["camera"]
+    assert spec.base["optics"] == vmc["optics"]
+    assert spec.base["sensor"] == {"preset": "vmc"}
+    assert spec.base["scene"]["epoch_utc"] == EPOCH
