@@ -12,15 +12,17 @@ def register(app: typer.Typer) -> None:
 
     @app.command("twin")
     def twin(
-        image: Path = typer.Argument(..., help="The real frame: a headerless Bayer .raw (the camera's size and bit "
-                                               "depth) or a PNG/TIFF."),
+        image: Path = typer.Argument(
+            ..., help="The real frame: a headerless Bayer .raw (the camera's size and bit depth) or a PNG/TIFF."
+        ),
         camera: str = typer.Option("vmc", "--camera", help="Camera preset (renderer/presets/NAME.toml with [camera])."),
         epoch: str = typer.Option(..., "--epoch", help="Capture time, ISO 8601 UTC (e.g. 2015-04-12T03:53:54)."),
         out_dir: Path = typer.Option(..., "--out", "-o", help="Output directory (created if needed)."),
         spp: int = typer.Option(16, "--spp", help="Samples per pixel of the twin's render."),
         seed: int = typer.Option(0, "--seed", help="Seed of the render and the sensor noise."),
-        set_: list[str] = typer.Option([], "--set", help="Override a render key of the preset, e.g. "
-                                                         "--set scene.photometry=lambert (repeatable)."),
+        set_: list[str] = typer.Option(
+            [], "--set", help="Override a render key of the preset, e.g. --set scene.photometry=lambert (repeatable)."
+        ),
     ):
         """Rebuild a real frame's geometry from the image alone, render its twin through the camera preset, refine
         pose and camera, and write real/twin/side-by-side/difference images, the measurement figures and
@@ -42,13 +44,17 @@ def register(app: typer.Typer) -> None:
             p = rec["pose"]
             lat = p["sub_spacecraft_lat_deg"]
             c = rec["limb_circle_px"]
-            out.print(f"twin of {image.name}: range {p['range_km']:.0f} km, phase {p['phase_deg']:.1f} deg, "
-                      f"sub-spacecraft {p['sub_spacecraft_lon_deg']:.1f} E {abs(lat):.1f} {'N' if lat >= 0 else 'S'}; "
-                      f"limb circle ({c['center_x_px']:.2f}, {c['center_y_px']:.2f}) r {c['radius_px']:.2f} px")
+            out.print(
+                f"twin of {image.name}: range {p['range_km']:.0f} km, phase {p['phase_deg']:.1f} deg, "
+                f"sub-spacecraft {p['sub_spacecraft_lon_deg']:.1f} E {abs(lat):.1f} {'N' if lat >= 0 else 'S'}; "
+                f"limb circle ({c['center_x_px']:.2f}, {c['center_y_px']:.2f}) r {c['radius_px']:.2f} px"
+            )
             r = rec["residuals"]
-            out.print(f"  residual twin - real: {r['twin_minus_real_rms_dn']:.1f} DN rms "
-                      f"({r['twin_minus_real_rms_dn_lit']:.1f} "
-                      f"on the lit disk); lit-region IoU {rec['lit_region_iou']:.3f}; {rec['seconds_total']:.0f} s")
+            out.print(
+                f"  residual twin - real: {r['twin_minus_real_rms_dn']:.1f} DN rms "
+                f"({r['twin_minus_real_rms_dn_lit']:.1f} "
+                f"on the lit disk); lit-region IoU {rec['lit_region_iou']:.3f}; {rec['seconds_total']:.0f} s"
+            )
             out.print(f"  {out_dir / 'twin.json'}")
 
         run_guarded(run)
@@ -66,8 +72,10 @@ def register(app: typer.Typer) -> None:
 
             def show(c):
                 colour = {"pass": "green", "fail": "red", "skipped": "yellow"}[c.status]
-                out.print(f"[{colour}]{c.status:>7}[/] {c.name}: {c.value} (target: {c.target}; {c.seconds:.1f} s)",
-                          highlight=False)
+                out.print(
+                    f"[{colour}]{c.status:>7}[/] {c.name}: {c.value} (target: {c.target}; {c.seconds:.1f} s)",
+                    highlight=False,
+                )
 
             checks = run_checks(out_dir, quick, show)
             path = write_report(out_dir, checks, quick)

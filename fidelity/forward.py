@@ -146,7 +146,8 @@ def radial_vignetting(intr: Intrinsics, vignetting: float) -> np.ndarray:
     fall-off of a lens beyond the natural cos^4, to second order (the leading term of any radially symmetric one)."""
     x, y = np.meshgrid(np.arange(intr.width_px) - intr.cx_px, np.arange(intr.height_px) - intr.cy_px)
     corner2 = max((intr.width_px - 1 - intr.cx_px) ** 2, intr.cx_px**2) + max(
-        (intr.height_px - 1 - intr.cy_px) ** 2, intr.cy_px**2)
+        (intr.height_px - 1 - intr.cy_px) ** 2, intr.cy_px**2
+    )
     return (1.0 - vignetting * (x * x + y * y) / corner2).astype(np.float32)
 
 
@@ -210,5 +211,7 @@ def gaussian_blur(image: np.ndarray, sigma_px: float) -> np.ndarray:
 
 def camera_image(reflectance: np.ndarray, intr: Intrinsics, cam: ChainModel) -> np.ndarray:
     """The fast model's frame, DN: ``gain x blur(reflectance) x vignetting + sky`` ``(H, W)``."""
-    return cam.gain_dn * gaussian_blur(reflectance, cam.psf_sigma_px) * radial_vignetting(intr, cam.vignetting) \
+    return (
+        cam.gain_dn * gaussian_blur(reflectance, cam.psf_sigma_px) * radial_vignetting(intr, cam.vignetting)
         + cam.sky_dn
+    )

@@ -59,9 +59,15 @@ class Circle:
     points: int = 0
 
     def as_dict(self) -> dict:
-        return {"center_x_px": self.center_x_px, "center_y_px": self.center_y_px, "radius_px": self.radius_px,
-                "rms_px": self.rms_px, "sigma_center_px": self.sigma_center_px,
-                "sigma_radius_px": self.sigma_radius_px, "points": self.points}
+        return {
+            "center_x_px": self.center_x_px,
+            "center_y_px": self.center_y_px,
+            "radius_px": self.radius_px,
+            "rms_px": self.rms_px,
+            "sigma_center_px": self.sigma_center_px,
+            "sigma_radius_px": self.sigma_radius_px,
+            "points": self.points,
+        }
 
 
 def _circle_lsq(p: np.ndarray) -> np.ndarray:
@@ -105,12 +111,20 @@ def fit_circle(points_px: np.ndarray, clip_sigma: float = 3.0) -> Circle:
     rms = float(np.sqrt(np.mean(res**2)))
     jac = np.stack([-dx / d, -dy / d, -np.ones_like(d)], axis=1)
     cov = np.linalg.pinv(jac.T @ jac) * float(np.sum(res**2)) / max(len(q) - 3, 1)
-    return Circle(float(theta[0]), float(theta[1]), float(theta[2]), rms,
-                  float(np.sqrt(0.5 * (cov[0, 0] + cov[1, 1]))), float(np.sqrt(cov[2, 2])), int(keep.sum()))
+    return Circle(
+        float(theta[0]),
+        float(theta[1]),
+        float(theta[2]),
+        rms,
+        float(np.sqrt(0.5 * (cov[0, 0] + cov[1, 1]))),
+        float(np.sqrt(cov[2, 2])),
+        int(keep.sum()),
+    )
 
 
-def edge_model(offset_px: np.ndarray, edge_px: float, sigma_px: float, inner: float, outer: float,
-               slope_per_px: float) -> np.ndarray:
+def edge_model(
+    offset_px: np.ndarray, edge_px: float, sigma_px: float, inner: float, outer: float, slope_per_px: float
+) -> np.ndarray:
     """A blurred limb along a scan: a step at ``edge_px`` from ``inner`` (rising inwards by ``slope_per_px``) to
     ``outer``, convolved with a Gaussian of ``sigma_px`` (so its 10-90 % width is ``2.563 sigma_px``)."""
     from scipy.special import erfc
@@ -145,8 +159,14 @@ def fit_edge(offset_px: np.ndarray, values: np.ndarray) -> np.ndarray | None:
     return p
 
 
-def edge_scans(image: np.ndarray, circle: Circle, angles: np.ndarray, opts: EdgeOptions = EdgeOptions(),
-               disk_dn: float | None = None, sky_dn: float | None = None):
+def edge_scans(
+    image: np.ndarray,
+    circle: Circle,
+    angles: np.ndarray,
+    opts: EdgeOptions = EdgeOptions(),
+    disk_dn: float | None = None,
+    sky_dn: float | None = None,
+):
     """Edge measurements along rays from ``circle``'s centre: per angle, ``(r_edge, width_10_90, inner, outer,
     profile)`` for a sharp edge with sky beyond it, ``("low", k)`` for a faint or unlit one, None for no edge."""
     from scipy.ndimage import map_coordinates
@@ -158,8 +178,12 @@ def edge_scans(image: np.ndarray, circle: Circle, angles: np.ndarray, opts: Edge
     ca, sa = np.cos(angles), np.sin(angles)
     xs = circle.center_x_px + ca[:, None] * r[None, :]
     ys = circle.center_y_px + sa[:, None] * r[None, :]
-    inside = (xs >= opts.edge_margin_px) & (xs <= w - 1 - opts.edge_margin_px) & \
-             (ys >= opts.edge_margin_px) & (ys <= h - 1 - opts.edge_margin_px)
+    inside = (
+        (xs >= opts.edge_margin_px)
+        & (xs <= w - 1 - opts.edge_margin_px)
+        & (ys >= opts.edge_margin_px)
+        & (ys <= h - 1 - opts.edge_margin_px)
+    )
     prof = map_coordinates(image, [ys.ravel(), xs.ravel()], order=1, mode="nearest").reshape(xs.shape)
     prof = np.where(inside, prof, np.nan)
     half = int(round(20.0 / opts.step_px))
@@ -172,7 +196,8 @@ def edge_scans(image: np.ndarray, circle: Circle, angles: np.ndarray, opts: Edge
         p = prof[k]
         valid = np.isfinite(p)
         smooth = np.convolve(np.where(valid, p, 0.0), box, mode="same") / np.maximum(
-            np.convolve(valid.astype(float), box, mode="same"), 1e-9)
+            np.convolve(valid.astype(float), box, mode="same"), 1e-9
+        )
         smooth = np.where(valid, smooth, np.nan)
         bright = np.nonzero(smooth > sky_dn + 0.5 * contrast)[0]
         if len(bright) == 0:
@@ -180,7 +205,7 @@ def edge_scans(image: np.ndarray, circle: Circle, angles: np.ndarray, opts: Edge
             continue
         last = int(bright[-1])
         # The edge must have sky beyond it inside the frame (not the frame's own edge cutting the disk).
-        if last + sky_span >= len(p) or not valid[last: last + sky_span].all():
+        if last + sky_span >= len(p) or not valid[last : last + sky_span].all():
             out.append(None)
             continue
         lo, hi = max(last - half, 0), min(last + half + 1, len(p))

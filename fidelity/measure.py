@@ -50,14 +50,20 @@ def edge_spread(image: np.ndarray, circle: Circle, angles_rad: np.ndarray) -> di
         return {"n": 0, "width_10_90_px_median": float("nan")}
     w = np.array([r[1] for r in rows])
     prof = np.stack([(r[4] - r[3]) / max(r[2] - r[3], 1e-9) for r in rows])
-    return {"n": len(rows), "width_10_90_px_median": float(np.median(w)),
-            "width_10_90_px_p10": float(np.percentile(w, 10)), "width_10_90_px_p90": float(np.percentile(w, 90)),
-            "width_10_90_px_spread": float(1.4826 * np.median(np.abs(w - np.median(w)))),
-            "offsets_px": offsets.tolist(), "mean_profile": np.nanmean(prof, axis=0).tolist()}
+    return {
+        "n": len(rows),
+        "width_10_90_px_median": float(np.median(w)),
+        "width_10_90_px_p10": float(np.percentile(w, 10)),
+        "width_10_90_px_p90": float(np.percentile(w, 90)),
+        "width_10_90_px_spread": float(1.4826 * np.median(np.abs(w - np.median(w)))),
+        "offsets_px": offsets.tolist(),
+        "mean_profile": np.nanmean(prof, axis=0).tolist(),
+    }
 
 
-def sun_line_profile(image: np.ndarray, circle: Circle, sun_angle_deg: float, samples: int = 201,
-                     half_width_px: int = 3) -> dict:
+def sun_line_profile(
+    image: np.ndarray, circle: Circle, sun_angle_deg: float, samples: int = 201, half_width_px: int = 3
+) -> dict:
     """The disk's intensity along the diameter at position angle ``sun_angle_deg`` (image +x towards +y), from
     -1.2 R (away from the Sun) to +1.2 R, averaged over ``2 half_width_px + 1`` parallel lines, normalised by its
     maximum; ``ratio_0p9_to_centre`` (intensity at +0.9 R over that at the centre) and ``past_terminator_m0p7``
@@ -87,9 +93,13 @@ def sun_line_profile(image: np.ndarray, circle: Circle, sun_angle_deg: float, sa
         return float(np.interp(x, t, prof))
 
     centre = at(0.0)
-    return {"position_r": t.tolist(), "profile": [None if not np.isfinite(v) else float(v) for v in prof],
-            "ratio_0p9_to_centre": at(0.9) / centre if centre > 0 else float("nan"),
-            "past_terminator_m0p7": at(-0.7), "sun_angle_deg": float(sun_angle_deg)}
+    return {
+        "position_r": t.tolist(),
+        "profile": [None if not np.isfinite(v) else float(v) for v in prof],
+        "ratio_0p9_to_centre": at(0.9) / centre if centre > 0 else float("nan"),
+        "past_terminator_m0p7": at(-0.7),
+        "sun_angle_deg": float(sun_angle_deg),
+    }
 
 
 def disk_interior(shape: tuple[int, int], circle: Circle, lit: np.ndarray, margin_px: float = 10.0) -> np.ndarray:
@@ -104,8 +114,12 @@ def lit_mask(image: np.ndarray, fraction: float = 0.25) -> np.ndarray:
     return img > lo + fraction * (hi - lo)
 
 
-def colour_ratios(rgb: np.ndarray, mask: np.ndarray, sky_dn: tuple[float, float, float] = (0.0, 0.0, 0.0),
-                  mosaic: np.ndarray | None = None) -> dict:
+def colour_ratios(
+    rgb: np.ndarray,
+    mask: np.ndarray,
+    sky_dn: tuple[float, float, float] = (0.0, 0.0, 0.0),
+    mosaic: np.ndarray | None = None,
+) -> dict:
     """Mean R/G and B/G over ``mask`` of the sky-subtracted ``(3, H, W)`` image; with ``mosaic`` ``(H, W)``, the same
     from the RGGB mosaic's own R, G and B sites (no demosaic)."""
     rgb = np.asarray(rgb, dtype=np.float64) - np.asarray(sky_dn, dtype=float)[:, None, None]
@@ -120,8 +134,9 @@ def colour_ratios(rgb: np.ndarray, mask: np.ndarray, sky_dn: tuple[float, float,
     return out
 
 
-def background(image: np.ndarray, circle: Circle, rows_ok: np.ndarray | None = None,
-               hot_threshold_dn: float = 10.0) -> dict:
+def background(
+    image: np.ndarray, circle: Circle, rows_ok: np.ndarray | None = None, hot_threshold_dn: float = 10.0
+) -> dict:
     """Sky statistics of a frame ``(H, W)`` (DN): ``dark_dn`` the median sky beyond 150 px from the limb,
     ``noise_dn`` the standard deviation of its high-pass (pixel minus its 5 x 5 median, clipped at the hot
     threshold), ``hot_pixels`` the sky pixels above their 5 x 5 median by more than ``hot_threshold_dn``, and
@@ -146,10 +161,16 @@ def background(image: np.ndarray, circle: Circle, rows_ok: np.ndarray | None = N
     for lo, hi in HALO_RINGS_PX:
         sel = ok & (dist_px > lo) & (dist_px <= hi)
         halo[f"{lo}-{hi if hi < 10_000 else 'inf'}"] = float(img[sel].mean() - dark) if sel.any() else None
-    return {"dark_dn": dark, "noise_dn": float(quiet.std()) if quiet.size else float("nan"),
-            "hot_pixels": int(hot.sum()), "sky_pixels": int(sky.sum()), "halo_dn": halo,
-            "halo_fraction": {k: (None if v is None or not np.isfinite(disk) else v / (disk - dark))
-                              for k, v in halo.items()}}
+    return {
+        "dark_dn": dark,
+        "noise_dn": float(quiet.std()) if quiet.size else float("nan"),
+        "hot_pixels": int(hot.sum()),
+        "sky_pixels": int(sky.sum()),
+        "halo_dn": halo,
+        "halo_fraction": {
+            k: (None if v is None or not np.isfinite(disk) else v / (disk - dark)) for k, v in halo.items()
+        },
+    }
 
 
 def band_pass(image: np.ndarray, mask: np.ndarray, low_sigma_px: float = 1.0, high_sigma_px: float = 8.0):
@@ -189,6 +210,11 @@ def albedo_detail(real: np.ndarray, twin: np.ndarray, mask: np.ndarray, max_shif
             c = ncc(a, sb, inner)
             if c > best[0]:
                 best = (c, dx, dy)
-    return {"band_pass_rms_real": float(a[inner].std()), "band_pass_rms_twin": float(b[inner].std()),
-            "ncc_zero_shift": ncc(a, b, inner), "ncc_best": best[0], "best_shift_px": [best[1], best[2]],
-            "pixels": int(inner.sum())}
+    return {
+        "band_pass_rms_real": float(a[inner].std()),
+        "band_pass_rms_twin": float(b[inner].std()),
+        "ncc_zero_shift": ncc(a, b, inner),
+        "ncc_best": best[0],
+        "best_shift_px": [best[1], best[2]],
+        "pixels": int(inner.sum()),
+    }

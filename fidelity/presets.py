@@ -36,6 +36,8 @@ def camera_preset(name: str) -> dict:
         raise PresetError(f"--camera {name!r}: unknown camera preset; known: {', '.join(camera_presets())}")
     data = _read(name)
     if "camera" not in data:
-        raise PresetError(f"--camera {name!r}: renderer/presets/{name}.toml describes a sensor only (it has no "
-                          f"camera table); camera presets: {', '.join(camera_presets())}")
+        raise PresetError(
+            f"--camera {name!r}: renderer/presets/{name}.toml describes a sensor only (it has no "
+            f"camera table); camera presets: {', '.join(camera_presets())}"
+        )
     return {"camera": dict(data["camera"]), "sensor": {"preset": name}, "optics": dict(data.get("optics", {}))}

@@ -49,8 +49,10 @@ def read_raw_mosaic(path, width_px: int, height_px: int, bit_depth: int = 8) -> 
     dtype = np.uint8 if bit_depth <= 8 else np.dtype("<u2")
     data = np.fromfile(path, dtype=dtype)
     if data.size != width_px * height_px:
-        raise FrameError(f"{path}: {data.size} samples of {bit_depth} bits, expected {width_px} x {height_px} = "
-                         f"{width_px * height_px} (the camera's resolution_px)")
+        raise FrameError(
+            f"{path}: {data.size} samples of {bit_depth} bits, expected {width_px} x {height_px} = "
+            f"{width_px * height_px} (the camera's resolution_px)"
+        )
     return data.reshape(height_px, width_px).astype(np.float32)
 
 

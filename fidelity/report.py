@@ -37,8 +37,14 @@ from .realframe import Frame, demosaic, load_frame
 from .twin import TwinOptions, fit_geometry, nav_camera, psf_for_edge_width, refine_camera
 
 
-def twin_tables(camera: str, epoch_utc: str, overrides: list[str] | None = None, pose: Pose | None = None,
-                spp: int = 16, seed: int = 0) -> dict:
+def twin_tables(
+    camera: str,
+    epoch_utc: str,
+    overrides: list[str] | None = None,
+    pose: Pose | None = None,
+    spp: int = 16,
+    seed: int = 0,
+) -> dict:
     """The raw render configuration of the camera preset ``camera`` at ``epoch_utc`` and ``pose`` (a placeholder
     pose 20,000 km out on +x when None), ``--set`` overrides applied last."""
     tables = camera_preset(camera)
@@ -78,8 +84,9 @@ def _write_rgb(path: Path, rgb8: np.ndarray) -> None:
     cv2.imwrite(str(path), np.ascontiguousarray(rgb8[:, :, ::-1]))
 
 
-def methods_on_frame(frame_grey: np.ndarray, intr, dcm_cn: np.ndarray, dcm_bn: np.ndarray, sun_inertial: np.ndarray,
-                     radii_km) -> dict:
+def methods_on_frame(
+    frame_grey: np.ndarray, intr, dcm_cn: np.ndarray, dcm_bn: np.ndarray, sun_inertial: np.ndarray, radii_km
+) -> dict:
     """The navigation layer's measurement methods on a frame ``(H, W)`` (DN), the attitude ``dcm_cn`` standing for
     the star tracker's: ``{method: {center_x_px, center_y_px, radius_px}}`` (``error`` instead when a method gives
     no measurement; the CAD circle for limb and CNN, the fitted circle for Hough)."""
@@ -93,13 +100,20 @@ def methods_on_frame(frame_grey: np.ndarray, intr, dcm_cn: np.ndarray, dcm_bn: n
     sun_img = sun_cam[:2] / max(np.linalg.norm(sun_cam[:2]), 1e-12)
     for name, opts in HOUGH_SETS.items():
         c = hough_circle(img8, opts, sun_img)
-        out[f"hough_{name}"] = ({"error": "no circle found"} if c is None else
-                                {"center_x_px": float(c[0]), "center_y_px": float(c[1]), "radius_px": float(c[2])})
+        out[f"hough_{name}"] = (
+            {"error": "no circle found"}
+            if c is None
+            else {"center_x_px": float(c[0]), "center_y_px": float(c[1]), "radius_px": float(c[2])}
+        )
     try:
-        m = limb_measurement(np.asarray(frame_grey, dtype=np.float64), cam, dcm_cn, dcm_bn, sun_inertial,
-                             radii_km=radii_km)
-        out["limb"] = {"center_x_px": float(m.circle_px[0]), "center_y_px": float(m.circle_px[1]),
-                       "radius_px": float(m.circle_px[2])}
+        m = limb_measurement(
+            np.asarray(frame_grey, dtype=np.float64), cam, dcm_cn, dcm_bn, sun_inertial, radii_km=radii_km
+        )
+        out["limb"] = {
+            "center_x_px": float(m.circle_px[0]),
+            "center_y_px": float(m.circle_px[1]),
+            "radius_px": float(m.circle_px[2]),
+        }
     except LimbFailure as exc:
         out["limb"] = {"error": str(exc)}
     out["cnn"] = _cnn_on_frame(frame_grey, cam)
@@ -114,8 +128,12 @@ def method_errors(methods: dict, truth: dict) -> dict:
             out[name] = {"error": m["error"]}
             continue
         dx, dy = m["center_x_px"] - truth["center_x_px"], m["center_y_px"] - truth["center_y_px"]
-        out[name] = {"dx_px": dx, "dy_px": dy, "center_error_px": float(np.hypot(dx, dy)),
-                     "radius_error_px": m["radius_px"] - truth["radius_px"]}
+        out[name] = {
+            "dx_px": dx,
+            "dy_px": dy,
+            "center_error_px": float(np.hypot(dx, dy)),
+            "radius_error_px": m["radius_px"] - truth["radius_px"],
+        }
     return out
 
 
@@ -128,8 +146,10 @@ def sim_to_real_gap(real_errors: dict, twin_errors: dict) -> dict:
         if "error" in r or "error" in t:
             out[name] = {"error": r.get("error") or t.get("error")}
             continue
-        out[name] = {"center_gap_px": r["center_error_px"] - t["center_error_px"],
-                     "radius_gap_px": abs(r["radius_error_px"]) - abs(t["radius_error_px"])}
+        out[name] = {
+            "center_gap_px": r["center_error_px"] - t["center_error_px"],
+            "radius_gap_px": abs(r["radius_error_px"]) - abs(t["radius_error_px"]),
+        }
     return out
 
 
@@ -148,21 +168,35 @@ def _cnn_on_frame(frame_grey: np.ndarray, cam) -> dict:
         m = cnn_measurements(load_cnn(CNNOptions()), [np.clip(np.rint(frame_grey), 0, 255).astype(np.uint8)], cam)[0]
     except MarsOpNavError as exc:
         return {"error": str(exc)}
-    return {"center_x_px": float(m.circle_px[0]), "center_y_px": float(m.circle_px[1]),
-            "radius_px": float(m.circle_px[2])}
+    return {
+        "center_x_px": float(m.circle_px[0]),
+        "center_y_px": float(m.circle_px[1]),
+        "radius_px": float(m.circle_px[2]),
+    }
 
 
-def chain_image(electrons_rgb: np.ndarray, intr, gain: float, sky_dn: float, sigma_px: float,
-                vignetting: float) -> np.ndarray:
+def chain_image(
+    electrons_rgb: np.ndarray, intr, gain: float, sky_dn: float, sigma_px: float, vignetting: float
+) -> np.ndarray:
     """The noiseless camera chain on a rendered ``(H, W, 3)`` electron rate: ``(3, H, W)`` DN
     (``gain x vignetting x blur(e) + sky`` per channel)."""
     v = radial_vignetting(intr, vignetting)
-    return np.stack([gain * gaussian_blur(electrons_rgb[:, :, k].astype(np.float64), sigma_px) * v + sky_dn
-                     for k in range(3)])
+    return np.stack(
+        [gain * gaussian_blur(electrons_rgb[:, :, k].astype(np.float64), sigma_px) * v + sky_dn for k in range(3)]
+    )
 
 
-def make_twin(image: Path, camera: str, epoch_utc: str, out_dir: Path, overrides: list[str] | None = None,
-              options: TwinOptions = TwinOptions(), spp: int = 16, seed: int = 0, figures: bool = True) -> dict:
+def make_twin(
+    image: Path,
+    camera: str,
+    epoch_utc: str,
+    out_dir: Path,
+    overrides: list[str] | None = None,
+    options: TwinOptions = TwinOptions(),
+    spp: int = 16,
+    seed: int = 0,
+    figures: bool = True,
+) -> dict:
     """Fit, render, measure and write the twin of ``image``; returns the ``twin.json`` dict."""
     t0 = time.perf_counter()
     out_dir = Path(out_dir)
@@ -193,11 +227,13 @@ def make_twin(image: Path, camera: str, epoch_utc: str, out_dir: Path, overrides
 
     # The twin through the sensor: exposure from the fitted gain (DN per e-/s) times the sensor's e-/DN.
     sensor = setup.sensor
-    optics = OpticsSetup(setup.optics.distortion, gaussian_psf(chain.psf_sigma_px),
-                         radial_vignetting(intr, chain.vignetting), "gaussian")
+    optics = OpticsSetup(
+        setup.optics.distortion, gaussian_psf(chain.psf_sigma_px), radial_vignetting(intr, chain.vignetting), "gaussian"
+    )
     if sensor is not None and hasattr(sensor, "gain_e_per_dn"):
-        sensor = dataclasses.replace(sensor, exposure_s=float(chain.gain_dn * sensor.gain_e_per_dn),
-                                     black_offset_dn=int(round(chain.sky_dn)))
+        sensor = dataclasses.replace(
+            sensor, exposure_s=float(chain.gain_dn * sensor.gain_e_per_dn), black_offset_dn=int(round(chain.sky_dn))
+        )
     rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(10,)))
     shot = capture(result.electrons_per_s, result.labels, intr, optics, sensor, (0.0, 0.0, 0.0), rng)
     mosaic = np.asarray(shot.image, dtype=np.float32)
@@ -207,27 +243,32 @@ def make_twin(image: Path, camera: str, epoch_utc: str, out_dir: Path, overrides
     twin_grey = twin_rgb.mean(axis=0)
 
     # A Lambert twin at the same pose, through the same (noiseless) chain: the law's shape on the Sun line.
-    lam_cfg = RenderImageConfig.model_validate(apply_overrides(cfg.model_dump(mode="json"),
-                                                               ["scene.photometry=lambert", "render.spp=8"]))
+    lam_cfg = RenderImageConfig.model_validate(
+        apply_overrides(cfg.model_dump(mode="json"), ["scene.photometry=lambert", "render.spp=8"])
+    )
     lam = build_setup(lam_cfg).render()
     le = np.asarray(lam.electrons_per_s, dtype=np.float64)
     le = le if le.ndim == 3 else np.repeat(le[:, :, None], 3, axis=2)
     lam_gain = chain.gain_dn * float(np.sum(e) / max(np.sum(le), 1e-30))
     lambert_grey = chain_image(le, intr, lam_gain, chain.sky_dn, chain.psf_sigma_px, chain.vignetting).mean(axis=0)
 
-    record = measurements(frame, grey, twin_rgb, twin_grey, mosaic if mosaic.ndim == 2 else None, lambert_grey,
-                          fit, rows_ok)
+    record = measurements(
+        frame, grey, twin_rgb, twin_grey, mosaic if mosaic.ndim == 2 else None, lambert_grey, fit, rows_ok
+    )
     # The best estimate of the real frame's truth: the CAD circle of the fitted pose (the twin's own label), with the
     # horizon fit's covariance carried to pixels (centre: f sigma_xy / z; radius: its range term).
     lab = result.labels
     r_cam = np.asarray(fit.geometry.r_cam_km)
     sig = np.sqrt(np.diag(fit.r_cam_limb_cov_km2))
-    truth = {"center_x_px": float(lab.center_x_px), "center_y_px": float(lab.center_y_px),
-             "radius_px": float(lab.radius_px),
-             "sigma_center_px": float(intr.fx_px * np.hypot(sig[0], sig[1]) / r_cam[2]),
-             "sigma_radius_px": float(lab.radius_px * sig[2] / np.linalg.norm(r_cam)),
-             "how": "CAD circle of the twin's fitted pose (horizon fit on the IAU ellipsoid with the fitted attitude); "
-                    "sigma from the horizon fit's covariance only (the fast model's systematic errors are not in it)"}
+    truth = {
+        "center_x_px": float(lab.center_x_px),
+        "center_y_px": float(lab.center_y_px),
+        "radius_px": float(lab.radius_px),
+        "sigma_center_px": float(intr.fx_px * np.hypot(sig[0], sig[1]) / r_cam[2]),
+        "sigma_radius_px": float(lab.radius_px * sig[2] / np.linalg.norm(r_cam)),
+        "how": "CAD circle of the twin's fitted pose (horizon fit on the IAU ellipsoid with the fitted attitude); "
+        "sigma from the horizon fit's covariance only (the fast model's systematic errors are not in it)",
+    }
     radii = setup.inputs.spec.radii_km
     real_methods = methods_on_frame(grey, intr, fit.pose.dcm_cn, setup.dcm_bn, surface.sun_inertial, radii)
     twin_methods = methods_on_frame(twin_grey, intr, fit.pose.dcm_cn, setup.dcm_bn, surface.sun_inertial, radii)
@@ -235,46 +276,76 @@ def make_twin(image: Path, camera: str, epoch_utc: str, out_dir: Path, overrides
     sun_cam = fit.pose.dcm_cn @ surface.sun_inertial
     diff = twin_grey - grey
     lit = measure.lit_mask(grey) & rows_ok[:, None]
-    record["sim_to_real_gap_px"] = sim_to_real_gap(method_errors(real_methods, truth),
-                                                   method_errors(twin_methods, truth))
-    record.update({
-        "image": str(image), "camera": camera, "epoch_utc": epoch_utc,
-        "pose": {"position_km": fit.pose.position_km.tolist(), "dcm_cn": fit.pose.dcm_cn.tolist(),
-                 "attitude_quaternion": quaternion_from_dcm(fit.pose.dcm_cn).tolist(),
-                 "range_km": float(np.linalg.norm(fit.pose.position_km)),
-                 "sub_spacecraft_lon_deg": float(lon), "sub_spacecraft_lat_deg": float(lat),
-                 "r_cam_km": list(fit.geometry.r_cam_km), "phase_deg": fit.geometry.phase_deg,
-                 "sun_angle_deg": fit.geometry.sun_angle_deg, "azimuth_deg": fit.geometry.azimuth_deg},
-        "sun_direction_cam": sun_cam.tolist(), "sun_direction_inertial": surface.sun_inertial.tolist(),
-        "fit": {"parameters_sigma": fit.sigma, "fast_model_residual_rms_dn": fit.residual_rms_dn,
-                "grid_best": fit.grid_best, "azimuth_scan_best": sorted(fit.azimuth_scan, key=lambda d: -d["ncc"])[:5],
+    record["sim_to_real_gap_px"] = sim_to_real_gap(
+        method_errors(real_methods, truth), method_errors(twin_methods, truth)
+    )
+    record.update(
+        {
+            "image": str(image),
+            "camera": camera,
+            "epoch_utc": epoch_utc,
+            "pose": {
+                "position_km": fit.pose.position_km.tolist(),
+                "dcm_cn": fit.pose.dcm_cn.tolist(),
+                "attitude_quaternion": quaternion_from_dcm(fit.pose.dcm_cn).tolist(),
+                "range_km": float(np.linalg.norm(fit.pose.position_km)),
+                "sub_spacecraft_lon_deg": float(lon),
+                "sub_spacecraft_lat_deg": float(lat),
+                "r_cam_km": list(fit.geometry.r_cam_km),
+                "phase_deg": fit.geometry.phase_deg,
+                "sun_angle_deg": fit.geometry.sun_angle_deg,
+                "azimuth_deg": fit.geometry.azimuth_deg,
+            },
+            "sun_direction_cam": sun_cam.tolist(),
+            "sun_direction_inertial": surface.sun_inertial.tolist(),
+            "fit": {
+                "parameters_sigma": fit.sigma,
+                "fast_model_residual_rms_dn": fit.residual_rms_dn,
+                "grid_best": fit.grid_best,
+                "azimuth_scan_best": sorted(fit.azimuth_scan, key=lambda d: -d["ncc"])[:5],
                 "r_cam_limb_km": fit.r_cam_limb_km.tolist(),
                 "r_cam_limb_sigma_km": np.sqrt(np.diag(fit.r_cam_limb_cov_km2)).tolist(),
-                "seconds": t_fit},
-        "camera_fitted": {"exposure_gain_dn_per_e_per_s": chain.gain_dn, "sky_dn": chain.sky_dn,
-                          "psf_sigma_px": chain.psf_sigma_px, "psf_from": "the real lit limb's 10-90 % width",
-                          "vignetting_at_corner": chain.vignetting,
-                          "sigma": chain_sd, "exposure_s": getattr(sensor, "exposure_s", None),
-                          "twin_saturated_fraction": saturated},
-        "residuals": {"noiseless_chain_rms_dn": chain_rms,
-                      "twin_minus_real_rms_dn": float(np.sqrt(np.mean(diff[rows_ok] ** 2))),
-                      "twin_minus_real_rms_dn_lit": float(np.sqrt(np.mean(diff[lit] ** 2))),
-                      "twin_minus_real_mean_dn_lit": float(np.mean(diff[lit]))},
-        "limb_circle_px": fit.circle.as_dict(),
-        "methods": real_methods,
-        "truth_estimate": truth,
-        "method_errors": {"real": method_errors(real_methods, truth), "twin": method_errors(twin_methods, truth)},
-        "methods_on_twin": twin_methods,
-        "render": {"variant": result.variant, "spp": cfg.render.spp, "seconds": result.render_time_s,
-                   "law": cfg.scene.photometry.law, "albedo_map": cfg.scene.albedo_map},
-        "seconds_total": time.perf_counter() - t0,
-    })
+                "seconds": t_fit,
+            },
+            "camera_fitted": {
+                "exposure_gain_dn_per_e_per_s": chain.gain_dn,
+                "sky_dn": chain.sky_dn,
+                "psf_sigma_px": chain.psf_sigma_px,
+                "psf_from": "the real lit limb's 10-90 % width",
+                "vignetting_at_corner": chain.vignetting,
+                "sigma": chain_sd,
+                "exposure_s": getattr(sensor, "exposure_s", None),
+                "twin_saturated_fraction": saturated,
+            },
+            "residuals": {
+                "noiseless_chain_rms_dn": chain_rms,
+                "twin_minus_real_rms_dn": float(np.sqrt(np.mean(diff[rows_ok] ** 2))),
+                "twin_minus_real_rms_dn_lit": float(np.sqrt(np.mean(diff[lit] ** 2))),
+                "twin_minus_real_mean_dn_lit": float(np.mean(diff[lit])),
+            },
+            "limb_circle_px": fit.circle.as_dict(),
+            "methods": real_methods,
+            "truth_estimate": truth,
+            "method_errors": {"real": method_errors(real_methods, truth), "twin": method_errors(twin_methods, truth)},
+            "methods_on_twin": twin_methods,
+            "render": {
+                "variant": result.variant,
+                "spp": cfg.render.spp,
+                "seconds": result.render_time_s,
+                "law": cfg.scene.photometry.law,
+                "albedo_map": cfg.scene.albedo_map,
+            },
+            "seconds_total": time.perf_counter() - t0,
+        }
+    )
     out_dir.mkdir(parents=True, exist_ok=True)
     real8, twin8 = _to8(frame.rgb_dn), _to8(twin_rgb)
     _write_rgb(out_dir / "real.png", real8)
     _write_rgb(out_dir / "twin.png", twin8)
-    _write_rgb(out_dir / "side_by_side.png", np.concatenate([real8, np.full((real8.shape[0], 8, 3), 255, np.uint8),
-                                                             twin8], axis=1))
+    _write_rgb(
+        out_dir / "side_by_side.png",
+        np.concatenate([real8, np.full((real8.shape[0], 8, 3), 255, np.uint8), twin8], axis=1),
+    )
     scale = float(max(np.percentile(np.abs(diff[rows_ok]), 99.5), 1.0))
     record["difference_png_scale_dn"] = scale
     _write_rgb(out_dir / "difference.png", _diverging(diff / scale))
@@ -297,13 +368,22 @@ def limb_angles(fit, count: int = 180) -> np.ndarray:
     """Up to ``count`` distinct position angles (rad, about the limb circle's centre) of the fit's lit-limb points:
     where the edge is scanned, on the real frame and on its twin alike."""
     c = fit.circle
-    a = np.unique(np.round(np.arctan2(fit.limb_points_px[:, 1] - c.center_y_px,
-                                      fit.limb_points_px[:, 0] - c.center_x_px), 2))
+    a = np.unique(
+        np.round(np.arctan2(fit.limb_points_px[:, 1] - c.center_y_px, fit.limb_points_px[:, 0] - c.center_x_px), 2)
+    )
     return a[:: max(1, len(a) // count)]
 
 
-def measurements(frame: Frame, grey: np.ndarray, twin_rgb: np.ndarray, twin_grey: np.ndarray,
-                 twin_mosaic: np.ndarray | None, lambert_grey: np.ndarray, fit, rows_ok: np.ndarray) -> dict:
+def measurements(
+    frame: Frame,
+    grey: np.ndarray,
+    twin_rgb: np.ndarray,
+    twin_grey: np.ndarray,
+    twin_mosaic: np.ndarray | None,
+    lambert_grey: np.ndarray,
+    fit,
+    rows_ok: np.ndarray,
+) -> dict:
     """The real-versus-twin numbers of :mod:`marsopnav.fidelity.measure` (part of ``twin.json``)."""
     circle = fit.circle
     angles = limb_angles(fit)
@@ -311,9 +391,11 @@ def measurements(frame: Frame, grey: np.ndarray, twin_rgb: np.ndarray, twin_grey
     twin_clean = np.where(rows_ok[:, None], twin_grey, np.median(twin_grey))
     edge = {"real": measure.edge_spread(clean, circle, angles), "twin": measure.edge_spread(twin_clean, circle, angles)}
     sun_angle = float(np.degrees(np.arctan2(*(fit.pose.dcm_cn @ fit.sun_inertial)[1::-1])))
-    sun = {"real": measure.sun_line_profile(clean, circle, sun_angle),
-           "twin_hapke": measure.sun_line_profile(twin_clean, circle, sun_angle),
-           "twin_lambert": measure.sun_line_profile(lambert_grey, circle, sun_angle)}
+    sun = {
+        "real": measure.sun_line_profile(clean, circle, sun_angle),
+        "twin_hapke": measure.sun_line_profile(twin_clean, circle, sun_angle),
+        "twin_lambert": measure.sun_line_profile(lambert_grey, circle, sun_angle),
+    }
     rp, tp = np.array(sun["real"]["profile"], dtype=float), np.array(sun["twin_hapke"]["profile"], dtype=float)
     pos = np.array(sun["real"]["position_r"])
     on_disk = (np.abs(pos) <= 0.95) & np.isfinite(rp) & np.isfinite(tp)
@@ -324,17 +406,25 @@ def measurements(frame: Frame, grey: np.ndarray, twin_rgb: np.ndarray, twin_grey
     bg_twin = measure.background(twin_grey, circle, rows_ok)
     sky_r = tuple(float(np.median(frame.rgb_dn[k][measure.radius_map(grey.shape, circle) > 1.5])) for k in range(3))
     sky_t = tuple(float(np.median(twin_rgb[k][measure.radius_map(grey.shape, circle) > 1.5])) for k in range(3))
-    colour = {"real": measure.colour_ratios(frame.rgb_dn, interior, sky_r, frame.mosaic_dn),
-              "twin": measure.colour_ratios(twin_rgb, interior, sky_t, twin_mosaic)}
+    colour = {
+        "real": measure.colour_ratios(frame.rgb_dn, interior, sky_r, frame.mosaic_dn),
+        "twin": measure.colour_ratios(twin_rgb, interior, sky_t, twin_mosaic),
+    }
     detail = measure.albedo_detail(clean, twin_clean, interior)
     iou = {}
     for frac in (0.1, 0.25):
         a = measure.lit_mask(clean, frac) & rows_ok[:, None]
         b = measure.lit_mask(twin_clean, frac) & rows_ok[:, None]
         iou[f"{frac:.2f}"] = float(np.sum(a & b) / max(np.sum(a | b), 1))
-    return {"edge_spread": edge, "sun_line": sun, "colour": colour,
-            "background": {"real": bg_real, "twin": bg_twin}, "albedo_detail": detail, "lit_region_iou": iou["0.25"],
-            "lit_region_iou_by_threshold": iou}
+    return {
+        "edge_spread": edge,
+        "sun_line": sun,
+        "colour": colour,
+        "background": {"real": bg_real, "twin": bg_twin},
+        "albedo_detail": detail,
+        "lit_region_iou": iou["0.25"],
+        "lit_region_iou_by_threshold": iou,
+    }
 
 
 def write_figures(out_dir: Path, record: dict, grey: np.ndarray, twin_grey: np.ndarray) -> list[str]:
@@ -356,8 +446,12 @@ def write_figures(out_dir: Path, record: dict, grey: np.ndarray, twin_grey: np.n
     fig, ax = plt.subplots(figsize=(6, 4))
     for key, style in (("real", "k-"), ("twin", "r--")):
         if e[key].get("n"):
-            ax.plot(e[key]["offsets_px"], e[key]["mean_profile"], style,
-                    label=f"{key}: 10-90 % {e[key]['width_10_90_px_median']:.2f} px (n = {e[key]['n']})")
+            ax.plot(
+                e[key]["offsets_px"],
+                e[key]["mean_profile"],
+                style,
+                label=f"{key}: 10-90 % {e[key]['width_10_90_px_median']:.2f} px (n = {e[key]['n']})",
+            )
     ax.set_xlabel("distance from the lit limb, px (outwards)")
     ax.set_ylabel("normalised intensity")
     ax.set_title("Lit-limb edge spread")
@@ -368,8 +462,7 @@ def write_figures(out_dir: Path, record: dict, grey: np.ndarray, twin_grey: np.n
     fig, ax = plt.subplots(figsize=(6, 4))
     for key, style in (("real", "k-"), ("twin_hapke", "r--"), ("twin_lambert", "b:")):
         prof = np.array([np.nan if v is None else v for v in s[key]["profile"]])
-        ax.plot(s[key]["position_r"], prof, style,
-                label=f"{key}: I(0.9R)/I(0) = {s[key]['ratio_0p9_to_centre']:.2f}")
+        ax.plot(s[key]["position_r"], prof, style, label=f"{key}: I(0.9R)/I(0) = {s[key]['ratio_0p9_to_centre']:.2f}")
     ax.set_xlabel("position along the Sun line, disk radii (+1: lit limb)")
     ax.set_ylabel("intensity / maximum")
     ax.set_title(f"Sun-line profile (shape rms twin - real {s['shape_rms_twin_minus_real']:.3f})")
@@ -390,9 +483,13 @@ def write_figures(out_dir: Path, record: dict, grey: np.ndarray, twin_grey: np.n
     fig, ax = plt.subplots(figsize=(6, 4))
     rings = list(b["real"]["halo_dn"])
     for k, key in enumerate(("real", "twin")):
-        ax.bar(np.arange(len(rings)) + (k - 0.5) * 0.4, [b[key]["halo_dn"][r] or 0 for r in rings], 0.4,
-               label=f"{key}: dark {b[key]['dark_dn']:.1f} DN, noise {b[key]['noise_dn']:.2f} DN, "
-                     f"hot {b[key]['hot_pixels']}")
+        ax.bar(
+            np.arange(len(rings)) + (k - 0.5) * 0.4,
+            [b[key]["halo_dn"][r] or 0 for r in rings],
+            0.4,
+            label=f"{key}: dark {b[key]['dark_dn']:.1f} DN, noise {b[key]['noise_dn']:.2f} DN, "
+            f"hot {b[key]['hot_pixels']}",
+        )
     ax.set_xticks(np.arange(len(rings)), [f"{r} px" for r in rings])
     ax.set_ylabel("mean excess over the dark level, DN")
     ax.set_title("Light outside the limb (halo) and the sky")
@@ -411,7 +508,8 @@ def write_figures(out_dir: Path, record: dict, grey: np.ndarray, twin_grey: np.n
         ax.imshow(bp, cmap="gray", vmin=-0.1, vmax=0.1)
         ax.set_title(f"{title}: band-pass rms {d['band_pass_rms_' + title]:.3f}")
         ax.axis("off")
-    fig.suptitle(f"Albedo detail: NCC {d['ncc_zero_shift']:.2f} (best {d['ncc_best']:.2f} at shift "
-                 f"{d['best_shift_px']} px)")
+    fig.suptitle(
+        f"Albedo detail: NCC {d['ncc_zero_shift']:.2f} (best {d['ncc_best']:.2f} at shift {d['best_shift_px']} px)"
+    )
     save(fig, "albedo_detail.png")
     return names

@@ -94,9 +94,15 @@ def downsample_intrinsics(intr: Intrinsics, factor: int) -> Intrinsics:
     """Intrinsics of the frame area-averaged over ``factor x factor`` pixels (pixel centres move accordingly)."""
     if factor == 1:
         return intr
-    return Intrinsics(intr.width_px // factor, intr.height_px // factor, intr.fx_px / factor, intr.fy_px / factor,
-                      (intr.cx_px + 0.5) / factor - 0.5, (intr.cy_px + 0.5) / factor - 0.5,
-                      intr.pixel_pitch_mm * factor)
+    return Intrinsics(
+        intr.width_px // factor,
+        intr.height_px // factor,
+        intr.fx_px / factor,
+        intr.fy_px / factor,
+        (intr.cx_px + 0.5) / factor - 0.5,
+        (intr.cy_px + 0.5) / factor - 0.5,
+        intr.pixel_pitch_mm * factor,
+    )
 
 
 def downsample_image(image: np.ndarray, factor: int) -> np.ndarray:
@@ -133,8 +139,18 @@ class FitResult:
     sun_inertial: np.ndarray | None = None
 
 
-_NAMES = ("r_cam_x_km", "r_cam_y_km", "r_cam_z_km", "phase_deg", "sun_angle_deg", "azimuth_deg", "gain_dn",
-          "sky_dn", "psf_sigma_px", "vignetting")
+_NAMES = (
+    "r_cam_x_km",
+    "r_cam_y_km",
+    "r_cam_z_km",
+    "phase_deg",
+    "sun_angle_deg",
+    "azimuth_deg",
+    "gain_dn",
+    "sky_dn",
+    "psf_sigma_px",
+    "vignetting",
+)
 
 
 def _linear_gain_sky(model: np.ndarray, data: np.ndarray, weight: np.ndarray) -> tuple[float, float, float]:
@@ -162,8 +178,9 @@ def sun_angle_from_gradient(image: np.ndarray, smoothing_px: float = 2.0, margin
     return float(np.degrees(np.arctan2(gy.sum(), gx.sum())) % 360.0)
 
 
-def limb_and_centre(image: np.ndarray, intr: Intrinsics, sun_cam: np.ndarray, dcm_pc: np.ndarray,
-                    radii_km, options: LimbOptions) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def limb_and_centre(
+    image: np.ndarray, intr: Intrinsics, sun_cam: np.ndarray, dcm_pc: np.ndarray, radii_km, options: LimbOptions
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The navigation layer's lit-limb points ``(N, 2)``, Mars' centre in frame C (km) and its covariance."""
     cam = nav_camera(intr)
     pts = lit_limb_points(image, cam, sun_cam, options)
@@ -174,8 +191,9 @@ def limb_and_centre(image: np.ndarray, intr: Intrinsics, sun_cam: np.ndarray, dc
     return pts, r_cam, cov
 
 
-def fit_geometry(image_dn: np.ndarray, intr: Intrinsics, surface: Surface,
-                 options: TwinOptions = TwinOptions()) -> FitResult:
+def fit_geometry(
+    image_dn: np.ndarray, intr: Intrinsics, surface: Surface, options: TwinOptions = TwinOptions()
+) -> FitResult:
     """Fit a frame's pose and camera chain with the fast forward model (module docstring, steps 1-3).
 
     ``image_dn`` ``(H, W)``: the frame's intensity (the mean of its demosaiced R, G, B), DN; ``intr`` its camera;
@@ -185,21 +203,25 @@ def fit_geometry(image_dn: np.ndarray, intr: Intrinsics, surface: Surface,
 
     img = np.asarray(image_dn, dtype=np.float64)
     if img.shape != (intr.height_px, intr.width_px):
-        raise UserInputError(f"the frame is {img.shape[1]} x {img.shape[0]} px, the camera {intr.width_px} x "
-                             f"{intr.height_px}")
+        raise UserInputError(
+            f"the frame is {img.shape[1]} x {img.shape[0]} px, the camera {intr.width_px} x {intr.height_px}"
+        )
     rows_ok = good_rows(img)
     clean = np.where(rows_ok[:, None], img, np.median(img))
     sun_angle = sun_angle_from_gradient(clean)
     a = np.radians(sun_angle)
     sphere = (HORIZON_RADIUS_KM,) * 3
-    _, r_cam, _ = limb_and_centre(clean, intr, np.array([np.cos(a), np.sin(a), 0.0]), np.eye(3), sphere,
-                                  options.limb)
+    _, r_cam, _ = limb_and_centre(clean, intr, np.array([np.cos(a), np.sin(a), 0.0]), np.eye(3), sphere, options.limb)
     weight_full = np.broadcast_to(rows_ok[:, None], img.shape).astype(np.float64)
 
     def level(width):
         factor = max(1, int(round(intr.width_px / width)))
-        return factor, downsample_intrinsics(intr, factor), downsample_image(img, factor), \
-            (downsample_image(weight_full, factor) > 0.999).astype(float)
+        return (
+            factor,
+            downsample_intrinsics(intr, factor),
+            downsample_image(img, factor),
+            (downsample_image(weight_full, factor) > 0.999).astype(float),
+        )
 
     # 2. Coarse grid over phase and azimuth (the Sun's position angle from the gradient).
     gf, gi, gimg, gw = level(options.grid_width_px)
@@ -208,8 +230,9 @@ def fit_geometry(image_dn: np.ndarray, intr: Intrinsics, surface: Surface,
     for ph in options.phase_grid_deg:
         for az in np.arange(0.0, 360.0, options.azimuth_step_deg):
             geom = Geometry(tuple(r_cam), float(ph), sun_angle, float(az))
-            refl = gaussian_blur(reflectance_image(gi, pose_from_geometry(geom, surface.sun_inertial), surface,
-                                                   options.supersample), sig)
+            refl = gaussian_blur(
+                reflectance_image(gi, pose_from_geometry(geom, surface.sun_inertial), surface, options.supersample), sig
+            )
             g, s, rms = _linear_gain_sky(refl, gimg, gw)
             scores.append((rms, float(ph), float(az), g, s))
     scores.sort()
@@ -234,16 +257,24 @@ def fit_geometry(image_dn: np.ndarray, intr: Intrinsics, surface: Surface,
     x_scale = [5, 5, 20, 1, 1, 1, max(g0, 1e-6) * 0.05, 1, 0.2, 0.05]
     # No parameter starts at exactly 0: SciPy's finite-difference step is proportional to sign(x), so a parameter at
     # 0 would never move (measured with SciPy 1.17 for the vignetting).
-    p = np.array([*r_cam, ph0, sun_angle, az0, max(g0, 1e-6), s0 if s0 != 0 else 0.1, options.psf_sigma_px,
-                  VIGNETTING_START])
+    p = np.array(
+        [*r_cam, ph0, sun_angle, az0, max(g0, 1e-6), s0 if s0 != 0 else 0.1, options.psf_sigma_px, VIGNETTING_START]
+    )
+
     def solve(free):
         def residual_free(q):
             full = p.copy()
             full[free] = q
             return residual(full)
 
-        sol = least_squares(residual_free, p[free], bounds=([lower[k] for k in free], [upper[k] for k in free]),
-                            x_scale=[x_scale[k] for k in free], diff_step=1e-4, max_nfev=options.max_evaluations)
+        sol = least_squares(
+            residual_free,
+            p[free],
+            bounds=([lower[k] for k in free], [upper[k] for k in free]),
+            x_scale=[x_scale[k] for k in free],
+            diff_step=1e-4,
+            max_nfev=options.max_evaluations,
+        )
         p[free] = sol.x
         return sol
 
@@ -282,18 +313,35 @@ def fit_geometry(image_dn: np.ndarray, intr: Intrinsics, surface: Surface,
     rms = float(np.sqrt(np.mean(residual(p) ** 2) * fw.size / float(np.sum(fw))))
     sd = np.full(len(p), np.nan)
     sd[:3] = np.sqrt(np.diag(cov_limb))
-    sd[free] = np.sqrt(np.clip(np.diag(np.linalg.pinv(sol.jac.T @ sol.jac)), 0, None)) * \
-        float(np.sqrt(2 * sol.cost / float(np.sum(fw))))
+    sd[free] = np.sqrt(np.clip(np.diag(np.linalg.pinv(sol.jac.T @ sol.jac)), 0, None)) * float(
+        np.sqrt(2 * sol.cost / float(np.sum(fw)))
+    )
     geom, cam = unpack(p)
     pose = pose_from_geometry(geom, surface.sun_inertial)
-    return FitResult(geom, cam, {n: float(v) for n, v in zip(_NAMES, sd)}, pose, pts, fit_circle(pts), r_limb,
-                     cov_limb, rms,
-                     [{"rms_dn": r, "phase_deg": ph, "azimuth_deg": az} for r, ph, az, _, _ in scores[:5]],
-                     [{"ncc": c, "azimuth_deg": az} for c, az in scan], np.asarray(surface.sun_inertial, dtype=float))
+    return FitResult(
+        geom,
+        cam,
+        {n: float(v) for n, v in zip(_NAMES, sd)},
+        pose,
+        pts,
+        fit_circle(pts),
+        r_limb,
+        cov_limb,
+        rms,
+        [{"rms_dn": r, "phase_deg": ph, "azimuth_deg": az} for r, ph, az, _, _ in scores[:5]],
+        [{"ncc": c, "azimuth_deg": az} for c, az in scan],
+        np.asarray(surface.sun_inertial, dtype=float),
+    )
 
 
-def psf_for_edge_width(electrons: np.ndarray, circle: Circle, angles_rad: np.ndarray, target_width_px: float,
-                       lo_px: float = 0.05, hi_px: float = 12.0) -> float:
+def psf_for_edge_width(
+    electrons: np.ndarray,
+    circle: Circle,
+    angles_rad: np.ndarray,
+    target_width_px: float,
+    lo_px: float = 0.05,
+    hi_px: float = 12.0,
+) -> float:
     """The Gaussian PSF sigma (px) that gives a rendered electron image ``(H, W)`` the lit-limb 10-90 % width
     ``target_width_px`` measured on the real frame (same scans: ``circle``, ``angles_rad``; the width is independent
     of gain and sky). Brent's root of ``width(sigma) - target``; the bracket's end when the render's own edge is
@@ -316,8 +364,15 @@ def psf_for_edge_width(electrons: np.ndarray, circle: Circle, angles_rad: np.nda
     return float(brentq(gap, lo_px, hi_px, xtol=0.02))
 
 
-def refine_camera(electrons: np.ndarray, image_dn: np.ndarray, intr: Intrinsics, weight: np.ndarray,
-                  sky_dn: float, psf_sigma_px: float, start: ChainModel) -> tuple[ChainModel, dict, float]:
+def refine_camera(
+    electrons: np.ndarray,
+    image_dn: np.ndarray,
+    intr: Intrinsics,
+    weight: np.ndarray,
+    sky_dn: float,
+    psf_sigma_px: float,
+    start: ChainModel,
+) -> tuple[ChainModel, dict, float]:
     """Gain and vignetting of ``image_dn ~ gain x vignetting x blur(electrons) + sky`` for a rendered electron image
     ``(H, W)`` (e-/s, the mean over colour channels), by least squares on the ``weight``-ed pixels, with the PSF
     sigma given (from the edge width: :func:`psf_for_edge_width`) and the sky held at the frame's measured dark
@@ -335,8 +390,13 @@ def refine_camera(electrons: np.ndarray, image_dn: np.ndarray, intr: Intrinsics,
     def residual(p):
         return ((p[0] * blurred * radial_vignetting(intr, p[1]) - data) * w).ravel()
 
-    sol = least_squares(residual, [g0, max(start.vignetting, VIGNETTING_START)], bounds=([0, 0.0], [np.inf, 0.95]),
-                        x_scale=[max(g0, 1e-6) * 0.05, 0.05], diff_step=1e-4)
+    sol = least_squares(
+        residual,
+        [g0, max(start.vignetting, VIGNETTING_START)],
+        bounds=([0, 0.0], [np.inf, 0.95]),
+        x_scale=[max(g0, 1e-6) * 0.05, 0.05],
+        diff_step=1e-4,
+    )
     rms = float(np.sqrt(2 * sol.cost / float(np.sum(w > 0))))
     sd = np.sqrt(np.clip(np.diag(np.linalg.pinv(sol.jac.T @ sol.jac)), 0, None)) * rms
     cam = ChainModel(float(sol.x[0] / scale), float(sky_dn), float(psf_sigma_px), float(sol.x[1]))

@@ -50,18 +50,41 @@ class Check:
 
 
 def _setup(scene: dict, camera: dict, spp: int, seed: int = 0, sampler: str = "multijitter"):
-    data = {"scene": scene, "camera": camera, "render": {"spp": spp, "seed": seed, "sampler": sampler},
-            "sensor": {"mode": "none"}}
+    data = {
+        "scene": scene,
+        "camera": camera,
+        "render": {"spp": spp, "seed": seed, "sampler": sampler},
+        "sensor": {"mode": "none"},
+    }
     return build_setup(RenderImageConfig.model_validate(data))
 
 
-def _lambert_sphere(res: int, spp: int, seed: int, sun=(1.0, 0.0, 0.0), albedo: float = 0.3,
-                    sampler: str = "multijitter"):
+def _lambert_sphere(
+    res: int, spp: int, seed: int, sun=(1.0, 0.0, 0.0), albedo: float = 0.3, sampler: str = "multijitter"
+):
     r = 3396.19
-    return _setup({"albedo_map": "none", "reflectance_spectrum": "flat", "albedo": albedo, "radii_km": [r] * 3,
-                   "photometry": "lambert", "sun_direction": list(sun), "sun_distance_au": 1.0, "mesh_level": 6},
-                  {"position_km": [20000.0, 0.0, 0.0], "resolution_px": [res, res], "sensor_size_mm": [10.0, 10.0],
-                   "fov_deg": 55.0, "spectral_response": "flat:500:600"}, spp, seed, sampler)
+    return _setup(
+        {
+            "albedo_map": "none",
+            "reflectance_spectrum": "flat",
+            "albedo": albedo,
+            "radii_km": [r] * 3,
+            "photometry": "lambert",
+            "sun_direction": list(sun),
+            "sun_distance_au": 1.0,
+            "mesh_level": 6,
+        },
+        {
+            "position_km": [20000.0, 0.0, 0.0],
+            "resolution_px": [res, res],
+            "sensor_size_mm": [10.0, 10.0],
+            "fov_deg": 55.0,
+            "spectral_response": "flat:500:600",
+        },
+        spp,
+        seed,
+        sampler,
+    )
 
 
 def check_radiometry(quick: bool) -> Check:
@@ -73,8 +96,13 @@ def check_radiometry(quick: bool) -> Check:
     expected = 0.3 * e_band / np.pi
     c = res // 2
     err = float(img[c, c] / expected - 1.0)
-    return Check("radiometry", "|L / (A E / pi) - 1| <= 0.5 %", f"{100 * err:+.3f} %",
-                 "pass" if abs(err) <= 0.005 else "fail", details={"rendered": float(img[c, c]), "expected": expected})
+    return Check(
+        "radiometry",
+        "|L / (A E / pi) - 1| <= 0.5 %",
+        f"{100 * err:+.3f} %",
+        "pass" if abs(err) <= 0.005 else "fail",
+        details={"rendered": float(img[c, c]), "expected": expected},
+    )
 
 
 def check_label_geometry(quick: bool) -> Check:
@@ -82,9 +110,11 @@ def check_label_geometry(quick: bool) -> Check:
     from marsopnav.nav.measurement import CameraModel
 
     res = 96 if quick else 256
-    setup = _setup({"albedo_map": "none", "photometry": "lambert", "sun_direction": [0.8, 0.6, 0.0],
-                    "sun_distance_au": 1.5},
-                   {"position_km": [12000.0, 0.0, 0.0], "resolution_px": [res, res], "fov_deg": 45.0}, 16)
+    setup = _setup(
+        {"albedo_map": "none", "photometry": "lambert", "sun_direction": [0.8, 0.6, 0.0], "sun_distance_au": 1.5},
+        {"position_km": [12000.0, 0.0, 0.0], "resolution_px": [res, res], "fov_deg": 45.0},
+        16,
+    )
     result = setup.render()
     intr = setup.intrinsics
     cam = CameraModel(intr.fx_px, intr.fy_px, intr.cx_px, intr.cy_px, intr.width_px, intr.height_px)
@@ -93,9 +123,13 @@ def check_label_geometry(quick: bool) -> Check:
     r_true = -setup.pose.dcm_cn @ setup.pose.position_km
     off = limb_offsets_px(pts, cam, r_true, setup.dcm_bn @ setup.pose.dcm_cn.T, setup.inputs.spec.radii_km)
     med = float(np.median(np.abs(off))) if len(off) else float("nan")
-    return Check("label_geometry", "median |limb point - label conic| <= 0.5 px", f"{med:.3f} px ({len(off)} points)",
-                 "pass" if np.isfinite(med) and med <= 0.5 else "fail",
-                 details={"median_signed_px": float(np.median(off)) if len(off) else None})
+    return Check(
+        "label_geometry",
+        "median |limb point - label conic| <= 0.5 px",
+        f"{med:.3f} px ({len(off)} points)",
+        "pass" if np.isfinite(med) and med <= 0.5 else "fail",
+        details={"median_signed_px": float(np.median(off)) if len(off) else None},
+    )
 
 
 def check_phase_curve(quick: bool, out_dir: Path) -> Check:
@@ -104,8 +138,10 @@ def check_phase_curve(quick: bool, out_dir: Path) -> Check:
     from marsopnav.scenes.phase_curve import mallama_v, v_magnitude
     from marsopnav.scenes.spectra import MARS_GEOMETRIC_ALBEDO
 
-    base = apply_overrides({"scene": {"albedo_map": "none"}, "camera": {"position_km": [20000.0, 0.0, 0.0]},
-                            "sensor": {"mode": "none"}}, [])
+    base = apply_overrides(
+        {"scene": {"albedo_map": "none"}, "camera": {"position_km": [20000.0, 0.0, 0.0]}, "sensor": {"mode": "none"}},
+        [],
+    )
 
     def build(data):
         return build_setup(RenderImageConfig.model_validate(data))
@@ -124,10 +160,14 @@ def check_phase_curve(quick: bool, out_dir: Path) -> Check:
         geo[b] = float(100 * (p / MARS_GEOMETRIC_ALBEDO[b] - 1))
     ok = rms1 < 0.05 and rms2 < 0.08 and all(abs(v) <= 5.0 for v in geo.values())
     fig = _plot_phase(out_dir, alpha, resid)
-    return Check("phase_curve", "rms <= 0.05 mag (0-50 deg), <= 0.08 (50-120); albedos within 5 %",
-                 f"{rms1:.3f} / {rms2:.3f} mag; albedo errors " + ", ".join(f"{b} {v:+.1f} %" for b, v in geo.items()),
-                 "pass" if ok else "fail", details={"phase_deg": alpha.tolist(), "residual_mag": resid.tolist(),
-                                                    "albedo_error_pct": geo}, figure=fig)
+    return Check(
+        "phase_curve",
+        "rms <= 0.05 mag (0-50 deg), <= 0.08 (50-120); albedos within 5 %",
+        f"{rms1:.3f} / {rms2:.3f} mag; albedo errors " + ", ".join(f"{b} {v:+.1f} %" for b, v in geo.items()),
+        "pass" if ok else "fail",
+        details={"phase_deg": alpha.tolist(), "residual_mag": resid.tolist(), "albedo_error_pct": geo},
+        figure=fig,
+    )
 
 
 def _plot_phase(out_dir: Path, alpha, resid) -> str:
@@ -154,8 +194,14 @@ def check_emva(preset: str, quick: bool) -> Check:
 
     params = sensor_params_from_dict(load_preset(preset))
     size = 48 if quick else 96
-    r = characterize(params, np.random.default_rng(0), shape=(size, size), n_exposures=20 if quick else 40,
-                     n_fine=0 if quick else 49, n_stack=8 if quick else 16)
+    r = characterize(
+        params,
+        np.random.default_rng(0),
+        shape=(size, size),
+        n_exposures=20 if quick else 40,
+        n_fine=0 if quick else 49,
+        n_stack=8 if quick else 16,
+    )
     eg = float(r.gain_e_per_dn / params.gain_e_per_dn - 1)
     er = float(r.read_noise_e / params.read_noise_e - 1)
     tol = 0.03 if not quick else 0.06
@@ -163,12 +209,19 @@ def check_emva(preset: str, quick: bool) -> Check:
     # quantisation noise (1/12 DN^2): EMVA 1288 cannot recover it, so only the gain is checked then.
     measurable = params.read_noise_e / params.gain_e_per_dn >= 1.0
     ok = abs(eg) <= tol and (abs(er) <= tol or not measurable)
-    noise = f"read noise {100 * er:+.2f} %" if measurable else (
-        f"read noise {params.read_noise_e / params.gain_e_per_dn:.2f} DN, below 1 DN: not measurable")
-    return Check(f"emva_{preset}", f"gain and read noise within {100 * tol:.0f} % "
-                 f"({'quick: 48 px, 20 exposures' if quick else '96 px, 89 exposures'})",
-                 f"gain {100 * eg:+.2f} %, {noise}", "pass" if ok else "fail",
-                 details={"gain_e_per_dn": float(r.gain_e_per_dn), "read_noise_e": float(r.read_noise_e)})
+    noise = (
+        f"read noise {100 * er:+.2f} %"
+        if measurable
+        else (f"read noise {params.read_noise_e / params.gain_e_per_dn:.2f} DN, below 1 DN: not measurable")
+    )
+    return Check(
+        f"emva_{preset}",
+        f"gain and read noise within {100 * tol:.0f} % "
+        f"({'quick: 48 px, 20 exposures' if quick else '96 px, 89 exposures'})",
+        f"gain {100 * eg:+.2f} %, {noise}",
+        "pass" if ok else "fail",
+        details={"gain_e_per_dn": float(r.gain_e_per_dn), "read_noise_e": float(r.read_noise_e)},
+    )
 
 
 def check_mc_noise(quick: bool) -> Check:
@@ -176,8 +229,12 @@ def check_mc_noise(quick: bool) -> Check:
 
     def noise(spp):
         # Independent samples: a stratified sampler converges faster than 1 / sqrt(spp) on a smooth disk.
-        a, b = (_lambert_sphere(res, spp, seed, sun=(0.8, 0.6, 0.0), sampler="independent").render()
-                .radiance_w_per_m2_sr.astype(np.float64) for seed in (1, 2))
+        a, b = (
+            _lambert_sphere(res, spp, seed, sun=(0.8, 0.6, 0.0), sampler="independent")
+            .render()
+            .radiance_w_per_m2_sr.astype(np.float64)
+            for seed in (1, 2)
+        )
         m = (a > 0.3 * a.max()) & (b > 0.3 * b.max())
         return float(np.std((a - b)[m]) / np.sqrt(2) / np.mean(a[m]))
 
@@ -187,23 +244,47 @@ def check_mc_noise(quick: bool) -> Check:
     # 16 spp must stay below it, or the images' noise would be the renderer's, not the camera's.
     shot = 1.0 / np.sqrt(0.8 * 13500.0)
     ok = ratio >= 1.6 and n16 < shot
-    return Check("mc_noise", "noise falls at least as 1 / sqrt(spp) (4 -> 16 spp ratio >= 1.6) and is below the "
-                 "shot noise at 80 % of a 13.5 ke- well at 16 spp",
-                 f"ratio {ratio:.2f}; {100 * n4:.3f} % and {100 * n16:.3f} % (shot noise {100 * shot:.2f} %)",
-                 "pass" if ok else "fail", details={"noise_4": n4, "noise_16": n16, "shot_noise": shot})
+    return Check(
+        "mc_noise",
+        "noise falls at least as 1 / sqrt(spp) (4 -> 16 spp ratio >= 1.6) and is below the "
+        "shot noise at 80 % of a 13.5 ke- well at 16 spp",
+        f"ratio {ratio:.2f}; {100 * n4:.3f} % and {100 * n16:.3f} % (shot noise {100 * shot:.2f} %)",
+        "pass" if ok else "fail",
+        details={"noise_4": n4, "noise_16": n16, "shot_noise": shot},
+    )
 
 
-def _body_render(position_b, sun_b, scene: dict, res: int, spp: int, fov_deg: float, look_at_b=None,
-                 epoch_utc: str = "2019-12-12T18:00:00"):
+def _body_render(
+    position_b,
+    sun_b,
+    scene: dict,
+    res: int,
+    spp: int,
+    fov_deg: float,
+    look_at_b=None,
+    epoch_utc: str = "2019-12-12T18:00:00",
+):
     """A render with positions and the Sun given in Mars' body frame (converted to frame N at ``epoch_utc``)."""
     from marsopnav.scenes.ephemeris import parse_utc
     from marsopnav.scenes.orientation import dcm_body_from_inertial
 
     bn = dcm_body_from_inertial(parse_utc(epoch_utc).days_tdb_since_j2000)
-    sc = {"epoch_utc": epoch_utc, "albedo_map": "none", "reflectance_spectrum": "flat", "albedo": 0.5,
-          "sun_direction": (bn.T @ np.asarray(sun_b, dtype=float)).tolist(), "sun_distance_au": 1.0, **scene}
-    cam = {"position_km": (bn.T @ np.asarray(position_b, dtype=float)).tolist(), "resolution_px": [res, res],
-           "fov_deg": fov_deg, "spectral_response": "flat:500:600", "up": (bn.T @ np.array([0.0, 0.0, 1.0])).tolist()}
+    sc = {
+        "epoch_utc": epoch_utc,
+        "albedo_map": "none",
+        "reflectance_spectrum": "flat",
+        "albedo": 0.5,
+        "sun_direction": (bn.T @ np.asarray(sun_b, dtype=float)).tolist(),
+        "sun_distance_au": 1.0,
+        **scene,
+    }
+    cam = {
+        "position_km": (bn.T @ np.asarray(position_b, dtype=float)).tolist(),
+        "resolution_px": [res, res],
+        "fov_deg": fov_deg,
+        "spectral_response": "flat:500:600",
+        "up": (bn.T @ np.array([0.0, 0.0, 1.0])).tolist(),
+    }
     if look_at_b is not None:
         cam["look_at_km"] = (bn.T @ np.asarray(look_at_b, dtype=float)).tolist()
     return _setup(sc, cam, spp).render()
@@ -230,9 +311,13 @@ def check_relief_limb(quick: bool, work_dir: Path) -> Check:
     shift = ((b - a) / full).sum(axis=1)
     label = float(relief.labels.extra["limb_topography_max_out_px"])
     err = float(shift.max() - label)
-    return Check("relief_limb", "limb shift by relief = its label within 0.3 px",
-                 f"measured {shift.max():.2f} px, label {label:.2f} px ({err:+.2f})",
-                 "pass" if abs(err) <= 0.3 else "fail", details={"measured_px": float(shift.max()), "label_px": label})
+    return Check(
+        "relief_limb",
+        "limb shift by relief = its label within 0.3 px",
+        f"measured {shift.max():.2f} px, label {label:.2f} px ({err:+.2f})",
+        "pass" if abs(err) <= 0.3 else "fail",
+        details={"measured_px": float(shift.max()), "label_px": label},
+    )
 
 
 def check_haze_attenuation(quick: bool) -> Check:
@@ -246,13 +331,18 @@ def check_haze_attenuation(quick: bool) -> Check:
     base = {"photometry": "lambert"}
     clear = _body_render(pos, sun, base, res, spp, 5.0).radiance_w_per_m2_sr
     tau = 0.3
-    hazy = _body_render(pos, sun, {**base, "atmosphere": {"optical_depth": tau, "single_scattering_albedo": 0.0}},
-                        res, spp, 5.0).radiance_w_per_m2_sr
+    hazy = _body_render(
+        pos, sun, {**base, "atmosphere": {"optical_depth": tau, "single_scattering_albedo": 0.0}}, res, spp, 5.0
+    ).radiance_w_per_m2_sr
     ratio = float(hazy[12:21, 12:21].mean() / clear[12:21, 12:21].mean())
     err = ratio / np.exp(-2 * tau) - 1
-    return Check("haze_attenuation", f"absorbing haze: surface x exp(-2 tau) within {100 * tol:.0f} %",
-                 f"{100 * err:+.2f} % (ratio {ratio:.4f}, expected {np.exp(-2 * tau):.4f}, {spp} spp)",
-                 "pass" if abs(err) <= tol else "fail", details={"ratio": ratio})
+    return Check(
+        "haze_attenuation",
+        f"absorbing haze: surface x exp(-2 tau) within {100 * tol:.0f} %",
+        f"{100 * err:+.2f} % (ratio {ratio:.4f}, expected {np.exp(-2 * tau):.4f}, {spp} spp)",
+        "pass" if abs(err) <= tol else "fail",
+        details={"ratio": ratio},
+    )
 
 
 def real_frame_path() -> Path | None:
@@ -279,9 +369,14 @@ def check_twin(out_dir: Path) -> Check:
     c = rec["colour"]
     cr = max(abs(c["twin"][k] / c["real"][k] - 1) for k in ("r_over_g", "b_over_g"))
     ok = iou >= 0.98 and abs(wr) <= 0.2 and cr <= 0.05
-    return Check("twin", "lit IoU >= 0.98, edge width within 20 %, R/G and B/G within 5 %",
-                 f"IoU {iou:.3f}, edge width {100 * wr:+.0f} %, colour {100 * cr:.0f} %",
-                 "pass" if ok else "fail", details={"twin_json": "twin/twin.json"}, figure="twin/side_by_side.png")
+    return Check(
+        "twin",
+        "lit IoU >= 0.98, edge width within 20 %, R/G and B/G within 5 %",
+        f"IoU {iou:.3f}, edge width {100 * wr:+.0f} %, colour {100 * cr:.0f} %",
+        "pass" if ok else "fail",
+        details={"twin_json": "twin/twin.json"},
+        figure="twin/side_by_side.png",
+    )
 
 
 def run_checks(out_dir: Path, quick: bool = False, on_check=None) -> list[Check]:
@@ -291,13 +386,25 @@ def run_checks(out_dir: Path, quick: bool = False, on_check=None) -> list[Check]
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     physical = [p for p in list_presets() if load_preset(p).get("mode", "physical") == "physical"]
-    jobs = [("radiometry", lambda: check_radiometry(quick)), ("label_geometry", lambda: check_label_geometry(quick)),
-            ("phase_curve", lambda: check_phase_curve(quick, out_dir)), ("mc_noise", lambda: check_mc_noise(quick))]
+    jobs = [
+        ("radiometry", lambda: check_radiometry(quick)),
+        ("label_geometry", lambda: check_label_geometry(quick)),
+        ("phase_curve", lambda: check_phase_curve(quick, out_dir)),
+        ("mc_noise", lambda: check_mc_noise(quick)),
+    ]
     jobs += [(f"emva_{p}", lambda p=p: check_emva(p, quick)) for p in physical]
-    jobs += [("relief_limb", lambda: check_relief_limb(quick, out_dir)),
-             ("haze_attenuation", lambda: check_haze_attenuation(quick))]
-    jobs.append(("twin", (lambda: Check("twin", "the real frame's twin", "not run with --quick", "skipped")) if quick
-                 else (lambda: check_twin(out_dir))))
+    jobs += [
+        ("relief_limb", lambda: check_relief_limb(quick, out_dir)),
+        ("haze_attenuation", lambda: check_haze_attenuation(quick)),
+    ]
+    jobs.append(
+        (
+            "twin",
+            (lambda: Check("twin", "the real frame's twin", "not run with --quick", "skipped"))
+            if quick
+            else (lambda: check_twin(out_dir)),
+        )
+    )
     checks = []
     for name, job in jobs:
         t0 = time.perf_counter()
@@ -317,10 +424,15 @@ def write_report(out_dir: Path, checks: list[Check], quick: bool) -> Path:
     from marsopnav.renderer.imageio import write_json
 
     mark = {"pass": "PASS", "fail": "**FAIL**", "skipped": "skipped"}
-    lines = [f"# marsopnav validate{' --quick' if quick else ''}", "",
-             f"{sum(c.status == 'pass' for c in checks)} passed, {sum(c.status == 'fail' for c in checks)} failed, "
-             f"{sum(c.status == 'skipped' for c in checks)} skipped.", "",
-             "| check | target | measured | result | s |", "|---|---|---|---|---|"]
+    lines = [
+        f"# marsopnav validate{' --quick' if quick else ''}",
+        "",
+        f"{sum(c.status == 'pass' for c in checks)} passed, {sum(c.status == 'fail' for c in checks)} failed, "
+        f"{sum(c.status == 'skipped' for c in checks)} skipped.",
+        "",
+        "| check | target | measured | result | s |",
+        "|---|---|---|---|---|",
+    ]
     for c in checks:
         lines.append(f"| {c.name} | {c.target} | {c.value} | {mark[c.status]} | {c.seconds:.1f} |")
     lines.append("")

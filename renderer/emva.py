@@ -50,15 +50,22 @@ PTC_FIT_FRACTION = 0.7
 _MAD_TO_SIGMA = 1.4826
 
 
-def simulate_flat_frames(params: SensorParams, electrons_per_s: float, exposure_s: float, n_frames: int,
-                         rng: np.random.Generator, shape: tuple[int, int] = (64, 64)) -> np.ndarray:
+def simulate_flat_frames(
+    params: SensorParams,
+    electrons_per_s: float,
+    exposure_s: float,
+    n_frames: int,
+    rng: np.random.Generator,
+    shape: tuple[int, int] = (64, 64),
+) -> np.ndarray:
     """``n_frames`` frames of a uniform illumination of ``electrons_per_s`` per pixel, ``(n, H, W)`` uint16 DN."""
     rate = np.full(shape, float(electrons_per_s), np.float32)
     return np.stack([expose(rate, params, rng, exposure_s=float(exposure_s))[0] for _ in range(int(n_frames))])
 
 
-def simulate_dark_frames(params: SensorParams, exposure_s: float, n_frames: int, rng: np.random.Generator,
-                         shape: tuple[int, int] = (64, 64)) -> np.ndarray:
+def simulate_dark_frames(
+    params: SensorParams, exposure_s: float, n_frames: int, rng: np.random.Generator, shape: tuple[int, int] = (64, 64)
+) -> np.ndarray:
     """``n_frames`` dark frames (no light) of ``exposure_s``, ``(n, H, W)`` uint16 DN."""
     return simulate_flat_frames(params, 0.0, exposure_s, n_frames, rng, shape)
 
@@ -95,8 +102,13 @@ def _robust_sigma(x: np.ndarray) -> float:
     return max(_MAD_TO_SIGMA * float(np.median(np.abs(x - med))), 1e-12)
 
 
-def defect_mask(dark_short: np.ndarray, dark_long: np.ndarray, flat: np.ndarray, dark: np.ndarray,
-                dark_stack_mean: np.ndarray | None = None) -> np.ndarray:
+def defect_mask(
+    dark_short: np.ndarray,
+    dark_long: np.ndarray,
+    flat: np.ndarray,
+    dark: np.ndarray,
+    dark_stack_mean: np.ndarray | None = None,
+) -> np.ndarray:
     """Defect pixels found from the frames, ``(H, W)`` bool (True = defect): hot where the dark signal grows between
     the mean images ``dark_short`` and ``dark_long`` (or ``dark_stack_mean`` is offset) by more than
     :data:`DEFECT_SIGMA` robust sigmas above the median, dead where the response ``flat - dark`` is below half the
@@ -143,14 +155,31 @@ class EmvaResult:
 
     def summary(self) -> dict:
         """The scalar results, keyed like the :class:`~marsopnav.renderer.sensor.SensorParams` they measure."""
-        keys = ["gain_e_per_dn", "system_gain_dn_per_e", "read_noise_e", "dark_current_e_per_s", "dsnu_e",
-                "prnu_fraction", "saturation_capacity_e", "full_well_e", "dynamic_range_db", "snr_max_db",
-                "defect_pixels", "dark_doubling_c", "temperature_c"]
+        keys = [
+            "gain_e_per_dn",
+            "system_gain_dn_per_e",
+            "read_noise_e",
+            "dark_current_e_per_s",
+            "dsnu_e",
+            "prnu_fraction",
+            "saturation_capacity_e",
+            "full_well_e",
+            "dynamic_range_db",
+            "snr_max_db",
+            "defect_pixels",
+            "dark_doubling_c",
+            "temperature_c",
+        ]
         return {k: getattr(self, k) for k in keys}
 
 
-def analyze(exposures_s, flat_pairs: np.ndarray, dark_pairs: np.ndarray, dark_stack: np.ndarray | None = None,
-            flat_stack: np.ndarray | None = None) -> EmvaResult:
+def analyze(
+    exposures_s,
+    flat_pairs: np.ndarray,
+    dark_pairs: np.ndarray,
+    dark_stack: np.ndarray | None = None,
+    flat_stack: np.ndarray | None = None,
+) -> EmvaResult:
     """EMVA 1288 linear-model analysis (module docstring) of a sweep of exposure times.
 
     ``exposures_s`` ``(n,)``; ``flat_pairs`` and ``dark_pairs`` ``(n, 2, H, W)``: two flat and two dark frames at each
@@ -163,8 +192,9 @@ def analyze(exposures_s, flat_pairs: np.ndarray, dark_pairs: np.ndarray, dark_st
     dark_pairs = np.asarray(dark_pairs)
     n = t.size
     if flat_pairs.shape[:2] != (n, 2) or dark_pairs.shape != flat_pairs.shape:
-        raise ValueError(f"expected flat and dark pairs of shape ({n}, 2, H, W), got {flat_pairs.shape} and "
-                         f"{dark_pairs.shape}")
+        raise ValueError(
+            f"expected flat and dark pairs of shape ({n}, 2, H, W), got {flat_pairs.shape} and {dark_pairs.shape}"
+        )
     order = np.argsort(t)
     t, flat_pairs, dark_pairs = t[order], flat_pairs[order], dark_pairs[order]
 
@@ -207,32 +237,54 @@ def analyze(exposures_s, flat_pairs: np.ndarray, dark_pairs: np.ndarray, dark_st
         snr = np.where(var_y > 0, signal / np.sqrt(var_y), 0.0)
     sat_e = float(mu_e[sat])
     return EmvaResult(
-        gain_e_per_dn=float(1.0 / k_gain), system_gain_dn_per_e=float(k_gain), read_noise_e=float(read_noise_e),
-        dark_current_e_per_s=float(dark_slope / k_gain), dsnu_e=float(dsnu_e), prnu_fraction=float(prnu),
-        saturation_capacity_e=sat_e, full_well_e=float(mu_e.max()),
+        gain_e_per_dn=float(1.0 / k_gain),
+        system_gain_dn_per_e=float(k_gain),
+        read_noise_e=float(read_noise_e),
+        dark_current_e_per_s=float(dark_slope / k_gain),
+        dsnu_e=float(dsnu_e),
+        prnu_fraction=float(prnu),
+        saturation_capacity_e=sat_e,
+        full_well_e=float(mu_e.max()),
         dynamic_range_db=float(20.0 * math.log10(sat_e / read_noise_e)) if read_noise_e > 0 else math.inf,
         snr_max_db=float(20.0 * math.log10(math.sqrt(sat_e))) if sat_e > 0 else -math.inf,
-        defect_pixels=int(np.count_nonzero(defects)), exposure_s=t, mu_y_dn=mu_y, mu_y_dark_dn=mu_d, var_y_dn2=var_y,
-        var_y_dark_dn2=var_d, mu_e=mu_e, snr=snr, fit_mask=fit, saturation_index=sat,
-        ptc_intercept_dn2=float(ptc_intercept), defects=defects,
-        extra={"dark_variance_slope_dn2_per_s": float(var_slope), "dark_variance_t0_dn2": float(var0)})
+        defect_pixels=int(np.count_nonzero(defects)),
+        exposure_s=t,
+        mu_y_dn=mu_y,
+        mu_y_dark_dn=mu_d,
+        var_y_dn2=var_y,
+        var_y_dark_dn2=var_d,
+        mu_e=mu_e,
+        snr=snr,
+        fit_mask=fit,
+        saturation_index=sat,
+        ptc_intercept_dn2=float(ptc_intercept),
+        defects=defects,
+        extra={"dark_variance_slope_dn2_per_s": float(var_slope), "dark_variance_t0_dn2": float(var0)},
+    )
 
 
-def dark_current_from_pairs(exposures_s, dark_pairs: np.ndarray, system_gain_dn_per_e: float,
-                            mask: np.ndarray | None = None) -> float:
+def dark_current_from_pairs(
+    exposures_s, dark_pairs: np.ndarray, system_gain_dn_per_e: float, mask: np.ndarray | None = None
+) -> float:
     """Dark current, e-/s, from dark pairs at several exposures: slope of the mean dark signal / K."""
     mu = [pair_stats(p, mask)[0] for p in np.asarray(dark_pairs)]
     return float(np.polyfit(np.asarray(exposures_s, dtype=np.float64), mu, 1)[0] / system_gain_dn_per_e)
 
 
-def dark_doubling_c(dark_current_1_e_per_s: float, temperature_1_c: float, dark_current_2_e_per_s: float,
-                    temperature_2_c: float) -> float:
-    """Doubling temperature, C, of ``mu_I(T) = mu_I,ref 2^((T - T_ref) / T_d)`` from two measurements."""
+def dark_doubling_c(
+    dark_current_1_e_per_s: float, temperature_1_c: float, dark_current_2_e_per_s: float, temperature_2_c: float
+) -> float:
+    """Doubling temperature, C, of ``mu_I(T) = mu_I,ref 2^((T - T_ref) / T_d)`` from two measurements; NaN when
+    either dark current is not positive or both are equal (a dark signal below the ADC's step measures as 0)."""
+    i1, i2 = dark_current_1_e_per_s, dark_current_2_e_per_s
+    if not (i1 > 0 and i2 > 0) or i1 == i2:
+        return math.nan
     return float((temperature_2_c - temperature_1_c) / math.log2(dark_current_2_e_per_s / dark_current_1_e_per_s))
 
 
-def sweep_exposures_s(params: SensorParams, electrons_per_s: float, n_exposures: int = 40,
-                      n_fine: int = 49) -> np.ndarray:
+def sweep_exposures_s(
+    params: SensorParams, electrons_per_s: float, n_exposures: int = 40, n_fine: int = 49
+) -> np.ndarray:
     """An exposure sweep planned from the nominal full well, as a lab plans it from the datasheet: ``n_exposures``
     from 0 to 115 % of the nominal saturation time plus ``n_fine`` between 92 and 104 % where the curve turns over
     (the analysis itself never uses the nominal values)."""
@@ -240,9 +292,16 @@ def sweep_exposures_s(params: SensorParams, electrons_per_s: float, n_exposures:
     return np.unique(np.r_[np.linspace(0.0, 1.15, n_exposures), np.linspace(0.92, 1.04, n_fine)] * t_sat)
 
 
-def characterize(params: SensorParams, rng: np.random.Generator, shape: tuple[int, int] = (128, 128),
-                 electrons_per_s: float | None = None, n_exposures: int = 40, n_fine: int = 49, n_stack: int = 16,
-                 delta_temperature_c: float = 10.0) -> EmvaResult:
+def characterize(
+    params: SensorParams,
+    rng: np.random.Generator,
+    shape: tuple[int, int] = (128, 128),
+    electrons_per_s: float | None = None,
+    n_exposures: int = 40,
+    n_fine: int = 49,
+    n_stack: int = 16,
+    delta_temperature_c: float = 10.0,
+) -> EmvaResult:
     """Simulate a full EMVA 1288 measurement of ``params`` and analyze it.
 
     A flat field of ``electrons_per_s`` (default: full well in 0.1 s, so that dark charge takes little of the well)
@@ -256,23 +315,36 @@ def characterize(params: SensorParams, rng: np.random.Generator, shape: tuple[in
     flats = np.stack([simulate_flat_frames(p, rate, ti, 2, rng, shape) for ti in t])
     darks = np.stack([simulate_dark_frames(p, ti, 2, rng, shape) for ti in t])
     first = analyze(t, flats, darks)
-    t50 = float(np.interp(0.5 * first.mu_e[first.saturation_index], first.mu_e[:first.saturation_index + 1],
-                          t[:first.saturation_index + 1]))
+    t50 = float(
+        np.interp(
+            0.5 * first.mu_e[first.saturation_index],
+            first.mu_e[: first.saturation_index + 1],
+            t[: first.saturation_index + 1],
+        )
+    )
     flat_stack = simulate_flat_frames(p, rate, t50, n_stack, rng, shape)
     dark_stack = simulate_dark_frames(p, t50, n_stack, rng, shape)
     result = analyze(t, flats, darks, dark_stack, flat_stack)
 
     hot = dataclasses.replace(p, temperature_c=p.temperature_c + delta_temperature_c)
     darks_hot = np.stack([simulate_dark_frames(hot, ti, 2, rng, shape) for ti in t])
-    hot_defects = defect_mask(darks_hot[0].mean(axis=0), darks_hot[-1].mean(axis=0), flat_stack.mean(axis=0),
-                              dark_stack.mean(axis=0))
+    hot_defects = defect_mask(
+        darks_hot[0].mean(axis=0), darks_hot[-1].mean(axis=0), flat_stack.mean(axis=0), dark_stack.mean(axis=0)
+    )
     good = ~(result.defects | hot_defects)
     i1 = dark_current_from_pairs(t, darks, result.system_gain_dn_per_e, good)
     i2 = dark_current_from_pairs(t, darks_hot, result.system_gain_dn_per_e, good)
     result.dark_doubling_c = dark_doubling_c(i1, p.temperature_c, i2, hot.temperature_c)
     result.temperature_c = float(p.temperature_c)
-    result.extra.update({"electrons_per_s": rate, "exposure_50_s": t50, "n_stack": int(n_stack),
-                         "dark_current_hot_e_per_s": i2, "temperature_hot_c": float(hot.temperature_c)})
+    result.extra.update(
+        {
+            "electrons_per_s": rate,
+            "exposure_50_s": t50,
+            "n_stack": int(n_stack),
+            "dark_current_hot_e_per_s": i2,
+            "temperature_hot_c": float(hot.temperature_c),
+        }
+    )
     return result
 
 
@@ -280,17 +352,26 @@ def comparison_rows(result: EmvaResult, params: SensorParams) -> list[dict]:
     """Configured against measured values, one row per parameter (for a printed table)."""
     from .sensor import dark_current_at
 
-    pairs = [("gain_e_per_dn", params.gain_e_per_dn, result.gain_e_per_dn),
-             ("read_noise_e", params.read_noise_e, result.read_noise_e),
-             ("dark_current_e_per_s", dark_current_at(params), result.dark_current_e_per_s),
-             ("dsnu_e", params.dsnu_e, result.dsnu_e),
-             ("prnu_fraction", params.prnu_fraction, result.prnu_fraction),
-             ("full_well_e", params.full_well_e, result.full_well_e),
-             ("saturation_capacity_e (EMVA, below full well)", params.full_well_e, result.saturation_capacity_e)]
+    pairs = [
+        ("gain_e_per_dn", params.gain_e_per_dn, result.gain_e_per_dn),
+        ("read_noise_e", params.read_noise_e, result.read_noise_e),
+        ("dark_current_e_per_s", dark_current_at(params), result.dark_current_e_per_s),
+        ("dsnu_e", params.dsnu_e, result.dsnu_e),
+        ("prnu_fraction", params.prnu_fraction, result.prnu_fraction),
+        ("full_well_e", params.full_well_e, result.full_well_e),
+        ("saturation_capacity_e (EMVA, below full well)", params.full_well_e, result.saturation_capacity_e),
+    ]
     if result.dark_doubling_c is not None:
         pairs.append(("dark_doubling_c", params.dark_doubling_c, result.dark_doubling_c))
-    return [{"parameter": k, "configured": float(c), "measured": float(m),
-             "error_percent": float(100.0 * (m - c) / c) if c else math.nan} for k, c, m in pairs]
+    return [
+        {
+            "parameter": k,
+            "configured": float(c),
+            "measured": float(m),
+            "error_percent": float(100.0 * (m - c) / c) if c else math.nan,
+        }
+        for k, c, m in pairs
+    ]
 
 
 def plot_photon_transfer(result: EmvaResult, path) -> None:
@@ -308,10 +389,16 @@ def plot_photon_transfer(result: EmvaResult, path) -> None:
     ax1.plot(x[~result.fit_mask], y[~result.fit_mask], "o", mfc="none", color="0.5", label="not fitted")
     ax1.plot(x[result.fit_mask], y[result.fit_mask], "o", color="C0", label="fitted (up to 70 % saturation)")
     xf = np.linspace(0, x[result.saturation_index], 50)
-    ax1.plot(xf, result.system_gain_dn_per_e * xf + result.ptc_intercept_dn2, "-", color="C1",
-             label=f"K = {result.system_gain_dn_per_e:.4g} DN/e- ({result.gain_e_per_dn:.4g} e-/DN)")
-    ax1.axvline(x[result.saturation_index], color="C3", ls=":",
-                label=f"saturation {result.saturation_capacity_e:.4g} e-")
+    ax1.plot(
+        xf,
+        result.system_gain_dn_per_e * xf + result.ptc_intercept_dn2,
+        "-",
+        color="C1",
+        label=f"K = {result.system_gain_dn_per_e:.4g} DN/e- ({result.gain_e_per_dn:.4g} e-/DN)",
+    )
+    ax1.axvline(
+        x[result.saturation_index], color="C3", ls=":", label=f"saturation {result.saturation_capacity_e:.4g} e-"
+    )
     ax1.set_xlabel("mu_y - mu_y.dark (DN)")
     ax1.set_ylabel("sigma_y^2 - sigma_y.dark^2 (DN^2)")
     ax1.set_title("Photon transfer (EMVA 1288)")
@@ -321,8 +408,13 @@ def plot_photon_transfer(result: EmvaResult, path) -> None:
     ax2.loglog(result.mu_e[pos], result.snr[pos], "o", color="C0", label="measured")
     me = np.geomspace(max(result.mu_e[pos].min(), 1.0), result.saturation_capacity_e, 100)
     k = result.system_gain_dn_per_e
-    ax2.loglog(me, me / np.sqrt(result.read_noise_e**2 + (1.0 / 12.0) / k**2 + me), "-", color="C1",
-               label=f"model, sigma_d = {result.read_noise_e:.3g} e-")
+    ax2.loglog(
+        me,
+        me / np.sqrt(result.read_noise_e**2 + (1.0 / 12.0) / k**2 + me),
+        "-",
+        color="C1",
+        label=f"model, sigma_d = {result.read_noise_e:.3g} e-",
+    )
     ax2.set_xlabel("mu_e (e-)")
     ax2.set_ylabel("SNR")
     ax2.set_title("Signal-to-noise ratio")

@@ -83,8 +83,12 @@ def _render_synthetic(tmp_path: Path, geom: Geometry) -> tuple[Path, dict]:
     np.asarray(shot.image, dtype=np.uint8).tofile(raw)
     lon, lat = planetocentric_lonlat_deg(setup.dcm_bn @ pose.position_km)
     lab = result.labels
-    return raw, {"lon": float(lon), "lat": float(lat), "range_km": float(np.linalg.norm(pose.position_km)),
-                 "circle": (lab.center_x_px, lab.center_y_px, lab.radius_px)}
+    return raw, {
+        "lon": float(lon),
+        "lat": float(lat),
+        "range_km": float(np.linalg.norm(pose.position_km)),
+        "circle": (lab.center_x_px, lab.center_y_px, lab.radius_px),
+    }
 
 
 def test_synthetic_twin_recovers_the_pose(tmp_path):
@@ -92,14 +96,37 @@ def test_synthetic_twin_recovers_the_pose(tmp_path):
     geom = Geometry((370.0, -30.0, 12500.0), 60.0, 80.0, 105.0)
     raw, truth = _render_synthetic(tmp_path, geom)
     out = tmp_path / "twin"
-    res = CliRunner().invoke(app, ["twin", str(raw), "--camera", "vmc", "--epoch", EPOCH, "--out", str(out),
-                                   "--spp", "8", *sum((["--set", s] for s in HALF), [])])
+    res = CliRunner().invoke(
+        app,
+        [
+            "twin",
+            str(raw),
+            "--camera",
+            "vmc",
+            "--epoch",
+            EPOCH,
+            "--out",
+            str(out),
+            "--spp",
+            "8",
+            *sum((["--set", s] for s in HALF), []),
+        ],
+    )
     assert res.exit_code == 0, res.output
     import json
 
     rec = json.loads((out / "twin.json").read_text())
-    for name in ("twin.png", "real.png", "side_by_side.png", "difference.png", "edge_spread.png", "sun_line.png",
-                 "colour.png", "background.png", "albedo_detail.png"):
+    for name in (
+        "twin.png",
+        "real.png",
+        "side_by_side.png",
+        "difference.png",
+        "edge_spread.png",
+        "sun_line.png",
+        "colour.png",
+        "background.png",
+        "albedo_detail.png",
+    ):
         assert (out / name).is_file(), name
     p = rec["pose"]
     # Tolerances: the limb gives the range to about 0.5 % at this size (a 0.3 px radius error of ~120 px); the
@@ -126,8 +153,9 @@ def test_twin_rejects_bad_input(tmp_path):
     short.write_bytes(b"\0" * 100)
     res = runner.invoke(app, ["twin", str(short), "--epoch", EPOCH, "--out", str(tmp_path / "o")])
     assert res.exit_code == 1 and "640 x 480" in res.output
-    res = runner.invoke(app, ["twin", str(short), "--camera", "cmos-space", "--epoch", EPOCH,
-                              "--out", str(tmp_path / "o")])
+    res = runner.invoke(
+        app, ["twin", str(short), "--camera", "cmos-space", "--epoch", EPOCH, "--out", str(tmp_path / "o")]
+    )
     assert res.exit_code == 2 and "no camera table" in res.output
     res = runner.invoke(app, ["twin", str(short), "--epoch", "yesterday", "--out", str(tmp_path / "o")])
     assert res.exit_code == 2
@@ -151,3 +179,18 @@ def test_sim2real_job_uses_the_vmc_camera():
     assert spec.base["optics"] == vmc["optics"]
     assert spec.base["sensor"] == {"preset": "vmc"}
     assert spec.base["scene"]["epoch_utc"] == EPOCH
+
+
+def test_emva_of_the_8_bit_vmc_sensor_measures_its_gain():
+    """VMC's dark signal (~2 e-/s, 0.03 DN per 1 s) is below its 8-bit ADC's step: the EMVA characterisation
+    still recovers the gain and reports the dark doubling as NaN instead of failing on log2(0)."""
+    import math
+
+    from marsopnav.renderer import emva
+    from marsopnav.renderer.sensor import load_preset, sensor_params_from_dict
+
+    params = sensor_params_from_dict(load_preset("vmc"))
+    r = emva.characterize(params, np.random.default_rng(0), shape=(48, 48), n_exposures=20, n_fine=0, n_stack=8)
+    assert r.gain_e_per_dn == pytest.approx(params.gain_e_per_dn, rel=0.06)
+    assert math.isnan(emva.dark_doubling_c(0.0, 0.0, 5.0, 10.0))
+    assert emva.dark_doubling_c(100.0, 20.0, 400.0, 34.0) == pytest.approx(7.0)
