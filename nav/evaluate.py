@@ -12,12 +12,13 @@ star-tracker error afresh (components of the error MRP normal with sigma ``star_
 factory draws it). Fault detection: a chi-square gate on each measurement's NIS (``gate_probability``, 3 degrees
 of freedom) and, with several methods, a cross-check: a measurement farther than the gate (in the summed
 covariance) from every other method's measurement of the same image, while those agree with each other, is rejected.
-With ``estimate_offset`` the filter carries the method's shared pixel offset as a seventh state
-(:class:`marsopnav.nav.ukf.SquareRootUKF`; prior sigma ``offset_sigma0_px``): the limb's residual edge offset and a
-circle's radius bias drift slowly along the orbit, and a filter that took them for white noise would grow
-overconfident. NEES is computed on the six orbit states. After ``reacquire_after`` rejections in a row, the next
-measurement is taken unconditionally so that a filter
-that has drifted can recover (counted as ``reacquisitions``).
+For the methods in ``offset_state_methods`` (all but ``hough``, which stays the paper's filter) the filter carries
+the method's shared pixel offset as a seventh state (:class:`marsopnav.nav.ukf.SquareRootUKF`; prior sigma
+``offset_sigma0_px``, a random walk): the limb's residual edge offset (it varies by about 0.1 px with the phase
+angle and the range) and a circle's radius bias drift slowly along the orbit, and a filter that took them for
+white noise would follow them (measured on the 600-image reference: limb position 0.24 % -> 0.10 % RMS). NEES
+is computed on the six orbit states. After ``reacquire_after`` rejections in a row, the next measurement is taken
+unconditionally so that a filter that has drifted can recover (counted as ``reacquisitions``).
 """
 
 from __future__ import annotations
@@ -70,8 +71,8 @@ class EvalOptions:
     limb: LimbOptions = LimbOptions()
     ukf: UKFOptions = UKFOptions()
     ukf_by_method: dict = field(default_factory=dict)
-    estimate_offset: bool = False
-    offset_sigma0_px: dict = field(default_factory=lambda: {"hough": 2.0, "hough-tuned": 1.0, "limb": 0.2, "cnn": 1.0})
+    offset_state_methods: tuple[str, ...] = ("hough-tuned", "limb", "cnn")
+    offset_sigma0_px: dict = field(default_factory=lambda: {"hough": 2.0, "hough-tuned": 1.0, "limb": 0.3, "cnn": 1.0})
 
     def check(self) -> EvalOptions:
         if self.runs < 1:
@@ -249,7 +250,8 @@ def run_filter(track: MethodTrack, frames: list, options: EvalOptions, rejected_
                 err0 = rng.multivariate_normal(np.zeros(6), p0)
             x0 = np.concatenate([first.r_true_km, first.v_true_km_per_s]) + err0
             p_start = p0
-            if options.estimate_offset:
+            offset_state = track.method in options.offset_state_methods
+            if offset_state:
                 x0 = np.append(x0, 0.0)
                 p_start = np.diag(np.append(np.diag(p0), options.offset_sigma0_px.get(track.method, 1.0) ** 2))
             ukf = SquareRootUKF(x0, p_start, ukf_options, mars_pole_inertial(parse_utc(first.epoch_utc)))
@@ -262,7 +264,7 @@ def run_filter(track: MethodTrack, frames: list, options: EvalOptions, rejected_
                 meas = track.measurements[i]
                 dcm = _attitude_for_run(f, run, rng, options.star_tracker_sigma_deg)
                 if meas is not None and not rejected_by_cross_check[i]:
-                    if options.estimate_offset and meas.bias_direction_cam_km is not None:
+                    if offset_state and meas.bias_direction_cam_km is not None:
                         z, r_cov = to_inertial(meas.r_cam_km, meas.white_cov_cam_km2, dcm, sigma_att)
                         d_n = -dcm.T @ meas.bias_direction_cam_km
                     else:

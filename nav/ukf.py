@@ -4,11 +4,11 @@ State ``x = (r_km, v_km_per_s)`` in frame N (ICRF axes, Mars-centred). Process m
 about Mars' IAU pole (:mod:`marsopnav.scenes.dynamics`), integrated with classical RK4 in steps of at most
 ``UKFOptions.max_step_s``, and a white-noise acceleration of spectral density ``q`` (km^2/s^3) giving
 ``Q = q [[dt^3 / 3 I, dt^2 / 2 I], [dt^2 / 2 I, dt I]]`` (Bar-Shalom, Li and Kirubarajan, *Estimation with
-Applications to Tracking and Navigation*, 2001, section 6.2.2). The default ``q = 1e-8`` is far above the
-unmodelled forces (third bodies: ~4e-10 km/s^2): it stands for the slowly varying part of the image measurements'
-errors (albedo features and photometry on the limb, a Hough circle's crescent bias) that white measurement noise
-does not describe; larger values (1e-6) bring the NEES closer to its bounds but let the velocity follow the fixes'
-errors (4 % instead of 1 % RMS on the physical-sensor reference sequence, measured). Measurement: the position in
+Applications to Tracking and Navigation*, 2001, section 6.2.2); the default ``q = 1e-10`` km^2/s^3 covers the
+unmodelled forces (third bodies: ~4e-10 km/s^2) and little more: the slowly varying part of the image errors is
+better carried as a state (the offset ``b`` below) than absorbed by process noise, which lets the velocity follow
+the fixes' errors (measured on the 600-image physical-sensor reference: 1e-6 gives 4.3 % velocity RMS, 1e-10 with
+the offset state 0.44 %). Measurement: the position in
 frame N with its covariance ``R`` (from any image method), ``h(x) = r``.
 
 Unscented transform: scaled sigma points (Julier 2002; van der Merwe and Wan, "The square-root unscented Kalman
@@ -43,12 +43,12 @@ class UKFOptions:
     beta: float = 2.0
     kappa: float = 0.0
     noise_sf: float = 1.0
-    process_noise_km2_per_s3: float = 1e-8
+    process_noise_km2_per_s3: float = 1e-10
     mu_km3_per_s2: float = MARS_GM_KM3_PER_S2
     j2: float = MARS_J2
     reference_radius_km: float = MARS_EQUATORIAL_RADIUS_KM
     max_step_s: float = 10.0
-    bias_random_walk_px2_per_s: float = 1e-7
+    bias_random_walk_px2_per_s: float = 1e-5
 
     def check(self) -> UKFOptions:
         if not 0 < self.alpha <= 1:

@@ -169,3 +169,26 @@ def test_bad_options_are_named():
         UKFOptions(alpha=0.0).check()
     with pytest.raises(NavOptionsError, match="smoothing_sigma_px"):
         LimbOptions(smoothing_sigma_px=-1).check()
+
+
+def test_ukf_offset_state_recovers_a_constant_measurement_bias():
+    """A measurement offset b = 1.5 px seen through a varying sensitivity d (km per px) is observable from the
+    dynamics: the seven-state filter must recover it within 3 sigma (and to better than 0.2 px) and keep the
+    position error within 3 sigma."""
+    dt, sigma_z = 60.0, 0.2
+    opts = UKFOptions(mu_km3_per_s2=0.0, j2=0.0, process_noise_km2_per_s3=1e-12, bias_random_walk_px2_per_s=0.0,
+                      max_step_s=60.0)
+    pole = np.array([0.0, 0.0, 1.0])
+    rng = np.random.default_rng(5)
+    truth = np.array([1000.0, -500.0, 200.0, 0.3, 0.1, -0.2])
+    p0 = np.diag([4.0] * 3 + [1e-2] * 3 + [4.0])
+    ukf = SquareRootUKF(np.append(truth[:6] + rng.normal(0, [2, 2, 2, 0.1, 0.1, 0.1]), 0.0), p0, opts, pole)
+    r = sigma_z**2 * np.eye(3)
+    for k in range(60):
+        truth = np.concatenate([truth[:3] + dt * truth[3:], truth[3:]])
+        d = np.array([np.cos(0.1 * k), np.sin(0.1 * k), 0.5])
+        ukf.predict(dt)
+        ukf.update(truth[:3] + 1.5 * d + rng.normal(0, sigma_z, 3), r, bias_direction_km=d)
+    sig = np.sqrt(np.diag(ukf.P))
+    assert abs(ukf.x[6] - 1.5) < 3 * sig[6] and sig[6] < 0.2
+    assert np.all(np.abs(ukf.x[:3] - truth[:3]) < 3 * sig[:3])

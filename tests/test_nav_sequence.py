@@ -108,9 +108,10 @@ def test_filter_converges_from_the_table4_error(sequence):
     and the velocity error at least two-fold within ten images, its final error inside 3 sigma on every axis. (At
     256 px and 4 spp a frame's limb fix errs by 0.1-0.2 % of the range, with a slowly varying part, so ten images
     cannot do much better; the 600-image bench measures the converged accuracy. The process noise is the
-    near-deterministic 1e-12 km^2/s^3 here: the default lets a 10-image filter follow these noisy fixes.)"""
+    near-deterministic 1e-12 km^2/s^3 here and the six-state filter: an offset state needs a longer arc.)"""
     frames = list(iter_frames(sequence))
-    ev = evaluate(frames, ["limb"], EvalOptions(runs=1, ukf=UKFOptions(process_noise_km2_per_s3=1e-12)))
+    ev = evaluate(frames, ["limb"], EvalOptions(runs=1, ukf=UKFOptions(process_noise_km2_per_s3=1e-12),
+                                                offset_state_methods=()))
     res = ev["results"]["limb"]
     r_err = np.linalg.norm(res.r_est_km[0, -1] - frames[-1].r_true_km)
     v_err = np.linalg.norm(res.v_est_km_per_s[0, -1] - frames[-1].v_true_km_per_s)
