@@ -54,14 +54,27 @@ def main() -> None:
         for suffix in (".csv", ".parquet"):
             path = write_trajectory(Path(tmp) / f"t{suffix}", columns)
             seconds = _timed(lambda p=path: read_trajectory(p, EPOCH))
-            rows.append({"source": f"{suffix[1:]} file, {path.stat().st_size / 1e6:.1f} MB", "rows": n,
-                         "seconds": seconds, "rows_per_s": n / seconds})
+            rows.append(
+                {
+                    "source": f"{suffix[1:]} file, {path.stat().st_size / 1e6:.1f} MB",
+                    "rows": n,
+                    "seconds": seconds,
+                    "rows_per_s": n / seconds,
+                }
+            )
         from trajectory_kernels import EPOCH_UTC, write_mission
 
         mission = write_mission(Path(tmp) / "spice")
-        spec = SpiceSpec(kernels=mission.kernels, observer="TESTSAT", aberration="NONE", start_utc=EPOCH_UTC,
-                         stop_utc="2019-12-12T18:08:59", step_s=1.0, camera_frame="TESTSAT_CAM",
-                         instrument="TESTSAT_CAM")
+        spec = SpiceSpec(
+            kernels=mission.kernels,
+            observer="TESTSAT",
+            aberration="NONE",
+            start_utc=EPOCH_UTC,
+            stop_utc="2019-12-12T18:08:59",
+            step_s=1.0,
+            camera_frame="TESTSAT_CAM",
+            instrument="TESTSAT_CAM",
+        )
         count = len(spec.epochs())
 
         def spice():
@@ -69,10 +82,15 @@ def main() -> None:
             trajectory_from_columns(cols, source, EPOCH_UTC)
 
         seconds = _timed(spice)
-        rows.append({"source": "SPICE (SPK 9, CK 3, FK, IK)", "rows": count, "seconds": seconds,
-                     "rows_per_s": count / seconds})
-    report("trajectory", "trajectory reading with validation (best of 3)", ["source", "rows", "seconds", "rows_per_s"],
-           rows)
+        rows.append(
+            {"source": "SPICE (SPK 9, CK 3, FK, IK)", "rows": count, "seconds": seconds, "rows_per_s": count / seconds}
+        )
+    report(
+        "trajectory",
+        "trajectory reading with validation (best of 3)",
+        ["source", "rows", "seconds", "rows_per_s"],
+        rows,
+    )
 
 
 if __name__ == "__main__":

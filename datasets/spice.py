@@ -200,18 +200,23 @@ def _camera_from_ik(sp, spec: SpiceSpec) -> dict:
     if shape.strip().upper() != "RECTANGLE":
         raise SpiceError(f"{where}: its field of view is a {shape.strip()}, marsopnav needs a RECTANGLE")
     if spec.camera_frame is not None and frame.strip().upper() != spec.camera_frame.upper():
-        raise SpiceError(f"{where}: its field of view is defined in {frame.strip()}, not camera_frame "
-                         f"{spec.camera_frame}")
+        raise SpiceError(
+            f"{where}: its field of view is defined in {frame.strip()}, not camera_frame {spec.camera_frame}"
+        )
     b = np.asarray(boresight, dtype=float) / np.linalg.norm(boresight)
     if np.linalg.norm(b - [0.0, 0.0, 1.0]) > BORESIGHT_TOLERANCE_RAD:
-        raise SpiceError(f"{where}: boresight {np.round(b, 6).tolist()} is not +z of {frame.strip()}; marsopnav's "
-                         "camera frame has +z along the boresight, +x along samples, +y along lines")
+        raise SpiceError(
+            f"{where}: boresight {np.round(b, 6).tolist()} is not +z of {frame.strip()}; marsopnav's "
+            "camera frame has +z along the boresight, +x along samples, +y along lines"
+        )
     corners = np.asarray(bounds, dtype=float)
     tan_x = float(np.max(np.abs(corners[:, 0] / corners[:, 2])))
     tan_y = float(np.max(np.abs(corners[:, 1] / corners[:, 2])))
     width, height = counts
     if abs((tan_y / tan_x) / (height / width) - 1.0) > ASPECT_TOLERANCE:
-        raise SpiceError(f"{where}: the field of view's aspect {tan_y / tan_x:.4f} and the pixel counts' "
-                         f"{height / width:.4f} ({width} x {height}) disagree by more than {ASPECT_TOLERANCE:.0%}: "
-                         "marsopnav's pixels are square")
+        raise SpiceError(
+            f"{where}: the field of view's aspect {tan_y / tan_x:.4f} and the pixel counts' "
+            f"{height / width:.4f} ({width} x {height}) disagree by more than {ASPECT_TOLERANCE:.0%}: "
+            "marsopnav's pixels are square"
+        )
     return {"resolution_px": [width, height], "fov_deg": float(np.degrees(2.0 * np.arctan(tan_x)))}

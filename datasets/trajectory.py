@@ -149,8 +149,9 @@ def _read_parquet(path: Path) -> _Raw:
             width = int(lengths[0]) if len(lengths) else 0
             bad = np.flatnonzero(lengths != width)
             if len(bad):
-                raise TrajectoryError(f"{raw.where(int(bad[0]), name)}: {int(lengths[bad[0]])} values, the rows above "
-                                      f"have {width}")
+                raise TrajectoryError(
+                    f"{raw.where(int(bad[0]), name)}: {int(lengths[bad[0]])} values, the rows above have {width}"
+                )
             flat = pc.list_flatten(col)
             if not (pa.types.is_integer(flat.type) or pa.types.is_floating(flat.type)):
                 raise TrajectoryError(f"{path}: column {name} holds {flat.type}, expected numbers")
@@ -251,16 +252,20 @@ def _assemble(raw: _Raw, reference_epoch_utc: str, radii_km, ephemeris: str) -> 
     known = set(SCALAR_COLUMNS) | set(VECTOR_COLUMNS) | {p for parts in VECTOR_COLUMNS.values() for p in parts}
     unknown = [c for c in raw.columns if c not in known]
     if unknown:
-        raise TrajectoryError(f"{raw.source}: unknown column {', '.join(unknown)}; expected epoch_utc or time_s, "
-                              "position_km (x_km, y_km, z_km), and optionally velocity_km_per_s, q_cn or mrp_cn, "
-                              "episode")
+        raise TrajectoryError(
+            f"{raw.source}: unknown column {', '.join(unknown)}; expected epoch_utc or time_s, "
+            "position_km (x_km, y_km, z_km), and optionally velocity_km_per_s, q_cn or mrp_cn, "
+            "episode"
+        )
     if raw.n_rows == 0:
         raise TrajectoryError(f"{raw.source}: no rows")
     n = raw.n_rows
 
     if ("epoch_utc" in raw.columns) == ("time_s" in raw.columns):
-        raise TrajectoryError(f"{raw.source}: give exactly one time column, epoch_utc (ISO 8601 UTC) or time_s "
-                              f"(s after scene.epoch_utc = {reference_epoch_utc})")
+        raise TrajectoryError(
+            f"{raw.source}: give exactly one time column, epoch_utc (ISO 8601 UTC) or time_s "
+            f"(s after scene.epoch_utc = {reference_epoch_utc})"
+        )
     try:
         reference = utc_datetime(reference_epoch_utc)
     except EphemerisError as exc:
@@ -273,8 +278,9 @@ def _assemble(raw: _Raw, reference_epoch_utc: str, radii_km, ephemeris: str) -> 
         time_column = "epoch_utc"
         texts = raw.columns["epoch_utc"]
         if isinstance(texts, np.ndarray):
-            raise TrajectoryError(f"{raw.source}: column epoch_utc must hold ISO 8601 UTC text, e.g. "
-                                  "2019-12-12T18:00:00")
+            raise TrajectoryError(
+                f"{raw.source}: column epoch_utc must hold ISO 8601 UTC text, e.g. 2019-12-12T18:00:00"
+            )
         time_s = np.empty(n)
         instants = []
         for row, text in enumerate(texts):
@@ -301,7 +307,8 @@ def _assemble(raw: _Raw, reference_epoch_utc: str, radii_km, ephemeris: str) -> 
         if prev is not None and not time_s[row] > time_s[prev]:
             raise TrajectoryError(
                 f"{raw.where(row, time_column)}: {epochs[row]} ({time_s[row]:.6g} s) is not after row {prev} "
-                f"({epochs[prev]}) of episode {ep}; the times of an episode must increase")
+                f"({epochs[prev]}) of episode {ep}; the times of an episode must increase"
+            )
         index[row] = index[prev] + 1 if prev is not None else 0
         last[ep] = row
 
@@ -333,21 +340,33 @@ def _assemble(raw: _Raw, reference_epoch_utc: str, radii_km, ephemeris: str) -> 
         if len(bad):
             row = int(bad[0])
             column = "q_cn" if "q_cn" in raw.columns else "q_cn_0 .. q_cn_3"
-            raise TrajectoryError(f"{raw.where(row, column)}: {q[row].tolist()} has norm {norm[row]:.9g}, not a unit "
-                                  "quaternion (scalar first, inertial -> camera; tolerance "
-                                  f"{QUATERNION_NORM_TOLERANCE:g})")
+            raise TrajectoryError(
+                f"{raw.where(row, column)}: {q[row].tolist()} has norm {norm[row]:.9g}, not a unit "
+                "quaternion (scalar first, inertial -> camera; tolerance "
+                f"{QUATERNION_NORM_TOLERANCE:g})"
+            )
         mrp = mrp_from_quaternion(q)
     elif mrp is not None:
         # The short rotation, as from a quaternion: through the MRP's Euler parameters (the inverse of Schaub and
         # Junkins eq. 3.150: b0 = (1 - s^2) / (1 + s^2), b = 2 s / (1 + s^2)).
         s2 = np.sum(mrp**2, axis=1, keepdims=True)
         mrp = mrp_from_quaternion(np.hstack([1.0 - s2, 2.0 * mrp]) / (1.0 + s2))
-    return Trajectory(raw.source, reference_epoch_utc, episode, index, np.asarray(time_s, dtype=float), epochs,
-                      position, velocity, mrp)
+    return Trajectory(
+        raw.source,
+        reference_epoch_utc,
+        episode,
+        index,
+        np.asarray(time_s, dtype=float),
+        epochs,
+        position,
+        velocity,
+        mrp,
+    )
 
 
-def trajectory_from_columns(columns: Mapping, source: str, reference_epoch_utc: str,
-                            radii_km=MARS_RADII_KM, ephemeris: str = "de421") -> Trajectory:
+def trajectory_from_columns(
+    columns: Mapping, source: str, reference_epoch_utc: str, radii_km=MARS_RADII_KM, ephemeris: str = "de421"
+) -> Trajectory:
     """Validate in-memory columns (names as in a Parquet file; vectors ``(N, k)``) into a :class:`Trajectory`."""
     cols = {}
     n = None
@@ -472,8 +491,9 @@ class Loaded:
     camera: dict
 
 
-def load_trajectory(spec: TrajectorySpec, base_dir, reference_epoch_utc: str, radii_km=MARS_RADII_KM,
-                    ephemeris: str = "de421") -> Loaded:
+def load_trajectory(
+    spec: TrajectorySpec, base_dir, reference_epoch_utc: str, radii_km=MARS_RADII_KM, ephemeris: str = "de421"
+) -> Loaded:
     """Read the trajectory of ``[job.trajectory]`` (relative paths resolve against ``base_dir``); checks
     ``spec.sha256`` when set. Cached per process (workers read it once) while the files keep their size and
     modification time."""
@@ -483,8 +503,14 @@ def load_trajectory(spec: TrajectorySpec, base_dir, reference_epoch_utc: str, ra
         path = _resolve(name, base_dir)
         stat = path.stat() if path.is_file() else None
         stamps.append((str(path), stat and stat.st_mtime_ns, stat and stat.st_size))
-    return _load(spec.model_dump_json(), str(base_dir), reference_epoch_utc, tuple(float(r) for r in radii_km),
-                 ephemeris, tuple(stamps))
+    return _load(
+        spec.model_dump_json(),
+        str(base_dir),
+        reference_epoch_utc,
+        tuple(float(r) for r in radii_km),
+        ephemeris,
+        tuple(stamps),
+    )
 
 
 def _resolve(name: str, base_dir) -> Path:
@@ -492,8 +518,9 @@ def _resolve(name: str, base_dir) -> Path:
 
 
 @functools.lru_cache(maxsize=4)
-def _load(spec_json: str, base_dir: str, reference_epoch_utc: str, radii_km: tuple, ephemeris: str,
-          stamps: tuple) -> Loaded:
+def _load(
+    spec_json: str, base_dir: str, reference_epoch_utc: str, radii_km: tuple, ephemeris: str, stamps: tuple
+) -> Loaded:
     spec = TrajectorySpec.model_validate_json(spec_json)
     if spec.file is not None:
         path = _resolve(spec.file, base_dir)
@@ -504,8 +531,10 @@ def _load(spec_json: str, base_dir: str, reference_epoch_utc: str, radii_km: tup
         columns, camera, source = read_spice(spec.spice, Path(base_dir))
         loaded = Loaded(trajectory_from_columns(columns, source, reference_epoch_utc, radii_km, ephemeris), camera)
     if spec.sha256 is not None and loaded.trajectory.sha256() != spec.sha256:
-        raise TrajectoryError(f"{loaded.trajectory.source}: its content changed since the job was set up "
-                              f"(job.trajectory.sha256 {spec.sha256[:12]}..., now "
-                              f"{loaded.trajectory.sha256()[:12]}...); "
-                              "restore it, or start a new job")
+        raise TrajectoryError(
+            f"{loaded.trajectory.source}: its content changed since the job was set up "
+            f"(job.trajectory.sha256 {spec.sha256[:12]}..., now "
+            f"{loaded.trajectory.sha256()[:12]}...); "
+            "restore it, or start a new job"
+        )
     return loaded

@@ -31,9 +31,13 @@ def main() -> None:
 
     rec = np.load(args.recording)
     keep = slice(None, None, args.every)
-    columns = columns_from_basilisk(rec["times_ns"][keep], rec["r_BN_N"][keep], rec["sigma_BN"][keep],
-                                    rec["sigma_CB"] if "sigma_CB" in rec else np.zeros(3),
-                                    rec["v_BN_N"][keep] if "v_BN_N" in rec else None)
+    columns = columns_from_basilisk(
+        rec["times_ns"][keep],
+        rec["r_BN_N"][keep],
+        rec["sigma_BN"][keep],
+        rec["sigma_CB"] if "sigma_CB" in rec else np.zeros(3),
+        rec["v_BN_N"][keep] if "v_BN_N" in rec else None,
+    )
     path = write_trajectory(args.out, columns)
     print(f"{len(columns['time_s'])} rows ({columns['time_s'][0]:.0f}-{columns['time_s'][-1]:.0f} s) -> {path}")
 

@@ -30,12 +30,28 @@ def main() -> None:
     left.imshow(frame.electrons_per_s, cmap="gray")
     left.set_title(f"electrons per second ({frame.variant}, {frame.render_time_s:.2f} s)")
     if lab["valid"]:
-        left.add_patch(Circle((lab["center_x_px"], lab["center_y_px"]), lab["radius_px"], fill=False, color="tab:red",
-                              label="CAD circle (spherical, Basilisk)"))
+        left.add_patch(
+            Circle(
+                (lab["center_x_px"], lab["center_y_px"]),
+                lab["radius_px"],
+                fill=False,
+                color="tab:red",
+                label="CAD circle (spherical, Basilisk)",
+            )
+        )
         centre = (lab["ellipse_center_x_px"], lab["ellipse_center_y_px"])
-        left.add_patch(Ellipse(centre, 2 * lab["ellipse_semi_major_px"], 2 * lab["ellipse_semi_minor_px"],
-                               angle=lab["ellipse_angle_deg"], fill=False, color="tab:cyan", linestyle="--",
-                               label="exact limb (ellipsoid)"))
+        left.add_patch(
+            Ellipse(
+                centre,
+                2 * lab["ellipse_semi_major_px"],
+                2 * lab["ellipse_semi_minor_px"],
+                angle=lab["ellipse_angle_deg"],
+                fill=False,
+                color="tab:cyan",
+                linestyle="--",
+                label="exact limb (ellipsoid)",
+            )
+        )
         left.legend(loc="lower right", fontsize=8)
     if frame.raw is not None:
         right.imshow(frame.raw, cmap="gray")
@@ -43,8 +59,10 @@ def main() -> None:
     fig.suptitle(f"range {lab['range_km']:.0f} km, phase {lab['phase_deg']:.1f} deg")
     args.out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(args.out, dpi=80)
-    print(f"centre ({lab['center_x_px']:.2f}, {lab['center_y_px']:.2f}) px, radius {lab['radius_px']:.2f} px, "
-          f"valid={lab['valid']}; plot: {args.out}")
+    print(
+        f"centre ({lab['center_x_px']:.2f}, {lab['center_y_px']:.2f}) px, radius {lab['radius_px']:.2f} px, "
+        f"valid={lab['valid']}; plot: {args.out}"
+    )
 
 
 if __name__ == "__main__":

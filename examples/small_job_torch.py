@@ -33,15 +33,20 @@ def main() -> None:
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="job override")
     args = parser.parse_args()
 
-    summary = marsopnav.render_job(args.job, out=args.out, overrides=["job.episodes=2", *args.set],
-                                   workers=args.workers, resume=True)
-    print(f"{summary.counts['rendered']} samples ({summary.counts['valid']} valid) in {args.out}, "
-          f"complete={summary.complete}")
+    summary = marsopnav.render_job(
+        args.job, out=args.out, overrides=["job.episodes=2", *args.set], workers=args.workers, resume=True
+    )
+    print(
+        f"{summary.counts['rendered']} samples ({summary.counts['valid']} valid) in {args.out}, "
+        f"complete={summary.complete}"
+    )
     dataset = marsopnav.open_dataset(args.out, labels=LABELS, transform=to_tensors)
     loader = DataLoader(dataset, batch_size=4, shuffle=True, generator=torch.Generator().manual_seed(0))
     for images, targets, valid in loader:
-        print(f"batch: images {tuple(images.shape)} {images.dtype}, targets {tuple(targets.shape)} "
-              f"(x, y, radius px), {int(valid.sum())} valid; mean radius {targets[valid, 2].mean():.2f} px")
+        print(
+            f"batch: images {tuple(images.shape)} {images.dtype}, targets {tuple(targets.shape)} "
+            f"(x, y, radius px), {int(valid.sum())} valid; mean radius {targets[valid, 2].mean():.2f} px"
+        )
 
 
 if __name__ == "__main__":

@@ -30,21 +30,26 @@ def main() -> None:
 
     time_s = np.arange(args.images) * args.cadence_s
     position_km, velocity_km_per_s = propagate_kepler(REFERENCE_ORBIT, time_s)
-    path = write_trajectory(args.out / "trajectory.parquet",
-                            {"time_s": time_s, "position_km": position_km, "velocity_km_per_s": velocity_km_per_s})
+    path = write_trajectory(
+        args.out / "trajectory.parquet",
+        {"time_s": time_s, "position_km": position_km, "velocity_km_per_s": velocity_km_per_s},
+    )
     job = {
         "job": {"name": "sequence", "trajectory": {"file": path.name}, "shard_size": 16, "row_group_size": 16},
         "scene": {"epoch_utc": "2019-12-12T18:00:00"},
         "camera": {"resolution_px": [256, 256], "sensor_size_mm": [10.0, 10.0], "fov_deg": 55.0},
         "render": {"spp": 16},
     }
-    summary = marsopnav.render_job(job, out=args.out / "dataset", overrides=args.set, workers=args.workers,
-                                   base_dir=args.out)
+    summary = marsopnav.render_job(
+        job, out=args.out / "dataset", overrides=args.set, workers=args.workers, base_dir=args.out
+    )
     print(f"{summary.counts['rendered']} images in {summary.elapsed_s:.1f} s -> {summary.directory}")
     labels = ("sample_id", "time_s", "center_x_px", "center_y_px", "radius_px", "range_km", "valid")
     for image, lab in marsopnav.open_dataset(summary.directory, labels=labels):
-        print(f"  t = {lab['time_s']:6.0f} s: range {lab['range_km']:8.1f} km, centre ({lab['center_x_px']:.2f}, "
-              f"{lab['center_y_px']:.2f}) px, radius {lab['radius_px']:.2f} px, image {image.shape} {image.dtype}")
+        print(
+            f"  t = {lab['time_s']:6.0f} s: range {lab['range_km']:8.1f} km, centre ({lab['center_x_px']:.2f}, "
+            f"{lab['center_y_px']:.2f}) px, radius {lab['radius_px']:.2f} px, image {image.shape} {image.dtype}"
+        )
 
 
 if __name__ == "__main__":

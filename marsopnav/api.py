@@ -83,8 +83,10 @@ class Frame:
         height, width = self.electrons_per_s.shape[:2]
         radius = self.labels.get("radius_px")
         circle = "no disk" if radius is None else f"radius {radius:.2f} px"
-        return (f"Frame({width}x{height}, {self.variant}, {self.render_time_s:.2f} s, range "
-                f"{self.labels.get('range_km', float('nan')):.0f} km, {circle}, valid={self.labels.get('valid')})")
+        return (
+            f"Frame({width}x{height}, {self.variant}, {self.render_time_s:.2f} s, range "
+            f"{self.labels.get('range_km', float('nan')):.0f} km, {circle}, valid={self.labels.get('valid')})"
+        )
 
     def save(self, out, option: str = "out") -> list[Path]:
         """Write ``radiance.exr``, ``electrons_per_s.exr``, ``raw.png``, ``preview.png`` and ``labels.json`` into
@@ -100,8 +102,9 @@ class Frame:
         return self.paths
 
 
-def render_image(config: ConfigLike = None, overrides: Overrides = None, out=None, base_dir=None,
-                 out_option: str = "out") -> Frame:
+def render_image(
+    config: ConfigLike = None, overrides: Overrides = None, out=None, base_dir=None, out_option: str = "out"
+) -> Frame:
     """Render one image of a render config (see the module docstring for ``config`` and ``overrides``); with
     ``out``, also write its files there. The sensor's noise is seeded by ``render.seed``: same config, same frame."""
     from marsopnav.config import build_setup, load_render_config
@@ -114,8 +117,16 @@ def render_image(config: ConfigLike = None, overrides: Overrides = None, out=Non
     result = setup.render()
     shot = setup.capture(result, np.random.default_rng(np.random.SeedSequence(cfg.render.seed, spawn_key=(7,))))
     raw = shot.image if shot.image.dtype in (np.uint8, np.uint16) else None
-    frame = Frame(result.electrons_per_s, result.radiance_w_per_m2_sr, raw, render_record(cfg, setup, result, shot),
-                  cfg, result.variant, result.render_time_s, _parts=(setup, result, shot))
+    frame = Frame(
+        result.electrons_per_s,
+        result.radiance_w_per_m2_sr,
+        raw,
+        render_record(cfg, setup, result, shot),
+        cfg,
+        result.variant,
+        result.render_time_s,
+        _parts=(setup, result, shot),
+    )
     if out is not None:
         frame.save(out, out_option)
     return frame
@@ -129,9 +140,19 @@ def load_job(job, overrides: Overrides = None, base_dir=None):
     return _load(_config_input(job), _overrides(overrides), base_dir=base_dir)
 
 
-def render_job(job, out, overrides: Overrides = None, workers: int | None = None, engine: str = "local",
-               resume: bool = False, ray_address: str | None = None, threads_per_worker: int | None = None,
-               progress: bool = False, on_note: Callable[[str], None] | None = None, base_dir=None):
+def render_job(
+    job,
+    out,
+    overrides: Overrides = None,
+    workers: int | None = None,
+    engine: str = "local",
+    resume: bool = False,
+    ray_address: str | None = None,
+    threads_per_worker: int | None = None,
+    progress: bool = False,
+    on_note: Callable[[str], None] | None = None,
+    base_dir=None,
+):
     """Render a job (a path, preset name, dict, or a spec from :func:`load_job`) into checksummed Parquet shards
     and a manifest in ``out``; returns the :class:`marsopnav.datasets.runner.RunSummary` (counts, time, complete).
     ``workers`` defaults to one per core; ``resume`` completes an interrupted job in ``out``. Workers are spawned
@@ -145,8 +166,17 @@ def render_job(job, out, overrides: Overrides = None, workers: int | None = None
         spec = job
     else:
         spec = load_job(job, overrides, base_dir)
-    return run_job(spec, Path(out), workers=workers, engine=engine, resume=resume, ray_address=ray_address,
-                   threads_per_worker=threads_per_worker, progress=progress, on_note=on_note or (lambda _: None))
+    return run_job(
+        spec,
+        Path(out),
+        workers=workers,
+        engine=engine,
+        resume=resume,
+        ray_address=ray_address,
+        threads_per_worker=threads_per_worker,
+        progress=progress,
+        on_note=on_note or (lambda _: None),
+    )
 
 
 def open_dataset(directory, labels: Sequence[str] | None = None, **kwargs):
@@ -175,6 +205,7 @@ def _overrides(overrides: Overrides):
     if overrides is None:
         return []
     if isinstance(overrides, str):
-        raise UserInputError(f"overrides {overrides!r}: give a mapping {{'camera.fov_deg': 30}} or a list of "
-                             "'KEY=VALUE' strings")
+        raise UserInputError(
+            f"overrides {overrides!r}: give a mapping {{'camera.fov_deg': 30}} or a list of 'KEY=VALUE' strings"
+        )
     return dict(overrides) if isinstance(overrides, Mapping) else list(overrides)

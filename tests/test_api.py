@@ -16,8 +16,10 @@ TINY = {"camera.resolution_px": [32, 32], "render.spp": 2, "scene.mesh_level": 4
 
 
 def test_import_is_cheap_and_names_resolve_lazily(tmp_path):
-    code = ("import sys, marsopnav; heavy = [m for m in ('mitsuba', 'drjit', 'torch', 'pyarrow', 'pydantic') "
-            "if m in sys.modules]; print(heavy, 'render_image' in dir(marsopnav))")
+    code = (
+        "import sys, marsopnav; heavy = [m for m in ('mitsuba', 'drjit', 'torch', 'pyarrow', 'pydantic') "
+        "if m in sys.modules]; print(heavy, 'render_image' in dir(marsopnav))"
+    )
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=tmp_path, timeout=60)
     assert r.returncode == 0, r.stderr
     assert r.stdout.strip() == "[] True"
@@ -33,21 +35,26 @@ def test_import_is_cheap_and_names_resolve_lazily(tmp_path):
 def test_render_image_gives_what_the_cli_writes(tmp_path):
     """Same config and seed: the API's frame equals the CLI's files (labels, raw DN) bit for bit."""
     sets = [x for k, v in TINY.items() for x in ("--set", f"{k}={json.dumps(v)}")]
-    r = subprocess.run([CLI, "render-image", "--out", str(tmp_path / "cli"), *sets], capture_output=True, text=True,
-                       timeout=300)
+    r = subprocess.run(
+        [CLI, "render-image", "--out", str(tmp_path / "cli"), *sets], capture_output=True, text=True, timeout=300
+    )
     assert r.returncode == 0, r.stderr
     frame = marsopnav.render_image(None, overrides=TINY, out=tmp_path / "api")
     cli_labels = json.loads((tmp_path / "cli" / "labels.json").read_text())
     assert frame.electrons_per_s.shape == (32, 32) and frame.electrons_per_s.dtype == np.float32
     assert frame.raw.dtype == np.uint16
     np.testing.assert_array_equal(frame.raw, read_png(tmp_path / "cli" / "raw.png"))
-    for key in ("center_x_px", "center_y_px", "radius_px", "conic_px", "range_km", "phase_deg", "valid",
-                "exposure_s"):
+    for key in ("center_x_px", "center_y_px", "radius_px", "conic_px", "range_km", "phase_deg", "valid", "exposure_s"):
         assert frame.labels[key] == cli_labels[key], key
     assert frame.labels["metadata"]["config"] == cli_labels["metadata"]["config"]
     assert repr(frame).startswith("Frame(32x32, ") and "valid=True" in repr(frame)
-    assert [p.name for p in frame.paths] == ["radiance.exr", "electrons_per_s.exr", "preview.png", "raw.png",
-                                            "labels.json"]
+    assert [p.name for p in frame.paths] == [
+        "radiance.exr",
+        "electrons_per_s.exr",
+        "preview.png",
+        "raw.png",
+        "labels.json",
+    ]
     # A dict config and --set strings give the same validated config as a mapping of overrides.
     from marsopnav.config import default_config_data, load_render_config
 
@@ -59,8 +66,12 @@ def test_errors_carry_the_cli_message_and_exit_code(tmp_path):
     with pytest.raises(marsopnav.UserInputError) as info:
         marsopnav.render_image(None, overrides={"camera.fov_deg": 200.0})
     assert info.value.exit_code == 2 and "camera.fov_deg = 200.0" in str(info.value)
-    r = subprocess.run([CLI, "render-image", "--out", str(tmp_path / "o"), "--set", "camera.fov_deg=200.0"],
-                       capture_output=True, text=True, timeout=120)
+    r = subprocess.run(
+        [CLI, "render-image", "--out", str(tmp_path / "o"), "--set", "camera.fov_deg=200.0"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert r.returncode == 2 and str(info.value) in " ".join(r.stderr.split())
     # The output directory is checked before anything renders, and nothing is created.
     blocker = tmp_path / "file"

@@ -38,8 +38,9 @@ def test_files_read_back_exactly(tmp_path, suffix):
     np.testing.assert_array_equal(traj.velocity_km_per_s, cols["velocity_km_per_s"])
     assert traj.epoch_utc[1] == "2019-12-12T18:01:00.000000" and list(traj.index) == [0, 1, 2, 3, 4]
     # q -> MRP: the short rotation, and the same attitude (dcm from the MRP equals dcm_look_at).
-    np.testing.assert_allclose(dcm_from_mrp(traj.attitude_mrp[2]),
-                               dcm_look_at(cols["position_km"][2], np.zeros(3), [0, 0, 1]), atol=1e-14)
+    np.testing.assert_allclose(
+        dcm_from_mrp(traj.attitude_mrp[2]), dcm_look_at(cols["position_km"][2], np.zeros(3), [0, 0, 1]), atol=1e-14
+    )
 
 
 def test_csv_and_parquet_agree_and_flat_parquet_and_timestamps_are_read(tmp_path):
@@ -50,8 +51,12 @@ def test_csv_and_parquet_agree_and_flat_parquet_and_timestamps_are_read(tmp_path
     # A pandas-style file: flat component columns and a timestamp column.
     r = cols["position_km"]
     stamps = [dt.datetime(2019, 12, 12, 18) + dt.timedelta(seconds=float(s)) for s in cols["time_s"]]
-    pq.write_table(pa.table({"epoch_utc": pa.array(stamps, pa.timestamp("us")), "x_km": r[:, 0], "y_km": r[:, 1],
-                             "z_km": r[:, 2]}), tmp_path / "flat.parquet")
+    pq.write_table(
+        pa.table(
+            {"epoch_utc": pa.array(stamps, pa.timestamp("us")), "x_km": r[:, 0], "y_km": r[:, 1], "z_km": r[:, 2]}
+        ),
+        tmp_path / "flat.parquet",
+    )
     c = read_trajectory(tmp_path / "flat.parquet", EPOCH)
     np.testing.assert_array_equal(c.time_s, cols["time_s"])
     assert c.epoch_utc == a.epoch_utc  # one spelling of the instants, whatever the source
@@ -62,9 +67,13 @@ def test_csv_and_parquet_agree_and_flat_parquet_and_timestamps_are_read(tmp_path
 def test_episodes_keep_row_order_and_gaps(tmp_path):
     r, _ = propagate_kepler(ORBIT, [0.0, 60.0, 600.0])
     path = tmp_path / "e.csv"
-    path.write_text("episode,time_s,x_km,y_km,z_km\n"
-                    + "".join(f"{e},{t},{p[0]},{p[1]},{p[2]}\n" for e, t, p in
-                              [(3, 0.0, r[0]), (0, 0.0, r[0]), (3, 600.0, r[2]), (0, 60.0, r[1])]))
+    path.write_text(
+        "episode,time_s,x_km,y_km,z_km\n"
+        + "".join(
+            f"{e},{t},{p[0]},{p[1]},{p[2]}\n"
+            for e, t, p in [(3, 0.0, r[0]), (0, 0.0, r[0]), (3, 600.0, r[2]), (0, 60.0, r[1])]
+        )
+    )
     traj = read_trajectory(path, EPOCH)
     assert traj.episode.tolist() == [3, 0, 3, 0] and traj.index.tolist() == [0, 0, 1, 1]
     assert traj.time_s.tolist() == [0.0, 0.0, 600.0, 60.0] and traj.episodes == [3, 0]
@@ -165,8 +174,12 @@ def test_cli_exits_2_naming_the_trajectory_file_row_and_column(tmp_path):
     write_trajectory(tmp_path / "traj.csv", cols)
     (tmp_path / "job.toml").write_text('[job]\nname = "t"\n[job.trajectory]\nfile = "traj.csv"\n')
     cli = str(Path(sys.executable).with_name("marsopnav"))
-    r = subprocess.run([cli, "render", str(tmp_path / "job.toml"), "--out", str(tmp_path / "o")], capture_output=True,
-                       text=True, timeout=120)
+    r = subprocess.run(
+        [cli, "render", str(tmp_path / "job.toml"), "--out", str(tmp_path / "o")],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert r.returncode == 2, r.stderr
     message = " ".join(r.stderr.split())
     assert "traj.csv: row 3 (line 5), column x_km, y_km, z_km: [0.0, 0.0, 3000.0] km is inside Mars" in message

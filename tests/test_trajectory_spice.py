@@ -27,8 +27,16 @@ def mission(tmp_path_factory):
 
 
 def _spec(mission, **kw):
-    table = {"kernels": mission.kernels, "observer": "TESTSAT", "aberration": "NONE", "start_utc": EPOCH_UTC,
-             "stop_utc": "2019-12-12T18:04:00", "step_s": STEP_S, "camera_frame": "TESTSAT_CAM", **kw}
+    table = {
+        "kernels": mission.kernels,
+        "observer": "TESTSAT",
+        "aberration": "NONE",
+        "start_utc": EPOCH_UTC,
+        "stop_utc": "2019-12-12T18:04:00",
+        "step_s": STEP_S,
+        "camera_frame": "TESTSAT_CAM",
+        **kw,
+    }
     return SpiceSpec.model_validate(table)
 
 
@@ -43,8 +51,9 @@ def test_spice_gives_the_orbit_and_attitude_it_was_written_with(mission):
 
 
 def test_ik_sets_resolution_and_field_of_view(mission):
-    loaded = load_trajectory(TrajectorySpec(spice=_spec(mission, instrument="TESTSAT_CAM")), mission.directory,
-                             EPOCH_UTC)
+    loaded = load_trajectory(
+        TrajectorySpec(spice=_spec(mission, instrument="TESTSAT_CAM")), mission.directory, EPOCH_UTC
+    )
     assert loaded.camera["resolution_px"] == [WIDTH_PX, HEIGHT_PX]
     assert loaded.camera["fov_deg"] == pytest.approx(FOV_X_DEG, abs=1e-9)
     assert len(loaded.trajectory) == 5 and loaded.trajectory.time_s[-1] == 240.0
@@ -60,8 +69,14 @@ def test_light_time_and_aberration_shift_the_view_by_the_relative_velocity(missi
     from pathlib import Path
 
     de421 = Path(list(find_spec("skyfield_data").submodule_search_locations)[0]) / "data" / "de421.bsp"
-    spec = _spec(mission, aberration="LT+S", kernels=[*mission.kernels, str(de421)], camera_frame=None,
-                 start_utc="2019-12-12T18:01:00", stop_utc="2019-12-12T18:05:00")
+    spec = _spec(
+        mission,
+        aberration="LT+S",
+        kernels=[*mission.kernels, str(de421)],
+        camera_frame=None,
+        start_utc="2019-12-12T18:01:00",
+        stop_utc="2019-12-12T18:05:00",
+    )
     apparent = read_spice(spec, mission.directory)[0]["position_km"]
     r, v = mission.position_km[1:6], mission.velocity_km_per_s[1:6]
     for k in range(5):
@@ -75,8 +90,11 @@ def test_light_time_and_aberration_shift_the_view_by_the_relative_velocity(missi
 
 def test_epochs_outside_the_kernels_name_row_and_epoch(mission):
     spec = _spec(mission, start_utc="2019-12-12T18:07:30", stop_utc="2019-12-12T18:12:00")
-    with pytest.raises(SpiceError, match=r"job.trajectory.spice: row 2, column start_utc/step_s "
-                                         r"\(2019-12-12T18:09:30.000000\): the state of MARS from TESTSAT: SPICE"):
+    with pytest.raises(
+        SpiceError,
+        match=r"job.trajectory.spice: row 2, column start_utc/step_s "
+        r"\(2019-12-12T18:09:30.000000\): the state of MARS from TESTSAT: SPICE",
+    ):
         read_spice(spec, mission.directory)
     with pytest.raises(SpiceError, match="missing.bsp does not exist"):
         read_spice(_spec(mission, kernels=["missing.bsp"]), mission.directory)
@@ -93,9 +111,27 @@ def test_without_spiceypy_the_table_says_how_to_install_it(monkeypatch, mission)
 #: The two paths differ only by the SPK's and CK's interpolation rounding (~1e-13 relative): 1e-9 relative keeps
 #: a wide margin and still fails on any real difference (a wrong epoch moves the disk by ~2 km per second).
 LABEL_RTOL = 1e-9
-LABELS = ("sample_id", "episode", "index", "time_s", "epoch_utc", "center_x_px", "center_y_px", "radius_px",
-          "conic_px", "range_km", "phase_deg", "position_km", "attitude_mrp", "velocity_km_per_s", "width_px",
-          "height_px", "fx_px", "pixel_pitch_mm", "valid")
+LABELS = (
+    "sample_id",
+    "episode",
+    "index",
+    "time_s",
+    "epoch_utc",
+    "center_x_px",
+    "center_y_px",
+    "radius_px",
+    "conic_px",
+    "range_km",
+    "phase_deg",
+    "position_km",
+    "attitude_mrp",
+    "velocity_km_per_s",
+    "width_px",
+    "height_px",
+    "fx_px",
+    "pixel_pitch_mm",
+    "valid",
+)
 
 
 def test_spice_and_file_jobs_render_the_same_labels(mission, tmp_path):
@@ -106,19 +142,37 @@ def test_spice_and_file_jobs_render_the_same_labels(mission, tmp_path):
     from marsopnav.scenes.frames import quaternion_from_dcm
 
     tables = {"scene": {"epoch_utc": EPOCH_UTC, "mesh_level": 3, "albedo_map": "none"}, "render": {"spp": 1}}
-    spice = {"kernels": [str(mission.directory / k) for k in mission.kernels], "observer": "TESTSAT",
-             "aberration": "NONE", "start_utc": EPOCH_UTC, "stop_utc": "2019-12-12T18:02:00", "step_s": STEP_S,
-             "camera_frame": "TESTSAT_CAM", "instrument": "TESTSAT_CAM"}
-    a = marsopnav.render_job({"job": {"seed": 3, "shard_size": 3, "trajectory": {"spice": spice}}, **tables},
-                             out=tmp_path / "spice", workers=1)
-    path = write_trajectory(tmp_path / "t.parquet", {
-        "time_s": mission.time_s[:3], "position_km": mission.position_km[:3],
-        "velocity_km_per_s": mission.velocity_km_per_s[:3],
-        "q_cn": [quaternion_from_dcm(c) for c in mission.dcm_cn[:3]]})
+    spice = {
+        "kernels": [str(mission.directory / k) for k in mission.kernels],
+        "observer": "TESTSAT",
+        "aberration": "NONE",
+        "start_utc": EPOCH_UTC,
+        "stop_utc": "2019-12-12T18:02:00",
+        "step_s": STEP_S,
+        "camera_frame": "TESTSAT_CAM",
+        "instrument": "TESTSAT_CAM",
+    }
+    a = marsopnav.render_job(
+        {"job": {"seed": 3, "shard_size": 3, "trajectory": {"spice": spice}}, **tables},
+        out=tmp_path / "spice",
+        workers=1,
+    )
+    path = write_trajectory(
+        tmp_path / "t.parquet",
+        {
+            "time_s": mission.time_s[:3],
+            "position_km": mission.position_km[:3],
+            "velocity_km_per_s": mission.velocity_km_per_s[:3],
+            "q_cn": [quaternion_from_dcm(c) for c in mission.dcm_cn[:3]],
+        },
+    )
     # The IK's camera: 64 x 48 px, 40 deg along x, at the default config's pixel pitch (10 mm / 512 px).
     camera = {"resolution_px": [64, 48], "sensor_size_mm": [1.25, 0.9375], "fov_deg": FOV_X_DEG}
-    b = marsopnav.render_job({"job": {"seed": 3, "shard_size": 3, "trajectory": {"file": str(path)}}, **tables,
-                              "camera": camera}, out=tmp_path / "file", workers=1)
+    b = marsopnav.render_job(
+        {"job": {"seed": 3, "shard_size": 3, "trajectory": {"file": str(path)}}, **tables, "camera": camera},
+        out=tmp_path / "file",
+        workers=1,
+    )
     assert a.complete and b.complete and a.counts["valid"] == 3
     rows_a = [lab for _, lab in marsopnav.open_dataset(tmp_path / "spice", labels=LABELS)]
     rows_b = [lab for _, lab in marsopnav.open_dataset(tmp_path / "file", labels=LABELS)]
@@ -135,18 +189,25 @@ def test_without_spiceypy_a_spice_job_fails_in_one_line(monkeypatch, mission):
     import marsopnav
 
     monkeypatch.setitem(sys.modules, "spiceypy", None)
-    job = {"job": {"trajectory": {"spice": {"kernels": mission.kernels, "observer": "TESTSAT",
-                                            "epochs_utc": [EPOCH_UTC]}}}}
+    job = {
+        "job": {"trajectory": {"spice": {"kernels": mission.kernels, "observer": "TESTSAT", "epochs_utc": [EPOCH_UTC]}}}
+    }
     with pytest.raises(marsopnav.UserInputError) as info:
         marsopnav.load_job(job, base_dir=mission.directory)
     assert info.value.exit_code == 2 and INSTALL_HINT in str(info.value) and "\n" not in str(info.value)
 
 
-@pytest.mark.parametrize("edit, needle", [
-    (("INS-999100_PIXEL_LINES = 48", "INS-999100_PIXEL_LINES = 64"), "disagree by more than 2%: marsopnav's pixels"),
-    (("INS-999100_PIXEL_LINES = 48", ""), "the IK gives no pixel count INS-999100_PIXEL_LINES"),
-    (("BORESIGHT = ( 0.0 0.0 1.0 )", "BORESIGHT = ( 0.0 1.0 0.0 )"), r"is not \+z of TESTSAT_CAM"),
-])
+@pytest.mark.parametrize(
+    "edit, needle",
+    [
+        (
+            ("INS-999100_PIXEL_LINES = 48", "INS-999100_PIXEL_LINES = 64"),
+            "disagree by more than 2%: marsopnav's pixels",
+        ),
+        (("INS-999100_PIXEL_LINES = 48", ""), "the IK gives no pixel count INS-999100_PIXEL_LINES"),
+        (("BORESIGHT = ( 0.0 0.0 1.0 )", "BORESIGHT = ( 0.0 1.0 0.0 )"), r"is not \+z of TESTSAT_CAM"),
+    ],
+)
 def test_ik_problems_are_named(mission, tmp_path, edit, needle):
     text = (mission.directory / "testsat_cam.ti").read_text()
     assert edit[0] in text

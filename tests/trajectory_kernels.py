@@ -52,7 +52,8 @@ def write_mission(directory: Path) -> Mission:
     r, v = propagate_kepler(ELEMENTS, t)
     dcm_cn = np.array([dcm_look_at(ri, np.zeros(3), [0.0, 0.0, 1.0]) for ri in r])
     et = parse_utc(EPOCH_UTC).days_tdb_since_j2000 * SECONDS_PER_DAY + t
-    (d / "testsat.tf").write_text(textwrap.dedent("""\
+    (d / "testsat.tf").write_text(
+        textwrap.dedent("""\
         KPL/FK
         \\begindata
         NAIF_BODY_NAME += ( 'TESTSAT', 'TESTSAT_CAM' )
@@ -72,8 +73,12 @@ def write_mission(directory: Path) -> Mission:
         TKFRAME_-999100_RELATIVE = 'TESTSAT_SPACECRAFT'
         TKFRAME_-999100_SPEC = 'MATRIX'
         TKFRAME_-999100_MATRIX = (
-        """) + _numbers(DCM_CAM_SC) + " )\n\\begintext\n")
-    (d / "testsat.tsc").write_text(textwrap.dedent("""\
+        """)
+        + _numbers(DCM_CAM_SC)
+        + " )\n\\begintext\n"
+    )
+    (d / "testsat.tsc").write_text(
+        textwrap.dedent("""\
         KPL/SCLK
         \\begindata
         SCLK_KERNEL_ID = ( @2019-01-01/00:00 )
@@ -87,9 +92,11 @@ def write_mission(directory: Path) -> Mission:
         SCLK_PARTITION_END_999 = ( 2.8147497671065E+14 )
         SCLK01_COEFFICIENTS_999 = ( 0.0 0.0 1.0 )
         \\begintext
-        """))
+        """)
+    )
     cross_deg = np.degrees(np.arctan(np.tan(np.radians(FOV_X_DEG / 2)) * HEIGHT_PX / WIDTH_PX))
-    (d / "testsat_cam.ti").write_text(textwrap.dedent(f"""\
+    (d / "testsat_cam.ti").write_text(
+        textwrap.dedent(f"""\
         KPL/IK
         \\begindata
         INS-999100_FOV_FRAME = 'TESTSAT_CAM'
@@ -103,12 +110,14 @@ def write_mission(directory: Path) -> Mission:
         INS-999100_PIXEL_SAMPLES = {WIDTH_PX}
         INS-999100_PIXEL_LINES = {HEIGHT_PX}
         \\begintext
-        """))
+        """)
+    )
     for name in ("testsat.bsp", "testsat.bc"):
         (d / name).unlink(missing_ok=True)
     handle = sp.spkopn(str(d / "testsat.bsp"), "marsopnav test", 0)
-    sp.spkw09(handle, -999, 499, "J2000", et[0], et[-1], "synthetic orbit", 7, len(t), np.hstack([r, v]).tolist(),
-              et.tolist())
+    sp.spkw09(
+        handle, -999, 499, "J2000", et[0], et[-1], "synthetic orbit", 7, len(t), np.hstack([r, v]).tolist(), et.tolist()
+    )
     sp.spkcls(handle)
     sp.furnsh(str(d / "testsat.tsc"))
     try:
@@ -116,8 +125,21 @@ def write_mission(directory: Path) -> Mission:
         # The CK holds the body's C-matrix dcm_SC_N = dcm_C_SC^T dcm_CN, as SPICE quaternions of that matrix.
         quats = [sp.m2q(DCM_CAM_SC.T @ c) for c in dcm_cn]
         handle = sp.ckopn(str(d / "testsat.bc"), "marsopnav test", 0)
-        sp.ckw03(handle, sclk[0], sclk[-1], -999000, "J2000", False, "attitude", len(t), sclk, quats,
-                 np.zeros((len(t), 3)).tolist(), 1, [sclk[0]])
+        sp.ckw03(
+            handle,
+            sclk[0],
+            sclk[-1],
+            -999000,
+            "J2000",
+            False,
+            "attitude",
+            len(t),
+            sclk,
+            quats,
+            np.zeros((len(t), 3)).tolist(),
+            1,
+            [sclk[0]],
+        )
         sp.ckcls(handle)
     finally:
         sp.kclear()
