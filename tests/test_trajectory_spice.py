@@ -183,6 +183,14 @@ def test_spice_and_file_jobs_render_the_same_labels(mission, tmp_path):
                 assert la[key] == lb[key], key
             else:
                 np.testing.assert_allclose(la[key], lb[key], rtol=LABEL_RTOL, atol=1e-12, err_msg=key)
+    # A trajectory dataset is a dataset like any other: verified, summarized and exported with Basilisk's data.csv.
+    from marsopnav.datasets.export import export
+    from marsopnav.datasets.inspect import summarize, verify
+
+    assert verify(tmp_path / "spice") == []
+    assert summarize(tmp_path / "spice")["counts"]["valid"] == 3
+    export(tmp_path / "spice", "png", tmp_path / "png")
+    assert len((tmp_path / "png" / "data.csv").read_text().splitlines()) == 4
 
 
 def test_without_spiceypy_a_spice_job_fails_in_one_line(monkeypatch, mission):
