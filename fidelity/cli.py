@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Optional
 
 import typer
 
@@ -20,6 +21,12 @@ def register(app: typer.Typer) -> None:
         out_dir: Path = typer.Option(..., "--out", "-o", help="Output directory (created if needed)."),
         spp: int = typer.Option(16, "--spp", help="Samples per pixel of the twin's render."),
         seed: int = typer.Option(0, "--seed", help="Seed of the render and the sensor noise."),
+        model: Optional[Path] = typer.Option(
+            None, "--model", help="ONNX CNN model for the CNN method (default: the shipped one)."
+        ),
+        heldout: Optional[Path] = typer.Option(
+            None, "--heldout", help="A dataset of renders (e.g. the vmc-sim2real job): the methods' errors on it too."
+        ),
         set_: list[str] = typer.Option(
             [], "--set", help="Override a render key of the preset, e.g. --set scene.photometry=lambert (repeatable)."
         ),
@@ -40,7 +47,19 @@ def register(app: typer.Typer) -> None:
             if spp < 1:
                 raise UserInputError(f"--spp {spp}: must be >= 1")
             parse_utc(epoch)
-            rec = make_twin(image, camera, epoch, out_dir, set_, spp=spp, seed=seed)
+            if heldout is not None and not (heldout / "manifest.json").is_file():
+                raise UserInputError(f"--heldout {heldout}: not a dataset (no manifest.json)")
+            rec = make_twin(
+                image,
+                camera,
+                epoch,
+                out_dir,
+                set_,
+                spp=spp,
+                seed=seed,
+                model_path=str(model) if model else None,
+                heldout=heldout,
+            )
             p = rec["pose"]
             lat = p["sub_spacecraft_lat_deg"]
             c = rec["limb_circle_px"]

@@ -85,11 +85,20 @@ def _write_rgb(path: Path, rgb8: np.ndarray) -> None:
 
 
 def methods_on_frame(
-    frame_grey: np.ndarray, intr, dcm_cn: np.ndarray, dcm_bn: np.ndarray, sun_inertial: np.ndarray, radii_km
+    frame_grey: np.ndarray,
+    intr,
+    dcm_cn: np.ndarray,
+    dcm_bn: np.ndarray,
+    sun_inertial: np.ndarray,
+    radii_km,
+    model_path: str | None = None,
+    recorded: np.ndarray | None = None,
 ) -> dict:
     """The navigation layer's measurement methods on a frame ``(H, W)`` (DN), the attitude ``dcm_cn`` standing for
     the star tracker's: ``{method: {center_x_px, center_y_px, radius_px}}`` (``error`` instead when a method gives
-    no measurement; the CAD circle for limb and CNN, the fitted circle for Hough)."""
+    no measurement; the CAD circle for limb and CNN, the fitted circle for Hough). The CNN (``model_path``, or the
+    shipped default) sees ``recorded``, the image as the camera recorded it (a Bayer mosaic, as in the shards it
+    learned from), or the grey frame when None."""
     from marsopnav.nav.hough import HOUGH_SETS, hough_circle
     from marsopnav.nav.limb import LimbFailure, limb_measurement
 
@@ -116,7 +125,7 @@ def methods_on_frame(
         }
     except LimbFailure as exc:
         out["limb"] = {"error": str(exc)}
-    out["cnn"] = _cnn_on_frame(frame_grey, cam)
+    out["cnn"] = _cnn_on_frame(frame_grey if recorded is None else recorded, cam, model_path)
     return out
 
 
@@ -153,7 +162,10 @@ def sim_to_real_gap(real_errors: dict, twin_errors: dict) -> dict:
     return out
 
 
-def _cnn_on_frame(frame_grey: np.ndarray, cam) -> dict:
+_PREDICTORS: dict = {}
+
+
+def _cnn_on_frame(image: np.ndarray, cam, model_path: str | None) -> dict:
     from marsopnav.scenes.errors import MarsOpNavError
 
     try:
@@ -161,11 +173,14 @@ def _cnn_on_frame(frame_grey: np.ndarray, cam) -> dict:
     except ImportError as exc:
         return {"error": f"the navigation layer's CNN method cannot be imported ({exc})"}
 
-    ok, why = model_available(None)
+    ok, why = model_available(model_path)
     if not ok:
         return {"error": f"no CNN model: {why}"}
     try:
-        m = cnn_measurements(load_cnn(CNNOptions()), [np.clip(np.rint(frame_grey), 0, 255).astype(np.uint8)], cam)[0]
+        if model_path not in _PREDICTORS:
+            _PREDICTORS[model_path] = load_cnn(CNNOptions(model_path=model_path))
+        img = np.clip(np.rint(np.asarray(image, dtype=np.float64)), 0, 255).astype(np.uint8)
+        m = cnn_measurements(_PREDICTORS[model_path], [img], cam, CNNOptions(model_path=model_path))[0]
     except MarsOpNavError as exc:
         return {"error": str(exc)}
     return {
@@ -196,8 +211,12 @@ def make_twin(
     spp: int = 16,
     seed: int = 0,
     figures: bool = True,
+    model_path: str | None = None,
+    heldout: Path | None = None,
 ) -> dict:
-    """Fit, render, measure and write the twin of ``image``; returns the ``twin.json`` dict."""
+    """Fit, render, measure and write the twin of ``image``; returns the ``twin.json`` dict. ``model_path``: the CNN
+    to run (default: the shipped one); ``heldout``: a dataset of renders whose methods' errors are added
+    (:func:`marsopnav.fidelity.heldout.methods_on_renders`)."""
     t0 = time.perf_counter()
     out_dir = Path(out_dir)
     base = RenderImageConfig.model_validate(twin_tables(camera, epoch_utc, overrides, spp=spp, seed=seed))
@@ -270,15 +289,31 @@ def make_twin(
         "sigma from the horizon fit's covariance only (the fast model's systematic errors are not in it)",
     }
     radii = setup.inputs.spec.radii_km
-    real_methods = methods_on_frame(grey, intr, fit.pose.dcm_cn, setup.dcm_bn, surface.sun_inertial, radii)
-    twin_methods = methods_on_frame(twin_grey, intr, fit.pose.dcm_cn, setup.dcm_bn, surface.sun_inertial, radii)
+    args = (intr, fit.pose.dcm_cn, setup.dcm_bn, surface.sun_inertial, radii, model_path)
+    real_methods = methods_on_frame(grey, *args, frame.mosaic_dn)
+    twin_methods = methods_on_frame(twin_grey, *args, mosaic if mosaic.ndim == 2 else None)
     lon, lat = planetocentric_lonlat_deg(setup.dcm_bn @ fit.pose.position_km)
     sun_cam = fit.pose.dcm_cn @ surface.sun_inertial
     diff = twin_grey - grey
     lit = measure.lit_mask(grey) & rows_ok[:, None]
-    record["sim_to_real_gap_px"] = sim_to_real_gap(
-        method_errors(real_methods, truth), method_errors(twin_methods, truth)
-    )
+    real_errors = method_errors(real_methods, truth)
+    record["sim_to_real_gap_px"] = sim_to_real_gap(real_errors, method_errors(twin_methods, truth))
+    if heldout is not None:
+        from .heldout import methods_on_renders
+
+        held = methods_on_renders(heldout, model_path=model_path)
+        record["heldout"] = {"dataset": str(heldout), "frames_used": held["frames_used"], "summary": held["summary"]}
+        record["sim_to_real_gap_vs_heldout_px"] = {
+            name: (
+                {"error": e.get("error") or held["summary"].get(name, {}).get("failure_reason", "no frames")}
+                if "error" in e or not held["summary"].get(name, {}).get("n")
+                else {
+                    "center_gap_px": e["center_error_px"] - held["summary"][name]["center_error_px_median"],
+                    "radius_gap_px": abs(e["radius_error_px"]) - held["summary"][name]["radius_error_px_median_abs"],
+                }
+            )
+            for name, e in real_errors.items()
+        }
     record.update(
         {
             "image": str(image),

@@ -194,3 +194,35 @@ def test_emva_of_the_8_bit_vmc_sensor_measures_its_gain():
     assert r.gain_e_per_dn == pytest.approx(params.gain_e_per_dn, rel=0.06)
     assert math.isnan(emva.dark_doubling_c(0.0, 0.0, 5.0, 10.0))
     assert emva.dark_doubling_c(100.0, 20.0, 400.0, 34.0) == pytest.approx(7.0)
+
+
+def test_methods_on_held_out_renders(tmp_path):
+    """Two small vmc-sim2real renders: the limb method finds their CAD circle to a pixel, and every method is
+    summarised (or its failure named)."""
+    from marsopnav.fidelity.heldout import methods_on_renders
+
+    out = tmp_path / "ds"
+    sets = [
+        "job.episodes=1",
+        "job.images_per_episode=2",
+        "job.shard_size=2",
+        "job.row_group_size=2",
+        "camera.resolution_px=[160,120]",
+        "camera.sensor_size_mm=[1.6,1.2]",
+        "render.spp=4",
+        'render.method="mitsuba"',
+        "job.attitude.off_pointing_mrp=0.0",
+    ]
+    res = CliRunner().invoke(
+        app,
+        ["render", "vmc-sim2real", "--out", str(out), "--workers", "1", "-q", *sum((["--set", s] for s in sets), [])],
+    )
+    assert res.exit_code == 0, res.output
+    rec = methods_on_renders(out)
+    assert rec["frames_used"] >= 1
+    s = rec["summary"]
+    assert set(s) >= {"hough_basilisk", "hough_tuned", "limb", "cnn"}
+    assert s["limb"]["n"] == rec["frames_used"]
+    # 160 px wide, PSF sigma 2.5 px, 4 spp, 8-bit: the horizon fit finds the CAD centre to about half a pixel.
+    assert s["limb"]["center_error_px_median"] < 1.0
+    assert s["limb"]["radius_error_px_median_abs"] < 1.0
