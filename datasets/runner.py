@@ -89,7 +89,7 @@ def _prepare(spec: JobSpec, out: Path, resume: bool) -> tuple[dict, list[int], l
     if manifest is None:
         found = [p for p in entries if SHARD_RE.match(p.name)]
         if found:
-            others = sorted({_shard_job(p) for p in found} - {sha})
+            others = sorted({_shard_job(p) for p in found} - {sha, ""})  # unreadable ones are rendered again
             if others:
                 raise RunError(
                     f"{out} has shards of another job (job_sha256 {others[0][:12]}...) and no {MANIFEST}; "

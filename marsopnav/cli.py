@@ -139,9 +139,6 @@ def render_job(
         from marsopnav.api import load_job
         from marsopnav.api import render_job as run
 
-        for flag, value in (("--workers", workers), ("--threads-per-worker", threads)):
-            if value is not None and value < 1:
-                raise UserError(f"{flag} {value}: need at least 1")
         spec = load_job(job, set_)
         j = spec.job
         out.print(f"job {j.name}: {spec.describe()} = {j.n_samples} samples in {j.n_shards} shards -> {out_dir}")
