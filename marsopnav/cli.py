@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import sys
+import warnings
 from pathlib import Path
 from typing import Optional
 
 import typer
 from rich.console import Console
+from rich.markup import escape
 
 from marsopnav import __version__
 from marsopnav.scenes.errors import MarsOpNavError, UserInputError
@@ -30,7 +32,7 @@ class UserError(UserInputError):
 
 
 def _fail(message: str, code: int = 2) -> None:
-    err.print(f"[bold red]error:[/] {message}", highlight=False, soft_wrap=True)
+    err.print(f"[bold red]error:[/] {escape(str(message))}", highlight=False)  # "[sensor]" is a word
     raise typer.Exit(code)
 
 
@@ -51,7 +53,7 @@ def run_guarded(fn, interrupted: str = "interrupted"):
     except OSError as exc:
         _fail(f"{exc.filename or ''} {exc.strerror or exc}".strip(), 1)
     except KeyboardInterrupt:
-        err.print(interrupted, highlight=False)
+        err.print(interrupted, highlight=False, markup=False)
         raise typer.Exit(130) from None
 
 
@@ -68,6 +70,12 @@ def main_callback(
     ),
 ):
     """Render labelled Mars images in physical units, build datasets, train and evaluate navigation."""
+    warnings.showwarning = _show_warning
+
+
+def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:
+    """Python warnings as one line each (``warning: ...``), without the source line that raised them."""
+    err.print(f"[yellow]warning:[/] {escape(str(message))}", highlight=False)
 
 
 def _prepare_out_dir(path: Path) -> Path:

@@ -240,3 +240,10 @@ def test_resume_on_a_new_directory_says_so(tmp_path):
     assert r.returncode == 0, r.stderr
     assert "no job to resume" in r.stdout and "starting" in r.stdout
     assert json.loads((out / "manifest.json").read_text())["complete"]
+
+
+def test_error_lines_keep_bracketed_words(tmp_path):
+    cfg = tmp_path / "camera-only.toml"
+    cfg.write_text("[camera]\nfov_deg = 30.0\n")
+    r = cli("sensor", "emva", str(cfg), "--out", str(tmp_path / "o"))
+    assert r.returncode == 2 and "no [sensor] table" in r.stderr, r.stderr

@@ -113,11 +113,14 @@ def test_a_missing_shard_is_an_error_unless_allowed(copy, tmp_path):
     assert summary["samples_present"] == 4
 
 
-def test_files_the_manifest_does_not_list_are_ignored(copy):
+def test_files_the_manifest_does_not_list_are_ignored(copy, tmp_path):
     shutil.copy(copy / "shard-00000.parquet", copy / "shard-00007.parquet")
     with pytest.warns(UserWarning, match=r"ignoring 1 shard file\(s\) the manifest does not list \(shard-00007"):
         ds = ShardDataset(copy)
     assert len(ds) == 6 and [ds[i][1]["sample_id"] for i in range(6)] == list(range(6))
+    r = cli("export", str(copy), "--format", "png", "--out", str(tmp_path / "png"))
+    assert r.returncode == 0 and r.stderr.startswith("warning: ") and len(r.stderr.strip().splitlines()) == 1
+    assert len(list((tmp_path / "png" / "images").glob("*.png"))) == 6
 
 
 def test_a_truncated_shard_fails_export_whole_and_names_the_shard(copy, tmp_path):
