@@ -58,6 +58,8 @@ def register(app: typer.Typer) -> None:
         device: str = typer.Option("auto", "--device", help="auto, cpu or cuda."),
         workers: Optional[int] = typer.Option(None, "--workers", help="CPU threads for torch (default: torch's)."),
         resume: bool = typer.Option(False, "--resume", help="Continue the run in --out from its last checkpoint."),
+        allow_incomplete: bool = typer.Option(False, "--allow-incomplete",
+                                              help="Accept a dataset whose render job is unfinished (its shards so far)."),
         quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
     ):
         """Train MarsNet on shards (Adam, Huber + variance NLL, split by episode), calibrate its sigmas, export ONNX."""
@@ -68,7 +70,8 @@ def register(app: typer.Typer) -> None:
 
             opts = TrainOptions(data_dirs=tuple(str(d) for d in data_dirs), out_dir=str(out_dir), model=model,
                                 epochs=epochs, batch=batch, lr=lr, val_fraction=val_fraction, seed=seed,
-                                device=device, workers=workers, resume=resume, progress=not quiet)
+                                device=device, workers=workers, resume=resume, allow_incomplete=allow_incomplete,
+                                progress=not quiet)
             result = train(opts)
             m = result.card["final_metrics"]["val_rmse_px"]
             typer.echo(f"run {result.out_dir}: validation RMSE x {m['center_x_px']:.3f}, y {m['center_y_px']:.3f}, "

@@ -75,6 +75,8 @@ class SampleSet:
     meta: dict[str, np.ndarray]
     skipped: list[int]
     manifests_sha256: list[str]
+    #: Per directory: whether its job was complete (every shard rendered) when read.
+    complete: list[bool]
     black_offset_dn: float
     scale_dn: float
     sensor_mode: str
@@ -115,41 +117,46 @@ class DatasetSamples:
     :func:`to_grey` for colour), labels holding :data:`LABELS`, :data:`META_COLUMNS` and every ``drawn.*`` column.
 
     With ``valid_only`` the invalid samples are skipped and counted in ``skipped`` (complete after one pass).
+    ``allow_missing`` reads a dataset whose job is not finished (the shards its manifest lists so far).
     """
 
-    def __init__(self, directory, valid_only: bool = True):
+    def __init__(self, directory, valid_only: bool = True, allow_missing: bool = False):
         self.directory = Path(directory)
         names = dataset_columns(self.directory)
         self.drawn = [c for c in names if c.startswith("drawn.")]
-        self.valid_only = valid_only
+        self.valid_only, self.allow_missing = valid_only, allow_missing
         self.skipped = 0
 
     def __iter__(self):
         from marsopnav.datasets import iterable
 
         self.skipped = 0
-        for image, lab in iterable(self.directory, labels=(*LABELS, *META_COLUMNS, *self.drawn)):
+        for image, lab in iterable(self.directory, labels=(*LABELS, *META_COLUMNS, *self.drawn),
+                                   allow_missing=self.allow_missing):
             if self.valid_only and not lab["valid"]:
                 self.skipped += 1
                 continue
             yield image, lab
 
 
-def load_samples(directories, expect_shape_px: tuple[int, int] | None = None, progress=None) -> SampleSet:
+def load_samples(directories, expect_shape_px: tuple[int, int] | None = None, progress=None,
+                 allow_missing: bool = False) -> SampleSet:
     """Read every valid sample of ``directories`` (dataset directories of ``marsopnav render``) into memory.
 
     Raises :class:`TrainingDataError` for a directory with no manifest, no shards or no valid sample, images of
     different sizes (or other than ``expect_shape_px``), or shards of different sensor modes. ``progress(n)`` is
-    called after each sample read.
+    called after each sample read; ``allow_missing`` as in :class:`DatasetSamples`.
     """
     from marsopnav.datasets.shards import sha256_file
 
-    images, labels, skipped, shas = [], [], [], []
+    from marsopnav.datasets.shards import read_manifest
+
+    images, labels, skipped, shas, complete = [], [], [], [], []
     meta: dict[str, list] = {"dataset": [], "episode": [], "sample_id": [], "range_km": [], "phase_deg": []}
     blacks, scales, modes = [], [], set()
     shape = tuple(expect_shape_px) if expect_shape_px is not None else None
     for di, d in enumerate(directories):
-        samples = DatasetSamples(d)
+        samples = DatasetSamples(d, allow_missing=allow_missing)
         for c in samples.drawn:
             meta.setdefault(c, [np.nan] * len(meta["dataset"]))
         n_valid = 0
@@ -184,6 +191,7 @@ def load_samples(directories, expect_shape_px: tuple[int, int] | None = None, pr
                                     "unlit)")
         skipped.append(samples.skipped)
         shas.append(sha256_file(Path(d) / "manifest.json"))
+        complete.append(bool(read_manifest(Path(d)).get("complete", False)))
     if len(modes) > 1:
         raise TrainingDataError(f"{', '.join(map(str, directories))}: shards of different sensor modes "
                                 f"({', '.join(sorted(modes))}); the input normalisation must be one")
@@ -201,7 +209,7 @@ def load_samples(directories, expect_shape_px: tuple[int, int] | None = None, pr
     return SampleSet(
         directories=[str(Path(d)) for d in directories], images=images,
         labels=np.asarray(labels, dtype=np.float64).reshape(-1, 3),
-        meta={k: np.asarray(v) for k, v in meta.items()}, skipped=skipped, manifests_sha256=shas,
+        meta={k: np.asarray(v) for k, v in meta.items()}, skipped=skipped, manifests_sha256=shas, complete=complete,
         black_offset_dn=black, scale_dn=scale, sensor_mode=mode, input_shape_px=tuple(shape), notes=notes)
 
 

@@ -21,6 +21,7 @@ from __future__ import annotations
 import json
 import os
 import time
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -50,9 +51,11 @@ def export_onnx(model: MarsNet, path: Path) -> Path:
     model = model.cpu().eval()
     h, w = model.config.input_shape_px
     example = torch.zeros(2, 1, h, w)
-    program = torch.onnx.export(model, (example,), None, dynamo=True, external_data=False, verbose=False,
-                                input_names=[INPUT_NAME], output_names=list(OUTPUT_NAMES), opset_version=OPSET,
-                                dynamic_shapes=({0: torch.export.Dim("batch")},))
+    with warnings.catch_warnings():  # torch.export's own deprecation notices, not about this model
+        warnings.simplefilter("ignore", FutureWarning)
+        program = torch.onnx.export(model, (example,), None, dynamo=True, external_data=False, verbose=False,
+                                    input_names=[INPUT_NAME], output_names=list(OUTPUT_NAMES), opset_version=OPSET,
+                                    dynamic_shapes=({0: torch.export.Dim("batch")},))
     program.model.metadata_props[METADATA_KEY] = json.dumps(model.config.to_json())
     path = Path(path)
     with atomic_path(path) as tmp:

@@ -23,7 +23,8 @@ exported graph. The input must be ``(B, 1, H, W)`` with H and W the sizes the mo
 ``downsample * 2 ** len(widths)`` (the total stride); non-square sizes work.
 
 The flattening head keeps where each feature lies (a global pooling would throw away the position the net
-regresses). Dropout is identity at inference (PyTorch rescales during training instead, the same expectation as the
+regresses); it reads the features scaled by 1 / sqrt(their count), so Adam's first steps cannot throw the outputs
+far off whatever the input size (see ``__init__``). Dropout is identity at inference (PyTorch rescales during training instead, the same expectation as the
 paper's "weight each neuron output by half").
 """
 
@@ -77,9 +78,15 @@ class MarsNet(nn.Module):
             c_in = c
         self.features = nn.Sequential(*layers)
         s = config.total_stride
-        self.head = nn.Linear(c_in * (h // s) * (w // s), 6)
+        n_features = c_in * (h // s) * (w // s)
+        self.head = nn.Linear(n_features, 6)
+        # The head reads the features scaled by 1 / sqrt(n): an Adam step moves every weight by about the learning
+        # rate, so with the raw sum of n features the output would jump by up to ~ lr x n per step (at n = 8192 and
+        # lr = 1e-3, some 1700 px at 512 px: the first epoch diverged to a 466 px RMSE); 1 / sqrt(n) bounds it to
+        # ~ lr x sqrt(n) and learned faster than 1 / n in a trial on 160 Table 6 frames.
+        self.register_buffer("head_input_scale", torch.tensor(n_features ** -0.5))
         nn.init.zeros_(self.head.bias)
-        nn.init.normal_(self.head.weight, std=1e-3)
+        nn.init.zeros_(self.head.weight)
         with torch.no_grad():
             self.head.bias[2] = 0.5  # start at a radius of a quarter of the frame, not zero
         self.register_buffer("offset_px", torch.tensor([(w - 1) / 2.0, (h - 1) / 2.0, 0.0]))
@@ -96,7 +103,7 @@ class MarsNet(nn.Module):
 
     def forward_prepared(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Prepared input -> (mean px ``(B, 3)``, log-variance px^2 ``(B, 3)``)."""
-        u = self.head(torch.flatten(self.features(x), 1))
+        u = self.head(torch.flatten(self.features(x), 1) * self.head_input_scale)
         return self.offset_px + self.scale_px * u[:, :3], u[:, 3:] + self.log_var_offset
 
     def forward(self, raw_dn: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

@@ -68,6 +68,8 @@ class TrainOptions:
     #: CPU threads for torch (None: torch's default).
     workers: int | None = None
     resume: bool = False
+    #: Train on a dataset whose render job is unfinished (the shards its manifest lists); recorded in the card.
+    allow_incomplete: bool = False
     augment: bool = True
     huber_delta_px: float = 1.0
     lr_patience: int = 5
@@ -246,7 +248,7 @@ def train(opts: TrainOptions, console=None) -> TrainResult:
         torch.set_num_threads(opts.workers)
 
     t_load = time.perf_counter()
-    samples = load_samples(opts.data_dirs)
+    samples = load_samples(opts.data_dirs, allow_missing=opts.allow_incomplete)
     for d, n_skip in zip(samples.directories, samples.skipped):
         say(f"{d}: skipped {n_skip} invalid sample(s)")
     say(f"{len(samples)} valid samples of {samples.input_shape_px[1]} x {samples.input_shape_px[0]} px, "
@@ -355,8 +357,11 @@ def train(opts: TrainOptions, console=None) -> TrainResult:
         except KeyboardInterrupt:
             interrupted = True
     if interrupted:
-        done = metrics[-1]["epoch"] if metrics else 0
-        say(f"interrupted: the last checkpoint ({last_path}) holds epoch {done}; continue with --resume")
+        if metrics:
+            say(f"interrupted: the last checkpoint ({last_path}) holds epoch {metrics[-1]['epoch']}; continue with "
+                "--resume")
+        else:
+            say("interrupted before the first epoch ended: no checkpoint was written")
         raise KeyboardInterrupt
     _plot_curves(out / "curves.png", metrics)
     train_s = sum(m["seconds"] for m in metrics)
@@ -387,10 +392,10 @@ def train(opts: TrainOptions, console=None) -> TrainResult:
                   "scale_dn": cfg.scale_dn, "colour": "mean of R, G, B; a Bayer mosaic as it is"},
         "outputs": {"mean_px": list(LABELS), "log_var_px2": [f"log sigma^2 of {k}" for k in LABELS]},
         "datasets": [{"directory": str(Path(d).resolve()), "manifest_sha256": sha, "valid_samples": int(n),
-                      "skipped_invalid": int(s)}
-                     for d, sha, n, s in zip(samples.directories, samples.manifests_sha256,
-                                             np.bincount(samples.meta["dataset"], minlength=len(samples.directories)),
-                                             samples.skipped)],
+                      "skipped_invalid": int(s), "job_complete": c}
+                     for d, sha, n, s, c in zip(samples.directories, samples.manifests_sha256,
+                                                np.bincount(samples.meta["dataset"], minlength=len(samples.directories)),
+                                                samples.skipped, samples.complete)],
         "split": split,
         "training": {"options": _options_json(opts), "epochs_run": len(metrics), "seconds": train_s,
                      "images_per_s": float(np.mean([m["images_per_s"] for m in metrics])),

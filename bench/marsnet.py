@@ -1,0 +1,148 @@
+"""MarsNet against issue 8's targets, on held-out episodes rendered with another seed than the training data.
+
+Accuracy and calibration of the model (default: the shipped ``marsnet-lite``) on the valid samples of a dataset
+(default ``out/heldout-t6``: ``marsopnav render paper-table6 --set job.seed=1006 ...``, see the README), for the
+fp32 model on onnxruntime and OpenCV DNN and the int8 model beside it; latency per 512 x 512 frame, batch 1, one
+thread, of onnxruntime, OpenCV DNN and the int8 model against OpenCV's HoughCircles with Basilisk's settings
+(:func:`marsopnav.nav.hough.hough_circle`) on the same frames in the same run, interleaved so that a change of the
+machine's load hits all alike; Hough's own accuracy on those frames for context; the training time and rate from the
+model card.
+
+Targets: centre and radius RMSE <= 0.5 px each; 1-sigma coverage within 5 points of 68.27 %, 2-sigma within 3
+points of 95.45 %; onnxruntime no slower than HoughCircles.
+
+    .venv/bin/python bench/marsnet.py [--data out/heldout-t6] [--model MODEL.onnx] [--repeats 3]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from common import report
+from marsopnav.model.calibration import COVERAGE_1SIGMA, COVERAGE_2SIGMA, calibration_summary
+from marsopnav.model.data import LABELS, load_samples
+from marsopnav.model.inference import load_predictor, resolve_model_path
+from marsopnav.nav.hough import HOUGH_SETS, hough_circle
+
+ROOT = Path(__file__).resolve().parents[1]
+RMSE_TARGET_PX = 0.5
+COVERAGE_SLACK = (0.05, 0.03)
+
+
+def accuracy(predictor, images: np.ndarray, truth: np.ndarray) -> dict:
+    pred = predictor.predict(images)
+    mean = np.stack([pred[k] for k in LABELS], axis=1)
+    sigma = np.stack([pred[f"sigma_{k}"] for k in LABELS], axis=1)
+    err = mean - truth
+    cal = calibration_summary(err, 2 * np.log(sigma))
+    return {"rmse_px": np.sqrt(np.mean(err ** 2, axis=0)).tolist(),
+            "median_abs_px": np.median(np.abs(err), axis=0).tolist(),
+            "p95_abs_px": np.percentile(np.abs(err), 95, axis=0).tolist(), **cal}
+
+
+def latencies(runners: dict, images: np.ndarray, repeats: int) -> dict:
+    """Median and 90th percentile ms per frame of each runner, frames interleaved across runners."""
+    times = {k: [] for k in runners}
+    for _ in range(repeats):
+        for im in images:
+            for name, fn in runners.items():
+                t0 = time.perf_counter()
+                fn(im)
+                times[name].append((time.perf_counter() - t0) * 1e3)
+    return {k: {"median_ms": float(np.median(v)), "p90_ms": float(np.percentile(v, 90)), "calls": len(v)}
+            for k, v in times.items()}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--data", default=str(ROOT / "out" / "heldout-t6"))
+    ap.add_argument("--model", default=None, help="ONNX model (default: the shipped marsnet-lite)")
+    ap.add_argument("--repeats", type=int, default=3, help="latency passes over the frames")
+    ap.add_argument("--latency-frames", type=int, default=64)
+    args = ap.parse_args()
+
+    import cv2
+
+    model_path = resolve_model_path(args.model)
+    samples = load_samples([args.data])
+    images = np.stack(samples.images)
+    truth = samples.labels
+    print(f"{len(images)} valid held-out frames ({samples.skipped[0]} invalid skipped) from {args.data}; "
+          f"model {model_path}; load average {os.getloadavg()[0]:.1f}")
+
+    rows = []
+    int8_path = model_path.with_name(model_path.stem + "-int8.onnx")
+    variants = [("onnxruntime fp32", model_path, "onnxruntime"), ("opencv fp32", model_path, "opencv")]
+    if int8_path.is_file():
+        variants.append(("onnxruntime int8", int8_path, "onnxruntime"))
+    predictors = {}
+    for name, path, engine in variants:
+        predictors[name] = load_predictor(path, engine=engine, threads=1)
+        acc = accuracy(predictors[name], images, truth)
+        row = {"method": name}
+        for i, k in enumerate(("x", "y", "r")):
+            row[f"rmse_{k}_px"] = acc["rmse_px"][i]
+        for n in (1, 2):
+            row[f"in{n}sig_%"] = " / ".join(f"{100 * c:.1f}" for c in acc[f"within_{n}_sigma"])
+        row["detail"] = acc
+        rows.append(row)
+
+    hough = []
+    for im in images:
+        c = hough_circle(im, HOUGH_SETS["basilisk"])
+        hough.append([np.nan] * 3 if c is None else list(c))
+    hough = np.asarray(hough)
+    found = np.isfinite(hough[:, 0])
+    herr = hough[found] - truth[found]
+    rows.append({"method": "HoughCircles (basilisk)", **{f"rmse_{k}_px": float(np.sqrt(np.mean(herr[:, i] ** 2)))
+                                                        for i, k in enumerate(("x", "y", "r"))},
+                 "detail": {"found_fraction": float(found.mean())}})
+
+    cv2.setNumThreads(1)
+    lat_frames = images[:args.latency_frames]
+    runners = {name: (lambda im, p=p: p.predict(im)) for name, p in predictors.items()}
+    runners["HoughCircles (basilisk)"] = lambda im: hough_circle(im, HOUGH_SETS["basilisk"])
+    for name, p in predictors.items():  # first calls allocate
+        p.predict(lat_frames[0])
+    lat = latencies(runners, lat_frames, args.repeats)
+    for r in rows:
+        r.update(lat[r["method"]])
+
+    card_path = model_path.with_name("model_card.json") if model_path.name == "model.onnx" else \
+        model_path.with_name(model_path.stem + ".model_card.json")
+    card = json.loads(card_path.read_text()) if card_path.is_file() else {}
+    training = card.get("training", {})
+    fp32 = rows[0]
+    cov = [fp32["detail"]["within_1_sigma"], fp32["detail"]["within_2_sigma"]]
+    targets = {
+        "rmse_le_0.5px": {k: fp32[f"rmse_{k}_px"] <= RMSE_TARGET_PX for k in ("x", "y", "r")},
+        "within_1_sigma_68_pm_5": {k: abs(cov[0][i] - COVERAGE_1SIGMA) <= COVERAGE_SLACK[0]
+                                   for i, k in enumerate(("x", "y", "r"))},
+        "within_2_sigma_95_pm_3": {k: abs(cov[1][i] - COVERAGE_2SIGMA) <= COVERAGE_SLACK[1]
+                                   for i, k in enumerate(("x", "y", "r"))},
+        "onnxruntime_not_slower_than_hough": lat["onnxruntime fp32"]["median_ms"]
+        <= lat["HoughCircles (basilisk)"]["median_ms"],
+    }
+    columns = ["method", "rmse_x_px", "rmse_y_px", "rmse_r_px", "in1sig_%", "in2sig_%", "median_ms", "p90_ms"]
+    report("marsnet", "MarsNet, held-out Table 6 episodes (coverage x / y / r; ms per frame, batch 1, 1 thread)", columns, rows,
+           {"data": str(Path(args.data).resolve()), "model": str(model_path), "samples": int(len(images)),
+            "load_average": os.getloadavg(), "targets": targets,
+            "training": {k: training.get(k) for k in ("seconds", "images_per_s", "device", "threads", "epochs_run")},
+            "training_samples": card.get("split", {}).get("train_samples")})
+    print("targets:", json.dumps(targets))
+    if training:
+        print(f"training: {training.get('seconds', float('nan')):.0f} s on {training.get('device')} "
+              f"({training.get('threads')} threads), {training.get('images_per_s', float('nan')):.0f} images/s, "
+              f"{training.get('epochs_run')} epochs")
+
+
+if __name__ == "__main__":
+    main()
