@@ -1,7 +1,10 @@
 """Dataset-factory benchmark: end-to-end labelled 512 x 512 images per second of a job (default: the `quick` preset,
 the issue-12 headline) with 2 workers on 2 cores, for the old and the new render method side by side
 (``render.method = "mitsuba"`` and the default), against the bare render + capture in one process (the factory's
-overhead); then shard write and read rates and loader throughput. The load average is printed and stored.
+overhead); then shard write and read rates and loader throughput. The load average is printed and stored; on a
+shared machine the wall-clock rates drop with it, so each row also has the CPU seconds per image (this process,
+its threads and its finished worker processes) and ``cpu_bound_images_per_s`` = cores used / CPU seconds per
+image, the rate the same work reaches on otherwise idle cores if it stays CPU-bound.
 
     .venv/bin/python bench/dataset.py [--preset quick] [--images N] [--one-worker]
 """
@@ -10,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import resource
 import shutil
 import sys
 import tempfile
@@ -29,11 +33,17 @@ from marsopnav.datasets.shards import rows_to_table, write_shard
 PAPER_IMAGES = 90_000
 
 
-def bare_render_s(spec, n: int) -> float:
-    """Seconds per image for render + capture alone, in this process, Dr.Jit on all cores."""
+def cpu_s() -> float:
+    """CPU seconds used so far by this process (all its threads) and its waited-for children."""
+    me, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return me.ru_utime + me.ru_stime + kids.ru_utime + kids.ru_stime
+
+
+def bare_render_s(spec, n: int) -> tuple[float, float]:
+    """Wall and CPU seconds per image for render + capture alone, in this process, Dr.Jit on all cores."""
     from marsopnav.config import build_setup
 
-    times = []
+    times, cpus = [], []
     orbits: dict = {}
     for sid in range(n):
         ep, idx = spec.locate(sid)
@@ -41,12 +51,13 @@ def bare_render_s(spec, n: int) -> float:
             orbits[ep] = episode_orbit(spec, ep)
         plan = plan_sample(spec, ep, idx, orbits[ep])
         setup = build_setup(plan.config, spec.base_dir)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), cpu_s()
         res = setup.render()
         setup.capture(res, plan.noise_rng)
         if sid > 0:  # the first render compiles the kernel
             times.append(time.perf_counter() - t0)
-    return float(np.median(times))
+            cpus.append(cpu_s() - c0)
+    return float(np.median(times)), float(np.median(cpus))
 
 
 def job_sets(images: int, per_ep: int, method: str | None) -> list[str]:
@@ -59,27 +70,38 @@ def factory_rows(preset: str, images: int, workers_list, method: str | None, wor
     """Bare and factory rates for one render method (``None``: the preset's own setting)."""
     per_ep = 12
     spec = load_job(preset, job_sets(images, per_ep, method))
-    small = load_job(preset, job_sets(max(per_ep, images // 3), per_ep, method))
+    # The smaller job must keep every worker busy too (a whole number of shards per worker), or the difference
+    # between the two jobs would not be the steady-state rate of all workers.
+    small = load_job(preset, job_sets(per_ep * max(workers_list) * max(1, images // (2 * per_ep * max(workers_list))),
+                                      per_ep, method))
     n = spec.job.n_samples
-    bare = bare_render_s(spec, min(n, 12))
+    bare, bare_cpu = bare_render_s(spec, min(n, 12))
+    cores = os.cpu_count() or 1
     rows = [{"method": label, "stage": "bare render + capture (1 process, 2 threads)", "images": min(n, 12) - 1,
-             "images_per_s": 1 / bare, "overhead_vs_bare": 0.0, "load_average_1min": os.getloadavg()[0]}]
+             "images_per_s": 1 / bare, "overhead_vs_bare": 0.0, "cpu_s_per_image": bare_cpu,
+             "cpu_bound_images_per_s": cores / bare_cpu, "load_average_1min": os.getloadavg()[0]}]
     for workers in workers_list:
-        times = {}
+        times, cpus = {}, {}
         for name, job in (("small", small), ("full", spec)):
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), cpu_s()
             summary = run_job(job, work / f"{label}-w{workers}-{name}", workers=workers, progress=False,
                               on_note=lambda m: None)
-            times[name] = time.perf_counter() - t0
+            times[name], cpus[name] = time.perf_counter() - t0, cpu_s() - c0
         rate = n / times["full"]
         # The marginal rate between the two job sizes leaves out the fixed start-up (spawn, imports, JIT).
         marginal = (n - small.job.n_samples) / (times["full"] - times["small"])
+        # CPU seconds per image (workers included once they exit): what the job would cost on idle cores.
+        cpu_full = cpus["full"] / n
+        cpu_marginal = (cpus["full"] - cpus["small"]) / (n - small.job.n_samples)
         rows.append({"method": label, "stage": f"factory, {workers} worker(s), incl. start-up", "images": n,
                      "images_per_s": rate, "overhead_vs_bare": (1 / rate) / bare - 1.0, "complete": summary.complete,
+                     "cpu_s_per_image": cpu_full, "cpu_bound_images_per_s": min(workers, cores) / cpu_full,
                      "load_average_1min": os.getloadavg()[0]})
         rows.append({"method": label, "stage": f"factory, {workers} worker(s), steady state",
                      "images": n - small.job.n_samples, "images_per_s": marginal,
-                     "overhead_vs_bare": (1 / marginal) / bare - 1.0, "load_average_1min": os.getloadavg()[0]})
+                     "overhead_vs_bare": (1 / marginal) / bare - 1.0, "cpu_s_per_image": cpu_marginal,
+                     "cpu_bound_images_per_s": min(workers, cores) / cpu_marginal,
+                     "load_average_1min": os.getloadavg()[0]})
         print(rows[-2:], flush=True)
     return rows
 
@@ -137,7 +159,8 @@ def main(argv=None) -> None:
     print(scale)
     print(f"load average (1, 5, 15 min): start {load_start}, end {load_end} on {os.cpu_count()} cores")
     report("dataset", f"{args.preset} at 512 x 512 (2 cores): old and new render method",
-           ["method", "stage", "images", "images_per_s", "overhead_vs_bare", "mb_per_s", "load_average_1min"], rows,
+           ["method", "stage", "images", "images_per_s", "overhead_vs_bare", "cpu_s_per_image",
+            "cpu_bound_images_per_s", "mb_per_s", "load_average_1min"], rows,
            {"paper_scale": scale, "preset": args.preset, "load_average_start": load_start, "load_average_end": load_end})
 
 

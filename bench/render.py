@@ -131,12 +131,15 @@ def haze_rows(spp: int) -> list[dict]:
 
 def speed_rows(spps, reps: int, ref_spp: int) -> tuple[list[dict], list[dict]]:
     """Both methods at each spp, with and without the Viking map, against one old-method reference per map; and
-    the two methods' references against each other (the new method's bias, measured at high spp)."""
+    the two methods' references against each other (the new method's bias, measured at high spp). The two methods'
+    timed renders alternate, so a change of the machine's load hits both alike; CPU seconds (this process and its
+    threads) are recorded beside the wall-clock seconds."""
     rows, refs = [], []
+    methods = ("mitsuba", "convex")
     for albedo_map in ["viking", "none"]:
         base = [f"scene.albedo_map={albedo_map}"]
         refs_here = {}
-        for method in ("mitsuba", "convex"):
+        for method in methods:
             clear_scene_cache()
             cfg, base_dir = load_render_config(None, base + [f"render.spp={ref_spp}", "render.seed=999",
                                                               f"render.method={method}"])
@@ -151,18 +154,30 @@ def speed_rows(spps, reps: int, ref_spp: int) -> tuple[list[dict], list[dict]]:
                                                                   ref.electrons_per_s, mask)})
         print(refs[-1], flush=True)
         for spp in spps:
-            for method in ("mitsuba", "convex"):
-                clear_scene_cache()
+            clear_scene_cache()
+            setups, firsts, first_s = {}, {}, {}
+            for method in methods:
                 cfg, _ = load_render_config(None, base + [f"render.spp={spp}", f"render.method={method}"])
-                setup = build_setup(cfg, base_dir)
+                setups[method] = build_setup(cfg, base_dir)
                 t0 = time.perf_counter()
-                first = setup.render()
-                first_s = time.perf_counter() - t0
-                per_image = time_renders(setup, reps)
+                firsts[method] = setups[method].render()
+                first_s[method] = time.perf_counter() - t0
+            wall = {m: [] for m in methods}
+            cpu = {m: [] for m in methods}
+            for k in range(reps):
+                for method in methods:
+                    setups[method].seed = 100 + k
+                    t0, c0 = time.perf_counter(), time.process_time()
+                    setups[method].render()
+                    wall[method].append(time.perf_counter() - t0)
+                    cpu[method].append(time.process_time() - c0)
+            for method in methods:
+                per_image, first = float(np.median(wall[method])), firsts[method]
                 rows.append({
                     "albedo_map": albedo_map, "method": method, "spp": spp, "variant": first.variant,
                     "s_per_image": per_image, "images_per_s": 1.0 / per_image,
-                    "first_render_s": first_s, "jit_and_build_s": first_s - per_image,
+                    "cpu_s_per_image": float(np.median(cpu[method])),
+                    "first_render_s": first_s[method], "jit_and_build_s": first_s[method] - per_image,
                     "error_electrons_pct": 100 * rel_error(first.electrons_per_s, ref.electrons_per_s, mask),
                     "error_radiance_pct": 100 * rel_error(first.radiance_w_per_m2_sr, ref.radiance_w_per_m2_sr, mask),
                     "interior_pixels": int(mask.sum()), "load_average_1min": os.getloadavg()[0],
@@ -194,8 +209,8 @@ def main(argv=None) -> None:
     print(f"load average (1, 5, 15 min): start {load_start}, end {extra['load_average_end']} on {os.cpu_count()} cores")
     report(
         "render", "512 x 512 render of the default scene (paper camera, reference orbit, 2 cores): old and new method",
-        ["albedo_map", "method", "spp", "s_per_image", "images_per_s", "jit_and_build_s", "error_electrons_pct",
-         "error_radiance_pct", "load_average_1min"],
+        ["albedo_map", "method", "spp", "s_per_image", "cpu_s_per_image", "images_per_s", "jit_and_build_s",
+         "error_electrons_pct", "error_radiance_pct", "load_average_1min"],
         rows, extra,
     )
 
