@@ -24,6 +24,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import report
+
 from marsopnav.datasets import ShardDataset
 from marsopnav.datasets.jobspec import load_job
 from marsopnav.datasets.runner import run_job
@@ -138,7 +139,8 @@ def main(argv=None) -> None:
             for i in range(len(ds)):
                 ds[i]
         r_s = (time.perf_counter() - t0) / (3 * len(ds))
-        rows.append({"stage": "loader: ShardDataset random access (1 core)", "images": 3 * len(ds), "images_per_s": 1 / r_s})
+        rows.append({"stage": "loader: ShardDataset random access (1 core)", "images": 3 * len(ds),
+                     "images_per_s": 1 / r_s})
         ds_seq = ShardDataset(ds_dir, cache_row_groups=64)
         t0 = time.perf_counter()
         for i in range(len(ds_seq)):
@@ -161,7 +163,8 @@ def main(argv=None) -> None:
     report("dataset", f"{args.preset} at 512 x 512 (2 cores): old and new render method",
            ["method", "stage", "images", "images_per_s", "overhead_vs_bare", "cpu_s_per_image",
             "cpu_bound_images_per_s", "mb_per_s", "load_average_1min"], rows,
-           {"paper_scale": scale, "preset": args.preset, "load_average_start": load_start, "load_average_end": load_end})
+           {"paper_scale": scale, "preset": args.preset, "load_average_start": load_start,
+            "load_average_end": load_end})
 
 
 if __name__ == "__main__":

@@ -23,10 +23,10 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import report
-from marsopnav.renderer.render import clear_scene_cache
-from marsopnav.scenes.shape import ellipsoid_normals, ray_ellipsoid
 
 from marsopnav.config import build_setup, load_render_config
+from marsopnav.renderer.render import clear_scene_cache
+from marsopnav.scenes.shape import ellipsoid_normals, ray_ellipsoid
 
 
 def interior_mask(setup, margin_px: int = 3) -> np.ndarray:
@@ -119,7 +119,8 @@ def haze_rows(spp: int) -> list[dict]:
             t0 = time.perf_counter()
             res = setup.render()
             lab = res.labels
-            edge = limb_edge_px(res.electrons_per_s, lab.center_x_px, lab.center_y_px, lab.radius_px, lab.sun_direction_cam)
+            edge = limb_edge_px(res.electrons_per_s, lab.center_x_px, lab.center_y_px, lab.radius_px,
+                                lab.sun_direction_cam)
             results[tau] = (edge, time.perf_counter() - t0)
         for tau in (0.5, 0.9):
             rows.append({"range_km": range_km, "optical_depth": tau,
