@@ -22,6 +22,10 @@ towards the Sun at each camera hit with no shadow ray; a scene with relief uses 
 and a scene with dust haze the volumetric path tracer ``volpath`` through nested homogeneous layer shells
 (:mod:`marsopnav.scenes.atmosphere`), each a mesh of the ellipsoid grown by the layer's top height with a ``null``
 BSDF and the layer's medium inside.
+
+``SceneSpec.method = "convex"`` (:func:`resolve_method`; the default for the bare ellipsoid in llvm_ad_spectral)
+builds no Mitsuba scene at all: :mod:`marsopnav.renderer.convex_kernel` renders the same film channels with the
+same surface BSDF, analytically and over the disk's pixels only.
 """
 
 from __future__ import annotations
@@ -30,11 +34,8 @@ import functools
 from dataclasses import dataclass
 
 import numpy as np
-from marsopnav.scenes.atmosphere import (
-    DustHaze,
-    layer_boundaries_km,
-    layer_extinction_per_km,
-)
+
+from marsopnav.scenes.atmosphere import DustHaze, layer_boundaries_km, layer_extinction_per_km
 from marsopnav.scenes.constants import PLANCK_J_S, SPEED_OF_LIGHT_M_PER_S
 from marsopnav.scenes.photometry import PhotometricLaw
 from marsopnav.scenes.shape import ellipsoid_mesh
@@ -211,7 +212,8 @@ def _mesh(mi, name, verts, faces, normals, bsdf=None, interior=None, exterior=No
 
 
 class MarsScene:
-    """A built Mitsuba scene that renders Mars for any camera pose and Sun direction."""
+    """A built Mitsuba scene (or, for ``method = "convex"``, the convex kernel) that renders Mars for any camera pose
+    and Sun direction."""
 
     def __init__(self, spec: SceneSpec, response: np.ndarray, reflectance_shape: np.ndarray,
                  albedo_map_rgb: np.ndarray | None, fov_x_deg: float, dem_m: np.ndarray | None = None,

@@ -9,20 +9,11 @@ default in tests/test_render_geometry.py, tests/test_render_radiometry.py and te
 
 import numpy as np
 import pytest
-from helpers import setup_from
 
 from marsopnav.renderer.config_schema import ConfigError
-from marsopnav.renderer.convex_kernel import (
-    classify_pixels,
-    sobol_02_points,
-    wavelength_tables,
-)
-from marsopnav.scenes.spectra import (
-    GRID_NM,
-    GRID_STEP_NM,
-    solar_irradiance_1au,
-    spectral_response,
-)
+from marsopnav.renderer.convex_kernel import classify_pixels, sobol_02_points, wavelength_tables
+from marsopnav.scenes.spectra import GRID_NM, GRID_STEP_NM, solar_irradiance_1au, spectral_response
+from helpers import setup_from
 
 #: The interior means of the two methods at 48 spp must agree to 0.2 % (measured 0.01-0.02 %): a bias of the
 #: new path larger than that would show.
