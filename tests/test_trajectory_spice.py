@@ -224,3 +224,20 @@ def test_ik_problems_are_named(mission, tmp_path, edit, needle):
     kernels.append(str(tmp_path / "cam.ti"))
     with pytest.raises(SpiceError, match="job.trajectory.spice.instrument = 'TESTSAT_CAM': .*" + needle):
         read_spice(_spec(mission, kernels=kernels, instrument="TESTSAT_CAM"), mission.directory)
+
+
+def test_the_cli_prints_the_install_hint_whole(tmp_path):
+    """Without spiceypy, ``marsopnav render`` of a SPICE job exits 2 with the hint, brackets and all."""
+    import subprocess
+
+    job = tmp_path / "job.toml"
+    job.write_text(
+        f'[job]\n[job.trajectory.spice]\nkernels = ["k.bsp"]\nobserver = "MEX"\nepochs_utc = ["{EPOCH_UTC}"]\n'
+    )
+    code = (
+        "import sys; sys.modules['spiceypy'] = None; from marsopnav.cli import main; "
+        f"sys.argv = ['marsopnav', 'render', {str(job)!r}, '--out', {str(tmp_path / 'o')!r}]; main()"
+    )
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=tmp_path, timeout=120)
+    assert r.returncode == 2, r.stderr
+    assert INSTALL_HINT in " ".join(r.stderr.split()) and "Traceback" not in r.stderr
