@@ -1,4 +1,4 @@
-"""Render a small job and train-style read it back into torch: a DataLoader over the shards.
+"""Render a small job and read it back into torch as a training loop would: a DataLoader over the shards.
 
     .venv/bin/python examples/small_job_torch.py --out out/examples/job
     .venv/bin/python examples/small_job_torch.py --out out/examples/job4 --set job.episodes=4 \
