@@ -23,7 +23,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from .shards import IMAGE_COLUMNS, DatasetShards, ShardError, ShardReader, dataset_shards
+from .shards import IMAGE_COLUMNS, DatasetShards, ShardError, dataset_shards
 
 FORMATS = ("png", "hf")
 PATH_KEYS = {"csv", "images", "files"}
@@ -40,7 +40,7 @@ def _png_bytes(image: np.ndarray) -> bytes:
 
 
 def _scalar_columns(shards: DatasetShards) -> list[str]:
-    schema = ShardReader(shards.paths[0]).schema()
+    schema = shards.open(0).schema()
     out = []
     for f in schema:
         if f.name in IMAGE_COLUMNS or f.name.endswith("_shape") or f.name.endswith("_dtype"):
@@ -67,8 +67,10 @@ def export(directory: Path, fmt: str, out: Path) -> dict:
     if out.exists() and (not out.is_dir() or any(out.iterdir())):
         raise ShardError(f"--out {out} is not an empty directory; choose an empty or new one")
     shards = dataset_shards(directory)
-    columns = [n for n in ShardReader(shards.paths[0]).schema().names if not n.startswith("electrons")]
-    first = ShardReader(shards.paths[0]).read(0, ["image_dtype"]).column(0)[0].as_py()
+    head = shards.open(0)
+    columns = [n for n in head.schema().names if not n.startswith("electrons")]
+    first = head.read(0, ["image_dtype"]).column(0)[0].as_py()
+    head.close()
     if first not in ("uint8", "uint16"):
         raise ShardError(
             f"{directory} stores {first} images (sensor mode 'none'); PNG and HF exports need the 8- or "

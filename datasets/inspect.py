@@ -16,7 +16,6 @@ from .shards import (
     MANIFEST,
     DatasetShards,
     ShardError,
-    ShardReader,
     dataset_shards,
     invalid_reason,
     read_manifest,
@@ -53,7 +52,7 @@ def summarize(directory: Path, bins: int = 10) -> dict:
     shards = dataset_shards(directory, allow_missing=True, warn=False)
     manifest = shards.manifest
     t = _label_table(shards)
-    schema = ShardReader(shards.paths[0]).schema()
+    schema = shards.open(0).schema()
     candidates = list(SUMMARY_COLUMNS) + [n for n in t.column_names if n.startswith("drawn.")]
     numeric = [
         c

@@ -29,14 +29,11 @@ class _Index:
 
     def __init__(self, directory: Path, allow_missing: bool = False):
         self.directory = Path(directory)
-        shards = dataset_shards(self.directory, allow_missing=allow_missing)
-        self.files, self.first_sample = shards.paths, shards.first_sample
+        self.shards = dataset_shards(self.directory, allow_missing=allow_missing)
         self.locations = []
-        for fi, f in enumerate(self.files):
-            reader = ShardReader(f, self.first_sample[fi])
+        for fi, reader in enumerate(self.shards.readers()):
             for rg, n in enumerate(reader.group_rows):
                 self.locations.extend((fi, rg, r) for r in range(n))
-            reader.close()
 
 
 class _OpenFiles:
@@ -48,7 +45,7 @@ class _OpenFiles:
     def get(self, fi: int) -> ShardReader:
         reader = self.open.get(fi)
         if reader is None:
-            reader = self.open[fi] = ShardReader(self.index.files[fi], self.index.first_sample[fi])
+            reader = self.open[fi] = self.index.shards.open(fi)
             while len(self.open) > self.limit:
                 self.open.popitem(last=False)[1].close()
         else:

@@ -222,21 +222,39 @@ def shard_files(directory: Path) -> list[Path]:
 class DatasetShards:
     """The shards of a dataset as its manifest lists them, in sample order.
 
-    ``paths[k]`` holds samples from ``first_sample[k]``; ``missing`` names the job's shards that are not there
-    (unrendered, deleted, or on disk without a manifest entry); ``unlisted`` the shard-named files the manifest
-    does not list (ignored)."""
+    ``paths[k]`` holds ``rows[k]`` samples from ``first_sample[k]``; ``missing`` names the job's shards that are
+    not there (unrendered, deleted, or on disk without a manifest entry); ``unlisted`` the shard-named files the
+    manifest does not list (ignored)."""
 
     directory: Path
     manifest: dict
     paths: list[Path] = field(default_factory=list)
     first_sample: list[int] = field(default_factory=list)
+    rows: list[int] = field(default_factory=list)
     missing: list[str] = field(default_factory=list)
     unlisted: list[str] = field(default_factory=list)
 
+    def open(self, k: int) -> ShardReader:
+        """Shard ``k``, checked against its manifest entry: this job's fingerprint and the listed row count (a
+        shard of another job copied under a listed name is an error, not extra samples)."""
+        reader = ShardReader(self.paths[k], self.first_sample[k])
+        meta = reader.schema().metadata or {}
+        job = meta.get(b"marsopnav.job_sha256", b"").decode()
+        problem = None
+        if job != self.manifest.get("job_sha256"):
+            problem = f"belongs to another job (job_sha256 {job[:12] or '?'}...)"
+        elif reader.num_rows != self.rows[k]:
+            problem = f"holds {reader.num_rows} rows, the manifest says {self.rows[k]}"
+        if problem is not None:
+            reader.close()
+            raise ShardError(f"{self.paths[k]}: {problem}; run marsopnav inspect --verify")
+        return reader
+
     def readers(self):
-        """A :class:`ShardReader` for each shard in sample order, each closed once the next is asked for."""
-        for path, first in zip(self.paths, self.first_sample):
-            reader = ShardReader(path, first)
+        """A checked :class:`ShardReader` (:meth:`open`) for each shard in sample order, each closed once the next
+        is asked for."""
+        for k in range(len(self.paths)):
+            reader = self.open(k)
             try:
                 yield reader
             finally:
@@ -262,6 +280,7 @@ def dataset_shards(directory: Path, allow_missing: bool = False, warn: bool = Tr
         if path.exists():
             out.paths.append(path)
             out.first_sample.append(int(e["index"]) * shard_size)
+            out.rows.append(int(e["rows"]))
     present = {p.name for p in out.paths}
     out.missing = [shard_name(k) for k in range(n_shards) if shard_name(k) not in present]
     out.unlisted = sorted(p.name for p in shard_files(directory) if p.name not in manifest["shards"])

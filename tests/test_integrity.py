@@ -172,3 +172,11 @@ def test_loader_reads_without_warnings_when_whole(reference):
         warnings.simplefilter("error")
         ds = ShardDataset(reference)
         assert len(ds) == 6 and ds[5][1]["sample_id"] == 5
+
+
+def test_a_shard_of_another_job_under_a_listed_name_is_named(copy):
+    t = pq.read_table(copy / "shard-00001.parquet")
+    meta = {**t.schema.metadata, b"marsopnav.job_sha256": b"0" * 64}
+    pq.write_table(t.replace_schema_metadata(meta), copy / "shard-00001.parquet")
+    with pytest.raises(ShardError, match=r"shard-00001\.parquet: belongs to another job"):
+        ShardDataset(copy)
