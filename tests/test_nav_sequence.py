@@ -153,3 +153,16 @@ def test_nav_eval_bad_inputs(sequence, tmp_path):
     res = runner.invoke(app, ["nav-eval", str(sequence), "--method", "cnn", "--model", str(tmp_path / "none.onnx"),
                               "--report", str(tmp_path / "r")])
     assert res.exit_code == 2 and "none.onnx" in res.output
+
+
+def test_nav_eval_python_call_matches_the_command(sequence, tmp_path):
+    """marsopnav.nav.api.nav_eval is what the command runs: the same summary for the same options."""
+    from marsopnav.nav.api import nav_eval
+
+    summary = nav_eval(sequence, tmp_path / "api", method="limb", limit=4)
+    res = CliRunner().invoke(app, ["nav-eval", str(sequence), "--method", "limb", "--limit", "4", "--report",
+                                   str(tmp_path / "cli"), "-q"])
+    assert res.exit_code == 0, res.output
+    from_cli = json.loads((tmp_path / "cli" / "summary.json").read_text())
+    assert summary["methods"]["limb"]["position_rms_percent"] == from_cli["methods"]["limb"]["position_rms_percent"]
+    assert summary["methods"]["limb"]["images"] == 4

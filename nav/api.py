@@ -1,0 +1,60 @@
+"""``nav_eval``: the navigation evaluation as one Python call (the ``marsopnav nav-eval`` command is a thin layer).
+
+See :mod:`marsopnav.nav.evaluate` for what is measured and filtered and :mod:`marsopnav.nav.report` for the files.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+
+
+def nav_eval(seq_dir, report, method: str = "all", runs: int = 1, seed: int = 0, model=None,
+             noise_sf: float = 1.0, limb_offset_px: float | None = None, limb_calibration=None,
+             limit: int | None = None, progress=None) -> dict:
+    """Evaluate every requested method on the sequences of ``seq_dir`` and write the report into ``report``.
+
+    ``method``: ``hough``, ``hough-tuned``, ``limb``, ``cnn`` (comma-separated) or ``all`` (``cnn`` only when a
+    model is available); ``model``: an ONNX file for ``cnn`` (default: the shipped one); ``limb_calibration``: a
+    dataset of other frames with known truth (same camera and sensor) on which the limb detector's edge offset and
+    covariance scale are measured; ``limb_offset_px`` sets the offset directly. ``progress(stage, total)`` returns a
+    callable advanced once per frame (``None``: silent). Returns the summary written to ``summary.json``; errors
+    are :class:`marsopnav.scenes.errors.MarsOpNavError` subclasses naming the problem.
+    """
+    from .cnn import CNNOptions, load_cnn, model_available
+    from .evaluate import EvalOptions, calibrate_limb, evaluate, parse_methods
+    from .limb import LimbOptions
+    from .report import write_report
+    from .sequences import check_sequences, count_frames, dataset_job, iter_frames
+    from .ukf import UKFOptions
+
+    seq_dir = Path(seq_dir)
+    job = check_sequences(seq_dir)
+    model_path = str(model) if model else None
+    cnn_ok, cnn_why = model_available(model_path)
+    methods = parse_methods(method, cnn_ok)
+    predictor = load_cnn(CNNOptions(model_path=model_path)) if "cnn" in methods else None
+    sigma_deg = float(job.get("attitude", {}).get("star_tracker_sigma_deg", 1.0 / 3600.0))
+    limb = LimbOptions()
+    calibration = None
+    if limb_calibration is not None:
+        dataset_job(Path(limb_calibration))
+        calibration = calibrate_limb(list(iter_frames(Path(limb_calibration))), limb)
+        limb = replace(limb, edge_offset_px=calibration["offset_px"], correlation_px=calibration["correlation_px"])
+    if limb_offset_px is not None:
+        limb = replace(limb, edge_offset_px=float(limb_offset_px))
+    options = EvalOptions(runs=runs, seed=seed, star_tracker_sigma_deg=sigma_deg, limb=limb.check(),
+                          ukf=replace(UKFOptions(), noise_sf=noise_sf)).check()
+    total = count_frames(seq_dir) if limit is None else min(limit, count_frames(seq_dir))
+    step = progress("reading", total) if progress else None
+    frames = []
+    for f in iter_frames(seq_dir, limit):
+        frames.append(f)
+        if step:
+            step()
+    step = progress(f"measuring ({', '.join(methods)})", len(frames)) if progress else None
+    evaluation = evaluate(frames, methods, options, predictor, progress=step)
+    extra = {"job": job.get("name"), "runs": runs, "seed": seed, "noise_sf": noise_sf,
+             "limb_edge_offset_px": limb.edge_offset_px, "limb_calibration": calibration,
+             "cnn": "used" if "cnn" in methods else (f"skipped: {cnn_why}" if not cnn_ok else "not requested")}
+    return write_report(evaluation, frames, Path(report), str(seq_dir), extra)
