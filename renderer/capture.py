@@ -168,7 +168,8 @@ class BasiliskDetector:
 @dataclass(frozen=True)
 class PhysicalDetector:
     """A physical sensor (:func:`marsopnav.renderer.sensor.expose`, uint16 DN), with motion smear over the
-    exposure and the RGGB mosaic of a colour render. Auto-exposure is chosen here (the smear needs its length) and
+    exposure and the RGGB mosaic of a colour render (whose sites get the sensor's ``white_balance_rgb`` gains
+    before the ADC). Auto-exposure is chosen here (the smear needs its length) and
     recorded as ``sensor_auto_exposure`` and ``sensor_auto_exposure_capped`` (at ``auto_exposure_max_s``)."""
 
     params: SensorParams
@@ -181,10 +182,11 @@ class PhysicalDetector:
         if np.any(rate[:2] != 0):
             kernel = motion_smear_kernel(image_rate_px_per_s(rate[:2], intr.fx_px), exposure)
             img = _per_channel(lambda x: apply_psf(x, kernel), img)
+        cfa = None
         if img.ndim == 3:
             img = bayer_mosaic(np.moveaxis(img, 2, 0)).astype(np.float32)
-            cols["cfa"] = "rggb"
-        dn, info = expose(img, p, rng, exposure_s=exposure)
+            cfa = cols["cfa"] = "rggb"
+        dn, info = expose(img, p, rng, exposure_s=exposure, cfa=cfa)
         info.update(auto_exposure=auto, auto_exposure_capped=bool(auto and exposure >= p.auto_exposure_max_s))
         cols.update(
             sensor_mode="physical",

@@ -355,6 +355,15 @@ class OpticsConfig(Strict):
     psf: str = "none"
     psf_sigma_px: float = Field(default=1.0, gt=0.0)
     defocus_radius_px: float = Field(default=1.0, gt=0.0)
+    #: ``psf = "core-halo"``: the core (``gaussian`` of ``psf_sigma_px``, or ``airy``) plus a halo holding
+    #: ``halo_fraction`` of the energy (:func:`marsopnav.renderer.optics.core_halo_psf`).
+    psf_core: Literal["gaussian", "airy"] = "gaussian"
+    halo_fraction: float = Field(default=0.0, ge=0.0, lt=1.0)
+    halo_profile: Literal["power", "exponential"] = "power"
+    halo_scale_px: float = Field(default=5.0, gt=0.0)
+    #: Far-wing slope of the ``power`` halo, brightness ~ r^-halo_power (> 2 for a finite energy).
+    halo_power: float = Field(default=3.0, gt=2.0)
+    halo_radius_px: int = Field(default=128, ge=1, le=4096)
     vignetting: str = "natural"
     distortion: dict[str, float] = Field(default_factory=dict)
 
@@ -364,6 +373,12 @@ class OpticsConfig(Strict):
                 self.psf,
                 self.psf_sigma_px,
                 self.defocus_radius_px,
+                self.psf_core,
+                self.halo_fraction,
+                self.halo_profile,
+                self.halo_scale_px,
+                self.halo_power,
+                self.halo_radius_px,
                 self.vignetting,
                 tuple(sorted(self.distortion.items())),
             )
@@ -372,10 +387,10 @@ class OpticsConfig(Strict):
     @field_validator("psf")
     @classmethod
     def _psf(cls, v: str) -> str:
-        if v not in ("none", "gaussian", "airy", "defocus") and not v.lower().endswith(
+        if v not in ("none", "gaussian", "airy", "defocus", "core-halo") and not v.lower().endswith(
             (".npy", ".png", ".tif", ".tiff", ".exr")
         ):
-            raise ValueError("expected none, gaussian, airy, defocus or a kernel file (.npy or an image)")
+            raise ValueError("expected none, gaussian, airy, defocus, core-halo or a kernel file (.npy or an image)")
         return v
 
     @field_validator("distortion")

@@ -78,8 +78,9 @@ def airy_radius_px(wavelength_nm: float, f_number: float, pixel_pitch_um: float)
     return 1.2196698912665045 * wavelength_nm * 1e-3 * f_number / pixel_pitch_um
 
 
-def airy_psf(wavelength_nm: float, f_number: float, pixel_pitch_um: float, oversample: int = 8,
-             radius_px: int | None = None) -> np.ndarray:
+def airy_psf(
+    wavelength_nm: float, f_number: float, pixel_pitch_um: float, oversample: int = 8, radius_px: int | None = None
+) -> np.ndarray:
     """The diffraction PSF of a clear circular aperture, integrated over each pixel, normalized to sum 1.
 
     Fraunhofer diffraction by a circular aperture (Goodman, *Introduction to Fourier Optics*, 3rd ed., ch. 4):
@@ -119,6 +120,80 @@ def defocus_psf(radius_px: float, oversample: int = 8) -> np.ndarray:
     c = _subpixel_grid(r, oversample)
     inside = (np.hypot(c[:, None], c[None, :]) <= radius_px).astype(np.float64)
     return _normalized(_pixel_integrate(inside, r, oversample))
+
+
+#: Halo profiles of :func:`halo_psf`: surface brightness as a function of ``u = r / halo_scale_px``.
+HALO_PROFILES = ("power", "exponential")
+
+
+def halo_encircled_energy(radius_px, scale_px: float, power: float, profile: str = "power"):
+    """Energy of the un-normalized halo profile inside radius ``radius_px`` (px^2 times the central brightness 1).
+
+    ``"power"``: ``h(r) = (1 + (r / s)^2)^(-p / 2)`` (a Moffat profile, Moffat 1969, A&A 3, 455, with ``beta = p / 2``;
+    far out it falls as ``r^-p``, the power-law wing of scattered light), whose integral over the disk is
+    ``2 pi int_0^R h r dr = pi s^2 (1 - (1 + R^2 / s^2)^(1 - p / 2)) / (p / 2 - 1)`` (``p > 2``: finite energy).
+    ``"exponential"``: ``h(r) = exp(-r / s)``, integral ``2 pi s^2 (1 - (1 + R / s) exp(-R / s))``.
+    """
+    r = np.asarray(radius_px, dtype=np.float64)
+    s = float(scale_px)
+    if profile == "power":
+        b = 0.5 * float(power)
+        return np.pi * s * s * (1.0 - (1.0 + (r / s) ** 2) ** (1.0 - b)) / (b - 1.0)
+    if profile == "exponential":
+        return 2.0 * np.pi * s * s * (1.0 - (1.0 + r / s) * np.exp(-r / s))
+    raise OpticsError(f"optics.halo_profile = {profile!r}: expected one of {list(HALO_PROFILES)}")
+
+
+def halo_psf(
+    scale_px: float, power: float = 3.0, profile: str = "power", radius_px: int = 128, oversample: int = 4
+) -> np.ndarray:
+    """The wide halo of scattered light alone: the profile of :func:`halo_encircled_energy` cut at ``radius_px`` (a
+    disk: every sub-sample farther than ``radius_px`` from the centre is 0), integrated over each pixel from
+    ``oversample^2`` sub-pixel midpoints, normalized to sum 1. ``(2 radius + 1)`` square."""
+    for key, v in (("halo_scale_px", scale_px), ("halo_power", power)):
+        if not (math.isfinite(v) and v > 0):
+            raise OpticsError(f"optics.{key} = {v!r}: must be positive")
+    if profile not in HALO_PROFILES:
+        raise OpticsError(f"optics.halo_profile = {profile!r}: expected one of {list(HALO_PROFILES)}")
+    if profile == "power" and not power > 2.0:
+        raise OpticsError(f"optics.halo_power = {power!r}: must exceed 2 (a power-law halo of finite energy)")
+    if int(radius_px) < 1:
+        raise OpticsError(f"optics.halo_radius_px = {radius_px!r}: must be a positive number of pixels")
+    radius_px, oversample = int(radius_px), int(oversample)
+    c = _subpixel_grid(radius_px, oversample)
+    r = np.hypot(c[:, None], c[None, :])
+    u = r / scale_px
+    h = (1.0 + u * u) ** (-0.5 * power) if profile == "power" else np.exp(-u)
+    return _normalized(_pixel_integrate(np.where(r <= radius_px, h, 0.0), radius_px, oversample))
+
+
+def _padded(kernel: np.ndarray, radius_px: int) -> np.ndarray:
+    r = kernel.shape[0] // 2
+    return np.pad(kernel, radius_px - r)
+
+
+def core_halo_psf(
+    core: np.ndarray,
+    halo_fraction: float,
+    halo_scale_px: float,
+    halo_power: float = 3.0,
+    halo_profile: str = "power",
+    halo_radius_px: int = 128,
+) -> np.ndarray:
+    """A PSF with a core and wide wings: ``(1 - f) core + f halo``, normalized to sum 1.
+
+    ``core`` is a square kernel summing to 1 (:func:`gaussian_psf` or :func:`airy_psf`: the imaging PSF), the halo
+    :func:`halo_psf` (stray light scattered by surface roughness, dust and ghosts, whose wings fall as a power of
+    the distance: Peterson 2004, "Stray light calculation methods", in *Handbook of Optics*; a Moffat-like profile
+    fits a lens's measured wing). ``f = halo_fraction`` is exactly the share of the energy in the halo, so the
+    core keeps ``1 - f``. The kernel's side is that of the wider of the two.
+    """
+    f = float(halo_fraction)
+    if not (math.isfinite(f) and 0.0 <= f < 1.0):
+        raise OpticsError(f"optics.halo_fraction = {halo_fraction!r}: must be a fraction in [0, 1)")
+    halo = halo_psf(halo_scale_px, halo_power, halo_profile, halo_radius_px)
+    r = max(core.shape[0], halo.shape[0]) // 2
+    return _normalized((1.0 - f) * _padded(np.asarray(core, np.float64), r) + f * _padded(halo, r))
 
 
 def map_from_file(path) -> np.ndarray:
@@ -167,8 +242,8 @@ def apply_psf(image: np.ndarray, kernel: np.ndarray) -> np.ndarray:
     """Convolve ``image`` ``(H, W)`` with ``kernel`` (odd sides, summing to 1): same shape, float32.
 
     Direct convolution (OpenCV ``filter2D``) when both sides are at most :data:`DIRECT_MAX_SIDE_PX`, FFT
-    (``scipy.signal.fftconvolve``) otherwise; both zero-pad (module docstring), so the image's total is conserved
-    except for flux spread beyond the frame.
+    (``scipy.fft`` real transforms of the zero-padded image and kernel, the kernel's transform cached) otherwise;
+    both zero-pad (module docstring), so the image's total is conserved except for flux spread beyond the frame.
     """
     import cv2
 
@@ -181,11 +256,28 @@ def apply_psf(image: np.ndarray, kernel: np.ndarray) -> np.ndarray:
     if max(kernel.shape) <= DIRECT_MAX_SIDE_PX:
         # filter2D correlates; flipping the kernel makes it a convolution (they differ for asymmetric kernels).
         return cv2.filter2D(img, -1, kernel[::-1, ::-1].astype(np.float32), borderType=cv2.BORDER_CONSTANT)
-    from scipy.signal import fftconvolve
+    import scipy.fft as sfft
 
+    (h, w), (kh, kw) = img.shape, kernel.shape
+    shape = (sfft.next_fast_len(h + kh - 1, real=True), sfft.next_fast_len(w + kw - 1, real=True))
+    full = sfft.irfft2(
+        sfft.rfft2(img, shape) * _kernel_spectrum(kernel.astype(np.float32).tobytes(), kernel.shape, shape), shape
+    )
     # FFT round-off leaves values of order 1e-7 of the peak below zero where the image is black: clip them (a
     # sensor rejects a negative electron rate).
-    return np.maximum(fftconvolve(img, kernel.astype(np.float32), mode="same"), 0.0).astype(np.float32)
+    out = full[kh // 2 : kh // 2 + h, kw // 2 : kw // 2 + w]
+    return np.maximum(out, 0.0).astype(np.float32)
+
+
+@functools.lru_cache(maxsize=8)
+def _kernel_spectrum(kernel_bytes: bytes, kernel_shape: tuple[int, int], shape: tuple[int, int]) -> np.ndarray:
+    """The real FFT of a float32 kernel zero-padded to ``shape``, cached: every frame of a job uses the same PSF
+    (for a 257 x 257 halo on a 512 x 512 frame this halves the convolution's time)."""
+    import scipy.fft as sfft
+
+    spectrum = sfft.rfft2(np.frombuffer(kernel_bytes, np.float32).reshape(kernel_shape), shape)
+    spectrum.flags.writeable = False
+    return spectrum
 
 
 # --------------------------------------------------------------------------------------------------- vignetting
@@ -208,12 +300,11 @@ def vignetting_factor(spec, intr: Intrinsics) -> np.ndarray:
     """
     if isinstance(spec, str):
         if spec != "natural":
-            raise OpticsError(f"optics.vignetting = {spec!r}: expected \"natural\" or a map (array or file)")
+            raise OpticsError(f'optics.vignetting = {spec!r}: expected "natural" or a map (array or file)')
         return np.ones((intr.height_px, intr.width_px), np.float32)
     m = np.asarray(spec, dtype=np.float32)
     if m.shape != (intr.height_px, intr.width_px):
-        raise OpticsError(f"optics.vignetting map has shape {m.shape}, the image is "
-                          f"{(intr.height_px, intr.width_px)}")
+        raise OpticsError(f"optics.vignetting map has shape {m.shape}, the image is {(intr.height_px, intr.width_px)}")
     if not np.isfinite(m).all() or m.min() < 0:
         raise OpticsError("optics.vignetting map must be finite and non-negative")
     return m
@@ -243,7 +334,7 @@ class BrownConrady:
         return not any((self.k1, self.k2, self.k3, self.p1, self.p2))
 
     @classmethod
-    def from_mapping(cls, table: dict) -> "BrownConrady":
+    def from_mapping(cls, table: dict) -> BrownConrady:
         """From a table with any of the keys ``k1, k2, k3, p1, p2`` (errors name the key)."""
         names = {f.name for f in fields(cls)}
         for key, v in table.items():
@@ -280,8 +371,7 @@ def _distortion_jacobian(x, y, c: BrownConrady):
     return a, b, b, d
 
 
-def undistort_normalized(xy_d: np.ndarray, coeffs: BrownConrady, tol: float = 1e-10,
-                         max_iter: int = 50) -> np.ndarray:
+def undistort_normalized(xy_d: np.ndarray, coeffs: BrownConrady, tol: float = 1e-10, max_iter: int = 50) -> np.ndarray:
     """Ideal normalized coordinates ``(..., 2)`` whose distortion is ``xy_d``: Newton's method on the 2 x 2 system
     with the analytic Jacobian, from ``xy_d``, until the residual ``|distort(x) - x_d|`` is below ``tol`` (1e-10 in
     normalized units, about 5e-8 px for f = 500 px). Points where it does not converge (outside the region where the
@@ -380,8 +470,9 @@ def _bilinear_weights(intr: Intrinsics, coeffs: BrownConrady, supersample: int, 
     return idx, wgt
 
 
-def distort_image(image: np.ndarray, intr: Intrinsics, coeffs: BrownConrady, conserve_flux: bool = True,
-                  supersample: int = 1) -> np.ndarray:
+def distort_image(
+    image: np.ndarray, intr: Intrinsics, coeffs: BrownConrady, conserve_flux: bool = True, supersample: int = 1
+) -> np.ndarray:
     """Resample an ideal (pinhole) render into the image the distorting lens forms, same shape, float32.
 
     Each output pixel looks up the ideal image at the undistorted position of its centre (or of ``supersample^2``
@@ -442,8 +533,10 @@ def image_rate_px_per_s(attitude_rate_deg_per_s, focal_length_px: float) -> np.n
     """
     w = np.radians(np.asarray(attitude_rate_deg_per_s, dtype=np.float64))
     if w.shape != (2,):
-        raise OpticsError(f"camera.attitude_rate_deg_per_s: expected the rates about the camera's x and y axes (2,), "
-                          f"got shape {w.shape}")
+        raise OpticsError(
+            f"camera.attitude_rate_deg_per_s: expected the rates about the camera's x and y axes (2,), "
+            f"got shape {w.shape}"
+        )
     return np.array([-focal_length_px * w[1], focal_length_px * w[0]])
 
 
@@ -451,8 +544,10 @@ def roll_smear_px(roll_rate_deg_per_s: float, exposure_s: float, intr: Intrinsic
     """Largest smear, px, that a roll at ``roll_rate_deg_per_s`` about the boresight causes during the exposure (at
     the frame corner farthest from the principal point): what the shift kernel of :func:`motion_smear_kernel`
     leaves out."""
-    r = math.hypot(max(intr.cx_px + 0.5, intr.width_px - 0.5 - intr.cx_px),
-                   max(intr.cy_px + 0.5, intr.height_px - 0.5 - intr.cy_px))
+    r = math.hypot(
+        max(intr.cx_px + 0.5, intr.width_px - 0.5 - intr.cx_px),
+        max(intr.cy_px + 0.5, intr.height_px - 0.5 - intr.cy_px),
+    )
     return abs(math.radians(roll_rate_deg_per_s)) * exposure_s * r
 
 

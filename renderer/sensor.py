@@ -24,7 +24,11 @@ Signal chain (REFERENCE section 5; EMVA 1288 Release 4.0 Linear, section 2; Jane
 5. + read noise (Gaussian, e- rms);
 6. full-well clip, with optional blooming (excess charge spills up and down the column);
 7. dead pixels hold no charge;
-8. ``x 1 / gain_e_per_dn``, quantization by rounding to the nearest DN (``floor(v + 1/2)``; the rounding error
+8. white balance, on a colour (Bayer) sensor: the charge signal of each site times its channel's gain
+   (``white_balance_rgb``, R, G, B), as the per-channel programmable-gain amplifier of a colour camera's analogue
+   front end scales the signal before the ADC (so read noise and shot noise scale with it, the black offset does
+   not, and a gain above 1 can drive a site to the ADC's top code before its well is full);
+9. ``x 1 / gain_e_per_dn``, quantization by rounding to the nearest DN (``floor(v + 1/2)``; the rounding error
    is the uniform 1/12 DN^2 of EMVA 1288's model and the mean carries no half-DN bias), + black offset,
    clip to ``0 .. 2^bit_depth - 1``, ``uint16``.
 
@@ -111,6 +115,9 @@ class SensorParams:
     cosmic_ray_e_per_um: float = 100.0
     #: Excess charge above full well spills along the column instead of being lost.
     blooming: bool = True
+    #: Per-channel gains (R, G, B) of a colour camera's analogue front end before the ADC (white balance); all 1 for
+    #: a camera whose channel responses are modelled; unused (must be 1) on a monochrome sensor.
+    white_balance_rgb: tuple[float, float, float] = (1.0, 1.0, 1.0)
     #: Seed of this sensor's fixed patterns.
     serial: int = 0
 
@@ -119,7 +126,7 @@ class SensorParams:
         """Largest output value, ``2^bit_depth - 1``."""
         return (1 << int(self.bit_depth)) - 1
 
-    def validate(self) -> "SensorParams":
+    def validate(self) -> SensorParams:
         """Raise :class:`SensorError` naming the first bad key and its value; return ``self`` when all are valid."""
         _validate(self)
         return self
@@ -191,6 +198,13 @@ def _validate(p: SensorParams) -> None:
         raise _bad("blooming", p.blooming, "expected true or false")
     if integer("serial") < 0:
         raise _bad("serial", p.serial, "must be a non-negative integer")
+    wb = p.white_balance_rgb
+    if (
+        not isinstance(wb, (tuple, list))
+        or len(wb) != 3
+        or not all(not isinstance(g, bool) and isinstance(g, (int, float)) and math.isfinite(g) and g > 0 for g in wb)
+    ):
+        raise _bad("white_balance_rgb", wb, "expected three positive gains [R, G, B]")
 
 
 _FIELDS = {f.name for f in dataclasses.fields(SensorParams)}
@@ -209,11 +223,16 @@ def sensor_params_from_dict(table: dict) -> SensorParams:
         table = {**load_preset(name), **table}
     mode = table.pop("mode", "physical")
     if mode != "physical":
-        raise _bad("mode", mode, "a physical sensor has mode \"physical\"; the \"basilisk\" mode is "
-                   "marsopnav.renderer.basilisk_camera")
+        raise _bad(
+            "mode",
+            mode,
+            'a physical sensor has mode "physical"; the "basilisk" mode is marsopnav.renderer.basilisk_camera',
+        )
     unknown = sorted(set(table) - _FIELDS)
     if unknown:
         raise _bad(unknown[0], table[unknown[0]], f"unknown key; expected one of {sorted(_FIELDS)}")
+    if isinstance(table.get("white_balance_rgb"), list):
+        table["white_balance_rgb"] = tuple(table["white_balance_rgb"])
     return SensorParams(**table).validate()
 
 
@@ -277,9 +296,17 @@ def fixed_pattern(params: SensorParams, shape: tuple[int, int]) -> FixedPattern:
     log-normal factor of median ``hot_pixel_dark_factor`` and log-sigma ``hot_pixel_sigma``.
     """
     h, w = (int(shape[0]), int(shape[1]))
-    return _fixed_pattern(int(params.serial), float(params.prnu_fraction), float(params.dsnu_e),
-                          float(params.hot_pixel_fraction), float(params.hot_pixel_dark_factor),
-                          float(params.hot_pixel_sigma), float(params.dead_pixel_fraction), h, w)
+    return _fixed_pattern(
+        int(params.serial),
+        float(params.prnu_fraction),
+        float(params.dsnu_e),
+        float(params.hot_pixel_fraction),
+        float(params.hot_pixel_dark_factor),
+        float(params.hot_pixel_sigma),
+        float(params.dead_pixel_fraction),
+        h,
+        w,
+    )
 
 
 @functools.lru_cache(maxsize=8)
@@ -371,8 +398,9 @@ def cosmic_ray_count_mean(params: SensorParams, shape: tuple[int, int], exposure
     return float(params.cosmic_ray_flux_per_cm2_s * area_cm2 * exposure_s)
 
 
-def draw_cosmic_rays(params: SensorParams, shape: tuple[int, int], exposure_s: float,
-                     rng: np.random.Generator) -> CosmicRays:
+def draw_cosmic_rays(
+    params: SensorParams, shape: tuple[int, int], exposure_s: float, rng: np.random.Generator
+) -> CosmicRays:
     """The particles crossing the detector during one exposure.
 
     * Count ~ Poisson(``flux * area * t``).
@@ -415,7 +443,7 @@ def cosmic_ray_image(rays: CosmicRays, shape: tuple[int, int]) -> np.ndarray:
     cap = math.hypot(h, w) + 2.0
     kept = np.minimum(length, cap)
     charge = rays.charge_e * np.where(length > cap, cap / np.maximum(length, 1e-300), 1.0)
-    n_sub = (np.ceil(kept * _TRACK_SAMPLES_PER_PX).astype(np.int64) + 1)
+    n_sub = np.ceil(kept * _TRACK_SAMPLES_PER_PX).astype(np.int64) + 1
     ray = np.repeat(np.arange(rays.count), n_sub)
     starts = np.cumsum(n_sub) - n_sub
     frac = (np.arange(ray.size) - starts[ray] + 0.5) / n_sub[ray]
@@ -514,8 +542,9 @@ def _bloom_columns(q: np.ndarray, fw: float) -> float:
     return lost
 
 
-def _poisson(mean_e: np.ndarray, uniform_mask: np.ndarray, uniform_mean_e: float,
-             rng: np.random.Generator) -> np.ndarray:
+def _poisson(
+    mean_e: np.ndarray, uniform_mask: np.ndarray, uniform_mean_e: float, rng: np.random.Generator
+) -> np.ndarray:
     """Poisson counts of ``mean_e`` as float32; the pixels of ``uniform_mask`` all have mean ``uniform_mean_e``.
 
     Those (the black sky, which only sees dark current) are drawn cheaply: for a small mean, as a Poisson total
@@ -541,8 +570,14 @@ def _poisson(mean_e: np.ndarray, uniform_mask: np.ndarray, uniform_mean_e: float
     return out
 
 
-def expose(rate_e_per_s: np.ndarray, params: SensorParams, rng: np.random.Generator,
-           fixed: FixedPattern | None = None, exposure_s: float | None = None) -> tuple[np.ndarray, dict]:
+def expose(
+    rate_e_per_s: np.ndarray,
+    params: SensorParams,
+    rng: np.random.Generator,
+    fixed: FixedPattern | None = None,
+    exposure_s: float | None = None,
+    cfa: str | None = None,
+) -> tuple[np.ndarray, dict]:
     """One exposure of the photo-electron rate image ``rate_e_per_s`` ``(H, W)`` (e-/s per pixel, after the optics).
 
     Returns the DN image (``uint16``, values in ``0 .. 2^bit_depth - 1``) and an ``info`` dict: ``exposure_s``,
@@ -552,11 +587,22 @@ def expose(rate_e_per_s: np.ndarray, params: SensorParams, rng: np.random.Genera
 
     The chain and its sources are in the module docstring. ``exposure_s`` overrides ``params.exposure_s``; with
     neither, :func:`auto_exposure` chooses. ``fixed`` defaults to :func:`fixed_pattern` of ``params`` for this shape.
+    ``cfa = "rggb"`` says the image is a Bayer mosaic (:func:`bayer_mosaic`), whose sites get their channel's
+    ``white_balance_rgb`` gain; ``None`` is a monochrome sensor.
     """
     params.validate()
     rate = np.asarray(rate_e_per_s, dtype=np.float32)
     if rate.ndim != 2:
         raise SensorError(f"the electron-rate image must be 2-D (H, W), got shape {rate.shape}")
+    balanced = tuple(params.white_balance_rgb) != (1.0, 1.0, 1.0)
+    if cfa not in (None, "rggb"):
+        raise SensorError(f'cfa = {cfa!r}: expected "rggb" or None (monochrome)')
+    if balanced and cfa is None:
+        raise _bad(
+            "white_balance_rgb",
+            params.white_balance_rgb,
+            "a monochrome sensor has no channels to balance (camera.cfa is none): leave it at [1, 1, 1]",
+        )
     # min and max propagate NaN: one pass each instead of an isfinite mask.
     if rate.size and not (float(rate.min()) >= 0 and math.isfinite(float(rate.max()))):
         raise SensorError("the electron-rate image must be finite and non-negative (e-/s)")
@@ -594,6 +640,8 @@ def expose(rate_e_per_s: np.ndarray, params: SensorParams, rng: np.random.Genera
         np.minimum(electrons, fw, out=electrons)
     saturated = int(np.count_nonzero(electrons >= fw))
     electrons.reshape(-1)[fixed.dead_index] = 0.0
+    if balanced:
+        electrons *= _site_gains(tuple(params.white_balance_rgb), shape)
 
     dn = np.floor(electrons * np.float32(1.0 / params.gain_e_per_dn) + np.float32(0.5 + params.black_offset_dn))
     np.clip(dn, 0, params.max_dn, out=dn)
@@ -618,6 +666,16 @@ def expose(rate_e_per_s: np.ndarray, params: SensorParams, rng: np.random.Genera
 
 #: RGGB colour filter array: the channel (0 = R, 1 = G, 2 = B) at (row parity, column parity).
 BAYER_RGGB = np.array([[0, 1], [1, 2]])
+
+
+@functools.lru_cache(maxsize=4)
+def _site_gains(gains_rgb: tuple[float, float, float], shape: tuple[int, int]) -> np.ndarray:
+    """``(H, W)`` float32: each RGGB site's channel gain (cached, read-only)."""
+    h, w = shape
+    jj, ii = np.meshgrid(np.arange(h) % 2, np.arange(w) % 2, indexing="ij")
+    out = np.asarray(gains_rgb, np.float32)[BAYER_RGGB[jj, ii]]
+    out.flags.writeable = False
+    return out
 
 
 def bayer_masks(shape: tuple[int, int]) -> np.ndarray:

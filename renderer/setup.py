@@ -173,13 +173,18 @@ def _optics_setup(
 
     try:
         kernel = None
-        if oc.psf == "gaussian":
+        core = oc.psf_core if oc.psf == "core-halo" else oc.psf
+        if core == "gaussian":
             kernel = op.gaussian_psf(oc.psf_sigma_px)
-        elif oc.psf == "airy":
+        elif core == "airy":
             kernel = op.airy_psf(wavelength_nm, intr.focal_length_mm / aperture_mm, intr.pixel_pitch_mm * 1000.0)
+        if oc.psf == "core-halo":
+            kernel = op.core_halo_psf(
+                kernel, oc.halo_fraction, oc.halo_scale_px, oc.halo_power, oc.halo_profile, oc.halo_radius_px
+            )
         elif oc.psf == "defocus":
             kernel = op.defocus_psf(oc.defocus_radius_px)
-        elif oc.psf != "none":
+        elif oc.psf not in ("none", "gaussian", "airy"):
             kernel = op.psf_from_file(_resolve(oc.psf, base_dir))
         vmap = None
         if oc.vignetting != "natural":
