@@ -5,7 +5,7 @@ Datasets (render them first, under ``nice``, in the background):
     nice -n 10 .venv/bin/marsopnav render paper-reference --out out/paper-reference    # Table 7 noise, Basilisk mode
     nice -n 10 .venv/bin/marsopnav render bench/nav-cmos-space.toml --out out/paper-reference-cmos  # physical
 
-    .venv/bin/python bench/nav.py [--runs 10] [--reference DIR] [--cmos DIR] [--limit N]
+    .venv/bin/python bench/nav.py [--runs 10] [--reference DIR] [--cmos DIR] [--limit N] [--peer PYTHON]
 
 For each dataset present: ``hough`` (Basilisk's flight settings) with the paper's filter (Table 4, noiseSF 5),
 ``hough-tuned``, ``limb`` and ``cnn`` (when a model is shipped) with noiseSF 1, all on the same frames, the
@@ -14,7 +14,10 @@ factor 1.5 of the paper's 1.60 % / 3.8 %; the best method <= 0.3 % position and 
 its 95 % bounds at least 90 % of the time for every method. Prints a table and writes ``bench/results/nav.json``
 and a full nav-eval report per dataset under ``out/nav-bench/``. The limb detector's edge offset is calibrated on
 separate frames of other orbits with the same camera and sensor (``bench/nav-calib-basilisk.toml``,
-``bench/nav-calib-cmos.toml``, rendered to ``out/nav-calib-basilisk`` and ``out/nav-calib-cmos``).
+``bench/nav-calib-cmos.toml``, rendered to ``out/nav-calib-basilisk`` and ``out/nav-calib-cmos``). With ``--peer``
+(a Python with ``pip install bsk bsk-opnav``, never a project dependency) Basilisk's own houghCircles ->
+pixelLineConverter -> relativeODuKF run on the PNG export of the same frames (``bench/nav_basilisk_peer.py``, the
+settings of Basilisk's ``BSK_OpNavFsw.py``: noiseSF 7.5, its qNoise and initial covariance) and print beside ours.
 """
 
 from __future__ import annotations
@@ -41,8 +44,54 @@ def _complete(directory: Path) -> bool:
     return bool(manifest and manifest.get("complete"))
 
 
+def peer_row(name: str, directory: Path, frames: list, peer_python: str) -> dict:
+    """Basilisk's own houghCircles -> pixelLineConverter -> relativeODuKF (bench/nav_basilisk_peer.py, run with
+    ``peer_python``, an interpreter that has Basilisk) on the PNG export of ``directory``, on the same frames."""
+    import json
+    import subprocess
+
+    import numpy as np
+
+    from marsopnav.nav.evaluate import TABLE4_R_ERROR_KM, TABLE4_V_ERROR_KM_PER_S
+    from marsopnav.scenes.frames import mrp_from_dcm
+
+    export = ROOT / "out" / f"{name}-png"
+    if not (export / "data.csv").exists():
+        subprocess.run([str(ROOT / ".venv" / "bin" / "marsopnav"), "export", str(directory), "--format", "png",
+                        "--out", str(export)], check=True)
+    f0 = frames[0]
+    sidecar = {
+        "fov_rad": float(2 * np.arctan(f0.camera.width_px / (2 * f0.camera.fx_px))),
+        "resolution_px": [f0.camera.width_px, f0.camera.height_px],
+        "x0_km": np.concatenate([f0.r_true_km + TABLE4_R_ERROR_KM,
+                                 f0.v_true_km_per_s + TABLE4_V_ERROR_KM_PER_S]).tolist(),
+        "frames": [{"file": f"{f.sample_id:08d}.png", "time_s": f.time_s,
+                    "sigma_BN": mrp_from_dcm(f.dcm_cn_estimated).tolist(), "r_true_km": f.r_true_km.tolist(),
+                    "v_true_km_per_s": f.v_true_km_per_s.tolist(), "valid": f.valid} for f in frames],
+    }
+    side, out = ROOT / "out" / f"{name}-peer-in.json", ROOT / "out" / f"{name}-peer-out.json"
+    side.write_text(json.dumps(sidecar))
+    t0 = time.perf_counter()
+    subprocess.run([peer_python, str(Path(__file__).resolve().parent / "nav_basilisk_peer.py"), str(export), str(side),
+                    str(out)], check=True)
+    elapsed = time.perf_counter() - t0
+    res = json.loads(out.read_text())
+    centre, radius = [], []
+    for r, f in zip(res["rows"], frames):
+        if r["circle_px"] is not None and f.valid:
+            dx, dy = r["circle_px"][0] - f.circle_true_px[0], r["circle_px"][1] - f.circle_true_px[1]
+            centre.append(float(np.hypot(dx, dy)))
+            radius.append(float(r["circle_px"][2] - f.circle_true_px[2]))
+    rms = lambda v: float(np.sqrt(np.mean(np.square(v)))) if v else float("nan")  # noqa: E731
+    return {"dataset": name, "method": "basilisk-peer", "images": res["images"],
+            "pos_rms_pct": res["position_rms_percent"], "vel_rms_pct": res["velocity_rms_percent"],
+            "nees_in_95": float("nan"), "nis_in_95": float("nan"), "cad_center_rmse_px": rms(centre),
+            "cad_radius_rmse_px": rms(radius), "rejected": 0, "none": res["images"] - res["circles_found"],
+            "ms_per_image": 1e3 * elapsed / max(res["images"], 1)}
+
+
 def run_dataset(name: str, directory: Path, calibration_dir: Path, runs: int, limit: int | None,
-                ) -> tuple[list[dict], dict]:
+                peer_python: str | None = None) -> tuple[list[dict], dict]:
     from marsopnav.nav.cnn import CNNOptions, load_cnn, model_available
     from marsopnav.nav.evaluate import EvalOptions, calibrate_limb, evaluate, parse_methods
     from marsopnav.nav.limb import LimbOptions
@@ -96,6 +145,8 @@ def run_dataset(name: str, directory: Path, calibration_dir: Path, runs: int, li
         "limb_calibration": calibration,
         "seconds": elapsed,
     }
+    if peer_python:
+        rows.append(peer_row(name, directory, frames, peer_python))
     return rows, checks
 
 
@@ -105,6 +156,8 @@ def main() -> None:
     ap.add_argument("--reference", type=Path, default=ROOT / "out" / "paper-reference")
     ap.add_argument("--cmos", type=Path, default=ROOT / "out" / "paper-reference-cmos")
     ap.add_argument("--limit", type=int, default=None, help="only the first N images of each sequence")
+    ap.add_argument("--peer", default=None, metavar="PYTHON",
+                    help="an interpreter with Basilisk (e.g. /tmp/bskvenv/bin/python): add Basilisk's own pipeline")
     args = ap.parse_args()
     rows, checks = [], {}
     cases = (("paper-reference", args.reference, ROOT / "out" / "nav-calib-basilisk"),
@@ -113,7 +166,7 @@ def main() -> None:
         if not (directory / "manifest.json").exists():
             print(f"{name}: {directory} not rendered; skipped (see this file's docstring for the command)")
             continue
-        r, c = run_dataset(name, directory, calibration_dir, args.runs, args.limit)
+        r, c = run_dataset(name, directory, calibration_dir, args.runs, args.limit, args.peer)
         rows += r
         checks[name] = c
     if not rows:
