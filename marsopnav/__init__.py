@@ -25,6 +25,7 @@ _LAZY = {
     "open_dataset": "marsopnav.api",
     "read_trajectory": "marsopnav.api",
     "Frame": "marsopnav.api",
+    "nav_eval": "marsopnav.nav.api",
     "MarsOpNavError": "marsopnav.scenes.errors",
     "UserInputError": "marsopnav.scenes.errors",
     "DataError": "marsopnav.scenes.errors",
