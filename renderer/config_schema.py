@@ -164,6 +164,9 @@ class SceneConfig(Strict):
     ephemeris: Literal[EPHEMERIDES] = "de421"  # type: ignore[valid-type]
     albedo_map: str = "viking"
     albedo_map_color: Literal["luminance", "rgb"] = "luminance"
+    #: Exponent on the map's deviation from its mean (:func:`marsopnav.scenes.albedo.stretch_contrast`): 1 keeps the
+    #: map, below 1 softens a map whose contrast was stretched (the Viking colour mosaic), 0 makes it uniform.
+    albedo_map_contrast: float = Field(default=1.0, ge=0.0, le=4.0)
     albedo: Optional[float] = Field(default=None, gt=0.0, le=1.0)
     reflectance_spectrum: Literal["mars", "flat"] = "mars"
     photometry: PhotometryConfig = Field(default_factory=PhotometryConfig)

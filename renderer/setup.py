@@ -88,7 +88,17 @@ def albedo_map_array(scene: SceneConfig, base_dir: Path) -> tuple[np.ndarray | N
     except albedo_maps.AlbedoMapError as exc:
         raise ConfigError(f"scene.albedo_map = {scene.albedo_map!r}: {exc}") from None
     m = rgb if scene.albedo_map_color == "rgb" else _luminance(str(path))
-    return m, f"{Path(path).resolve()}:{scene.albedo_map_color}"
+    key = f"{Path(path).resolve()}:{scene.albedo_map_color}"
+    if scene.albedo_map_contrast != 1.0:
+        m = _contrasted(str(path), scene.albedo_map_color, scene.albedo_map_contrast)
+        key += f":contrast={scene.albedo_map_contrast!r}"
+    return m, key
+
+
+@functools.lru_cache(maxsize=2)
+def _contrasted(path: str, color: str, exponent: float) -> np.ndarray:
+    m = albedo_maps.load_albedo_map(path) if color == "rgb" else _luminance(path)
+    return albedo_maps.stretch_contrast(m, exponent)
 
 
 @functools.lru_cache(maxsize=4)

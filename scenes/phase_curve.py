@@ -38,6 +38,7 @@ included), not a retrieval of surface properties (REFERENCE section 4).
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -180,8 +181,14 @@ class HapkeFit:
     residuals: PhaseCurveResiduals
 
 
-def fit_hapke(start: Hapke | None = None, w_start: float = 0.551, alpha_deg=None, n: int = 32,
-              fixed: dict | None = None, geometric_albedo_v: float | None = MARS_GEOMETRIC_ALBEDO["V"]) -> HapkeFit:
+def fit_hapke(
+    start: Hapke | None = None,
+    w_start: float = 0.551,
+    alpha_deg=None,
+    n: int = 32,
+    fixed: dict | None = None,
+    geometric_albedo_v: float | None = MARS_GEOMETRIC_ALBEDO["V"],
+) -> HapkeFit:
     """Fit Hapke's parameters so that the disk-integrated V(1, alpha) follows Mallama and Hilton (2018).
 
     Least squares (``scipy.optimize.least_squares``, bounded by :data:`HAPKE_FIT_BOUNDS`) on the magnitude
@@ -205,10 +212,17 @@ def fit_hapke(start: Hapke | None = None, w_start: float = 0.551, alpha_deg=None
     a = np.arange(0.0, 120.1, 2.0) if alpha_deg is None else np.asarray(alpha_deg, dtype=float)
     target = mallama_v(a)
     low = a <= 50.0
-    scale = np.where(low, AIM_RMS_0_50_MAG * np.sqrt(max(low.sum(), 1)),
-                     AIM_RMS_50_120_MAG * np.sqrt(max((~low).sum(), 1)))
-    x0_all = {"w": w_start, "b": start.b, "c": start.c, "roughness_deg": start.roughness_deg, "b0": start.b0,
-              "h": start.h}
+    scale = np.where(
+        low, AIM_RMS_0_50_MAG * np.sqrt(max(low.sum(), 1)), AIM_RMS_50_120_MAG * np.sqrt(max((~low).sum(), 1))
+    )
+    x0_all = {
+        "w": w_start,
+        "b": start.b,
+        "c": start.c,
+        "roughness_deg": start.roughness_deg,
+        "b0": start.b0,
+        "h": start.h,
+    }
     if geometric_albedo_v is not None:
         fixed.pop("w", None)
     free = [k for k in HAPKE_FIT_PARAMETERS if k not in fixed and not (k == "w" and geometric_albedo_v is not None)]
@@ -227,8 +241,13 @@ def fit_hapke(start: Hapke | None = None, w_start: float = 0.551, alpha_deg=None
         return (v_magnitude(disk_integrated_reflectance(law, a, w, n)) - target) / scale
 
     x0 = np.clip([x0_all[k] for k in free], [bounds[k][0] for k in free], [bounds[k][1] for k in free])
-    sol = least_squares(residuals, x0, bounds=([bounds[k][0] for k in free], [bounds[k][1] for k in free]),
-                        x_scale="jac", diff_step=1e-4)
+    sol = least_squares(
+        residuals,
+        x0,
+        bounds=([bounds[k][0] for k in free], [bounds[k][1] for k in free]),
+        x_scale="jac",
+        diff_step=1e-4,
+    )
     law, w = unpack(sol.x)
     return HapkeFit(law=law, w_v=w, residuals=phase_curve_residuals(law, w, a, n))
 
@@ -254,8 +273,9 @@ def single_scattering_albedo_spectrum(w_by_band: dict | None = None, grid_nm: np
     w_by_band = MARS_HAPKE_W_BY_BAND if w_by_band is None else w_by_band
     bands = [b for b in UBVRI_WAVELENGTH_NM if b in w_by_band]
     if len(bands) < 2:
-        raise ValueError(f"need single-scattering albedos for at least two of {list(UBVRI_WAVELENGTH_NM)}, "
-                         f"got {sorted(w_by_band)}")
+        raise ValueError(
+            f"need single-scattering albedos for at least two of {list(UBVRI_WAVELENGTH_NM)}, got {sorted(w_by_band)}"
+        )
     wl = np.array([UBVRI_WAVELENGTH_NM[b] for b in bands])
     return np.interp(np.asarray(grid_nm, dtype=float), wl, np.array([w_by_band[b] for b in bands]))
 
@@ -266,31 +286,43 @@ def default_mars_law() -> Hapke:
     return Hapke()
 
 
-def albedo_map_for_relative_reflectance(law: PhotometricLaw, albedo_mean: float, relative, n: int = 32):
+def albedo_map_for_relative_reflectance(
+    law: PhotometricLaw, albedo_mean: float, relative, n: int = 32, alpha_deg=(0.0,)
+):
     """Per-texel albedo parameter so that the law's reflectance scales with a relative-reflectance map.
 
     ``relative`` (mean 1 over the disk, e.g. a normalized albedo mosaic, which records reflectance) multiplies the
-    geometric albedo the law has at ``albedo_mean``: each texel gets the albedo parameter ``a`` with
+    disk-integrated reflectance the law has at ``albedo_mean``, averaged over the phase angles ``alpha_deg`` (by
+    default 0: the geometric albedo ``p``): each texel gets the albedo parameter ``a`` with
     ``p(a) = p(albedo_mean) * relative``, found by interpolation in a table of ``p`` over [0, 1]. Because ``p`` is
     linear in the albedo for Lambert, Lommel-Seeliger, Minnaert and Lunar-Lambert this is just
     ``albedo_mean * relative`` there; for Hapke (multiple scattering makes ``p(w)`` convex) it keeps the disk-mean
     reflectance, which multiplying ``w`` by the map would raise slightly. Texels brighter than ``p(1)`` saturate at
     albedo 1. Returns an array shaped like ``relative``.
     """
+    table_a, table_p = _phase_mean_table(law, tuple(float(a) for a in np.atleast_1d(alpha_deg)), n)
+    target = float(np.mean(disk_integrated_reflectance(law, np.atleast_1d(alpha_deg), albedo_mean, n)))
+    return np.interp(target * np.asarray(relative, dtype=float), table_p, table_a)
+
+
+@functools.lru_cache(maxsize=16)
+def _phase_mean_table(law: PhotometricLaw, alpha_deg: tuple, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Albedo parameters over [0, 1] and the law's disk-integrated reflectance at each, averaged over the phases."""
     table_a = np.linspace(0.0, 1.0, 257)
-    table_p = np.array([geometric_albedo(law, a, n) for a in table_a])
-    target = geometric_albedo(law, albedo_mean, n) * np.asarray(relative, dtype=float)
-    return np.interp(target, table_p, table_a)
+    alpha = np.asarray(alpha_deg)
+    return table_a, np.array([float(np.mean(disk_integrated_reflectance(law, alpha, a, n))) for a in table_a])
 
 
 def _report(n: int = 64) -> str:
     """The default law's residuals and geometric albedos: what the module docstring quotes."""
     law = default_mars_law()
     res = phase_curve_residuals(law, MARS_HAPKE_W_V, n=n)
-    lines = [f"law {law.params()}, w by band {MARS_HAPKE_W_BY_BAND}",
-             f"rms 0-50 deg {res.rms_0_50_mag:.4f} mag (aim {AIM_RMS_0_50_MAG}), "
-             f"rms 50-120 deg {res.rms_50_120_mag:.4f} mag (aim {AIM_RMS_50_120_MAG}), "
-             f"max |residual| {np.max(np.abs(res.residual_mag)):.4f} mag"]
+    lines = [
+        f"law {law.params()}, w by band {MARS_HAPKE_W_BY_BAND}",
+        f"rms 0-50 deg {res.rms_0_50_mag:.4f} mag (aim {AIM_RMS_0_50_MAG}), "
+        f"rms 50-120 deg {res.rms_50_120_mag:.4f} mag (aim {AIM_RMS_50_120_MAG}), "
+        f"max |residual| {np.max(np.abs(res.residual_mag)):.4f} mag",
+    ]
     for band, w in MARS_HAPKE_W_BY_BAND.items():
         p = geometric_albedo(law, w, n)
         target = MARS_GEOMETRIC_ALBEDO[band]
@@ -303,7 +335,9 @@ if __name__ == "__main__":
 
     if "--fit" in sys.argv:
         fit = fit_hapke()
-        print(f"fit: {fit.law.params()}, w_V {fit.w_v:.4f}, rms 0-50 {fit.residuals.rms_0_50_mag:.4f}, "
-              f"rms 50-120 {fit.residuals.rms_50_120_mag:.4f}")
+        print(
+            f"fit: {fit.law.params()}, w_V {fit.w_v:.4f}, rms 0-50 {fit.residuals.rms_0_50_mag:.4f}, "
+            f"rms 50-120 {fit.residuals.rms_50_120_mag:.4f}"
+        )
         print("band w:", band_single_scattering_albedos(fit.law))
     print(_report())

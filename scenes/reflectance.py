@@ -9,8 +9,13 @@ values at single wavelengths matters: a convex ``p(w)`` (Hapke) and the wide B a
 rendered band albedos off by up to 9 %. Normalized at V, the spectrum is the law's shape (:func:`albedo_shape`).
 
 An albedo map records relative reflectance (mean 1): :func:`map_modulation` turns it into the relative albedo
-parameter that makes the law's reflectance follow the map, which keeps the disk-mean reflectance for laws that are
-not linear in their albedo (Hapke). Grey maps are converted at V; colour maps per channel at 650, 550, 450 nm.
+parameter that makes the law's reflectance follow the map, so that a texel twice as bright in the map is (to a few
+per cent) twice as bright in the image under every law, and the disk-mean reflectance is kept for laws that are not
+linear in their albedo (Hapke, whose multiple scattering makes the reflectance convex in ``w``: modulating ``w``
+linearly would stretch the map's contrast). The inversion matches the disk-integrated reflectance averaged over the
+phase angles :data:`MAP_PHASES_DEG` (phase 0-90 deg, where navigation images are taken), since Hapke's convexity
+grows with phase (matching the geometric albedo alone left a texel twice as bright 13 % too bright at 60 deg).
+Maps are converted per channel at 650, 550, 450 nm (a grey map too, where the law is not linear).
 """
 
 from __future__ import annotations
@@ -26,6 +31,9 @@ from .spectra import GRID_NM, MARS_GEOMETRIC_ALBEDO, UBVRI_WAVELENGTH_NM, johnso
 
 #: Quadrature order of the disk integrations behind the conversions (the phase-curve module's tests use 64).
 _N = 48
+#: Phase angles (deg) over which :func:`map_modulation` matches the reflectance: the 4-point Gauss-Legendre nodes
+#: of [0, 90] deg, so their mean is the quadrature of the phase-averaged disk reflectance.
+MAP_PHASES_DEG = tuple(float(a) for a in 45.0 * (1.0 + np.polynomial.legendre.leggauss(4)[0]))
 
 
 @functools.lru_cache(maxsize=32)
@@ -103,15 +111,25 @@ def geometric_albedo_spectrum(law: PhotometricLaw, albedo_v: float, shape_on_gri
     return np.interp(np.clip(albedo_v * np.asarray(shape_on_grid), 0.0, 1.0), table_a, table_p)
 
 
-def map_modulation(law: PhotometricLaw, albedo_v: float, shape_on_grid: np.ndarray, relative_map: np.ndarray) -> np.ndarray:
-    """Relative albedo parameter per texel (``(H, W, 1)`` grey or ``(H, W, 3)`` R, G, B) for a reflectance map."""
+def map_modulation(
+    law: PhotometricLaw, albedo_v: float, shape_on_grid: np.ndarray, relative_map: np.ndarray
+) -> np.ndarray:
+    """Relative albedo parameter per texel, ``(H, W, 3)`` (R, G, B, for the surface BSDF's spectral modulation at
+    650, 550, 450 nm) or ``(H, W, 1)``, for a reflectance map ``(H, W, 1)`` grey or ``(H, W, 3)`` R, G, B.
+
+    Each channel is inverted at its own albedo ``albedo_v * shape(lambda_c)``: for a law not linear in its albedo
+    the same reflectance ratio needs a different albedo ratio at each wavelength (Hapke's reflectance is far more
+    convex at Mars' red albedo, ``w ~ 0.9``, than at V), so a grey map becomes three channels there (a single
+    inversion at V made a texel 3.4x as bright render 5.7x as bright through a broad red-weighted response). A
+    grey map under a linear law stays one channel (the modulation is the map itself at every wavelength).
+    """
     m = np.asarray(relative_map, dtype=np.float64)
-    if m.shape[2] == 1:
-        wavelengths = [UBVRI_WAVELENGTH_NM["V"]]
-    else:
-        wavelengths = [CHANNEL_WAVELENGTH_NM[2], CHANNEL_WAVELENGTH_NM[1], CHANNEL_WAVELENGTH_NM[0]]  # R, G, B
-    out = np.empty_like(m, dtype=np.float32)
-    for c, lam in enumerate(wavelengths):
+    grey = m.shape[2] == 1
+    out = np.empty(m.shape[:2] + (3,), dtype=np.float32)
+    for c, lam in enumerate(CHANNEL_WAVELENGTH_NM[::-1]):  # R, G, B
         a = float(np.clip(albedo_v * np.interp(lam, GRID_NM, shape_on_grid), 1e-6, 1.0))
-        out[..., c] = albedo_map_for_relative_reflectance(law, a, m[..., c], _N) / a
+        rel = m[..., 0] if grey else m[..., c]
+        out[..., c] = albedo_map_for_relative_reflectance(law, a, rel, _N, MAP_PHASES_DEG) / a
+    if grey and np.allclose(out, out[..., :1], rtol=1e-5, atol=0.0):
+        return np.ascontiguousarray(out[..., :1])
     return out
