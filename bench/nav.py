@@ -146,7 +146,15 @@ def run_dataset(name: str, directory: Path, calibration_dir: Path, runs: int, li
         "seconds": elapsed,
     }
     if peer_python:
-        rows.append(peer_row(name, directory, frames, peer_python))
+        peer = peer_row(name, directory, frames, peer_python)
+        rows.append(peer)
+        checks["basilisk_peer_within_1.5x_of_paper"] = bool(
+            PAPER_HOUGH[0] / 1.5 <= peer["pos_rms_pct"] <= PAPER_HOUGH[0] * 1.5
+            and PAPER_HOUGH[1] / 1.5 <= peer["vel_rms_pct"] <= PAPER_HOUGH[1] * 1.5)
+        ours = next(r for r in rows if r["method"] == "hough")
+        checks["hough_cad_errors_equal_basilisk_peer"] = bool(
+            abs(peer["cad_center_rmse_px"] - ours["cad_center_rmse_px"]) < 1e-6
+            and abs(peer["cad_radius_rmse_px"] - ours["cad_radius_rmse_px"]) < 1e-6)
     return rows, checks
 
 
