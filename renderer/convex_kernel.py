@@ -47,6 +47,8 @@ from marsopnav.scenes.spectra import GRID_NM, GRID_STEP_NM, solar_irradiance_1au
 TINY_DISK_PX = 2.0
 
 
+ONE_MINUS_ULP = float(np.nextafter(np.float32(1.0), np.float32(0.0)))  #: largest float32 below 1
+
 def sobol_02_points(n: int) -> np.ndarray:
     """The first ``n`` points of the (0, 2)-sequence (van der Corput in x, Sobol's second dimension in y) as
     32-bit integers ``(n, 2)`` (the point is ``value / 2^32``). For ``n = 2^m`` they form a (0, m, 2)-net: every
@@ -241,6 +243,9 @@ class ConvexDiskKernel:
     def wavelengths(self, u):
         """Wavelength (nm, Float) and bin (index into the tables' bins, UInt32) for variates ``u`` in [0, 1)."""
         dr, mi = self.dr, self.mi
+        # (stratum + variate) / n rounds up to exactly 1.0 in float32 now and then; past the CDF's last entry the
+        # search would leave an empty bin (0 / 0 below). The largest float32 below 1 keeps u inside [0, 1).
+        u = dr.minimum(u, ONE_MINUS_ULP)
         cell = mi.UInt32(dr.minimum(u * GUIDE_CELLS, GUIDE_CELLS - 1.0))
         b, last = dr.gather(mi.UInt32, self._guide[0], cell), dr.gather(mi.UInt32, self._guide[1], cell)
         for _ in range(self._steps):  # invariant: cdf[b] <= u < cdf[last + 1]
@@ -248,7 +253,7 @@ class ConvexDiskKernel:
             right = dr.gather(mi.Float, self._cdf, mid + 1) <= u
             b, last = dr.select(right, mid + 1, b), dr.select(right, last, mid)
         lo, hi = dr.gather(mi.Float, self._cdf, b), dr.gather(mi.Float, self._cdf, b + 1)
-        frac = dr.clip((u - lo) / (hi - lo), 0.0, 1.0)
+        frac = dr.clip((u - lo) / dr.maximum(hi - lo, 1e-30), 0.0, 1.0)
         return dr.gather(mi.Float, self._lower_nm, b) + frac * GRID_STEP_NM, b
 
     def _pixels(self, f, pixel_ids: np.ndarray, spp: int):

@@ -105,6 +105,14 @@ def test_wavelength_sampler_is_exact_and_unbiased(fast_variant):
         lam = np.asarray(lam)
         assert np.all((lam >= tab.lower_nm[b]) & (lam <= tab.lower_nm[b] + GRID_STEP_NM))
         assert np.all(response[np.searchsorted(GRID_NM + 0.5, lam)] > 0)  # never where the response is zero
+        # A stratum's (index + variate) / n rounds to exactly 1.0 in float32 now and then (it made a NaN pixel in a
+        # vmc-sim2real frame): the sampler must return the last bin's wavelength, finite, at and near u = 1.
+        edge = np.array([1.0, np.nextafter(np.float32(1), np.float32(0)), 0.0], np.float32)
+        lam_edge, b_edge = kernel.wavelengths(mi.Float(edge))
+        lam_edge, b_edge = np.asarray(lam_edge), np.asarray(b_edge)
+        assert np.all(np.isfinite(lam_edge))
+        assert np.all(b_edge < len(tab.lower_nm))
+        assert np.all((lam_edge >= tab.lower_nm[b_edge]) & (lam_edge <= tab.lower_nm[b_edge] + GRID_STEP_NM))
 
 
 def test_sobol_points_are_a_net():
