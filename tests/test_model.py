@@ -252,3 +252,20 @@ def test_bad_inputs_exit_2_with_a_message(run, tiny, tmp_path):
     # The installed script maps the error to exit 2 the same way.
     r = cli("train", empty, "--out", tmp_path / "r5")
     assert r.returncode == 2 and "no manifest.json" in r.stderr
+
+
+def test_the_shipped_default_model():
+    """The packaged marsnet-lite loads on every engine, takes 512 x 512 DN, and its card names its training data."""
+    from marsopnav.model import default_model_path, load_predictor
+
+    path = default_model_path()
+    assert path.is_file() and path.stat().st_size < 10e6
+    card = json.loads(path.with_name(path.stem + ".model_card.json").read_text())
+    assert card["model"] == "marsnet-lite" and card["datasets"][0]["manifest_sha256"]
+    frame = np.full((512, 512), 15, np.uint8)
+    frame[200:300, 180:320] = 200
+    out = {e: load_predictor(engine=e).predict(frame) for e in ("onnxruntime", "opencv", "torch")}
+    assert load_predictor().input_shape_px == (512, 512)
+    for e in ("opencv", "torch"):
+        assert abs(out[e]["center_x_px"][0] - out["onnxruntime"]["center_x_px"][0]) < PARITY_PX
+    assert all(np.isfinite(v).all() and v.shape == (1,) for v in out["onnxruntime"].values())
