@@ -259,7 +259,9 @@ def apply_psf(image: np.ndarray, kernel: np.ndarray) -> np.ndarray:
     import scipy.fft as sfft
 
     (h, w), (kh, kw) = img.shape, kernel.shape
-    shape = (sfft.next_fast_len(h + kh - 1, real=True), sfft.next_fast_len(w + kw - 1, real=True))
+    # A circular convolution of period N equals the linear one on the output window [k // 2, k // 2 + h) once
+    # N >= h + k // 2 (the terms that wrap around land outside the window): up to half the usual h + k - 1 per side.
+    shape = (sfft.next_fast_len(h + kh // 2, real=True), sfft.next_fast_len(w + kw // 2, real=True))
     full = sfft.irfft2(
         sfft.rfft2(img, shape) * _kernel_spectrum(kernel.astype(np.float32).tobytes(), kernel.shape, shape), shape
     )

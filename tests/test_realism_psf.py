@@ -84,6 +84,14 @@ def test_wide_kernel_fft_equals_direct_convolution():
     a /= a.sum()
     ref = ndimage.convolve(img.astype(np.float64), a, mode="constant", cval=0.0)
     assert np.allclose(o.apply_psf(img, a), ref, atol=FFT_ABS * float(img.max()))
+    # The FFT pads each side to h + k // 2 only (the wrapped terms fall outside the output window): exact also for
+    # kernels wider than the image, non-square ones included.
+    for shape, kshape in (((30, 20), (61, 61)), ((17, 33), (13, 25)), ((64, 40), (101, 9))):
+        small = rng.random(shape).astype(np.float32)
+        k = rng.random(kshape)
+        k /= k.sum()
+        ref = ndimage.convolve(small.astype(np.float64), k, mode="constant", cval=0.0)
+        assert np.allclose(o.apply_psf(small, k), ref, atol=FFT_ABS)
 
 
 def test_core_halo_from_the_optics_table():
