@@ -98,7 +98,7 @@ def check_radiometry(quick: bool) -> Check:
     err = float(img[c, c] / expected - 1.0)
     return Check(
         "radiometry",
-        "|L / (A E / pi) - 1| <= 0.5 %",
+        "abs(L / (A E / pi) - 1) <= 0.5 %",
         f"{100 * err:+.3f} %",
         "pass" if abs(err) <= 0.005 else "fail",
         details={"rendered": float(img[c, c]), "expected": expected},
@@ -125,7 +125,7 @@ def check_label_geometry(quick: bool) -> Check:
     med = float(np.median(np.abs(off))) if len(off) else float("nan")
     return Check(
         "label_geometry",
-        "median |limb point - label conic| <= 0.5 px",
+        "median abs(limb point - label conic) <= 0.5 px",
         f"{med:.3f} px ({len(off)} points)",
         "pass" if np.isfinite(med) and med <= 0.5 else "fail",
         details={"median_signed_px": float(np.median(off)) if len(off) else None},
@@ -433,8 +433,12 @@ def write_report(out_dir: Path, checks: list[Check], quick: bool) -> Path:
         "| check | target | measured | result | s |",
         "|---|---|---|---|---|",
     ]
+
+    def cell(text):
+        return str(text).replace("|", "/")
+
     for c in checks:
-        lines.append(f"| {c.name} | {c.target} | {c.value} | {mark[c.status]} | {c.seconds:.1f} |")
+        lines.append(f"| {c.name} | {cell(c.target)} | {cell(c.value)} | {mark[c.status]} | {c.seconds:.1f} |")
     lines.append("")
     for c in checks:
         if c.figure:
