@@ -308,8 +308,9 @@ def characterize(
     over a :func:`sweep_exposures_s` sweep, with a pair of flats and of darks at each exposure; dark and flat stacks
     of ``n_stack`` frames at the exposure nearest 50 % of the measured saturation; then a dark sweep at
     ``temperature_c + delta_temperature_c`` for the doubling temperature. Cosmic rays are off (module docstring).
+    The sensor is measured without its white balance (unit gains: its raw response, as on a monochrome flat field).
     """
-    p = dataclasses.replace(params, cosmic_ray_flux_per_cm2_s=0.0)
+    p = dataclasses.replace(params, cosmic_ray_flux_per_cm2_s=0.0, white_balance_rgb=(1.0, 1.0, 1.0))
     rate = float(electrons_per_s if electrons_per_s is not None else p.full_well_e / 0.1)
     t = sweep_exposures_s(p, rate, n_exposures, n_fine)
     flats = np.stack([simulate_flat_frames(p, rate, ti, 2, rng, shape) for ti in t])
