@@ -71,17 +71,21 @@ def _sigma(pred: dict, key: str, i: int) -> float:
 
 
 def cnn_measurements(predictor, images: list[np.ndarray], camera: CameraModel,
-                     options: CNNOptions = CNNOptions()) -> list[Measurement]:
-    """CNN measurements of a batch of images ``(H, W)``; :class:`ModelMismatch` when the model cannot read them."""
+                     options: CNNOptions = CNNOptions()) -> list[Measurement | None]:
+    """CNN measurements of a batch of images ``(H, W)`` (None where the predicted radius is not positive);
+    :class:`ModelMismatch` when the model cannot read them."""
     try:
         pred = predictor.predict(np.stack([np.asarray(im) for im in images]))
     except (ValueError, RuntimeError) as exc:
         shape = np.asarray(images[0]).shape
         raise ModelMismatch(f"the CNN model does not accept these images ({shape}, {np.asarray(images[0]).dtype}): "
                             f"{str(exc).splitlines()[0] if str(exc) else type(exc).__name__}") from None
-    out = []
+    out: list[Measurement | None] = []
     for i in range(len(images)):
         circle = np.array([float(np.asarray(pred[k]).ravel()[i]) for k in CIRCLE_KEYS])
+        if not (np.all(np.isfinite(circle)) and circle[2] > 0):
+            out.append(None)  # no usable circle (the regressor can answer a radius <= 0 on a poor frame)
+            continue
         sig = np.array([max(_sigma(pred, k, i), options.sigma_floor_px) for k in CIRCLE_KEYS])
         cov_circle = np.diag(sig**2)
         r_cam, cov, jac = circle_to_position_jacobian(circle, cov_circle, camera)
