@@ -192,3 +192,19 @@ def test_ukf_offset_state_recovers_a_constant_measurement_bias():
     sig = np.sqrt(np.diag(ukf.P))
     assert abs(ukf.x[6] - 1.5) < 3 * sig[6] and sig[6] < 0.2
     assert np.all(np.abs(ukf.x[:3] - truth[:3]) < 3 * sig[:3])
+
+
+def test_cnn_prediction_without_a_positive_radius_is_no_measurement():
+    """The regressor may answer a radius <= 0 on a poor frame: that is an outage, not a crash; a good answer goes
+    through the pixel-line relation with the predicted sigmas."""
+    from marsopnav.nav.cnn import cnn_measurements
+
+    class Answers:
+        def predict(self, images):
+            return {"center_x_px": np.array([255.5, 250.0]), "center_y_px": np.array([255.5, 260.0]),
+                    "radius_px": np.array([-0.2, 150.0]), "sigma_center_x_px": np.array([1.0, 1.0]),
+                    "sigma_center_y_px": np.array([1.0, 1.0]), "sigma_radius_px": np.array([1.0, 2.0])}
+
+    bad, good = cnn_measurements(Answers(), [np.zeros((512, 512), np.uint8)] * 2, CAMERA)
+    assert bad is None
+    assert np.allclose(position_to_circle(good.r_cam_km, CAMERA), [250.0, 260.0, 150.0])
