@@ -27,6 +27,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import report
+
 from marsopnav.model.calibration import COVERAGE_1SIGMA, COVERAGE_2SIGMA, calibration_summary
 from marsopnav.model.data import LABELS, load_samples
 from marsopnav.model.inference import load_predictor, resolve_model_path
@@ -43,9 +44,12 @@ def accuracy(predictor, images: np.ndarray, truth: np.ndarray) -> dict:
     sigma = np.stack([pred[f"sigma_{k}"] for k in LABELS], axis=1)
     err = mean - truth
     cal = calibration_summary(err, 2 * np.log(sigma))
-    return {"rmse_px": np.sqrt(np.mean(err ** 2, axis=0)).tolist(),
-            "median_abs_px": np.median(np.abs(err), axis=0).tolist(),
-            "p95_abs_px": np.percentile(np.abs(err), 95, axis=0).tolist(), **cal}
+    return {
+        "rmse_px": np.sqrt(np.mean(err**2, axis=0)).tolist(),
+        "median_abs_px": np.median(np.abs(err), axis=0).tolist(),
+        "p95_abs_px": np.percentile(np.abs(err), 95, axis=0).tolist(),
+        **cal,
+    }
 
 
 def latencies(runners: dict, images: np.ndarray, repeats: int) -> dict:
@@ -57,8 +61,10 @@ def latencies(runners: dict, images: np.ndarray, repeats: int) -> dict:
                 t0 = time.perf_counter()
                 fn(im)
                 times[name].append((time.perf_counter() - t0) * 1e3)
-    return {k: {"median_ms": float(np.median(v)), "p90_ms": float(np.percentile(v, 90)), "calls": len(v)}
-            for k, v in times.items()}
+    return {
+        k: {"median_ms": float(np.median(v)), "p90_ms": float(np.percentile(v, 90)), "calls": len(v)}
+        for k, v in times.items()
+    }
 
 
 def main() -> None:
@@ -75,8 +81,10 @@ def main() -> None:
     samples = load_samples([args.data])
     images = np.stack(samples.images)
     truth = samples.labels
-    print(f"{len(images)} valid held-out frames ({samples.skipped[0]} invalid skipped) from {args.data}; "
-          f"model {model_path}; load average {os.getloadavg()[0]:.1f}")
+    print(
+        f"{len(images)} valid held-out frames ({samples.skipped[0]} invalid skipped) from {args.data}; "
+        f"model {model_path}; load average {os.getloadavg()[0]:.1f}"
+    )
 
     rows = []
     int8_path = model_path.with_name(model_path.stem + "-int8.onnx")
@@ -102,46 +110,67 @@ def main() -> None:
     hough = np.asarray(hough)
     found = np.isfinite(hough[:, 0])
     herr = hough[found] - truth[found]
-    rows.append({"method": "HoughCircles (basilisk)", **{f"rmse_{k}_px": float(np.sqrt(np.mean(herr[:, i] ** 2)))
-                                                        for i, k in enumerate(("x", "y", "r"))},
-                 "detail": {"found_fraction": float(found.mean())}})
+    rows.append(
+        {
+            "method": "HoughCircles (basilisk)",
+            **{f"rmse_{k}_px": float(np.sqrt(np.mean(herr[:, i] ** 2))) for i, k in enumerate(("x", "y", "r"))},
+            "detail": {"found_fraction": float(found.mean())},
+        }
+    )
 
     cv2.setNumThreads(1)
-    lat_frames = images[:args.latency_frames]
+    lat_frames = images[: args.latency_frames]
     runners = {name: (lambda im, p=p: p.predict(im)) for name, p in predictors.items()}
     runners["HoughCircles (basilisk)"] = lambda im: hough_circle(im, HOUGH_SETS["basilisk"])
-    for name, p in predictors.items():  # first calls allocate
+    for p in predictors.values():  # first calls allocate
         p.predict(lat_frames[0])
     lat = latencies(runners, lat_frames, args.repeats)
     for r in rows:
         r.update(lat[r["method"]])
 
-    card_path = model_path.with_name("model_card.json") if model_path.name == "model.onnx" else \
-        model_path.with_name(model_path.stem + ".model_card.json")
+    card_path = (
+        model_path.with_name("model_card.json")
+        if model_path.name == "model.onnx"
+        else model_path.with_name(model_path.stem + ".model_card.json")
+    )
     card = json.loads(card_path.read_text()) if card_path.is_file() else {}
     training = card.get("training", {})
     fp32 = rows[0]
     cov = [fp32["detail"]["within_1_sigma"], fp32["detail"]["within_2_sigma"]]
     targets = {
         "rmse_le_0.5px": {k: fp32[f"rmse_{k}_px"] <= RMSE_TARGET_PX for k in ("x", "y", "r")},
-        "within_1_sigma_68_pm_5": {k: abs(cov[0][i] - COVERAGE_1SIGMA) <= COVERAGE_SLACK[0]
-                                   for i, k in enumerate(("x", "y", "r"))},
-        "within_2_sigma_95_pm_3": {k: abs(cov[1][i] - COVERAGE_2SIGMA) <= COVERAGE_SLACK[1]
-                                   for i, k in enumerate(("x", "y", "r"))},
+        "within_1_sigma_68_pm_5": {
+            k: abs(cov[0][i] - COVERAGE_1SIGMA) <= COVERAGE_SLACK[0] for i, k in enumerate(("x", "y", "r"))
+        },
+        "within_2_sigma_95_pm_3": {
+            k: abs(cov[1][i] - COVERAGE_2SIGMA) <= COVERAGE_SLACK[1] for i, k in enumerate(("x", "y", "r"))
+        },
         "onnxruntime_not_slower_than_hough": lat["onnxruntime fp32"]["median_ms"]
         <= lat["HoughCircles (basilisk)"]["median_ms"],
     }
     columns = ["method", "rmse_x_px", "rmse_y_px", "rmse_r_px", "in1sig_%", "in2sig_%", "median_ms", "p90_ms"]
-    report("marsnet", "MarsNet, held-out Table 6 episodes (coverage x / y / r; ms per frame, batch 1, 1 thread)", columns, rows,
-           {"data": str(Path(args.data).resolve()), "model": str(model_path), "samples": int(len(images)),
-            "load_average": os.getloadavg(), "targets": targets,
+    report(
+        "marsnet",
+        "MarsNet, held-out Table 6 episodes (coverage x / y / r; ms per frame, batch 1, 1 thread)",
+        columns,
+        rows,
+        {
+            "data": str(Path(args.data).resolve()),
+            "model": str(model_path),
+            "samples": int(len(images)),
+            "load_average": os.getloadavg(),
+            "targets": targets,
             "training": {k: training.get(k) for k in ("seconds", "images_per_s", "device", "threads", "epochs_run")},
-            "training_samples": card.get("split", {}).get("train_samples")})
+            "training_samples": card.get("split", {}).get("train_samples"),
+        },
+    )
     print("targets:", json.dumps(targets))
     if training:
-        print(f"training: {training.get('seconds', float('nan')):.0f} s on {training.get('device')} "
-              f"({training.get('threads')} threads), {training.get('images_per_s', float('nan')):.0f} images/s, "
-              f"{training.get('epochs_run')} epochs")
+        print(
+            f"training: {training.get('seconds', float('nan')):.0f} s on {training.get('device')} "
+            f"({training.get('threads')} threads), {training.get('images_per_s', float('nan')):.0f} images/s, "
+            f"{training.get('epochs_run')} epochs"
+        )
 
 
 if __name__ == "__main__":

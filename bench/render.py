@@ -66,8 +66,10 @@ SHARED_DEM = Path(__file__).resolve().parents[2] / "shared" / "data" / "mars" / 
 def law_rows(reps: int) -> list[dict]:
     """Seconds per default-scene image (16 spp) for each law, with relief and with haze, relative to Lambert."""
     # Lommel-Seeliger (single scattering only) cannot reach Mars' geometric albedo 0.17: it gets albedo 0.9.
-    variants = [(law, [f"scene.photometry={law}"] + (["scene.albedo=0.9"] if law == "lommel_seeliger" else []))
-                for law in ("lambert", "lommel_seeliger", "lunar_lambert", "minnaert", "hapke")]
+    variants = [
+        (law, [f"scene.photometry={law}"] + (["scene.albedo=0.9"] if law == "lommel_seeliger" else []))
+        for law in ("lambert", "lommel_seeliger", "lunar_lambert", "minnaert", "hapke")
+    ]
     if SHARED_DEM.exists():
         variants.append(("hapke + MOLA DEM (level 8 mesh)", [f"scene.dem={SHARED_DEM}", "scene.mesh_level=8"]))
     variants.append(("hapke + dust haze tau 0.5", ["scene.atmosphere={optical_depth=0.5}"]))
@@ -108,8 +110,13 @@ def haze_rows(spp: int) -> list[dict]:
     rows = []
     for range_km in (5000.0, 10000.0, 20000.0):
         pos = [range_km * np.cos(np.radians(40)), -range_km * np.sin(np.radians(40)), 0.0]
-        common = [f"camera.position_km={pos}", "camera.resolution_px=[256,256]", f"render.spp={spp}",
-                  "scene.sun_direction=[1.0, 0.0, 0.0]", "scene.sun_distance_au=1.52"]
+        common = [
+            f"camera.position_km={pos}",
+            "camera.resolution_px=[256,256]",
+            f"render.spp={spp}",
+            "scene.sun_direction=[1.0, 0.0, 0.0]",
+            "scene.sun_distance_au=1.52",
+        ]
         results = {}
         for tau in (0.0, 0.5, 0.9):
             clear_scene_cache()
@@ -119,13 +126,20 @@ def haze_rows(spp: int) -> list[dict]:
             t0 = time.perf_counter()
             res = setup.render()
             lab = res.labels
-            edge = limb_edge_px(res.electrons_per_s, lab.center_x_px, lab.center_y_px, lab.radius_px,
-                                lab.sun_direction_cam)
+            edge = limb_edge_px(
+                res.electrons_per_s, lab.center_x_px, lab.center_y_px, lab.radius_px, lab.sun_direction_cam
+            )
             results[tau] = (edge, time.perf_counter() - t0)
         for tau in (0.5, 0.9):
-            rows.append({"range_km": range_km, "optical_depth": tau,
-                         "limb_shift_px": results[tau][0] - results[0.0][0],
-                         "s_per_image": results[tau][1], "cost_vs_clear": results[tau][1] / results[0.0][1]})
+            rows.append(
+                {
+                    "range_km": range_km,
+                    "optical_depth": tau,
+                    "limb_shift_px": results[tau][0] - results[0.0][0],
+                    "s_per_image": results[tau][1],
+                    "cost_vs_clear": results[tau][1] / results[0.0][1],
+                }
+            )
             print(rows[-1], flush=True)
     return rows
 
@@ -142,17 +156,23 @@ def speed_rows(spps, reps: int, ref_spp: int) -> tuple[list[dict], list[dict]]:
         refs_here = {}
         for method in methods:
             clear_scene_cache()
-            cfg, base_dir = load_render_config(None, base + [f"render.spp={ref_spp}", "render.seed=999",
-                                                              f"render.method={method}"])
+            cfg, base_dir = load_render_config(
+                None, base + [f"render.spp={ref_spp}", "render.seed=999", f"render.method={method}"]
+            )
             ref_setup = build_setup(cfg, base_dir)
             refs_here[method] = ref_setup.render()
         ref = refs_here["mitsuba"]
         mask = interior_mask(ref_setup)
-        refs.append({"albedo_map": albedo_map, "reference_spp": ref_spp,
-                     "convex_vs_mitsuba_mean_pct": 100 * float(np.mean(refs_here["convex"].electrons_per_s[mask]
-                                                                       / ref.electrons_per_s[mask] - 1)),
-                     "convex_vs_mitsuba_rms_pct": 100 * rel_error(refs_here["convex"].electrons_per_s,
-                                                                  ref.electrons_per_s, mask)})
+        refs.append(
+            {
+                "albedo_map": albedo_map,
+                "reference_spp": ref_spp,
+                "convex_vs_mitsuba_mean_pct": 100
+                * float(np.mean(refs_here["convex"].electrons_per_s[mask] / ref.electrons_per_s[mask] - 1)),
+                "convex_vs_mitsuba_rms_pct": 100
+                * rel_error(refs_here["convex"].electrons_per_s, ref.electrons_per_s, mask),
+            }
+        )
         print(refs[-1], flush=True)
         for spp in spps:
             clear_scene_cache()
@@ -174,15 +194,24 @@ def speed_rows(spps, reps: int, ref_spp: int) -> tuple[list[dict], list[dict]]:
                     cpu[method].append(time.process_time() - c0)
             for method in methods:
                 per_image, first = float(np.median(wall[method])), firsts[method]
-                rows.append({
-                    "albedo_map": albedo_map, "method": method, "spp": spp, "variant": first.variant,
-                    "s_per_image": per_image, "images_per_s": 1.0 / per_image,
-                    "cpu_s_per_image": float(np.median(cpu[method])),
-                    "first_render_s": first_s[method], "jit_and_build_s": first_s[method] - per_image,
-                    "error_electrons_pct": 100 * rel_error(first.electrons_per_s, ref.electrons_per_s, mask),
-                    "error_radiance_pct": 100 * rel_error(first.radiance_w_per_m2_sr, ref.radiance_w_per_m2_sr, mask),
-                    "interior_pixels": int(mask.sum()), "load_average_1min": os.getloadavg()[0],
-                })
+                rows.append(
+                    {
+                        "albedo_map": albedo_map,
+                        "method": method,
+                        "spp": spp,
+                        "variant": first.variant,
+                        "s_per_image": per_image,
+                        "images_per_s": 1.0 / per_image,
+                        "cpu_s_per_image": float(np.median(cpu[method])),
+                        "first_render_s": first_s[method],
+                        "jit_and_build_s": first_s[method] - per_image,
+                        "error_electrons_pct": 100 * rel_error(first.electrons_per_s, ref.electrons_per_s, mask),
+                        "error_radiance_pct": 100
+                        * rel_error(first.radiance_w_per_m2_sr, ref.radiance_w_per_m2_sr, mask),
+                        "interior_pixels": int(mask.sum()),
+                        "load_average_1min": os.getloadavg()[0],
+                    }
+                )
                 print(rows[-1], flush=True)
     return rows, refs
 
@@ -196,23 +225,48 @@ def main(argv=None) -> None:
     ref_spp = 256 if args.quick else 2048
     load_start = os.getloadavg()
     rows, refs = speed_rows([4, 16, 32, 64], reps, ref_spp)
-    extra = {"reference_spp": ref_spp, "reference_method": "mitsuba", "references": refs,
-             "aims": {"images_per_s": 4, "error_pct": 0.3}, "load_average_start": load_start}
+    extra = {
+        "reference_spp": ref_spp,
+        "reference_method": "mitsuba",
+        "references": refs,
+        "aims": {"images_per_s": 4, "error_pct": 0.3},
+        "load_average_start": load_start,
+    }
     if not args.skip_laws:
         laws = law_rows(reps)
         haze = haze_rows(16 if args.quick else 64)
         extra.update({"laws": laws, "haze": haze})
-        report("render_laws", "seconds per 512 x 512 default image (16 spp) by law, relief and haze",
-               ["case", "s_per_image", "relative_to_lambert"], laws)
-        report("render_haze", "dust haze: limb shift (half-maximum, lit limb) and cost, 256 x 256 px",
-               ["range_km", "optical_depth", "limb_shift_px", "s_per_image", "cost_vs_clear"], haze)
+        report(
+            "render_laws",
+            "seconds per 512 x 512 default image (16 spp) by law, relief and haze",
+            ["case", "s_per_image", "relative_to_lambert"],
+            laws,
+        )
+        report(
+            "render_haze",
+            "dust haze: limb shift (half-maximum, lit limb) and cost, 256 x 256 px",
+            ["range_km", "optical_depth", "limb_shift_px", "s_per_image", "cost_vs_clear"],
+            haze,
+        )
     extra["load_average_end"] = os.getloadavg()
     print(f"load average (1, 5, 15 min): start {load_start}, end {extra['load_average_end']} on {os.cpu_count()} cores")
     report(
-        "render", "512 x 512 render of the default scene (paper camera, reference orbit, 2 cores): old and new method",
-        ["albedo_map", "method", "spp", "s_per_image", "cpu_s_per_image", "images_per_s", "jit_and_build_s",
-         "error_electrons_pct", "error_radiance_pct", "load_average_1min"],
-        rows, extra,
+        "render",
+        "512 x 512 render of the default scene (paper camera, reference orbit, 2 cores): old and new method",
+        [
+            "albedo_map",
+            "method",
+            "spp",
+            "s_per_image",
+            "cpu_s_per_image",
+            "images_per_s",
+            "jit_and_build_s",
+            "error_electrons_pct",
+            "error_radiance_pct",
+            "load_average_1min",
+        ],
+        rows,
+        extra,
     )
 
 

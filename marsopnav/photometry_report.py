@@ -8,7 +8,14 @@ from pathlib import Path
 
 import numpy as np
 
-from marsopnav.config import ConfigError, RenderImageConfig, apply_overrides, build_setup, default_config_data, read_toml
+from marsopnav.config import (
+    ConfigError,
+    RenderImageConfig,
+    apply_overrides,
+    build_setup,
+    default_config_data,
+    read_toml,
+)
 from marsopnav.renderer.disk_photometry import render_disk_reflectance
 from marsopnav.scenes.phase_curve import mallama_v, v_magnitude
 from marsopnav.scenes.spectra import MARS_GEOMETRIC_ALBEDO
@@ -29,8 +36,9 @@ def _builder(base_dir: Path):
     return build
 
 
-def phase_curve_report(config: Path | None, overrides: list[str], phases_deg, resolution_px: int, spp: int,
-                       out_dir: Path) -> dict:
+def phase_curve_report(
+    config: Path | None, overrides: list[str], phases_deg, resolution_px: int, spp: int, out_dir: Path
+) -> dict:
     data = default_config_data() if config is None else read_toml(Path(config))
     base_dir = Path.cwd() if config is None else Path(config).resolve().parent
     data = apply_overrides(data, overrides)

@@ -62,5 +62,8 @@ def calibration_summary(error_px: np.ndarray, log_var_px2: np.ndarray) -> dict:
     """Per output (columns of ``(N, K)`` arrays): 1- and 2-sigma coverages and the NLL, as lists."""
     sigma = np.exp(0.5 * np.asarray(log_var_px2, dtype=np.float64))
     z = z_scores(error_px, sigma)
-    return {"within_1_sigma": coverage(z, 1.0).tolist(), "within_2_sigma": coverage(z, 2.0).tolist(),
-            "nll": gaussian_nll(error_px, log_var_px2).tolist()}
+    return {
+        "within_1_sigma": coverage(z, 1.0).tolist(),
+        "within_2_sigma": coverage(z, 2.0).tolist(),
+        "nll": gaussian_nll(error_px, log_var_px2).tolist(),
+    }

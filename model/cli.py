@@ -58,8 +58,9 @@ def register(app: typer.Typer) -> None:
         device: str = typer.Option("auto", "--device", help="auto, cpu or cuda."),
         workers: Optional[int] = typer.Option(None, "--workers", help="CPU threads for torch (default: torch's)."),
         resume: bool = typer.Option(False, "--resume", help="Continue the run in --out from its last checkpoint."),
-        allow_incomplete: bool = typer.Option(False, "--allow-incomplete",
-                                              help="Accept a dataset whose render job is unfinished (its shards so far)."),
+        allow_incomplete: bool = typer.Option(
+            False, "--allow-incomplete", help="Accept a dataset whose render job is unfinished (its shards so far)."
+        ),
         quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
     ):
         """Train MarsNet on shards (Adam, Huber + variance NLL, split by episode), calibrate its sigmas, export ONNX."""
@@ -68,21 +69,35 @@ def register(app: typer.Typer) -> None:
         def go():
             from .train import TrainOptions, train
 
-            opts = TrainOptions(data_dirs=tuple(str(d) for d in data_dirs), out_dir=str(out_dir), model=model,
-                                epochs=epochs, batch=batch, lr=lr, val_fraction=val_fraction, seed=seed,
-                                device=device, workers=workers, resume=resume, allow_incomplete=allow_incomplete,
-                                progress=not quiet)
+            opts = TrainOptions(
+                data_dirs=tuple(str(d) for d in data_dirs),
+                out_dir=str(out_dir),
+                model=model,
+                epochs=epochs,
+                batch=batch,
+                lr=lr,
+                val_fraction=val_fraction,
+                seed=seed,
+                device=device,
+                workers=workers,
+                resume=resume,
+                allow_incomplete=allow_incomplete,
+                progress=not quiet,
+            )
             result = train(opts)
             m = result.card["final_metrics"]["val_rmse_px"]
-            typer.echo(f"run {result.out_dir}: validation RMSE x {m['center_x_px']:.3f}, y {m['center_y_px']:.3f}, "
-                       f"r {m['radius_px']:.3f} px; model {result.out_dir / 'model.onnx'}")
+            typer.echo(
+                f"run {result.out_dir}: validation RMSE x {m['center_x_px']:.3f}, y {m['center_y_px']:.3f}, "
+                f"r {m['radius_px']:.3f} px; model {result.out_dir / 'model.onnx'}"
+            )
 
         run_guarded(go)
 
     @app.command("predict")
     def predict_cmd(
-        input_path: Path = typer.Argument(..., help="An image (PNG, EXR, TIFF, a known camera's .raw) or a dataset "
-                                                    "directory."),
+        input_path: Path = typer.Argument(
+            ..., help="An image (PNG, EXR, TIFF, a known camera's .raw) or a dataset directory."
+        ),
         model: Optional[Path] = typer.Option(None, "--model", help="ONNX model or run directory (default: shipped)."),
         engine: str = typer.Option("onnxruntime", "--engine", help="onnxruntime, opencv or torch."),
         as_json: bool = typer.Option(False, "--json", help="Print JSON (one object per image) instead of a table."),
@@ -105,13 +120,23 @@ def register(app: typer.Typer) -> None:
             if input_path.is_dir():
                 pred = predict_dataset(predictor, input_path, valid_only=False)
                 pred.pop("skipped_invalid")
-                keys = ["sample_id", "valid", "center_x_px", "center_y_px", "radius_px", "sigma_center_x_px",
-                        "sigma_center_y_px", "sigma_radius_px", "latency_ms"]
+                keys = [
+                    "sample_id",
+                    "valid",
+                    "center_x_px",
+                    "center_y_px",
+                    "radius_px",
+                    "sigma_center_x_px",
+                    "sigma_center_y_px",
+                    "sigma_radius_px",
+                    "latency_ms",
+                ]
                 rows = [{k: pred[k][i].item() for k in keys} for i in range(len(pred["sample_id"]))]
             elif input_path.is_file():
                 if input_path.suffix.lower() not in IMAGE_SUFFIXES:
-                    raise ModelConfigError(f"predict {input_path}: expected an image ({', '.join(IMAGE_SUFFIXES)}) "
-                                           "or a dataset directory")
+                    raise ModelConfigError(
+                        f"predict {input_path}: expected an image ({', '.join(IMAGE_SUFFIXES)}) or a dataset directory"
+                    )
                 image = read_input_image(input_path)
                 x = predictor.as_input(image)
                 predictor.predict_raw(x)  # the first call allocates; time the second
@@ -138,10 +163,12 @@ def register(app: typer.Typer) -> None:
             else:
                 for r in rows:
                     name = r.get("file", r.get("sample_id"))
-                    typer.echo(f"{name}: centre ({r['center_x_px']:.2f} +- {r['sigma_center_x_px']:.2f}, "
-                               f"{r['center_y_px']:.2f} +- {r['sigma_center_y_px']:.2f}) px, radius "
-                               f"{r['radius_px']:.2f} +- {r['sigma_radius_px']:.2f} px  [{r['engine']}, "
-                               f"{r['latency_ms']:.2f} ms]")
+                    typer.echo(
+                        f"{name}: centre ({r['center_x_px']:.2f} +- {r['sigma_center_x_px']:.2f}, "
+                        f"{r['center_y_px']:.2f} +- {r['sigma_center_y_px']:.2f}) px, radius "
+                        f"{r['radius_px']:.2f} +- {r['sigma_radius_px']:.2f} px  [{r['engine']}, "
+                        f"{r['latency_ms']:.2f} ms]"
+                    )
 
         run_guarded(go)
 

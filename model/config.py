@@ -37,7 +37,7 @@ class MarsNetConfig:
     def total_stride(self) -> int:
         return self.downsample * 2 ** len(self.widths)
 
-    def validate(self) -> "MarsNetConfig":
+    def validate(self) -> MarsNetConfig:
         """Raise :class:`ModelConfigError` naming the first bad argument; return ``self`` when all are valid."""
         h, w = self.input_shape_px
         if self.downsample < 1:
@@ -52,8 +52,10 @@ class MarsNetConfig:
             raise ModelConfigError(f"scale_dn = {self.scale_dn}: must be positive")
         s = self.total_stride
         if h < s or w < s or h % s or w % s:
-            raise ModelConfigError(f"{self.name}: input {h} x {w} px (H x W) is not a multiple of the total stride {s} "
-                                   f"(downsample {self.downsample} x 2^{len(self.widths)} down-convolutions)")
+            raise ModelConfigError(
+                f"{self.name}: input {h} x {w} px (H x W) is not a multiple of the total stride {s} "
+                f"(downsample {self.downsample} x 2^{len(self.widths)} down-convolutions)"
+            )
         return self
 
     def to_json(self) -> dict:
@@ -64,7 +66,7 @@ class MarsNetConfig:
         return d
 
     @classmethod
-    def from_json(cls, d: dict) -> "MarsNetConfig":
+    def from_json(cls, d: dict) -> MarsNetConfig:
         d = dict(d)
         d["input_shape_px"] = tuple(d["input_shape_px"])
         d["widths"] = tuple(d["widths"])
@@ -73,8 +75,11 @@ class MarsNetConfig:
 
     def architecture(self) -> dict:
         """The arguments that fix the weights' shapes (what ``--resume`` must match)."""
-        return {k: v for k, v in self.to_json().items()
-                if k in ("name", "input_shape_px", "downsample", "widths", "blocks_per_stage", "dropout", "leaky_slope")}
+        return {
+            k: v
+            for k, v in self.to_json().items()
+            if k in ("name", "input_shape_px", "downsample", "widths", "blocks_per_stage", "dropout", "leaky_slope")
+        }
 
 
 #: The named configurations. ``marsnet``: the paper's full-resolution net (dropout 1/2 in every block).
@@ -88,14 +93,20 @@ PRESETS = {
 }
 
 
-def model_config(name: str, input_shape_px, black_offset_dn: float = 0.0, scale_dn: float = 255.0,
-                 **overrides) -> MarsNetConfig:
+def model_config(
+    name: str, input_shape_px, black_offset_dn: float = 0.0, scale_dn: float = 255.0, **overrides
+) -> MarsNetConfig:
     """The named configuration for ``input_shape_px`` (H, W), validated; ``overrides`` replace preset arguments."""
     if name not in PRESETS:
         raise ModelConfigError(f"unknown model {name!r}: expected one of {', '.join(sorted(PRESETS))}")
     args = dict(PRESETS[name], **overrides)
-    return MarsNetConfig(name=name, input_shape_px=tuple(int(v) for v in input_shape_px),
-                         black_offset_dn=float(black_offset_dn), scale_dn=float(scale_dn), **args).validate()
+    return MarsNetConfig(
+        name=name,
+        input_shape_px=tuple(int(v) for v in input_shape_px),
+        black_offset_dn=float(black_offset_dn),
+        scale_dn=float(scale_dn),
+        **args,
+    ).validate()
 
 
 def multiply_adds(config: MarsNetConfig) -> int:

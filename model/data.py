@@ -15,7 +15,7 @@ The input normalisation comes from the shards' calibration columns (``sensor_mod
 | ``sensor_mode`` | black offset, DN | scale, DN |
 |---|---|---|
 | ``physical`` | ``black_offset_dn`` | ``2^bit_depth - 1 - black_offset_dn`` |
-| ``basilisk`` (8 bit) | ``15 x dark_current`` (Basilisk's constant dark offset, REFERENCE section 2) | ``255 - black`` |
+| ``basilisk`` (8 bit) | ``15 x dark_current`` (Basilisk's dark offset, REFERENCE section 2) | ``255 - black`` |
 | ``none`` (e-/s) | 0 | the 99.9th percentile of the training images' non-zero pixels |
 """
 
@@ -64,7 +64,8 @@ def sensor_calibration(sensor_mode: str, sensor_json: str | None) -> tuple[float
 class SampleSet:
     """The valid samples of one or more dataset directories, in memory.
 
-    ``images``: list of ``(H, W)`` arrays as stored (uint8 / uint16 DN, float32 e-/s; colour as float32 grey); ``labels``: ``(N, 3)`` float64 px in :data:`LABELS` order;
+    ``images``: list of ``(H, W)`` arrays as stored (uint8 / uint16 DN, float32 e-/s; colour as float32 grey);
+    ``labels``: ``(N, 3)`` float64 px in :data:`LABELS` order;
     ``meta``: per-sample arrays (``dataset`` index, ``episode``, ``sample_id``, ``range_km``, ``phase_deg`` and every
     numeric ``drawn.*`` dispersion); ``skipped``: invalid samples left out, per directory.
     """
@@ -131,25 +132,25 @@ class DatasetSamples:
         from marsopnav.datasets import iterable
 
         self.skipped = 0
-        for image, lab in iterable(self.directory, labels=(*LABELS, *META_COLUMNS, *self.drawn),
-                                   allow_missing=self.allow_missing):
+        for image, lab in iterable(
+            self.directory, labels=(*LABELS, *META_COLUMNS, *self.drawn), allow_missing=self.allow_missing
+        ):
             if self.valid_only and not lab["valid"]:
                 self.skipped += 1
                 continue
             yield image, lab
 
 
-def load_samples(directories, expect_shape_px: tuple[int, int] | None = None, progress=None,
-                 allow_missing: bool = False) -> SampleSet:
+def load_samples(
+    directories, expect_shape_px: tuple[int, int] | None = None, progress=None, allow_missing: bool = False
+) -> SampleSet:
     """Read every valid sample of ``directories`` (dataset directories of ``marsopnav render``) into memory.
 
     Raises :class:`TrainingDataError` for a directory with no manifest, no shards or no valid sample, images of
     different sizes (or other than ``expect_shape_px``), or shards of different sensor modes. ``progress(n)`` is
     called after each sample read; ``allow_missing`` as in :class:`DatasetSamples`.
     """
-    from marsopnav.datasets.shards import sha256_file
-
-    from marsopnav.datasets.shards import read_manifest
+    from marsopnav.datasets.shards import read_manifest, sha256_file
 
     images, labels, skipped, shas, complete = [], [], [], [], []
     meta: dict[str, list] = {"dataset": [], "episode": [], "sample_id": [], "range_km": [], "phase_deg": []}
@@ -167,9 +168,11 @@ def load_samples(directories, expect_shape_px: tuple[int, int] | None = None, pr
             if shape is None:
                 shape = image.shape
             if image.shape != shape:
-                raise TrainingDataError(f"{d}: sample {lab['sample_id']} is {image.shape[1]} x {image.shape[0]} px "
-                                        f"(W x H), expected {shape[1]} x {shape[0]} px like the model / the first "
-                                        f"dataset; train one model per resolution")
+                raise TrainingDataError(
+                    f"{d}: sample {lab['sample_id']} is {image.shape[1]} x {image.shape[0]} px "
+                    f"(W x H), expected {shape[1]} x {shape[0]} px like the model / the first "
+                    f"dataset; train one model per resolution"
+                )
             modes.add(lab["sensor_mode"])
             b, s = sensor_calibration(lab["sensor_mode"], lab["sensor"])
             blacks.append(b)
@@ -187,14 +190,17 @@ def load_samples(directories, expect_shape_px: tuple[int, int] | None = None, pr
             if progress is not None:
                 progress(len(images))
         if n_valid == 0:
-            raise TrainingDataError(f"{d}: no valid samples ({samples.skipped} invalid: out of frame, in shadow or "
-                                    "unlit)")
+            raise TrainingDataError(
+                f"{d}: no valid samples ({samples.skipped} invalid: out of frame, in shadow or unlit)"
+            )
         skipped.append(samples.skipped)
         shas.append(sha256_file(Path(d) / "manifest.json"))
         complete.append(bool(read_manifest(Path(d)).get("complete", False)))
     if len(modes) > 1:
-        raise TrainingDataError(f"{', '.join(map(str, directories))}: shards of different sensor modes "
-                                f"({', '.join(sorted(modes))}); the input normalisation must be one")
+        raise TrainingDataError(
+            f"{', '.join(map(str, directories))}: shards of different sensor modes "
+            f"({', '.join(sorted(modes))}); the input normalisation must be one"
+        )
     mode = modes.pop()
     notes = []
     if mode == "none":
@@ -205,12 +211,23 @@ def load_samples(directories, expect_shape_px: tuple[int, int] | None = None, pr
         black = float(np.median(blacks))
         scale = float(np.median(scales))
         if len(set(blacks)) > 1:
-            notes.append(f"black offsets {min(blacks):g}-{max(blacks):g} DN in the shards: the median {black:g} is used")
+            notes.append(
+                f"black offsets {min(blacks):g}-{max(blacks):g} DN in the shards: the median {black:g} is used"
+            )
     return SampleSet(
-        directories=[str(Path(d)) for d in directories], images=images,
+        directories=[str(Path(d)) for d in directories],
+        images=images,
         labels=np.asarray(labels, dtype=np.float64).reshape(-1, 3),
-        meta={k: np.asarray(v) for k, v in meta.items()}, skipped=skipped, manifests_sha256=shas, complete=complete,
-        black_offset_dn=black, scale_dn=scale, sensor_mode=mode, input_shape_px=tuple(shape), notes=notes)
+        meta={k: np.asarray(v) for k, v in meta.items()},
+        skipped=skipped,
+        manifests_sha256=shas,
+        complete=complete,
+        black_offset_dn=black,
+        scale_dn=scale,
+        sensor_mode=mode,
+        input_shape_px=tuple(shape),
+        notes=notes,
+    )
 
 
 def episode_split(dataset: np.ndarray, episode: np.ndarray, val_fraction: float, seed: int):
@@ -219,8 +236,9 @@ def episode_split(dataset: np.ndarray, episode: np.ndarray, val_fraction: float,
     keys = np.stack([np.asarray(dataset), np.asarray(episode)], axis=1)
     uniq = np.unique(keys, axis=0)
     if len(uniq) < 2:
-        raise TrainingDataError(f"the data hold {len(uniq)} episode(s) with valid samples: a split by episode needs "
-                                "at least 2")
+        raise TrainingDataError(
+            f"the data hold {len(uniq)} episode(s) with valid samples: a split by episode needs at least 2"
+        )
     n_val = min(len(uniq) - 1, max(1, int(round(val_fraction * len(uniq)))))
     rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(0x5,)))
     val_keys = uniq[np.sort(rng.permutation(len(uniq))[:n_val])]

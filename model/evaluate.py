@@ -64,9 +64,11 @@ def predict_dataset(predictor, directory, valid_only: bool = True, batch: int = 
 def error_stats(err: np.ndarray) -> dict:
     """RMSE, median and 95th percentile of ``|err|`` per output of an ``(N, 3)`` array (px)."""
     a = np.abs(err)
-    return {"rmse_px": dict(zip(LABELS, np.sqrt(np.mean(err ** 2, axis=0)).tolist())),
-            "median_abs_px": dict(zip(LABELS, np.median(a, axis=0).tolist())),
-            "p95_abs_px": dict(zip(LABELS, np.percentile(a, 95, axis=0).tolist()))}
+    return {
+        "rmse_px": dict(zip(LABELS, np.sqrt(np.mean(err**2, axis=0)).tolist())),
+        "median_abs_px": dict(zip(LABELS, np.median(a, axis=0).tolist())),
+        "p95_abs_px": dict(zip(LABELS, np.percentile(a, 95, axis=0).tolist())),
+    }
 
 
 def binned_rmse(values: np.ndarray, err: np.ndarray, n_bins: int = N_BINS) -> dict | None:
@@ -82,8 +84,14 @@ def binned_rmse(values: np.ndarray, err: np.ndarray, n_bins: int = N_BINS) -> di
     for b in range(len(edges) - 1):
         sel = which == b
         if sel.any():
-            bins.append({"low": float(edges[b]), "high": float(edges[b + 1]), "count": int(sel.sum()),
-                         "rmse_px": dict(zip(LABELS, np.sqrt(np.mean(e[sel] ** 2, axis=0)).tolist()))})
+            bins.append(
+                {
+                    "low": float(edges[b]),
+                    "high": float(edges[b + 1]),
+                    "count": int(sel.sum()),
+                    "rmse_px": dict(zip(LABELS, np.sqrt(np.mean(e[sel] ** 2, axis=0)).tolist())),
+                }
+            )
     return {"bins": bins}
 
 
@@ -95,12 +103,21 @@ def evaluate(directory, model=None, report_dir=None, engine: str = "onnxruntime"
     mean = np.stack([pred[k] for k in LABELS], axis=1)
     sigma = np.stack([pred[f"sigma_{k}"] for k in LABELS], axis=1)
     err = mean - truth
-    report = {"dataset": str(Path(directory).resolve()), "model": str(predictor.path), "engine": predictor.engine,
-              "samples": int(len(err)), "skipped_invalid": int(pred["skipped_invalid"]),
-              **error_stats(err),
-              "calibration": {**calibration_summary(err, 2 * np.log(sigma)),
-                              "gaussian_within_1_sigma": COVERAGE_1SIGMA, "gaussian_within_2_sigma": COVERAGE_2SIGMA},
-              "latency_ms_per_image": float(np.mean(pred["latency_ms"])), "binned": {}}
+    report = {
+        "dataset": str(Path(directory).resolve()),
+        "model": str(predictor.path),
+        "engine": predictor.engine,
+        "samples": int(len(err)),
+        "skipped_invalid": int(pred["skipped_invalid"]),
+        **error_stats(err),
+        "calibration": {
+            **calibration_summary(err, 2 * np.log(sigma)),
+            "gaussian_within_1_sigma": COVERAGE_1SIGMA,
+            "gaussian_within_2_sigma": COVERAGE_2SIGMA,
+        },
+        "latency_ms_per_image": float(np.mean(pred["latency_ms"])),
+        "binned": {},
+    }
     for key in ["range_km", "phase_deg", *sorted(k for k in pred if k.startswith("drawn."))]:
         b = binned_rmse(pred[key], err)
         if b is not None:
@@ -117,22 +134,36 @@ def evaluate(directory, model=None, report_dir=None, engine: str = "onnxruntime"
 
 def summary_markdown(report: dict) -> str:
     cal = report["calibration"]
-    lines = [f"# MarsNet evaluation", "", f"- dataset: `{report['dataset']}` ({report['samples']} valid samples, "
-             f"{report['skipped_invalid']} invalid skipped)", f"- model: `{report['model']}` on {report['engine']}",
-             f"- latency: {report['latency_ms_per_image']:.2f} ms per image (batches of 32)", "",
-             "| output | RMSE px | median px | p95 px | within 1 sigma | within 2 sigma | NLL |",
-             "|---|---|---|---|---|---|---|"]
+    lines = [
+        "# MarsNet evaluation",
+        "",
+        f"- dataset: `{report['dataset']}` ({report['samples']} valid samples, "
+        f"{report['skipped_invalid']} invalid skipped)",
+        f"- model: `{report['model']}` on {report['engine']}",
+        f"- latency: {report['latency_ms_per_image']:.2f} ms per image (batches of 32)",
+        "",
+        "| output | RMSE px | median px | p95 px | within 1 sigma | within 2 sigma | NLL |",
+        "|---|---|---|---|---|---|---|",
+    ]
     for i, k in enumerate(LABELS):
-        lines.append(f"| {k} | {report['rmse_px'][k]:.3f} | {report['median_abs_px'][k]:.3f} | "
-                     f"{report['p95_abs_px'][k]:.3f} | {100 * cal['within_1_sigma'][i]:.1f} % | "
-                     f"{100 * cal['within_2_sigma'][i]:.1f} % | {cal['nll'][i]:.3f} |")
-    lines += ["", f"Gaussian: {100 * COVERAGE_1SIGMA:.1f} % within 1 sigma, {100 * COVERAGE_2SIGMA:.1f} % within 2.", ""]
+        lines.append(
+            f"| {k} | {report['rmse_px'][k]:.3f} | {report['median_abs_px'][k]:.3f} | "
+            f"{report['p95_abs_px'][k]:.3f} | {100 * cal['within_1_sigma'][i]:.1f} % | "
+            f"{100 * cal['within_2_sigma'][i]:.1f} % | {cal['nll'][i]:.3f} |"
+        )
+    lines += [
+        "",
+        f"Gaussian: {100 * COVERAGE_1SIGMA:.1f} % within 1 sigma, {100 * COVERAGE_2SIGMA:.1f} % within 2.",
+        "",
+    ]
     for key, b in report["binned"].items():
         lines += [f"## RMSE by {key}", "", "| bin | count | x px | y px | r px |", "|---|---|---|---|---|"]
         for row in b["bins"]:
             r = row["rmse_px"]
-            lines.append(f"| {row['low']:.4g} - {row['high']:.4g} | {row['count']} | {r[LABELS[0]]:.3f} | "
-                         f"{r[LABELS[1]]:.3f} | {r[LABELS[2]]:.3f} |")
+            lines.append(
+                f"| {row['low']:.4g} - {row['high']:.4g} | {row['count']} | {r[LABELS[0]]:.3f} | "
+                f"{r[LABELS[1]]:.3f} | {r[LABELS[2]]:.3f} |"
+            )
         lines.append("")
     return "\n".join(lines) + "\n"
 
@@ -153,7 +184,7 @@ def _plots(out: Path, report: dict, z: np.ndarray) -> None:
     grid = np.linspace(-5, 5, 201)
     for i, k in enumerate(LABELS):
         ax[i].hist(np.clip(z[:, i], -5, 5), bins=40, range=(-5, 5), density=True, alpha=0.7)
-        ax[i].plot(grid, np.exp(-0.5 * grid ** 2) / np.sqrt(2 * np.pi), "k-", lw=1)
+        ax[i].plot(grid, np.exp(-0.5 * grid**2) / np.sqrt(2 * np.pi), "k-", lw=1)
         ax[i].set(title=f"z = error / sigma: {k}", xlabel="z")
     save(fig, "z_histogram.png")
     for key, b in report["binned"].items():

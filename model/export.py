@@ -45,7 +45,9 @@ def export_onnx(model: MarsNet, path: Path) -> Path:
     try:
         import onnxscript  # noqa: F401  (the dynamo exporter needs it)
     except ImportError:
-        raise ModelConfigError("ONNX export needs the packages onnx and onnxscript: pip install 'marsopnav[dev]'") from None
+        raise ModelConfigError(
+            "ONNX export needs the packages onnx and onnxscript: pip install 'marsopnav[dev]'"
+        ) from None
     from marsopnav.renderer.imageio import atomic_path
 
     model = model.cpu().eval()
@@ -53,9 +55,18 @@ def export_onnx(model: MarsNet, path: Path) -> Path:
     example = torch.zeros(2, 1, h, w)
     with warnings.catch_warnings():  # torch.export's own deprecation notices, not about this model
         warnings.simplefilter("ignore", FutureWarning)
-        program = torch.onnx.export(model, (example,), None, dynamo=True, external_data=False, verbose=False,
-                                    input_names=[INPUT_NAME], output_names=list(OUTPUT_NAMES), opset_version=OPSET,
-                                    dynamic_shapes=({0: torch.export.Dim("batch")},))
+        program = torch.onnx.export(
+            model,
+            (example,),
+            None,
+            dynamo=True,
+            external_data=False,
+            verbose=False,
+            input_names=[INPUT_NAME],
+            output_names=list(OUTPUT_NAMES),
+            opset_version=OPSET,
+            dynamic_shapes=({0: torch.export.Dim("batch")},),
+        )
     program.model.metadata_props[METADATA_KEY] = json.dumps(model.config.to_json())
     path = Path(path)
     with atomic_path(path) as tmp:
@@ -81,8 +92,9 @@ def read_config_json(path: Path) -> dict:
         raise ModelFileError(f"{path}: not a loadable ONNX model ({type(exc).__name__}: {exc})") from None
     meta = sess.get_modelmeta().custom_metadata_map
     if METADATA_KEY not in meta:
-        raise ModelFileError(f"{path}: an ONNX model without marsopnav metadata ({METADATA_KEY}); export it with "
-                             "marsopnav train")
+        raise ModelFileError(
+            f"{path}: an ONNX model without marsopnav metadata ({METADATA_KEY}); export it with marsopnav train"
+        )
     return json.loads(meta[METADATA_KEY])
 
 
@@ -110,10 +122,17 @@ def quantize_int8(fp32_path: Path, int8_path: Path, calibration_images) -> Path:
         with atomic_path(int8_path) as tmp:
             staged = tmp.with_name(tmp.name + ".onnx")
             try:
-                quantize_static(str(pre), str(staged), _Calibration(calibration_images),
-                                quant_format=QuantFormat.QDQ, per_channel=True, weight_type=QuantType.QInt8,
-                                activation_type=QuantType.QUInt8, calibrate_method=CalibrationMethod.MinMax,
-                                op_types_to_quantize=list(QUANTIZED_OPS))
+                quantize_static(
+                    str(pre),
+                    str(staged),
+                    _Calibration(calibration_images),
+                    quant_format=QuantFormat.QDQ,
+                    per_channel=True,
+                    weight_type=QuantType.QInt8,
+                    activation_type=QuantType.QUInt8,
+                    calibrate_method=CalibrationMethod.MinMax,
+                    op_types_to_quantize=list(QUANTIZED_OPS),
+                )
                 staged.rename(tmp)
             finally:
                 staged.unlink(missing_ok=True)
@@ -122,8 +141,9 @@ def quantize_int8(fp32_path: Path, int8_path: Path, calibration_images) -> Path:
     return int8_path
 
 
-def export_run(model: MarsNet, out_dir: Path, val_images, train_images, val_labels_px, quantize: bool = True,
-               say=print) -> dict:
+def export_run(
+    model: MarsNet, out_dir: Path, val_images, train_images, val_labels_px, quantize: bool = True, say=print
+) -> dict:
     """Export ``model`` into ``out_dir/model.onnx``, check the engines on ``val_images``, and (``quantize``) write
     ``out_dir/model-int8.onnx`` calibrated on ``train_images``. Returns the model card's ``export`` section."""
     from .inference import load_predictor
@@ -131,30 +151,45 @@ def export_run(model: MarsNet, out_dir: Path, val_images, train_images, val_labe
     out_dir = Path(out_dir)
     t0 = time.perf_counter()
     onnx_path = export_onnx(model, out_dir / "model.onnx")
-    info = {"onnx": onnx_path.name, "opset": OPSET, "bytes": onnx_path.stat().st_size,
-            "export_s": time.perf_counter() - t0, "dynamic_axes": ["batch"]}
+    info = {
+        "onnx": onnx_path.name,
+        "opset": OPSET,
+        "bytes": onnx_path.stat().st_size,
+        "export_s": time.perf_counter() - t0,
+        "dynamic_axes": ["batch"],
+    }
     images = np.stack([np.asarray(im, np.float32) for im in val_images])[:, None]
     preds = {}
     for engine in ("torch", "onnxruntime", "opencv"):
         preds[engine] = load_predictor(onnx_path, engine=engine).predict_raw(images)
     parity = {}
     for engine in ("onnxruntime", "opencv"):
-        parity[engine] = {name: float(np.abs(preds[engine][k] - preds["torch"][k]).max())
-                          for k, name in enumerate(OUTPUT_NAMES)}
+        parity[engine] = {
+            name: float(np.abs(preds[engine][k] - preds["torch"][k]).max()) for k, name in enumerate(OUTPUT_NAMES)
+        }
     ok = all(parity[e][n] <= PARITY_TOL[n] for e in parity for n in OUTPUT_NAMES)
     info["parity"] = {"images": int(len(images)), "max_abs_diff_vs_torch": parity, "tolerance": PARITY_TOL, "ok": ok}
-    say(f"exported {onnx_path} ({info['bytes'] / 1e6:.2f} MB); parity on {len(images)} validation images: "
+    say(
+        f"exported {onnx_path} ({info['bytes'] / 1e6:.2f} MB); parity on {len(images)} validation images: "
         + ", ".join(f"{e} {parity[e]['mean_px']:.1e} px / {parity[e]['log_var_px2']:.1e}" for e in parity)
-        + ("" if ok else "  ** ABOVE TOLERANCE **"))
+        + ("" if ok else "  ** ABOVE TOLERANCE **")
+    )
     if quantize:
         int8 = quantize_int8(onnx_path, out_dir / "model-int8.onnx", train_images)
         q = load_predictor(int8, engine="onnxruntime").predict_raw(images)
         truth = np.asarray(val_labels_px, dtype=np.float64)
         rmse = lambda m: np.sqrt(np.mean((m - truth) ** 2, axis=0)).tolist()  # noqa: E731
-        info["int8"] = {"onnx": int8.name, "bytes": int8.stat().st_size, "calibration_images": len(train_images),
-                        "val_rmse_px_fp32": rmse(preds["onnxruntime"][0]), "val_rmse_px_int8": rmse(q[0]),
-                        "max_abs_diff_mean_px": float(np.abs(q[0] - preds["onnxruntime"][0]).max())}
-        say(f"int8 model {int8} ({info['int8']['bytes'] / 1e6:.2f} MB): validation RMSE x, y, r "
+        info["int8"] = {
+            "onnx": int8.name,
+            "bytes": int8.stat().st_size,
+            "calibration_images": len(train_images),
+            "val_rmse_px_fp32": rmse(preds["onnxruntime"][0]),
+            "val_rmse_px_int8": rmse(q[0]),
+            "max_abs_diff_mean_px": float(np.abs(q[0] - preds["onnxruntime"][0]).max()),
+        }
+        say(
+            f"int8 model {int8} ({info['int8']['bytes'] / 1e6:.2f} MB): validation RMSE x, y, r "
             f"{', '.join(f'{v:.2f}' for v in info['int8']['val_rmse_px_int8'])} px (fp32 "
-            f"{', '.join(f'{v:.2f}' for v in info['int8']['val_rmse_px_fp32'])} px)")
+            f"{', '.join(f'{v:.2f}' for v in info['int8']['val_rmse_px_fp32'])} px)"
+        )
     return info

@@ -19,9 +19,9 @@ from pathlib import Path
 
 import numpy as np
 
+from .config import MarsNetConfig
 from .data import LABELS, to_grey
 from .errors import ModelConfigError, ModelFileError
-from .config import MarsNetConfig
 
 ENGINES = ("onnxruntime", "opencv", "torch")
 SIGMA_KEYS = tuple(f"sigma_{k}" for k in LABELS)
@@ -65,18 +65,22 @@ class Predictor:
         elif a.ndim == 2:
             a = a[None]
         if a.ndim != 3:
-            raise ModelConfigError(f"predict: images of shape {np.shape(images)}; expected (H, W), (B, H, W) or "
-                                   "colour (H, W, 3) / (B, H, W, 3)")
+            raise ModelConfigError(
+                f"predict: images of shape {np.shape(images)}; expected (H, W), (B, H, W) or "
+                "colour (H, W, 3) / (B, H, W, 3)"
+            )
         if a.shape[1:] != (h, w):
-            raise ModelConfigError(f"predict: images are {a.shape[2]} x {a.shape[1]} px (W x H) but the model "
-                                   f"{self.path.name} takes {w} x {h} px")
+            raise ModelConfigError(
+                f"predict: images are {a.shape[2]} x {a.shape[1]} px (W x H) but the model "
+                f"{self.path.name} takes {w} x {h} px"
+            )
         return np.ascontiguousarray(a[:, None], dtype=np.float32)
 
     def predict_raw(self, x: np.ndarray, batch: int = 32) -> tuple[np.ndarray, np.ndarray]:
         """``(B, 1, H, W)`` float32 DN -> (mean ``(B, 3)`` px, log-variance ``(B, 3)`` px^2), float64."""
         means, lvs = [], []
         for k in range(0, len(x), batch):
-            m, lv = self._run(np.ascontiguousarray(x[k:k + batch], dtype=np.float32))
+            m, lv = self._run(np.ascontiguousarray(x[k : k + batch], dtype=np.float32))
             means.append(np.asarray(m, np.float64))
             lvs.append(np.asarray(lv, np.float64))
         return np.concatenate(means), np.concatenate(lvs)
@@ -156,4 +160,5 @@ def load_predictor(path=None, engine: str = "onnxruntime", threads: int | None =
         def run(x):
             net.setInput(x, INPUT_NAME)
             return net.forward(list(OUTPUT_NAMES))
+
     return Predictor(p, engine, config, run)

@@ -24,7 +24,8 @@ exported graph. The input must be ``(B, 1, H, W)`` with H and W the sizes the mo
 
 The flattening head keeps where each feature lies (a global pooling would throw away the position the net
 regresses); it reads the features scaled by 1 / sqrt(their count), so Adam's first steps cannot throw the outputs
-far off whatever the input size (see ``__init__``). Dropout is identity at inference (PyTorch rescales during training instead, the same expectation as the
+far off whatever the input size (see ``__init__``). Dropout is identity at inference (PyTorch rescales during training
+instead, the same expectation as the
 paper's "weight each neuron output by half").
 """
 
@@ -50,15 +51,17 @@ class ResBlock(nn.Module):
 
     def __init__(self, channels: int, slope: float, dropout: float):
         super().__init__()
-        self.body = nn.Sequential(*_conv_unit(channels, channels, 1, slope, dropout),
-                                  *_conv_unit(channels, channels, 1, slope, dropout))
+        self.body = nn.Sequential(
+            *_conv_unit(channels, channels, 1, slope, dropout), *_conv_unit(channels, channels, 1, slope, dropout)
+        )
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         return x + self.body(x)
 
 
 class MarsNet(nn.Module):
-    """Raw DN ``(B, 1, H, W)`` -> (mean ``(B, 3)`` px, log-variance ``(B, 3)`` px^2), outputs in :data:`marsopnav.model.config.OUTPUTS` order.
+    """Raw DN ``(B, 1, H, W)`` -> (mean ``(B, 3)`` px, log-variance ``(B, 3)`` px^2), outputs in
+    :data:`marsopnav.model.config.OUTPUTS` order.
 
     See the module docstring for the layers and the decoding. :meth:`prepare` (normalisation and pooling, no
     weights) and :meth:`forward_prepared` split :meth:`forward` so training can cache prepared images.
@@ -84,7 +87,7 @@ class MarsNet(nn.Module):
         # rate, so with the raw sum of n features the output would jump by up to ~ lr x n per step (at n = 8192 and
         # lr = 1e-3, some 1700 px at 512 px: the first epoch diverged to a 466 px RMSE); 1 / sqrt(n) bounds it to
         # ~ lr x sqrt(n) and learned faster than 1 / n in a trial on 160 Table 6 frames.
-        self.register_buffer("head_input_scale", torch.tensor(n_features ** -0.5))
+        self.register_buffer("head_input_scale", torch.tensor(n_features**-0.5))
         nn.init.zeros_(self.head.bias)
         nn.init.zeros_(self.head.weight)
         with torch.no_grad():
@@ -92,8 +95,9 @@ class MarsNet(nn.Module):
         self.register_buffer("offset_px", torch.tensor([(w - 1) / 2.0, (h - 1) / 2.0, 0.0]))
         scale = torch.tensor([w / 2.0, h / 2.0, min(w, h) / 2.0])
         self.register_buffer("scale_px", scale)
-        self.register_buffer("log_var_offset", 2.0 * torch.log(scale)
-                             + torch.tensor([float(v) for v in config.calibration_log_var]))
+        self.register_buffer(
+            "log_var_offset", 2.0 * torch.log(scale) + torch.tensor([float(v) for v in config.calibration_log_var])
+        )
 
     def prepare(self, raw_dn: torch.Tensor) -> torch.Tensor:
         """The fixed, weight-free input stage: ``(B, 1, H, W)`` DN -> ``(B, 1, H / d, W / d)`` normalised."""

@@ -43,9 +43,9 @@ from torch import nn
 from marsopnav import __version__
 from marsopnav.renderer.imageio import atomic_path, write_json
 
+from .config import PRESETS, MarsNetConfig, model_config, multiply_adds
 from .data import LABELS, SampleSet, dihedral_count, dihedral_labels, dihedral_params, episode_split, load_samples
 from .errors import ModelConfigError, ModelFileError, TrainingDataError
-from .config import PRESETS, MarsNetConfig, model_config, multiply_adds
 from .network import MarsNet, count_parameters
 
 CHECKPOINT = "checkpoints/last.pt"
@@ -82,19 +82,29 @@ class TrainOptions:
     #: Replace preset arguments of the model (``widths``, ``downsample``, ...).
     model_overrides: dict = field(default_factory=dict)
 
-    def validate(self) -> "TrainOptions":
+    def validate(self) -> TrainOptions:
         if not self.data_dirs:
             raise ModelConfigError("train: give at least one DATA_DIR")
-        checks = [("--epochs", self.epochs >= 1, "an integer >= 1"), ("--batch", self.batch >= 2, "an integer >= 2"),
-                  ("--lr", self.lr > 0 and math.isfinite(self.lr), "a positive number"),
-                  ("--val-fraction", 0 < self.val_fraction < 1, "a fraction in (0, 1)"),
-                  ("--device", self.device in ("auto", "cpu", "cuda"), "auto, cpu or cuda"),
-                  ("--workers", self.workers is None or self.workers >= 1, "an integer >= 1"),
-                  ("--model", self.model in PRESETS, f"one of {', '.join(sorted(PRESETS))}")]
+        checks = [
+            ("--epochs", self.epochs >= 1, "an integer >= 1"),
+            ("--batch", self.batch >= 2, "an integer >= 2"),
+            ("--lr", self.lr > 0 and math.isfinite(self.lr), "a positive number"),
+            ("--val-fraction", 0 < self.val_fraction < 1, "a fraction in (0, 1)"),
+            ("--device", self.device in ("auto", "cpu", "cuda"), "auto, cpu or cuda"),
+            ("--workers", self.workers is None or self.workers >= 1, "an integer >= 1"),
+            ("--model", self.model in PRESETS, f"one of {', '.join(sorted(PRESETS))}"),
+        ]
         for flag, ok, expected in checks:
             if not ok:
-                value = {"--epochs": self.epochs, "--batch": self.batch, "--lr": self.lr, "--device": self.device,
-                         "--val-fraction": self.val_fraction, "--workers": self.workers, "--model": self.model}[flag]
+                value = {
+                    "--epochs": self.epochs,
+                    "--batch": self.batch,
+                    "--lr": self.lr,
+                    "--device": self.device,
+                    "--val-fraction": self.val_fraction,
+                    "--workers": self.workers,
+                    "--model": self.model,
+                }[flag]
                 raise ModelConfigError(f"train {flag} {value!r}: expected {expected}")
         return self
 
@@ -129,7 +139,7 @@ def prepare_images(model: MarsNet, images, batch: int = 64) -> torch.Tensor:
     out = []
     with torch.no_grad():
         for k in range(0, len(images), batch):
-            x = torch.from_numpy(np.stack([np.asarray(im, dtype=np.float32) for im in images[k:k + batch]]))[:, None]
+            x = torch.from_numpy(np.stack([np.asarray(im, dtype=np.float32) for im in images[k : k + batch]]))[:, None]
             out.append(model.prepare(x.to(model.black_offset_dn.device)).cpu())
     return torch.cat(out)
 
@@ -155,7 +165,7 @@ def predict_prepared(model: MarsNet, prepared: torch.Tensor, device, batch: int 
     means, lvs = [], []
     with torch.no_grad():
         for k in range(0, len(prepared), batch):
-            m, lv = model.forward_prepared(prepared[k:k + batch].to(device))
+            m, lv = model.forward_prepared(prepared[k : k + batch].to(device))
             means.append(m.double().cpu().numpy())
             lvs.append(lv.double().cpu().numpy())
     return np.concatenate(means), np.concatenate(lvs)
@@ -180,17 +190,29 @@ def load_checkpoint(path: Path) -> dict:
 
 def _run_identity(opts: TrainOptions, cfg: MarsNetConfig, samples: SampleSet) -> dict:
     """What a resumed run must share with the checkpoint's run."""
-    return {"architecture": cfg.architecture(), "input_shape_px": list(cfg.input_shape_px),
-            "manifests_sha256": samples.manifests_sha256, "seed": opts.seed, "batch": opts.batch,
-            "val_fraction": opts.val_fraction, "augment": opts.augment, "huber_delta_px": opts.huber_delta_px}
+    return {
+        "architecture": cfg.architecture(),
+        "input_shape_px": list(cfg.input_shape_px),
+        "manifests_sha256": samples.manifests_sha256,
+        "seed": opts.seed,
+        "batch": opts.batch,
+        "val_fraction": opts.val_fraction,
+        "augment": opts.augment,
+        "huber_delta_px": opts.huber_delta_px,
+    }
 
 
 def _git_commit() -> str | None:
     import subprocess
 
     try:
-        r = subprocess.run(["git", "rev-parse", "HEAD"], cwd=Path(__file__).resolve().parent, capture_output=True,
-                           text=True, timeout=10)
+        r = subprocess.run(
+            ["git", "rev-parse", "HEAD"],
+            cwd=Path(__file__).resolve().parent,
+            capture_output=True,
+            text=True,
+            timeout=10,
+        )
     except (OSError, subprocess.SubprocessError):
         return None
     if r.returncode != 0:
@@ -208,9 +230,15 @@ class _Progress:
         if self.enabled:
             from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-            self.bar = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
-                                TextColumn("{task.fields[rate]:.0f} img/s  loss {task.fields[loss]:.3f}"),
-                                TimeElapsedColumn(), console=self.console, transient=False)
+            self.bar = Progress(
+                TextColumn("{task.description}"),
+                BarColumn(),
+                MofNCompleteColumn(),
+                TextColumn("{task.fields[rate]:.0f} img/s  loss {task.fields[loss]:.3f}"),
+                TimeElapsedColumn(),
+                console=self.console,
+                transient=False,
+            )
             self.bar.__enter__()
         return self
 
@@ -241,8 +269,9 @@ def train(opts: TrainOptions, console=None) -> TrainResult:
     if opts.resume and not last_path.exists():
         raise ModelConfigError(f"train --resume: {out} holds no checkpoint ({CHECKPOINT})")
     if not opts.resume and last_path.exists():
-        raise ModelConfigError(f"train --out {out}: already holds a run; add --resume to continue it or choose "
-                               "another directory")
+        raise ModelConfigError(
+            f"train --out {out}: already holds a run; add --resume to continue it or choose another directory"
+        )
     device = select_device(opts.device)
     if opts.workers is not None:
         torch.set_num_threads(opts.workers)
@@ -251,13 +280,16 @@ def train(opts: TrainOptions, console=None) -> TrainResult:
     samples = load_samples(opts.data_dirs, allow_missing=opts.allow_incomplete)
     for d, n_skip in zip(samples.directories, samples.skipped):
         say(f"{d}: skipped {n_skip} invalid sample(s)")
-    say(f"{len(samples)} valid samples of {samples.input_shape_px[1]} x {samples.input_shape_px[0]} px, "
+    say(
+        f"{len(samples)} valid samples of {samples.input_shape_px[1]} x {samples.input_shape_px[0]} px, "
         f"{samples.sensor_mode} sensor (black {samples.black_offset_dn:g} DN, scale {samples.scale_dn:g} DN), "
-        f"read in {time.perf_counter() - t_load:.1f} s")
+        f"read in {time.perf_counter() - t_load:.1f} s"
+    )
     for note in samples.notes:
         say(f"note: {note}")
-    cfg = model_config(opts.model, samples.input_shape_px, samples.black_offset_dn, samples.scale_dn,
-                       **opts.model_overrides)
+    cfg = model_config(
+        opts.model, samples.input_shape_px, samples.black_offset_dn, samples.scale_dn, **opts.model_overrides
+    )
     identity = _run_identity(opts, cfg, samples)
     state = None
     if opts.resume:
@@ -265,40 +297,51 @@ def train(opts: TrainOptions, console=None) -> TrainResult:
         theirs = state.get("identity", {})
         diff = [k for k in identity if theirs.get(k) != identity[k]]
         if diff:
-            raise ModelConfigError(f"train --resume: {out} is a run of another configuration (differs in "
-                                   f"{', '.join(diff)}); start a new --out instead")
-    train_idx, val_idx, val_episodes = episode_split(samples.meta["dataset"], samples.meta["episode"],
-                                                     opts.val_fraction, opts.seed)
+            raise ModelConfigError(
+                f"train --resume: {out} is a run of another configuration (differs in "
+                f"{', '.join(diff)}); start a new --out instead"
+            )
+    train_idx, val_idx, val_episodes = episode_split(
+        samples.meta["dataset"], samples.meta["episode"], opts.val_fraction, opts.seed
+    )
     if len(train_idx) < 2:
         raise TrainingDataError(f"only {len(train_idx)} training sample(s) after the split; render more episodes")
-    say(f"split by episode (seed {opts.seed}): {len(train_idx)} train, {len(val_idx)} validation samples "
-        f"({len(val_episodes)} episode(s))")
+    say(
+        f"split by episode (seed {opts.seed}): {len(train_idx)} train, {len(val_idx)} validation samples "
+        f"({len(val_episodes)} episode(s))"
+    )
 
     torch.manual_seed(opts.seed)
     model = MarsNet(cfg)
     prepared = prepare_images(model, samples.images)
-    keep_raw = {"val": [samples.images[i] for i in val_idx[:opts.parity_images]],
-                "train": [samples.images[i] for i in train_idx[:64]]}
+    keep_raw = {
+        "val": [samples.images[i] for i in val_idx[: opts.parity_images]],
+        "train": [samples.images[i] for i in train_idx[:64]],
+    }
     samples.images = []  # the prepared copy is what training reads; free the raw frames
     model = model.to(device)
     labels = samples.labels
     optimizer = torch.optim.Adam(model.parameters(), lr=opts.lr)
-    scheduler = torch.optim.lr_scheduler.ReduceLROnPlateau(optimizer, mode="min", factor=opts.lr_factor,
-                                                           patience=opts.lr_patience)
+    scheduler = torch.optim.lr_scheduler.ReduceLROnPlateau(
+        optimizer, mode="min", factor=opts.lr_factor, patience=opts.lr_patience
+    )
     metrics: list[dict] = []
     best = {"epoch": None, "val_rmse_px": math.inf}
     start_epoch = 0
-    elapsed_s = 0.0
     if state is not None:
         model.load_state_dict(state["model"])
         optimizer.load_state_dict(state["optimizer"])
         scheduler.load_state_dict(state["scheduler"])
         metrics, best, start_epoch = state["metrics"], state["best"], state["epoch"]
-        elapsed_s = sum(m["seconds"] for m in metrics)
         say(f"resuming {out} after epoch {start_epoch}")
     n_codes = dihedral_count(cfg.input_shape_px) if opts.augment else 1
-    split = {"seed": opts.seed, "val_fraction": opts.val_fraction, "train_samples": int(len(train_idx)),
-             "val_samples": int(len(val_idx)), "val_episodes": [list(k) for k in val_episodes]}
+    split = {
+        "seed": opts.seed,
+        "val_fraction": opts.val_fraction,
+        "train_samples": int(len(train_idx)),
+        "val_samples": int(len(val_idx)),
+        "val_episodes": [list(k) for k in val_episodes],
+    }
 
     interrupted = False
     with _Progress(opts.progress, console) as bar:
@@ -313,10 +356,10 @@ def train(opts: TrainOptions, console=None) -> TrainResult:
                 bar.start(f"epoch {epoch + 1}/{opts.epochs}", len(order))
                 sums, n_seen = np.zeros(2), 0
                 for k in range(0, len(order), opts.batch):
-                    idx = order[k:k + opts.batch]
+                    idx = order[k : k + opts.batch]
                     if len(idx) < 2:  # BatchNorm needs two samples
                         continue
-                    x, y = _augment(prepared[idx], labels[idx], codes[k:k + opts.batch], cfg.input_shape_px)
+                    x, y = _augment(prepared[idx], labels[idx], codes[k : k + opts.batch], cfg.input_shape_px)
                     mean, lv = model.forward_prepared(x.to(device))
                     huber, nll = loss_terms(mean, lv, torch.from_numpy(y).float().to(device), opts.huber_delta_px)
                     optimizer.zero_grad(set_to_none=True)
@@ -327,39 +370,63 @@ def train(opts: TrainOptions, console=None) -> TrainResult:
                     bar.advance(len(idx), n_seen / (time.perf_counter() - t0), sums.sum() / n_seen)
                 mean, lv = predict_prepared(model, prepared[val_idx], device)
                 with torch.no_grad():
-                    vh, vn = loss_terms(torch.from_numpy(mean), torch.from_numpy(lv),
-                                        torch.from_numpy(labels[val_idx]), opts.huber_delta_px)
+                    vh, vn = loss_terms(
+                        torch.from_numpy(mean),
+                        torch.from_numpy(lv),
+                        torch.from_numpy(labels[val_idx]),
+                        opts.huber_delta_px,
+                    )
                 val_loss = float(vh + vn)
                 scheduler.step(val_loss)
                 rmse = rmse_px(mean - labels[val_idx])
                 seconds = time.perf_counter() - t0
-                row = {"epoch": epoch + 1, "train_loss": float(sums.sum() / n_seen),
-                       "train_huber": float(sums[0] / n_seen), "train_nll": float(sums[1] / n_seen),
-                       "val_loss": val_loss, "val_huber": float(vh), "val_nll": float(vn),
-                       **{f"val_rmse_{k}": v for k, v in zip(LABELS, rmse)},
-                       "lr": float(optimizer.param_groups[0]["lr"]), "seconds": seconds,
-                       "images_per_s": n_seen / seconds}
+                row = {
+                    "epoch": epoch + 1,
+                    "train_loss": float(sums.sum() / n_seen),
+                    "train_huber": float(sums[0] / n_seen),
+                    "train_nll": float(sums[1] / n_seen),
+                    "val_loss": val_loss,
+                    "val_huber": float(vh),
+                    "val_nll": float(vn),
+                    **{f"val_rmse_{k}": v for k, v in zip(LABELS, rmse)},
+                    "lr": float(optimizer.param_groups[0]["lr"]),
+                    "seconds": seconds,
+                    "images_per_s": n_seen / seconds,
+                }
                 metrics.append(row)
                 total_rmse = float(np.sqrt(np.mean(np.square(rmse))))
                 is_best = total_rmse < best["val_rmse_px"]
                 if is_best:
                     best = {"epoch": epoch + 1, "val_rmse_px": total_rmse}
-                ckpt = {"config": cfg.to_json(), "model": model.state_dict(), "optimizer": optimizer.state_dict(),
-                        "scheduler": scheduler.state_dict(), "epoch": epoch + 1, "metrics": metrics, "best": best,
-                        "identity": identity, "split": split, "options": _options_json(opts)}
+                ckpt = {
+                    "config": cfg.to_json(),
+                    "model": model.state_dict(),
+                    "optimizer": optimizer.state_dict(),
+                    "scheduler": scheduler.state_dict(),
+                    "epoch": epoch + 1,
+                    "metrics": metrics,
+                    "best": best,
+                    "identity": identity,
+                    "split": split,
+                    "options": _options_json(opts),
+                }
                 if is_best:
                     _save(best_path, ckpt)
                 _save(last_path, ckpt)
                 _write_metrics(out, metrics)
-                say(f"epoch {epoch + 1}: train {row['train_loss']:.3f}, val {val_loss:.3f}, val RMSE x {rmse[0]:.2f} "
+                say(
+                    f"epoch {epoch + 1}: train {row['train_loss']:.3f}, val {val_loss:.3f}, val RMSE x {rmse[0]:.2f} "
                     f"y {rmse[1]:.2f} r {rmse[2]:.2f} px, lr {row['lr']:.1e}, {seconds:.1f} s "
-                    f"({row['images_per_s']:.0f} img/s)")
+                    f"({row['images_per_s']:.0f} img/s)"
+                )
         except KeyboardInterrupt:
             interrupted = True
     if interrupted:
         if metrics:
-            say(f"interrupted: the last checkpoint ({last_path}) holds epoch {metrics[-1]['epoch']}; continue with "
-                "--resume")
+            say(
+                f"interrupted: the last checkpoint ({last_path}) holds epoch {metrics[-1]['epoch']}; continue with "
+                "--resume"
+            )
         else:
             say("interrupted before the first epoch ended: no checkpoint was written")
         raise KeyboardInterrupt
@@ -378,44 +445,81 @@ def train(opts: TrainOptions, console=None) -> TrainResult:
     cfg = model.config
     mean, lv = predict_prepared(model, prepared[val_idx], device)
     after = calibration_summary(mean - labels[val_idx], lv)
-    say(f"calibration on validation: sigma scales {', '.join(f'{s:.2f}' for s in scales)}; within 1 sigma "
+    say(
+        f"calibration on validation: sigma scales {', '.join(f'{s:.2f}' for s in scales)}; within 1 sigma "
         f"{', '.join(f'{100 * c:.0f} %' for c in after['within_1_sigma'])}, within 2 sigma "
-        f"{', '.join(f'{100 * c:.0f} %' for c in after['within_2_sigma'])}")
+        f"{', '.join(f'{100 * c:.0f} %' for c in after['within_2_sigma'])}"
+    )
     model = model.cpu().eval()
     torch.save({"config": cfg.to_json(), "model": model.state_dict()}, out / "model.pt")
 
     card = {
-        "model": cfg.name, "architecture": cfg.to_json(), "parameters": count_parameters(model),
+        "model": cfg.name,
+        "architecture": cfg.to_json(),
+        "parameters": count_parameters(model),
         "multiply_adds_per_image": multiply_adds(cfg),
-        "input": {"shape_px": list(cfg.input_shape_px), "layout": "(B, 1, H, W) float32 raw DN",
-                  "sensor_mode": samples.sensor_mode, "black_offset_dn": cfg.black_offset_dn,
-                  "scale_dn": cfg.scale_dn, "colour": "mean of R, G, B; a Bayer mosaic as it is"},
+        "input": {
+            "shape_px": list(cfg.input_shape_px),
+            "layout": "(B, 1, H, W) float32 raw DN",
+            "sensor_mode": samples.sensor_mode,
+            "black_offset_dn": cfg.black_offset_dn,
+            "scale_dn": cfg.scale_dn,
+            "colour": "mean of R, G, B; a Bayer mosaic as it is",
+        },
         "outputs": {"mean_px": list(LABELS), "log_var_px2": [f"log sigma^2 of {k}" for k in LABELS]},
-        "datasets": [{"directory": str(Path(d).resolve()), "manifest_sha256": sha, "valid_samples": int(n),
-                      "skipped_invalid": int(s), "job_complete": c}
-                     for d, sha, n, s, c in zip(samples.directories, samples.manifests_sha256,
-                                                np.bincount(samples.meta["dataset"], minlength=len(samples.directories)),
-                                                samples.skipped, samples.complete)],
+        "datasets": [
+            {
+                "directory": str(Path(d).resolve()),
+                "manifest_sha256": sha,
+                "valid_samples": int(n),
+                "skipped_invalid": int(s),
+                "job_complete": c,
+            }
+            for d, sha, n, s, c in zip(
+                samples.directories,
+                samples.manifests_sha256,
+                np.bincount(samples.meta["dataset"], minlength=len(samples.directories)),
+                samples.skipped,
+                samples.complete,
+            )
+        ],
         "split": split,
-        "training": {"options": _options_json(opts), "epochs_run": len(metrics), "seconds": train_s,
-                     "images_per_s": float(np.mean([m["images_per_s"] for m in metrics])),
-                     "device": str(device), "torch": torch.__version__, "threads": torch.get_num_threads(),
-                     "best_epoch": best_state["best"]["epoch"],
-                     "loss": "Huber on the mean + Gaussian NLL with the mean detached"},
+        "training": {
+            "options": _options_json(opts),
+            "epochs_run": len(metrics),
+            "seconds": train_s,
+            "images_per_s": float(np.mean([m["images_per_s"] for m in metrics])),
+            "device": str(device),
+            "torch": torch.__version__,
+            "threads": torch.get_num_threads(),
+            "best_epoch": best_state["best"]["epoch"],
+            "loss": "Huber on the mean + Gaussian NLL with the mean detached",
+        },
         "code_version": {"marsopnav": __version__, "git_commit": _git_commit()},
-        "final_metrics": {"val_rmse_px": dict(zip(LABELS, rmse_px(mean - labels[val_idx]))),
-                          "val_median_abs_error_px": dict(zip(LABELS, np.median(np.abs(mean - labels[val_idx]),
-                                                                               axis=0).tolist()))},
-        "calibration": {"method": "per-output sigma scale fitted on the validation split to the 1- and 2-sigma "
-                                  "coverages", "sigma_scale": dict(zip(LABELS, scales)),
-                        "before": before, "after": after},
+        "final_metrics": {
+            "val_rmse_px": dict(zip(LABELS, rmse_px(mean - labels[val_idx]))),
+            "val_median_abs_error_px": dict(zip(LABELS, np.median(np.abs(mean - labels[val_idx]), axis=0).tolist())),
+        },
+        "calibration": {
+            "method": "per-output sigma scale fitted on the validation split to the 1- and 2-sigma coverages",
+            "sigma_scale": dict(zip(LABELS, scales)),
+            "before": before,
+            "after": after,
+        },
         "notes": samples.notes,
     }
     if opts.export:
         from .export import export_run
 
-        card["export"] = export_run(model, out, keep_raw["val"], keep_raw["train"], labels[val_idx][:len(keep_raw["val"])],
-                                    quantize=opts.quantize, say=say)
+        card["export"] = export_run(
+            model,
+            out,
+            keep_raw["val"],
+            keep_raw["train"],
+            labels[val_idx][: len(keep_raw["val"])],
+            quantize=opts.quantize,
+            say=say,
+        )
     write_json(out / "model_card.json", card)
     say(f"wrote {out / 'model_card.json'}")
     return TrainResult(out, card, metrics)

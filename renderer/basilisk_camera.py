@@ -73,7 +73,7 @@ class BasiliskParams:
     hot_dead: float = 0.0
     cosmic_rays: float = 0.0
 
-    def validate(self) -> "BasiliskParams":
+    def validate(self) -> BasiliskParams:
         for f in fields(self):
             v = getattr(self, f.name)
             if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)) or not math.isfinite(v):
@@ -83,17 +83,18 @@ class BasiliskParams:
         return self
 
     @classmethod
-    def from_dict(cls, table: dict) -> "BasiliskParams":
+    def from_dict(cls, table: dict) -> BasiliskParams:
         """From a ``[sensor]`` table with ``mode = "basilisk"`` (e.g. the ``paper-basilisk`` preset)."""
         table = dict(table)
         mode = table.pop("mode", "basilisk")
         if mode != "basilisk":
-            raise BasiliskError(f"sensor.mode = {mode!r}: the Basilisk corruptions need mode = \"basilisk\"")
+            raise BasiliskError(f'sensor.mode = {mode!r}: the Basilisk corruptions need mode = "basilisk"')
         names = {f.name for f in fields(cls)}
         for key in table:
             if key not in names:
-                raise BasiliskError(f"sensor.{key} = {table[key]!r}: unknown key for mode \"basilisk\"; expected one "
-                                    f"of {sorted(names)}")
+                raise BasiliskError(
+                    f'sensor.{key} = {table[key]!r}: unknown key for mode "basilisk"; expected one of {sorted(names)}'
+                )
         cls(**table).validate()  # before converting: "3" is not a number
         return cls(**{k: float(v) for k, v in table.items()})
 
@@ -122,8 +123,9 @@ class CvRng:
 def _check_image(image: np.ndarray) -> np.ndarray:
     img = np.asarray(image)
     if img.dtype != np.uint8 or img.ndim not in (2, 3) or (img.ndim == 3 and img.shape[2] != 3):
-        raise BasiliskError(f"the paper-basilisk mode needs an 8-bit grey (H, W) or BGR (H, W, 3) image, got "
-                            f"{img.dtype} {img.shape}")
+        raise BasiliskError(
+            f"the paper-basilisk mode needs an 8-bit grey (H, W) or BGR (H, W, 3) image, got {img.dtype} {img.shape}"
+        )
     return img
 
 
@@ -231,6 +233,10 @@ def corrupt(image: np.ndarray, params: BasiliskParams, rng: np.random.Generator)
     rays = 0
     if params.cosmic_rays > 0:
         img, rays = cosmic_ray_lines(img, params.cosmic_rays, rng)
-    info = {"cosmic_rays": rays, "hot_pixels": n_hot_dead, "dead_pixels": n_hot_dead,
-            "blur_size_px": blur_size_px(params.blur) if params.blur > 0 else 0}
+    info = {
+        "cosmic_rays": rays,
+        "hot_pixels": n_hot_dead,
+        "dead_pixels": n_hot_dead,
+        "blur_size_px": blur_size_px(params.blur) if params.blur > 0 else 0,
+    }
     return img, info

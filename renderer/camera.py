@@ -39,8 +39,14 @@ class Intrinsics:
         return float(np.degrees(2 * np.arctan(self.width_px / (2 * self.fx_px))))
 
     @classmethod
-    def from_fov(cls, resolution_px, sensor_size_mm, fov_deg: float | None = None, focal_length_mm: float | None = None,
-                 principal_point_px=None) -> "Intrinsics":
+    def from_fov(
+        cls,
+        resolution_px,
+        sensor_size_mm,
+        fov_deg: float | None = None,
+        focal_length_mm: float | None = None,
+        principal_point_px=None,
+    ) -> Intrinsics:
         """Intrinsics from the resolution, sensor size and either the horizontal FOV or the focal length.
 
         The FOV is edge to edge along x: ``f = (sensor_width / 2) / tan(fov / 2)`` (Basilisk's definition).
@@ -62,20 +68,28 @@ class Intrinsics:
     def project(self, p_cam: np.ndarray) -> np.ndarray:
         """Pixel coordinates ``(..., 2)`` of camera-frame points ``(..., 3)`` (``Z`` must be positive)."""
         p = np.asarray(p_cam, dtype=float)
-        return np.stack([self.fx_px * p[..., 0] / p[..., 2] + self.cx_px,
-                         self.fy_px * p[..., 1] / p[..., 2] + self.cy_px], axis=-1)
+        return np.stack(
+            [self.fx_px * p[..., 0] / p[..., 2] + self.cx_px, self.fy_px * p[..., 1] / p[..., 2] + self.cy_px], axis=-1
+        )
 
     def rays(self, x_px: np.ndarray, y_px: np.ndarray) -> np.ndarray:
         """Unit camera-frame directions through image points."""
-        d = np.stack([(np.asarray(x_px) - self.cx_px) / self.fx_px, (np.asarray(y_px) - self.cy_px) / self.fy_px,
-                      np.ones(np.broadcast(x_px, y_px).shape)], axis=-1)
+        d = np.stack(
+            [
+                (np.asarray(x_px) - self.cx_px) / self.fx_px,
+                (np.asarray(y_px) - self.cy_px) / self.fy_px,
+                np.ones(np.broadcast(x_px, y_px).shape),
+            ],
+            axis=-1,
+        )
         return d / np.linalg.norm(d, axis=-1, keepdims=True)
 
     def pixel_solid_angle_sr(self) -> np.ndarray:
         """Exact solid angle of each pixel's square seen from the pinhole, ``(H, W)``, sr.
 
         For a rectangle ``[x1, x2] x [y1, y2]`` on the image plane at distance ``f`` (square pixels),
-        ``Omega = F(x2, y2) - F(x1, y2) - F(x2, y1) + F(x1, y1)`` with ``F(x, y) = atan(x y / (f sqrt(x^2 + y^2 + f^2)))``.
+        ``Omega = F(x2, y2) - F(x1, y2) - F(x2, y1) + F(x1, y1)``
+        with ``F(x, y) = atan(x y / (f sqrt(x^2 + y^2 + f^2)))``.
         """
         f = self.fx_px
         xe = np.arange(self.width_px + 1) - 0.5 - self.cx_px

@@ -49,6 +49,7 @@ TINY_DISK_PX = 2.0
 
 ONE_MINUS_ULP = float(np.nextafter(np.float32(1.0), np.float32(0.0)))  #: largest float32 below 1
 
+
 def sobol_02_points(n: int) -> np.ndarray:
     """The first ``n`` points of the (0, 2)-sequence (van der Corput in x, Sobol's second dimension in y) as
     32-bit integers ``(n, 2)`` (the point is ``value / 2^32``). For ``n = 2^m`` they form a (0, m, 2)-net: every
@@ -73,16 +74,17 @@ GUIDE_CELLS = 16384
 class WavelengthTables:
     """The wavelength sampler of the module docstring, over the bins of non-zero weight (``M`` of them)."""
 
-    cdf: np.ndarray        #: ``(M + 1,)`` cumulative probability at the bins' lower edges, then 1
-    lower_nm: np.ndarray   #: ``(M,)`` lower edge of each bin, nm
-    guide: np.ndarray      #: ``(2, GUIDE_CELLS)`` first and last bin for ``u`` in ``[j, j + 1) / GUIDE_CELLS``
-    steps: int             #: bisection steps after the guide look-up
+    cdf: np.ndarray  #: ``(M + 1,)`` cumulative probability at the bins' lower edges, then 1
+    lower_nm: np.ndarray  #: ``(M,)`` lower edge of each bin, nm
+    guide: np.ndarray  #: ``(2, GUIDE_CELLS)`` first and last bin for ``u`` in ``[j, j + 1) / GUIDE_CELLS``
+    steps: int  #: bisection steps after the guide look-up
     #: ``(2 K, M)``: ``E_b S_cb dlambda / p_b``, radiance and photons (the latter before ``lambda / lambda_ref``)
     weights: np.ndarray
 
 
-def wavelength_tables(responses: np.ndarray, reference_shape: np.ndarray, lambda_ref_nm: float,
-                      exponent: float = 1.0) -> WavelengthTables:
+def wavelength_tables(
+    responses: np.ndarray, reference_shape: np.ndarray, lambda_ref_nm: float, exponent: float = 1.0
+) -> WavelengthTables:
     """Tables for the sampler of the module docstring; ``responses`` ``(N,)`` or ``(K, N)`` on ``GRID_NM``."""
     stack = np.atleast_2d(np.asarray(responses, dtype=float))
     sun = solar_irradiance_1au()
@@ -115,8 +117,9 @@ def _grow(mask: np.ndarray) -> np.ndarray:
     return out
 
 
-def classify_pixels(hit_corners: np.ndarray, lit_corners: np.ndarray | None = None,
-                    tiny_box_px: tuple[int, int, int, int] | None = None) -> tuple[np.ndarray, np.ndarray]:
+def classify_pixels(
+    hit_corners: np.ndarray, lit_corners: np.ndarray | None = None, tiny_box_px: tuple[int, int, int, int] | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     """Interior and edge pixel indices (flat, row-major) from the corner maps ``(H + 1, W + 1)`` (corner ``(j, i)``
     is the point ``(i - 0.5, j - 0.5)``; ``hit``: the ray meets Mars, ``lit``: there ``mu0 > 0``).
 
@@ -125,6 +128,7 @@ def classify_pixels(hit_corners: np.ndarray, lit_corners: np.ndarray | None = No
     none of their corners, nor any corner of their eight neighbours, is lit: the terminator is a smooth curve
     across the disk, so a pixel that far from every lit corner holds no lit surface. ``tiny_box_px`` ``(i0, j0,
     i1, j1)`` (half-open) marks a disk too small to cover corners reliably: those pixels are edges."""
+
     def corners(c, op):
         return op(op(c[:-1, :-1], c[:-1, 1:]), op(c[1:, :-1], c[1:, 1:]))
 
@@ -163,9 +167,20 @@ class ConvexDiskKernel:
     two compiled kernels (interior and edge) whatever the pose, Sun and number of pixels.
     """
 
-    def __init__(self, mi, bsdf, radii_km, width_px: int, height_px: int, spp: int, edge_spp: int,
-                 responses: np.ndarray, reference_shape: np.ndarray, lambda_ref_nm: float,
-                 importance_exponent: float = 1.0):
+    def __init__(
+        self,
+        mi,
+        bsdf,
+        radii_km,
+        width_px: int,
+        height_px: int,
+        spp: int,
+        edge_spp: int,
+        responses: np.ndarray,
+        reference_shape: np.ndarray,
+        lambda_ref_nm: float,
+        importance_exponent: float = 1.0,
+    ):
         import drjit as dr
 
         self.mi, self.dr, self.bsdf = mi, dr, bsdf
@@ -297,8 +312,9 @@ class ConvexDiskKernel:
         si.wi = si.sh_frame.to_local(-dr.normalize(d))
         # Wavelength strata: lane k of sample s takes stratum k * spp + (s + shift) mod spp.
         strat = (s + shift_x % spp) % spp
-        lam, bins = zip(*[self.wavelengths((mi.Float(strat + k * spp) + rng.next_float32()) * (1.0 / (4 * spp)))
-                          for k in range(4)])
+        lam, bins = zip(
+            *[self.wavelengths((mi.Float(strat + k * spp) + rng.next_float32()) * (1.0 / (4 * spp))) for k in range(4)]
+        )
         si.wavelengths = mi.Spectrum(*lam)
         wo = si.sh_frame.to_local(mi.Vector3f(*f["sun"]))
         value = self.bsdf.eval(mi.BSDFContext(), si, wo, hit)
@@ -320,8 +336,9 @@ class ConvexDiskKernel:
         """Film channels ``(H, W, C)`` float32 (radiance and photon channel of each response, Sun at 1 au); the
         pixel counts of the last render are kept in :attr:`last_counts`."""
         f = self._frame(intr, camera_position_b_km, dcm_bc, sun_direction_b, seed)
-        interior, edge = classify_pixels(*self._corners(f),
-                                         tiny_disk_box(intr, camera_position_b_km, dcm_bc, max(self.radii_km)))
+        interior, edge = classify_pixels(
+            *self._corners(f), tiny_disk_box(intr, camera_position_b_km, dcm_bc, max(self.radii_km))
+        )
         img = np.zeros((self.height_px * self.width_px, self.n_channels), np.float32)
         img[interior] = self._pixels(f, interior, self.spp)
         img[edge] = self._pixels(f, edge, self.edge_spp)

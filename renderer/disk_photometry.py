@@ -30,8 +30,9 @@ class DiskSample:
     p_phi: float
 
 
-def render_disk_reflectance(base: dict, phases_deg, band: str = "V", resolution_px: int = 128, spp: int = 64,
-                            build=None) -> list[DiskSample]:
+def render_disk_reflectance(
+    base: dict, phases_deg, band: str = "V", resolution_px: int = 128, spp: int = 64, build=None
+) -> list[DiskSample]:
     """Render the disk at each phase in ``band`` and return ``p Phi`` per phase.
 
     ``base`` is a raw render-config dict (scene table as the user sets it: law, maps, haze); the camera, Sun and
@@ -50,9 +51,17 @@ def render_disk_reflectance(base: dict, phases_deg, band: str = "V", resolution_
         cam = data.setdefault("camera", {})
         for k in ("orbit", "attitude_mrp", "attitude_quaternion", "focal_length_mm"):
             cam.pop(k, None)
-        cam.update({"position_km": [distance_km, 0.0, 0.0], "look_at_km": [0.0, 0.0, 0.0], "up": [0.0, 0.0, 1.0],
-                    "resolution_px": [resolution_px, resolution_px], "sensor_size_mm": [10.0, 10.0],
-                    "fov_deg": fov_deg, "spectral_response": f"johnson:{band}"})
+        cam.update(
+            {
+                "position_km": [distance_km, 0.0, 0.0],
+                "look_at_km": [0.0, 0.0, 0.0],
+                "up": [0.0, 0.0, 1.0],
+                "resolution_px": [resolution_px, resolution_px],
+                "sensor_size_mm": [10.0, 10.0],
+                "fov_deg": fov_deg,
+                "spectral_response": f"johnson:{band}",
+            }
+        )
         data.setdefault("render", {})["spp"] = spp
         setup = build(data)
         img = setup.render().radiance_w_per_m2_sr.astype(np.float64)

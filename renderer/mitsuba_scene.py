@@ -98,9 +98,15 @@ def resolve_method(requested: str, variant: str, has_haze: bool, has_dem: bool) 
     """
     if requested not in METHODS:
         raise MethodUnavailable(f"render.method = {requested!r}: expected one of {', '.join(METHODS)}")
-    why = ("dust haze needs the volumetric path tracer" if has_haze else
-           "relief shadows itself and needs a mesh" if has_dem else
-           "the scalar variant has no vectorized kernel" if variant.startswith("scalar") else "")
+    why = (
+        "dust haze needs the volumetric path tracer"
+        if has_haze
+        else "relief shadows itself and needs a mesh"
+        if has_dem
+        else "the scalar variant has no vectorized kernel"
+        if variant.startswith("scalar")
+        else ""
+    )
     if requested == "convex" and why:
         raise MethodUnavailable(f"render.method = 'convex' cannot render this scene: {why}; use 'auto' or 'mitsuba'")
     if requested == "auto":
@@ -128,8 +134,9 @@ def _spectrum_dict(values: np.ndarray, wavelengths_nm: np.ndarray = GRID_NM) -> 
 IMPORTANCE_EXPONENT = {"electrons": 1.0, "radiance": 0.0, "balanced": 0.5}
 
 
-def film_channels(responses: np.ndarray, reflectance_shape: np.ndarray,
-                  importance: str = "electrons") -> dict[str, tuple[np.ndarray, np.ndarray]]:
+def film_channels(
+    responses: np.ndarray, reflectance_shape: np.ndarray, importance: str = "electrons"
+) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     """The film sensitivities described in the module docstring, ``name -> (wavelengths_nm, values)``: a radiance
     and a photon channel per response (``responses`` is ``(N,)`` or ``(K, N)``, e.g. R, G, B of a colour filter
     array), then the sampling channel for their sum. Names sort in the order they are listed."""
@@ -215,22 +222,45 @@ class MarsScene:
     """A built Mitsuba scene (or, for ``method = "convex"``, the convex kernel) that renders Mars for any camera pose
     and Sun direction."""
 
-    def __init__(self, spec: SceneSpec, response: np.ndarray, reflectance_shape: np.ndarray,
-                 albedo_map_rgb: np.ndarray | None, fov_x_deg: float, dem_m: np.ndarray | None = None,
-                 sampling_shape: np.ndarray | None = None):
+    def __init__(
+        self,
+        spec: SceneSpec,
+        response: np.ndarray,
+        reflectance_shape: np.ndarray,
+        albedo_map_rgb: np.ndarray | None,
+        fov_x_deg: float,
+        dem_m: np.ndarray | None = None,
+        sampling_shape: np.ndarray | None = None,
+    ):
         mi = variants.activate(spec.variant)
         self.spec = spec
         self.mi = mi
         self._photon_scale = LAMBDA_REF_NM * 1e-9 / (PLANCK_J_S * SPEED_OF_LIGHT_M_PER_S)
-        bsdf = make_surface_bsdf(spec.law, spec.albedo_v, reflectance_shape, albedo_map_rgb,
-                                 ifov_rad=spec.ifov_rad, texels_per_footprint=spec.texels_per_footprint,
-                                 radius_km=spec.radii_km[0])
+        bsdf = make_surface_bsdf(
+            spec.law,
+            spec.albedo_v,
+            reflectance_shape,
+            albedo_map_rgb,
+            ifov_rad=spec.ifov_rad,
+            texels_per_footprint=spec.texels_per_footprint,
+            radius_km=spec.radii_km[0],
+        )
         shape_for_sampling = reflectance_shape if sampling_shape is None else sampling_shape
         self.kernel = None
         if spec.method == "convex":
-            self.kernel = ConvexDiskKernel(mi, bsdf, spec.radii_km, spec.width_px, spec.height_px, spec.spp,
-                                           spec.limb_spp or LIMB_SPP_FACTOR * spec.spp, response, shape_for_sampling,
-                                           LAMBDA_REF_NM, IMPORTANCE_EXPONENT[spec.spectral_importance])
+            self.kernel = ConvexDiskKernel(
+                mi,
+                bsdf,
+                spec.radii_km,
+                spec.width_px,
+                spec.height_px,
+                spec.spp,
+                spec.limb_spp or LIMB_SPP_FACTOR * spec.spp,
+                response,
+                shape_for_sampling,
+                LAMBDA_REF_NM,
+                IMPORTANCE_EXPONENT[spec.spectral_importance],
+            )
             self._view = None
             return
         verts, faces, normals = ellipsoid_mesh(spec.mesh_level, spec.radii_km)
@@ -247,8 +277,16 @@ class MarsScene:
             for k, top in enumerate(tops):
                 radii = tuple(r + top for r in spec.radii_km)
                 v, f, n = ellipsoid_mesh(level, radii)
-                shapes[f"haze_{k}"] = _mesh(mi, f"haze_{k}", v, f, n, bsdf=null, interior=media[k],
-                                            exterior=media[k + 1] if k + 1 < len(media) else None)
+                shapes[f"haze_{k}"] = _mesh(
+                    mi,
+                    f"haze_{k}",
+                    v,
+                    f,
+                    n,
+                    bsdf=null,
+                    interior=media[k],
+                    exterior=media[k + 1] if k + 1 < len(media) else None,
+                )
             integrator = {"type": "volpath", "max_depth": spec.haze_max_depth, "hide_emitters": True}
         elif dem_m is not None:
             # Relief shadows itself: one shadow ray per camera sample.
@@ -262,7 +300,9 @@ class MarsScene:
             "component_format": "float32",
             "rfilter": {"type": "box"},
         }
-        for name, (wavelengths, values) in film_channels(response, shape_for_sampling, spec.spectral_importance).items():
+        for name, (wavelengths, values) in film_channels(
+            response, shape_for_sampling, spec.spectral_importance
+        ).items():
             film[name] = _spectrum_dict(values, wavelengths)
         self.scene = mi.load_dict(
             {
@@ -277,8 +317,11 @@ class MarsScene:
                     "film": film,
                     "sampler": {"type": spec.sampler, "sample_count": spec.spp},
                 },
-                "sun": {"type": "directional", "direction": [0.0, 0.0, -1.0],
-                        "irradiance": _spectrum_dict(solar_irradiance_1au())},
+                "sun": {
+                    "type": "directional",
+                    "direction": [0.0, 0.0, -1.0],
+                    "irradiance": _spectrum_dict(solar_irradiance_1au()),
+                },
                 **shapes,
             }
         )
@@ -294,18 +337,34 @@ class MarsScene:
         mi = self.mi
         offset_km = (1.0 + 0.83 * max(self.spec.radii_km)) * float(mi.math.RayEpsilon)
         return [
-            mi.load_dict({"type": "homogeneous", "sigma_t": float(sigma), "albedo": float(haze.single_scattering_albedo),
-                          "phase": {"type": "hg", "g": float(haze.asymmetry)}})
+            mi.load_dict(
+                {
+                    "type": "homogeneous",
+                    "sigma_t": float(sigma),
+                    "albedo": float(haze.single_scattering_albedo),
+                    "phase": {"type": "hg", "g": float(haze.asymmetry)},
+                }
+            )
             for sigma in layer_extinction_per_km(haze, offset_km)
         ]
 
-    def set_view(self, camera_position_b_km: np.ndarray, dcm_bc: np.ndarray, sun_direction_b: np.ndarray,
-                 intr, near_far_km: tuple[float, float]) -> None:
+    def set_view(
+        self,
+        camera_position_b_km: np.ndarray,
+        dcm_bc: np.ndarray,
+        sun_direction_b: np.ndarray,
+        intr,
+        near_far_km: tuple[float, float],
+    ) -> None:
         """Place the camera (frame B position, ``dcm_BC``, :class:`marsopnav.renderer.camera.Intrinsics`) and the Sun
         (unit vector from Mars to the Sun, frame B)."""
         if self.kernel is not None:
-            self._view = (intr, np.asarray(camera_position_b_km, float), np.asarray(dcm_bc, float),
-                          np.asarray(sun_direction_b, float))
+            self._view = (
+                intr,
+                np.asarray(camera_position_b_km, float),
+                np.asarray(dcm_bc, float),
+                np.asarray(sun_direction_b, float),
+            )
             return
         fov_x_deg, principal_offset = intr.fov_x_deg, principal_point_offset(intr)
         mi = self.mi
@@ -345,5 +404,7 @@ class MarsScene:
 def principal_point_offset(intr) -> tuple[float, float]:
     """Mitsuba's principal-point offsets: fractions of the film width and height, by which a positive value moves
     the image content towards -x and -y (measured; the opposite sense to ``cx``, ``cy``)."""
-    return (-(intr.cx_px - (intr.width_px - 1) / 2.0) / intr.width_px,
-            -(intr.cy_px - (intr.height_px - 1) / 2.0) / intr.height_px)
+    return (
+        -(intr.cx_px - (intr.width_px - 1) / 2.0) / intr.width_px,
+        -(intr.cy_px - (intr.height_px - 1) / 2.0) / intr.height_px,
+    )

@@ -57,8 +57,15 @@ def get_scene(inputs: SceneInputs, fov_x_deg: float) -> MarsScene:
     render sets its own view)."""
     scene = _SCENES.get(inputs.spec)
     if scene is None:
-        scene = MarsScene(inputs.spec, inputs.response, inputs.reflectance_shape, inputs.albedo_map_rgb, fov_x_deg,
-                          inputs.dem_m, inputs.sampling_shape)
+        scene = MarsScene(
+            inputs.spec,
+            inputs.response,
+            inputs.reflectance_shape,
+            inputs.albedo_map_rgb,
+            fov_x_deg,
+            inputs.dem_m,
+            inputs.sampling_shape,
+        )
         _SCENES[inputs.spec] = scene
         while len(_SCENES) > _MAX_SCENES:
             _SCENES.popitem(last=False)

@@ -76,7 +76,7 @@ def resolve_variant(requested: str = "auto") -> str:
     return "scalar_spectral"
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _warn_fallback(why: str) -> None:
     warnings.warn(
         f"marsopnav: using the slow scalar_spectral renderer because {why}; "

@@ -34,7 +34,9 @@ class DustHaze:
             if getattr(self, name) <= 0:
                 raise ValueError(f"scene.atmosphere.{name} = {getattr(self, name)} must be positive")
         if not 0 <= self.single_scattering_albedo <= 1:
-            raise ValueError(f"scene.atmosphere.single_scattering_albedo = {self.single_scattering_albedo} must be in [0, 1]")
+            raise ValueError(
+                f"scene.atmosphere.single_scattering_albedo = {self.single_scattering_albedo} must be in [0, 1]"
+            )
         if not -1 < self.asymmetry < 1:
             raise ValueError(f"scene.atmosphere.asymmetry = {self.asymmetry} must be in (-1, 1)")
         if not 1 <= self.layers <= 64:
@@ -68,7 +70,8 @@ def layer_extinction_per_km(haze: DustHaze, ray_offset_km: float = 0.0) -> np.nd
     """
     dz = np.diff(layer_boundaries_km(haze))
     if np.any(dz <= 2 * ray_offset_km):
-        raise ValueError(f"scene.atmosphere: layers of {dz.min():.2f} km are too thin for the renderer's "
-                         f"{ray_offset_km:.2f} km ray offsets; use fewer layers or a higher top")
+        raise ValueError(
+            f"scene.atmosphere: layers of {dz.min():.2f} km are too thin for the renderer's "
+            f"{ray_offset_km:.2f} km ray offsets; use fewer layers or a higher top"
+        )
     return layer_optical_depths(haze) / (dz - ray_offset_km)
-

@@ -51,7 +51,7 @@ def utc_datetime(utc_iso: str) -> _dt.datetime:
     except ValueError as exc:
         raise EphemerisError(f"epoch {utc_iso!r} is not an ISO 8601 UTC time such as 2019-12-12T18:00:00") from exc
     if t.tzinfo is not None:
-        t = t.astimezone(_dt.timezone.utc).replace(tzinfo=None)
+        t = t.astimezone(_dt.UTC).replace(tzinfo=None)
     return t
 
 

@@ -44,7 +44,9 @@ class OrbitalElements:
             raise OrbitError(f"a hyperbola (e = {self.e}) needs a_km < 0, got {self.a_km}")
 
 
-def state_from_elements(el: OrbitalElements, mu_km3_per_s2: float = MARS_GM_KM3_PER_S2) -> tuple[np.ndarray, np.ndarray]:
+def state_from_elements(
+    el: OrbitalElements, mu_km3_per_s2: float = MARS_GM_KM3_PER_S2
+) -> tuple[np.ndarray, np.ndarray]:
     """Position (km) and velocity (km/s) in frame N from classical elements (Vallado alg. 10)."""
     el.check()
     p = el.a_km * (1.0 - el.e**2)
@@ -56,7 +58,9 @@ def state_from_elements(el: OrbitalElements, mu_km3_per_s2: float = MARS_GM_KM3_
     return dcm_pqw_n.T @ r_pqw, dcm_pqw_n.T @ v_pqw
 
 
-def elements_from_state(r_km: np.ndarray, v_km_per_s: np.ndarray, mu_km3_per_s2: float = MARS_GM_KM3_PER_S2) -> OrbitalElements:
+def elements_from_state(
+    r_km: np.ndarray, v_km_per_s: np.ndarray, mu_km3_per_s2: float = MARS_GM_KM3_PER_S2
+) -> OrbitalElements:
     """Classical elements from a Cartesian state (Vallado alg. 9); angles in [0, 360)."""
     r = np.asarray(r_km, dtype=float)
     v = np.asarray(v_km_per_s, dtype=float)

@@ -62,8 +62,4 @@ def mars_pole_and_meridian(days_tdb_since_j2000: float) -> PoleAndMeridian:
 def dcm_body_from_inertial(days_tdb_since_j2000: float) -> np.ndarray:
     """``dcm_BN``: ICRF components to Mars body-fixed components at the given TDB epoch."""
     pm = mars_pole_and_meridian(days_tdb_since_j2000)
-    return (
-        rot_z(np.radians(pm.w_deg))
-        @ rot_x(np.radians(90.0 - pm.dec_deg))
-        @ rot_z(np.radians(90.0 + pm.ra_deg))
-    )
+    return rot_z(np.radians(pm.w_deg)) @ rot_x(np.radians(90.0 - pm.dec_deg)) @ rot_z(np.radians(90.0 + pm.ra_deg))

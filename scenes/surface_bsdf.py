@@ -21,7 +21,7 @@ from .photometry import PhotometricLaw, drjit_ops
 from .spectra import GRID_NM
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _bsdf_class(variant: str):
     import drjit as dr
     import mitsuba as mi
@@ -58,7 +58,8 @@ def _bsdf_class(variant: str):
             return mi.Point2f(x, y)
 
         def map_rgb(self, si, active):
-            """Relative albedo at the hit (one grey channel, or R, G, B), averaged over the pixel's footprint when mip-mapped."""
+            """Relative albedo at the hit (one grey channel, or R, G, B), averaged over the pixel's footprint when
+            mip-mapped."""
             p = si.p
             lon = dr.atan2(p.y, p.x) * (0.5 / dr.pi)
             u = lon - dr.floor(lon)
@@ -132,15 +133,23 @@ def _bsdf_class(variant: str):
     return MarsSurfaceBSDF
 
 
-def make_surface_bsdf(law: PhotometricLaw, albedo_v: float, shape_on_grid: np.ndarray, albedo_map_rgb: np.ndarray | None,
-                      ifov_rad: float = 0.0, texels_per_footprint: float = 0.0, radius_km: float = 3396.19):
+def make_surface_bsdf(
+    law: PhotometricLaw,
+    albedo_v: float,
+    shape_on_grid: np.ndarray,
+    albedo_map_rgb: np.ndarray | None,
+    ifov_rad: float = 0.0,
+    texels_per_footprint: float = 0.0,
+    radius_km: float = 3396.19,
+):
     """A Mars surface BSDF instance for the active Mitsuba variant.
 
     ``shape_on_grid``: reflectance shape on :data:`marsopnav.scenes.spectra.GRID_NM` (1 at V);
     ``albedo_map_rgb``: ``(H, W, 1)`` grey or ``(H, W, 3)`` (R, G, B) relative linear albedo (mean 1), or ``None``
     for a uniform surface.
     ``texels_per_footprint > 0`` turns on mip-mapping: each lookup averages the map over texels about
-    a ``1 / texels_per_footprint`` fraction of the pixel footprint (``ifov_rad`` per pixel); 0 samples the full-resolution map.
+    a ``1 / texels_per_footprint`` fraction of the pixel footprint (``ifov_rad`` per pixel); 0 samples the
+    full-resolution map.
     """
     import drjit as dr
     import mitsuba as mi

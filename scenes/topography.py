@@ -103,22 +103,32 @@ def height_at(dem_m: np.ndarray, lon_deg, lat_deg) -> np.ndarray:
     return (1 - ty) * ((1 - tx) * h00 + tx * h01) + ty * ((1 - tx) * h10 + tx * h11)
 
 
-def areoid_radius_km(lat_deg, equatorial_radius_km: float = MARS_AREOID_RADIUS_KM,
-                     flattening: float = MARS_AREOID_FLATTENING) -> np.ndarray:
+def areoid_radius_km(
+    lat_deg, equatorial_radius_km: float = MARS_AREOID_RADIUS_KM, flattening: float = MARS_AREOID_FLATTENING
+) -> np.ndarray:
     """Radius of the approximate areoid at planetocentric latitude ``lat_deg``: ``a (1 - f sin^2 lat)``, km."""
     s = np.sin(np.radians(np.asarray(lat_deg, dtype=float)))
     return equatorial_radius_km * (1.0 - flattening * s * s)
 
 
-def surface_radius_km(dem_m: np.ndarray, lon_deg, lat_deg, equatorial_radius_km: float = MARS_AREOID_RADIUS_KM,
-                      flattening: float = MARS_AREOID_FLATTENING) -> np.ndarray:
+def surface_radius_km(
+    dem_m: np.ndarray,
+    lon_deg,
+    lat_deg,
+    equatorial_radius_km: float = MARS_AREOID_RADIUS_KM,
+    flattening: float = MARS_AREOID_FLATTENING,
+) -> np.ndarray:
     """Radius of the surface, areoid plus DEM height, at (``lon_deg``, ``lat_deg``), km."""
     return areoid_radius_km(lat_deg, equatorial_radius_km, flattening) + 1e-3 * height_at(dem_m, lon_deg, lat_deg)
 
 
-def displace_vertices(vertices_km: np.ndarray, dem_m: np.ndarray, *,
-                      areoid_equatorial_radius_km: float = MARS_AREOID_RADIUS_KM,
-                      areoid_flattening: float = MARS_AREOID_FLATTENING) -> np.ndarray:
+def displace_vertices(
+    vertices_km: np.ndarray,
+    dem_m: np.ndarray,
+    *,
+    areoid_equatorial_radius_km: float = MARS_AREOID_RADIUS_KM,
+    areoid_flattening: float = MARS_AREOID_FLATTENING,
+) -> np.ndarray:
     """Vertices moved along their radial directions onto the DEM's surface, ``(N, 3)`` km in frame B.
 
     Each vertex keeps its planetocentric longitude and latitude (so the mesh's topology and texture coordinates
@@ -152,8 +162,13 @@ def mesh_vertex_normals(vertices_km: np.ndarray, faces: np.ndarray) -> np.ndarra
     return n / np.linalg.norm(n, axis=1, keepdims=True)
 
 
-def synthetic_dem(width_px: int = 360, lon_deg: float = 100.0, lat_deg: float = 30.0, height_m: float = 20_000.0,
-                  sigma_deg: float = 5.0) -> np.ndarray:
+def synthetic_dem(
+    width_px: int = 360,
+    lon_deg: float = 100.0,
+    lat_deg: float = 30.0,
+    height_m: float = 20_000.0,
+    sigma_deg: float = 5.0,
+) -> np.ndarray:
     """A test DEM: a Gaussian mountain ``height_m exp(-d^2 / (2 sigma^2))`` on a flat (0 m) planet.
 
     ``d`` is the great-circle angle from (``lon_deg``, ``lat_deg``); the raster follows the MEGDR conventions

@@ -1,12 +1,12 @@
 """The Viking map lands where it belongs: known features at their places, checked against a forward model."""
 
 import numpy as np
+from helpers import setup_from
 
 from marsopnav.scenes import albedo
-from marsopnav.scenes.shape import ellipsoid_normals, planetocentric_lonlat_deg, ray_ellipsoid, surface_point
 from marsopnav.scenes.ephemeris import parse_utc
 from marsopnav.scenes.orientation import dcm_body_from_inertial
-from helpers import setup_from
+from marsopnav.scenes.shape import ellipsoid_normals, planetocentric_lonlat_deg, ray_ellipsoid, surface_point
 
 # Planetocentric east longitude and latitude, deg (USGS Gazetteer of Planetary Nomenclature).
 SYRTIS_MAJOR = (69.5, 8.4)
@@ -42,8 +42,11 @@ def test_render_places_syrtis_and_hellas(fast_variant):
     target_b = surface_point(*SYRTIS_MAJOR)
     pos_n = bn.T @ (target_b / np.linalg.norm(target_b) * 12000.0)
     overrides["camera"]["position_km"] = pos_n.tolist()
-    overrides["scene"] = {"sun_direction": (pos_n / np.linalg.norm(pos_n)).tolist(), "sun_distance_au": 1.5,
-                          "photometry": "lambert"}
+    overrides["scene"] = {
+        "sun_direction": (pos_n / np.linalg.norm(pos_n)).tolist(),
+        "sun_distance_au": 1.5,
+        "photometry": "lambert",
+    }
     cfg, setup = setup_from(overrides)
     assert np.allclose(setup.dcm_bn, bn)
     img = setup.render().radiance_w_per_m2_sr.astype(float)
@@ -60,8 +63,12 @@ def test_render_places_syrtis_and_hellas(fast_variant):
     grey = albedo.to_luminance(albedo.load_albedo_map(str(albedo.viking_map_path())))
     s_b = bn @ np.asarray(setup.sun_direction_inertial)
     model = np.where(hit, albedo.sample_map(grey, lon, lat)[..., 0] * np.clip(ellipsoid_normals(pts) @ s_b, 0, None), 0)
-    mirrored = np.where(hit, albedo.sample_map(grey, 2 * SYRTIS_MAJOR[0] - lon, lat)[..., 0]
-                        * np.clip(ellipsoid_normals(pts) @ s_b, 0, None), 0)
+    mirrored = np.where(
+        hit,
+        albedo.sample_map(grey, 2 * SYRTIS_MAJOR[0] - lon, lat)[..., 0]
+        * np.clip(ellipsoid_normals(pts) @ s_b, 0, None),
+        0,
+    )
     inner = hit & (np.clip(ellipsoid_normals(pts) @ s_b, 0, None) > 0.3)
     corr = np.corrcoef(img[inner], model[inner])[0, 1]
     corr_mirror = np.corrcoef(img[inner], mirrored[inner])[0, 1]
@@ -70,7 +77,7 @@ def test_render_places_syrtis_and_hellas(fast_variant):
 
     # Syrtis Major at the centre is dark; Hellas (about 51 deg south of it) is bright.
     c = 80
-    assert img[c - 2:c + 3, c - 2:c + 3].mean() < 0.7 * np.median(img[inner])
+    assert img[c - 2 : c + 3, c - 2 : c + 3].mean() < 0.7 * np.median(img[inner])
     h_cam = pose.to_camera(bn.T @ surface_point(*HELLAS))
     hx, hy = np.round(intr.project(h_cam)).astype(int)
-    assert img[hy - 1:hy + 2, hx - 1:hx + 2].mean() > 1.5 * img[c - 2:c + 3, c - 2:c + 3].mean()
+    assert img[hy - 1 : hy + 2, hx - 1 : hx + 2].mean() > 1.5 * img[c - 2 : c + 3, c - 2 : c + 3].mean()

@@ -2,20 +2,28 @@
 
 import numpy as np
 import pytest
+from helpers import setup_from
 
 from marsopnav.renderer.sensor import bayer_masks
 from marsopnav.scenes.spectra import GRID_NM, generic_cfa_transmissions, solar_irradiance_1au, spectral_response
-from helpers import setup_from
 
 #: Monte-Carlo noise of 64-spp channel ratios at one pixel, and the electron image's spectral weights.
 RATIO_REL = 0.01
 
 
 def _cfa_setup(variant, sensor=None, spectrum="flat"):
-    over = {"scene": {"albedo_map": "none", "reflectance_spectrum": spectrum, "photometry": "lambert", "albedo": 0.3,
-                      "sun_direction": [1.0, 0.0, 0.0], "sun_distance_au": 1.5},
-            "camera": {"orbit": None, "position_km": [20000.0, 0.0, 0.0], "resolution_px": [33, 33], "cfa": "rggb"},
-            "render": {"variant": variant, "spp": 64}}
+    over = {
+        "scene": {
+            "albedo_map": "none",
+            "reflectance_spectrum": spectrum,
+            "photometry": "lambert",
+            "albedo": 0.3,
+            "sun_direction": [1.0, 0.0, 0.0],
+            "sun_distance_au": 1.5,
+        },
+        "camera": {"orbit": None, "position_km": [20000.0, 0.0, 0.0], "resolution_px": [33, 33], "cfa": "rggb"},
+        "render": {"variant": variant, "spp": 64},
+    }
     if sensor is not None:
         over["sensor"] = sensor
     return setup_from(over)[1]
@@ -34,9 +42,18 @@ def test_cfa_channels_follow_their_responses(fast_variant):
 
 
 def test_bayer_mosaic_reaches_the_sensor(fast_variant):
-    setup = _cfa_setup(fast_variant, sensor={"read_noise_e": 1.0, "dsnu_e": 0.0, "prnu_fraction": 0.0,
-                                             "hot_pixel_fraction": 0.0, "dead_pixel_fraction": 0.0,
-                                             "cosmic_ray_flux_per_cm2_s": 0.0}, spectrum="mars")
+    setup = _cfa_setup(
+        fast_variant,
+        sensor={
+            "read_noise_e": 1.0,
+            "dsnu_e": 0.0,
+            "prnu_fraction": 0.0,
+            "hot_pixel_fraction": 0.0,
+            "dead_pixel_fraction": 0.0,
+            "cosmic_ray_flux_per_cm2_s": 0.0,
+        },
+        spectrum="mars",
+    )
     res = setup.render()
     shot = setup.capture(res, np.random.default_rng(1))
     assert shot.image.shape == (33, 33) and shot.image.dtype == np.uint16 and shot.columns["cfa"] == "rggb"
@@ -62,11 +79,24 @@ def test_basilisk_mode_keeps_colour(fast_variant):
 
 def test_mono_capture_black_level_and_dark_signal(fast_variant):
     # Looking away from Mars (a bright disk exposed 0.5 s would bloom over the whole frame).
-    over = {"camera": {"resolution_px": [48, 48], "orbit": None, "position_km": [20000.0, 0.0, 0.0],
-                       "look_at_km": [20000.0, 0.0, 10000.0], "up": [1.0, 0.0, 0.0]},
-            "render": {"variant": fast_variant, "spp": 4},
-            "sensor": {"exposure_s": 0.5, "dark_current_e_per_s": 200.0, "temperature_c": 25.0,
-                       "dark_ref_temperature_c": 25.0, "hot_pixel_fraction": 0.0, "cosmic_ray_flux_per_cm2_s": 0.0}}
+    over = {
+        "camera": {
+            "resolution_px": [48, 48],
+            "orbit": None,
+            "position_km": [20000.0, 0.0, 0.0],
+            "look_at_km": [20000.0, 0.0, 10000.0],
+            "up": [1.0, 0.0, 0.0],
+        },
+        "render": {"variant": fast_variant, "spp": 4},
+        "sensor": {
+            "exposure_s": 0.5,
+            "dark_current_e_per_s": 200.0,
+            "temperature_c": 25.0,
+            "dark_ref_temperature_c": 25.0,
+            "hot_pixel_fraction": 0.0,
+            "cosmic_ray_flux_per_cm2_s": 0.0,
+        },
+    }
     _, setup = setup_from(over)
     res = setup.render()
     shot = setup.capture(res, np.random.default_rng(3))

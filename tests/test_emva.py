@@ -15,11 +15,26 @@ EMVA_REL = 0.03
 
 #: A test sensor: hot and dead pixels at 0.2 % each to exercise their exclusion, warmer than its dark-current
 #: reference to exercise the temperature law, blooming on and a cosmic-ray flux (which the characterization turns off).
-SENSOR = s.SensorParams(gain_e_per_dn=5.0, read_noise_e=8.0, full_well_e=20000.0, bit_depth=12, black_offset_dn=100,
-                        dark_current_e_per_s=150.0, dark_ref_temperature_c=20.0, dark_doubling_c=7.0,
-                        temperature_c=27.0, dsnu_e=10.0, prnu_fraction=0.005, hot_pixel_fraction=0.002,
-                        hot_pixel_dark_factor=20.0, hot_pixel_sigma=0.3, dead_pixel_fraction=0.002,
-                        cosmic_ray_flux_per_cm2_s=5.0, blooming=True, serial=1288)
+SENSOR = s.SensorParams(
+    gain_e_per_dn=5.0,
+    read_noise_e=8.0,
+    full_well_e=20000.0,
+    bit_depth=12,
+    black_offset_dn=100,
+    dark_current_e_per_s=150.0,
+    dark_ref_temperature_c=20.0,
+    dark_doubling_c=7.0,
+    temperature_c=27.0,
+    dsnu_e=10.0,
+    prnu_fraction=0.005,
+    hot_pixel_fraction=0.002,
+    hot_pixel_dark_factor=20.0,
+    hot_pixel_sigma=0.3,
+    dead_pixel_fraction=0.002,
+    cosmic_ray_flux_per_cm2_s=5.0,
+    blooming=True,
+    serial=1288,
+)
 SHAPE = (96, 96)
 
 
@@ -102,8 +117,14 @@ def test_doubling_formula():
 def test_report_and_plot(result, tmp_path):
     rows = emva.comparison_rows(result, SENSOR)
     names = [r["parameter"] for r in rows]
-    assert names[:6] == ["gain_e_per_dn", "read_noise_e", "dark_current_e_per_s", "dsnu_e", "prnu_fraction",
-                         "full_well_e"]
+    assert names[:6] == [
+        "gain_e_per_dn",
+        "read_noise_e",
+        "dark_current_e_per_s",
+        "dsnu_e",
+        "prnu_fraction",
+        "full_well_e",
+    ]
     assert all(abs(r["error_percent"]) < 100 * EMVA_REL for r in rows if not r["parameter"].startswith("saturation"))
     path = tmp_path / "ptc.png"
     emva.plot_photon_transfer(result, path)

@@ -5,7 +5,13 @@ import pytest
 
 from marsopnav.scenes.constants import MARS_GM_KM3_PER_S2
 from marsopnav.scenes.ephemeris import EphemerisError, parse_utc, sun_direction_and_distance
-from marsopnav.scenes.orbits import OrbitalElements, OrbitError, elements_from_state, propagate_kepler, state_from_elements
+from marsopnav.scenes.orbits import (
+    OrbitalElements,
+    OrbitError,
+    elements_from_state,
+    propagate_kepler,
+    state_from_elements,
+)
 
 #: plan94's Mars is good to a few thousand km at 2.4e8 km: a few 1e-5 rad.
 PLAN94_DIRECTION_RAD = 1e-4

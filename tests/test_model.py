@@ -17,15 +17,22 @@ import pytest
 import torch
 
 from marsopnav.model.config import model_config
-from marsopnav.model.data import (dihedral_count, dihedral_image, dihedral_labels, dihedral_params, load_samples,
-                                  to_grey)
+from marsopnav.model.data import dihedral_count, dihedral_image, dihedral_labels, dihedral_params, load_samples, to_grey
 from marsopnav.model.network import MarsNet
 
 CLI = str(Path(sys.executable).with_name("marsopnav"))
 #: Off-pointing widened from Table 6's 0.01 to 0.03 (about 7 deg, 7 px at 64 px) so the centres spread.
-TINY = ["job.episodes=4", "job.images_per_episode=5", "job.shard_size=10", "job.row_group_size=5",
-        "camera.resolution_px=[64,64]", "render.spp=2", "scene.mesh_level=4", "scene.albedo_map=none",
-        "job.attitude.off_pointing_mrp={dist='uniform',low=-0.03,high=0.03}"]
+TINY = [
+    "job.episodes=4",
+    "job.images_per_episode=5",
+    "job.shard_size=10",
+    "job.row_group_size=5",
+    "camera.resolution_px=[64,64]",
+    "render.spp=2",
+    "scene.mesh_level=4",
+    "scene.albedo_map=none",
+    "job.attitude.off_pointing_mrp={dist='uniform',low=-0.03,high=0.03}",
+]
 #: Engines compute in float32 with different operation orders: about 1e-5 px apart at these magnitudes (issue 8
 #: asks for 1e-3 px on the mean and 1e-3 on the log-variance).
 PARITY_PX = 1e-3
@@ -59,8 +66,9 @@ def tiny(tmp_path_factory):
 def run(tiny, tmp_path_factory):
     """A 4-epoch CLI run on the tiny set (exports ONNX, int8, card)."""
     out = tmp_path_factory.mktemp("model") / "run"
-    code, _, err = invoke("train", tiny, "--out", out, "--epochs", "4", "--val-fraction", "0.25", "--quiet",
-                          "--workers", "1")
+    code, _, err = invoke(
+        "train", tiny, "--out", out, "--epochs", "4", "--val-fraction", "0.25", "--quiet", "--workers", "1"
+    )
     assert code == 0, err[-3000:]
     return out
 
@@ -149,11 +157,26 @@ def test_a_short_run_learns(tiny, tmp_path):
 
     samples = load_samples([tiny])
     mean_label = np.repeat(samples.labels.mean(0)[None], len(samples.labels), axis=0)
-    base = torch.nn.functional.huber_loss(torch.from_numpy(samples.labels), torch.from_numpy(mean_label),
-                                          reduction="none").sum(1).mean().item()
-    res = train(TrainOptions(data_dirs=(str(tiny),), out_dir=str(tmp_path / "learn"), epochs=40, lr=3e-3,
-                             val_fraction=0.25, augment=False, export=False, progress=False, workers=1,
-                             model_overrides={"dropout": 0.0}))
+    base = (
+        torch.nn.functional.huber_loss(torch.from_numpy(samples.labels), torch.from_numpy(mean_label), reduction="none")
+        .sum(1)
+        .mean()
+        .item()
+    )
+    res = train(
+        TrainOptions(
+            data_dirs=(str(tiny),),
+            out_dir=str(tmp_path / "learn"),
+            epochs=40,
+            lr=3e-3,
+            val_fraction=0.25,
+            augment=False,
+            export=False,
+            progress=False,
+            workers=1,
+            model_overrides={"dropout": 0.0},
+        )
+    )
     first, last = res.metrics[0]["train_huber"], res.metrics[-1]["train_huber"]
     assert last < base / 10, (base, first, last)
     assert last < first / 10, (first, last)
@@ -175,8 +198,15 @@ def test_resume_equals_an_uninterrupted_run(tiny, tmp_path):
 
 
 def test_run_directory_and_three_engines_agree(run, tiny):
-    for name in ("model.onnx", "model-int8.onnx", "model.pt", "metrics.jsonl", "curves.png", "model_card.json",
-                 "checkpoints/last.pt"):
+    for name in (
+        "model.onnx",
+        "model-int8.onnx",
+        "model.pt",
+        "metrics.jsonl",
+        "curves.png",
+        "model_card.json",
+        "checkpoints/last.pt",
+    ):
         assert (run / name).is_file(), name
     card = json.loads((run / "model_card.json").read_text())
     assert card["datasets"][0]["manifest_sha256"] and card["split"]["val_episodes"]
@@ -209,8 +239,15 @@ def test_predict_and_evaluate_commands(run, tiny, tmp_path):
     assert code == 0, err
     t = pq.read_table(tmp_path / "p.parquet").to_pydict()
     assert len(t["sample_id"]) == 20 and set(t["engine"]) == {"onnxruntime"}
-    for k in ("center_x_px", "center_y_px", "radius_px", "sigma_center_x_px", "sigma_center_y_px",
-              "sigma_radius_px", "latency_ms"):
+    for k in (
+        "center_x_px",
+        "center_y_px",
+        "radius_px",
+        "sigma_center_x_px",
+        "sigma_center_y_px",
+        "sigma_radius_px",
+        "latency_ms",
+    ):
         assert np.isfinite(t[k]).all(), k
     samples = load_samples([tiny])
     cv2.imwrite(str(tmp_path / "f.png"), samples.images[0])
@@ -229,10 +266,12 @@ def test_predict_and_evaluate_commands(run, tiny, tmp_path):
 def test_bad_inputs_exit_2_with_a_message(run, tiny, tmp_path):
     empty = tmp_path / "empty"
     empty.mkdir()
-    checks = [(("train", empty, "--out", tmp_path / "r1"), "no manifest.json"),
-              (("train", tiny, "--out", tmp_path / "r2", "--model", "resnet"), "--model 'resnet'"),
-              (("train", tiny, "--out", run, "--resume", "--model", "marsnet"), "another configuration"),
-              (("train", tiny, "--out", run), "already holds a run")]
+    checks = [
+        (("train", empty, "--out", tmp_path / "r1"), "no manifest.json"),
+        (("train", tiny, "--out", tmp_path / "r2", "--model", "resnet"), "--model 'resnet'"),
+        (("train", tiny, "--out", run, "--resume", "--model", "marsnet"), "another configuration"),
+        (("train", tiny, "--out", run), "already holds a run"),
+    ]
     invalid = rewrite_dataset(tiny, tmp_path / "invalid", lambda row: {**row, "valid": False})
     checks.append((("train", invalid, "--out", tmp_path / "r3"), "no valid samples (20 invalid"))
 

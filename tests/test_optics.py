@@ -40,8 +40,13 @@ def fwhm_px(kernel: np.ndarray) -> float:
 
 
 def test_kernels_conserve_energy():
-    kernels = [o.gaussian_psf(0.7), o.gaussian_psf(3.0), o.airy_psf(600.0, 4.0, 5.5), o.defocus_psf(2.3),
-               o.motion_smear_kernel([37.0, -12.0], 0.1)]
+    kernels = [
+        o.gaussian_psf(0.7),
+        o.gaussian_psf(3.0),
+        o.airy_psf(600.0, 4.0, 5.5),
+        o.defocus_psf(2.3),
+        o.motion_smear_kernel([37.0, -12.0], 0.1),
+    ]
     for k in kernels:
         assert k.sum() == pytest.approx(1.0, abs=KERNEL_SUM_ABS)
         assert k.shape[0] % 2 == 1 and k.shape[1] % 2 == 1
@@ -175,7 +180,7 @@ def _edge_offsets(img: np.ndarray, boundary: np.ndarray) -> np.ndarray:
                 if abs(n_along[k] - along[k]) > abs(n_across[k] - across[k]):
                     continue
                 i0 = int(np.floor(x)) - 3
-                prof = lines[j, i0:i0 + 8].astype(np.float64)
+                prof = lines[j, i0 : i0 + 8].astype(np.float64)
                 xm = i0 - 0.5 + prof.sum() if prof[0] > prof[-1] else i0 + 7.5 - prof.sum()
                 out.append(xm - x)
     return np.array(out)

@@ -25,9 +25,26 @@ def test_band_albedos_are_solved_for_band_means(law):
 
 def test_phase_curve_command_meets_the_aims(tmp_path, fast_variant):
     cli = str(Path(sys.executable).with_name("marsopnav"))
-    r = subprocess.run([cli, "photometry", "phase-curve", "--out", str(tmp_path), "--phases", "0,10,30,50,70,90,120",
-                        "--resolution", "96", "--spp", "32", "--set", f"render.variant={fast_variant}"],
-                       capture_output=True, text=True, timeout=600)
+    r = subprocess.run(
+        [
+            cli,
+            "photometry",
+            "phase-curve",
+            "--out",
+            str(tmp_path),
+            "--phases",
+            "0,10,30,50,70,90,120",
+            "--resolution",
+            "96",
+            "--spp",
+            "32",
+            "--set",
+            f"render.variant={fast_variant}",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert r.returncode == 0, r.stderr
     report = json.loads((tmp_path / "phase_curve.json").read_text())
     assert report["law"]["law"] == "hapke"

@@ -144,8 +144,9 @@ def test_registry_and_params_round_trip():
 def test_reciprocity(law):
     mu0, mu, cos_g, _ = _random_geometry(4000)
     albedo = 0.7
-    np.testing.assert_allclose(law.brdf(mu0, mu, cos_g, albedo), law.brdf(mu, mu0, cos_g, albedo),
-                               rtol=RECIPROCITY_REL, atol=0)
+    np.testing.assert_allclose(
+        law.brdf(mu0, mu, cos_g, albedo), law.brdf(mu, mu0, cos_g, albedo), rtol=RECIPROCITY_REL, atol=0
+    )
 
 
 @pytest.mark.parametrize("law", ALL_LAWS, ids=_ids(ALL_LAWS))
@@ -175,11 +176,13 @@ def test_directional_albedos_match_closed_forms():
     np.testing.assert_allclose(hemispherical_albedo(Lambert(), mu0, 0.4), 0.4, rtol=1e-9)
     # Minnaert: 2 A mu0^(k-1) / (k + 1), also for k < 1 where it exceeds 1 at grazing incidence.
     for k in (0.6, 1.4):
-        np.testing.assert_allclose(hemispherical_albedo(Minnaert(k=k), mu0, 0.5, n=400),
-                                   2 * 0.5 * mu0 ** (k - 1) / (k + 1), rtol=1e-3)
+        np.testing.assert_allclose(
+            hemispherical_albedo(Minnaert(k=k), mu0, 0.5, n=400), 2 * 0.5 * mu0 ** (k - 1) / (k + 1), rtol=1e-3
+        )
     # Isotropic Lommel-Seeliger: (w / 2) (1 - mu0 ln(1 + 1 / mu0)).
-    np.testing.assert_allclose(hemispherical_albedo(LommelSeeliger(), mu0, 0.8),
-                               0.4 * (1 - mu0 * np.log1p(1 / mu0)), rtol=1e-6)
+    np.testing.assert_allclose(
+        hemispherical_albedo(LommelSeeliger(), mu0, 0.8), 0.4 * (1 - mu0 * np.log1p(1 / mu0)), rtol=1e-6
+    )
 
 
 @pytest.mark.parametrize("law", ALL_LAWS, ids=_ids(ALL_LAWS))
@@ -196,15 +199,18 @@ def test_disk_integrals_match_closed_forms():
     a_rad = np.radians(alpha_deg)
     lam = lambert_sphere_phase_integral(a_rad)
     ls = lommel_seeliger_sphere_phase_integral(a_rad)
-    np.testing.assert_allclose(pc.disk_integrated_reflectance(Lambert(), alpha_deg, 0.3), 0.2 * lam,
-                               rtol=CLOSED_FORM_REL)
-    np.testing.assert_allclose(pc.disk_integrated_reflectance(LommelSeeliger(), alpha_deg, 0.8), 0.1 * ls,
-                               rtol=1e-7)
+    np.testing.assert_allclose(
+        pc.disk_integrated_reflectance(Lambert(), alpha_deg, 0.3), 0.2 * lam, rtol=CLOSED_FORM_REL
+    )
+    np.testing.assert_allclose(pc.disk_integrated_reflectance(LommelSeeliger(), alpha_deg, 0.8), 0.1 * ls, rtol=1e-7)
     # Lunar-Lambert is L x (Lommel-Seeliger with w = 8 A) + (1 - L) x Lambert: p Phi = A [L Phi_LS + 2/3 (1-L) Phi_L].
     law = LunarLambert()
     blend = law.blend(np.cos(a_rad))
-    np.testing.assert_allclose(pc.disk_integrated_reflectance(law, alpha_deg, 0.25),
-                               0.25 * (blend * ls + (2 / 3) * (1 - blend) * lam), rtol=1e-7)
+    np.testing.assert_allclose(
+        pc.disk_integrated_reflectance(law, alpha_deg, 0.25),
+        0.25 * (blend * ls + (2 / 3) * (1 - blend) * lam),
+        rtol=1e-7,
+    )
     # Minnaert at zero phase: p = 2 A / (2 k + 1).
     for k in (0.6, 1.4):
         assert pc.geometric_albedo(Minnaert(k=k), 0.3) == pytest.approx(0.6 / (2 * k + 1), rel=1e-6)
@@ -266,8 +272,11 @@ def test_numpy_and_drjit_agree(law):
         assert np.max(rel[near_psi0], initial=0.0) < DRJIT_REL_NEAR_PSI0
 
 
-@pytest.mark.parametrize("law", [Lambert(), LunarLambert(), Minnaert(k=0.7), Hapke()], ids=_ids(
-    [Lambert(), LunarLambert(), Minnaert(k=0.7), Hapke()]))
+@pytest.mark.parametrize(
+    "law",
+    [Lambert(), LunarLambert(), Minnaert(k=0.7), Hapke()],
+    ids=_ids([Lambert(), LunarLambert(), Minnaert(k=0.7), Hapke()]),
+)
 def test_law_inside_the_mitsuba_bsdf(law, variant):
     """``eval`` of the Mitsuba BSDF is ``f mu0`` of the law, per wavelength, in each available variant."""
     from marsopnav.renderer import variants
@@ -287,8 +296,11 @@ def test_law_inside_the_mitsuba_bsdf(law, variant):
         si = dr.zeros(mi.SurfaceInteraction3f)
         si.p = mi.Point3f(3396.0, 0.0, 0.0)
         si.wi = mi.Vector3f(*map(float, wi[k]))
-        si.wavelengths = mi.Spectrum(450.0, 550.0, 650.0, 750.0) if dr.is_jit_v(mi.Float) else mi.Spectrum(
-            [450.0, 550.0, 650.0, 750.0])
+        si.wavelengths = (
+            mi.Spectrum(450.0, 550.0, 650.0, 750.0)
+            if dr.is_jit_v(mi.Float)
+            else mi.Spectrum([450.0, 550.0, 650.0, 750.0])
+        )
         value = bsdf.eval(mi.BSDFContext(), si, mi.Vector3f(*map(float, wo[k])), True)
         got = np.array(value, dtype=float).ravel()
         np.testing.assert_allclose(got, ref[k], rtol=DRJIT_REL_NEAR_PSI0)
@@ -355,8 +367,12 @@ def test_albedo_map_for_relative_reflectance_keeps_disk_mean():
 
 def test_fit_hapke_recovers_its_own_curve_quickly():
     # A short fit (REFERENCE's c = 0.6 held, coarse quadrature and phase grid) from REFERENCE's start meets the aims.
-    fit = pc.fit_hapke(start=Hapke(b=0.12, c=0.6, roughness_deg=20.0, b0=0.6, h=0.15), n=16,
-                       alpha_deg=np.arange(0.0, 121.0, 10.0), fixed={"c": 0.6})
+    fit = pc.fit_hapke(
+        start=Hapke(b=0.12, c=0.6, roughness_deg=20.0, b0=0.6, h=0.15),
+        n=16,
+        alpha_deg=np.arange(0.0, 121.0, 10.0),
+        fixed={"c": 0.6},
+    )
     assert fit.residuals.meets_aims()
     assert pc.geometric_albedo(fit.law, fit.w_v, 16) == pytest.approx(MARS_GEOMETRIC_ALBEDO["V"], rel=1e-6)
 
@@ -378,15 +394,29 @@ def test_rendered_disk_matches_numerical_integration(fast_variant, phase_deg):
     a = np.radians(phase_deg)
     # The scalar variant (no LLVM here) is slow: fewer pixels, samples and triangles, as the radiometry tests do.
     res, spp, level = (64, 8, 6) if fast_variant == "scalar_spectral" else (128, 16, 7)
-    setup = setup_from({
-        "scene": {"albedo_map": "none", "reflectance_spectrum": "flat", "albedo": pc.MARS_HAPKE_W_V,
-                  "radii_km": [radius_km] * 3, "sun_direction": [float(np.cos(a)), float(np.sin(a)), 0.0],
-                  "sun_distance_au": 1.0, "mesh_level": level, "photometry": "hapke"},
-        "camera": {"orbit": None, "position_km": [distance_km, 0.0, 0.0], "resolution_px": [res, res],
-                   "sensor_size_mm": [10.0, 10.0], "spectral_response": "flat:500:600",
-                   "fov_deg": 2 * np.degrees(np.arcsin(radius_km / distance_km)) * 1.25},
-        "render": {"variant": fast_variant, "spp": spp, "seed": 11},
-    })[1]
+    setup = setup_from(
+        {
+            "scene": {
+                "albedo_map": "none",
+                "reflectance_spectrum": "flat",
+                "albedo": pc.MARS_HAPKE_W_V,
+                "radii_km": [radius_km] * 3,
+                "sun_direction": [float(np.cos(a)), float(np.sin(a)), 0.0],
+                "sun_distance_au": 1.0,
+                "mesh_level": level,
+                "photometry": "hapke",
+            },
+            "camera": {
+                "orbit": None,
+                "position_km": [distance_km, 0.0, 0.0],
+                "resolution_px": [res, res],
+                "sensor_size_mm": [10.0, 10.0],
+                "spectral_response": "flat:500:600",
+                "fov_deg": 2 * np.degrees(np.arcsin(radius_km / distance_km)) * 1.25,
+            },
+            "render": {"variant": fast_variant, "spp": spp, "seed": 11},
+        }
+    )[1]
     img = setup.render().radiance_w_per_m2_sr
     e_band = float(np.sum(spectral_response("flat:500:600") * solar_irradiance_1au()))
     measured = float(np.sum(img * setup.intrinsics.pixel_solid_angle_sr())) / (e_band * (radius_km / distance_km) ** 2)

@@ -3,12 +3,12 @@ absorbing haze attenuates the surface by exp(-tau (1/mu0 + 1/mu)); a scattering 
 
 import numpy as np
 import pytest
+from helpers import setup_from
+from test_render_geometry import FlatDisk
 
 from marsopnav.scenes import photometry
 from marsopnav.scenes.spectra import solar_irradiance_1au, spectral_response
 from marsopnav.scenes.topography import synthetic_dem
-from helpers import setup_from
-from test_render_geometry import FlatDisk
 
 R_KM = 3396.19
 
@@ -25,10 +25,22 @@ def _render(variant, position_b, sun_b, extra_scene, res=160, spp=64, fov=None, 
     from marsopnav.scenes.orientation import dcm_body_from_inertial
 
     bn = dcm_body_from_inertial(parse_utc("2019-12-12T18:00:00").days_tdb_since_j2000)
-    scene = {"albedo_map": "none", "reflectance_spectrum": "flat", "albedo": 0.5, "photometry": law,
-             "sun_direction": (bn.T @ sun_b).tolist(), "sun_distance_au": 1.0, **extra_scene}
-    camera = {"orbit": None, "position_km": (bn.T @ position_b).tolist(), "resolution_px": [res, res],
-              "spectral_response": "flat:500:600", "up": (bn.T @ np.array([0.0, 0.0, 1.0])).tolist()}
+    scene = {
+        "albedo_map": "none",
+        "reflectance_spectrum": "flat",
+        "albedo": 0.5,
+        "photometry": law,
+        "sun_direction": (bn.T @ sun_b).tolist(),
+        "sun_distance_au": 1.0,
+        **extra_scene,
+    }
+    camera = {
+        "orbit": None,
+        "position_km": (bn.T @ position_b).tolist(),
+        "resolution_px": [res, res],
+        "spectral_response": "flat:500:600",
+        "up": (bn.T @ np.array([0.0, 0.0, 1.0])).tolist(),
+    }
     if fov is not None:
         camera["fov_deg"] = fov
     if look_at_b is not None:
@@ -86,8 +98,9 @@ def test_absorbing_haze_attenuates_by_its_optical_depth(fast_variant):
     args = dict(res=33, spp=1024, fov=5.0, law="lambert")
     clear = _render(fast_variant, pos, sun, {}, **args).radiance_w_per_m2_sr
     tau = 0.3
-    hazy = _render(fast_variant, pos, sun, {"atmosphere": {"optical_depth": tau, "single_scattering_albedo": 0.0}},
-                   **args).radiance_w_per_m2_sr
+    hazy = _render(
+        fast_variant, pos, sun, {"atmosphere": {"optical_depth": tau, "single_scattering_albedo": 0.0}}, **args
+    ).radiance_w_per_m2_sr
     # Near-vertical paths in and out around the sub-solar point: exp(-2 tau). Tolerance 2 %: the ray-offset
     # correction assumes the mean offset (it varies by +-20 % over the sphere, +-1 % of tau) and MC noise ~0.5 %.
     ratio = hazy[12:21, 12:21].mean() / clear[12:21, 12:21].mean()

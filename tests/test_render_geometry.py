@@ -10,10 +10,10 @@ from typing import ClassVar
 
 import numpy as np
 import pytest
+from helpers import setup_from
 
 from marsopnav.scenes import photometry
 from marsopnav.scenes.spectra import solar_irradiance_1au
-from helpers import setup_from
 
 #: Issue requirement for the limb of the tessellated ellipsoid at 4,000-60,000 km: mean offset <= 0.02 px.
 LIMB_BIAS_PX = 0.02
@@ -83,16 +83,38 @@ def limb_offsets(coverage_render, coverage_label, near):
     return np.array(offsets)
 
 
-def render_coverage(variant, position_km, look_at_km, resolution=160, fov_deg=55.0, spp=256, mesh_level=7,
-                    principal_point=None, radii=None):
+def render_coverage(
+    variant,
+    position_km,
+    look_at_km,
+    resolution=160,
+    fov_deg=55.0,
+    spp=256,
+    mesh_level=7,
+    principal_point=None,
+    radii=None,
+):
     pos = np.asarray(position_km, dtype=float)
     sun = pos / np.linalg.norm(pos)
     overrides = {
-        "scene": {"albedo_map": "none", "reflectance_spectrum": "flat", "albedo": 0.5, "photometry": FlatDisk.name,
-                  "sun_direction": sun.tolist(), "sun_distance_au": 1.0, "mesh_level": mesh_level},
-        "camera": {"orbit": None, "position_km": pos.tolist(), "look_at_km": list(look_at_km),
-                   "resolution_px": [resolution, resolution], "sensor_size_mm": [10.0, 10.0], "fov_deg": fov_deg,
-                   "spectral_response": "flat:500:600"},
+        "scene": {
+            "albedo_map": "none",
+            "reflectance_spectrum": "flat",
+            "albedo": 0.5,
+            "photometry": FlatDisk.name,
+            "sun_direction": sun.tolist(),
+            "sun_distance_au": 1.0,
+            "mesh_level": mesh_level,
+        },
+        "camera": {
+            "orbit": None,
+            "position_km": pos.tolist(),
+            "look_at_km": list(look_at_km),
+            "resolution_px": [resolution, resolution],
+            "sensor_size_mm": [10.0, 10.0],
+            "fov_deg": fov_deg,
+            "spectral_response": "flat:500:600",
+        },
         "render": {"variant": variant, "spp": spp, "seed": 3},
     }
     if principal_point is not None:
@@ -132,8 +154,9 @@ def test_rendered_limb_matches_label_conic(fast_variant, case):
 
 
 def test_principal_point_offset_moves_the_image(fast_variant):
-    cov, lab = render_coverage(fast_variant, [20000.0, 0.0, 0.0], [0.0, 0.0, 0.0], resolution=128,
-                               principal_point=(70.25, 50.0), spp=64)
+    cov, lab = render_coverage(
+        fast_variant, [20000.0, 0.0, 0.0], [0.0, 0.0, 0.0], resolution=128, principal_point=(70.25, 50.0), spp=64
+    )
     assert (lab.center_x_px, lab.center_y_px) == pytest.approx((70.25, 50.0), abs=1e-9)
     expected, near = conic_coverage(lab.conic, cov.shape)
     off = limb_offsets(cov, expected, near)
@@ -145,7 +168,12 @@ def test_image_orientation_up_is_top_and_east_is_consistent(fast_variant):
     # image's left or right consistently with +x_cam = y_cam x z_cam.
     pos = np.array([20000.0, 0.0, 0.0])
     overrides = {
-        "scene": {"albedo_map": "none", "sun_direction": [0.0, 1.0, 0.0], "sun_distance_au": 1.5, "photometry": "lambert"},
+        "scene": {
+            "albedo_map": "none",
+            "sun_direction": [0.0, 1.0, 0.0],
+            "sun_distance_au": 1.5,
+            "photometry": "lambert",
+        },
         "camera": {"orbit": None, "position_km": pos.tolist(), "resolution_px": [64, 64]},
         "render": {"variant": fast_variant, "spp": 16},
     }

@@ -12,10 +12,10 @@ Uniform Lambert sphere of albedo A (``albedo_map = "none"``, flat reflectance) u
 
 import numpy as np
 import pytest
+from helpers import setup_from
 
 from marsopnav.scenes.constants import PLANCK_J_S, SPEED_OF_LIGHT_M_PER_S
 from marsopnav.scenes.spectra import GRID_NM, solar_irradiance_1au, spectral_response
-from helpers import setup_from
 
 #: Issue tolerance for the radiometric checks.
 RADIOMETRY_REL = 0.005
@@ -24,14 +24,29 @@ ALBEDO = 0.3
 
 
 def _setup(variant, position_km, sun_direction, resolution, fov_deg, spp, mesh_level):
-    return setup_from({
-        "scene": {"albedo_map": "none", "reflectance_spectrum": "flat", "albedo": ALBEDO, "radii_km": [R_KM] * 3,
-                  "photometry": "lambert",
-                  "sun_direction": list(sun_direction), "sun_distance_au": 1.0, "mesh_level": mesh_level},
-        "camera": {"orbit": None, "position_km": list(position_km), "resolution_px": [resolution, resolution],
-                   "sensor_size_mm": [10.0, 10.0], "fov_deg": fov_deg, "spectral_response": "flat:500:600"},
-        "render": {"variant": variant, "spp": spp, "seed": 11},
-    })[1]
+    return setup_from(
+        {
+            "scene": {
+                "albedo_map": "none",
+                "reflectance_spectrum": "flat",
+                "albedo": ALBEDO,
+                "radii_km": [R_KM] * 3,
+                "photometry": "lambert",
+                "sun_direction": list(sun_direction),
+                "sun_distance_au": 1.0,
+                "mesh_level": mesh_level,
+            },
+            "camera": {
+                "orbit": None,
+                "position_km": list(position_km),
+                "resolution_px": [resolution, resolution],
+                "sensor_size_mm": [10.0, 10.0],
+                "fov_deg": fov_deg,
+                "spectral_response": "flat:500:600",
+            },
+            "render": {"variant": variant, "spp": spp, "seed": 11},
+        }
+    )[1]
 
 
 def e_band():

@@ -9,11 +9,11 @@ default in tests/test_render_geometry.py, tests/test_render_radiometry.py and te
 
 import numpy as np
 import pytest
+from helpers import setup_from
 
 from marsopnav.renderer.config_schema import ConfigError
 from marsopnav.renderer.convex_kernel import classify_pixels, sobol_02_points, wavelength_tables
 from marsopnav.scenes.spectra import GRID_NM, GRID_STEP_NM, solar_irradiance_1au, spectral_response
-from helpers import setup_from
 
 #: The interior means of the two methods at 48 spp must agree to 0.2 % (measured 0.01-0.02 %): a bias of the
 #: new path larger than that would show.
@@ -24,8 +24,9 @@ PIXEL_RMS_REL = 0.007
 
 
 def _default_view(method, spp=48, seed=5, **render):
-    return setup_from({"camera": {"resolution_px": [96, 96]},
-                       "render": {"spp": spp, "seed": seed, "method": method, **render}})[1]
+    return setup_from(
+        {"camera": {"resolution_px": [96, 96]}, "render": {"spp": spp, "seed": seed, "method": method, **render}}
+    )[1]
 
 
 def _interior(img, margin=3):
@@ -132,7 +133,7 @@ def test_pixel_classes_from_corner_hits():
     h = w = 40
     cx = cy = 19.3
     radius = 10.0
-    yy, xx = np.mgrid[0:h + 1, 0:w + 1] - 0.5
+    yy, xx = np.mgrid[0 : h + 1, 0 : w + 1] - 0.5
     hits = (xx - cx) ** 2 + (yy - cy) ** 2 < radius**2
     lit_curve = 0.02 * (yy - cy) ** 2 + cx - 1.7  # a curved terminator
     sub = (np.arange(16) + 0.5) / 16 - 0.5
@@ -161,13 +162,28 @@ def test_a_sub_pixel_disk_keeps_its_flux(fast_variant):
         pytest.skip("the convex kernel runs in a JIT variant")
     r_km, albedo = 3396.19, 0.3
     distance = 2.0e6
-    setup = setup_from({
-        "scene": {"albedo_map": "none", "reflectance_spectrum": "flat", "albedo": albedo, "radii_km": [r_km] * 3,
-                  "photometry": "lambert", "sun_direction": [1.0, 0.0, 0.0], "sun_distance_au": 1.0},
-        "camera": {"orbit": None, "position_km": [distance, 0.0, 0.0], "look_at_km": [0.0, 150.0, 80.0],
-                   "resolution_px": [32, 32], "fov_deg": 10.0, "spectral_response": "flat:500:600"},
-        "render": {"method": "convex", "spp": 64, "limb_spp": 4096, "seed": 3},
-    })[1]
+    setup = setup_from(
+        {
+            "scene": {
+                "albedo_map": "none",
+                "reflectance_spectrum": "flat",
+                "albedo": albedo,
+                "radii_km": [r_km] * 3,
+                "photometry": "lambert",
+                "sun_direction": [1.0, 0.0, 0.0],
+                "sun_distance_au": 1.0,
+            },
+            "camera": {
+                "orbit": None,
+                "position_km": [distance, 0.0, 0.0],
+                "look_at_km": [0.0, 150.0, 80.0],
+                "resolution_px": [32, 32],
+                "fov_deg": 10.0,
+                "spectral_response": "flat:500:600",
+            },
+            "render": {"method": "convex", "spp": 64, "limb_spp": 4096, "seed": 3},
+        }
+    )[1]
     img = setup.render().radiance_w_per_m2_sr
     measured = float(np.sum(img * setup.intrinsics.pixel_solid_angle_sr()))
     e_band = float(np.sum(spectral_response("flat:500:600") * solar_irradiance_1au()))

@@ -15,10 +15,23 @@ N_SIGMA = 5.0
 
 def ideal_counter(**kw) -> s.SensorParams:
     """A noiseless, pattern-free 16-bit counter with 1 e-/DN, so that DN = electrons exactly."""
-    base = dict(exposure_s=1.0, gain_e_per_dn=1.0, read_noise_e=0.0, full_well_e=1e9, bit_depth=16,
-                black_offset_dn=0, dark_current_e_per_s=0.0, dsnu_e=0.0, prnu_fraction=0.0, hot_pixel_fraction=0.0,
-                dead_pixel_fraction=0.0, cosmic_ray_flux_per_cm2_s=0.0, blooming=False, temperature_c=25.0,
-                dark_ref_temperature_c=25.0)
+    base = dict(
+        exposure_s=1.0,
+        gain_e_per_dn=1.0,
+        read_noise_e=0.0,
+        full_well_e=1e9,
+        bit_depth=16,
+        black_offset_dn=0,
+        dark_current_e_per_s=0.0,
+        dsnu_e=0.0,
+        prnu_fraction=0.0,
+        hot_pixel_fraction=0.0,
+        dead_pixel_fraction=0.0,
+        cosmic_ray_flux_per_cm2_s=0.0,
+        blooming=False,
+        temperature_c=25.0,
+        dark_ref_temperature_c=25.0,
+    )
     base.update(kw)
     return s.SensorParams(**base)
 
@@ -100,9 +113,17 @@ def test_fixed_pattern_belongs_to_the_serial():
 
 def test_fixed_pattern_is_independent_of_the_frame_generator():
     # Hot pixels show in dark frames at the same places whatever the frame seed, and differ for another serial.
-    p = s.SensorParams(exposure_s=1.0, hot_pixel_fraction=0.005, hot_pixel_dark_factor=1000.0, hot_pixel_sigma=0.0,
-                       dark_current_e_per_s=5.0, read_noise_e=2.0, dsnu_e=0.0, cosmic_ray_flux_per_cm2_s=0.0,
-                       serial=11)
+    p = s.SensorParams(
+        exposure_s=1.0,
+        hot_pixel_fraction=0.005,
+        hot_pixel_dark_factor=1000.0,
+        hot_pixel_sigma=0.0,
+        dark_current_e_per_s=5.0,
+        read_noise_e=2.0,
+        dsnu_e=0.0,
+        cosmic_ray_flux_per_cm2_s=0.0,
+        serial=11,
+    )
     dark = np.zeros((64, 64), np.float32)
     hot_a = s.expose(dark, p, np.random.default_rng(1))[0] > p.black_offset_dn + 500
     hot_b = s.expose(dark, p, np.random.default_rng(2))[0] > p.black_offset_dn + 500
@@ -126,8 +147,9 @@ def test_dead_pixels_read_the_black_offset_and_output_is_unsigned():
 def test_adc_clips_at_bit_depth_and_full_well():
     # 8 bits with full well far above the ADC range: the ADC clips at 255; a 16-bit ADC shows the full well.
     rate = np.full((32, 32), 1e9, np.float32)
-    p8 = s.SensorParams(exposure_s=1.0, bit_depth=8, black_offset_dn=10, gain_e_per_dn=1.0, full_well_e=10000.0,
-                        blooming=False)
+    p8 = s.SensorParams(
+        exposure_s=1.0, bit_depth=8, black_offset_dn=10, gain_e_per_dn=1.0, full_well_e=10000.0, blooming=False
+    )
     dn8, info8 = s.expose(rate, p8, np.random.default_rng(0))
     assert np.all(dn8[~s.fixed_pattern(p8, dn8.shape).dead] == 255) and info8["adc_saturated_pixels"] > 0
     p16 = dataclasses.replace(p8, bit_depth=16)
@@ -194,8 +216,9 @@ def test_cosmic_ray_count_matches_flux_area_time():
 
 
 def test_cosmic_ray_incidence_and_energy_distributions():
-    p = s.SensorParams(cosmic_ray_flux_per_cm2_s=1e6, pixel_pitch_um=10.0, pixel_depth_um=10.0,
-                       cosmic_ray_e_per_um=100.0)
+    p = s.SensorParams(
+        cosmic_ray_flux_per_cm2_s=1e6, pixel_pitch_um=10.0, pixel_depth_um=10.0, cosmic_ray_e_per_um=100.0
+    )
     rays = s.draw_cosmic_rays(p, (100, 100), 1.0, np.random.default_rng(4))
     n = rays.count
     assert n > 5000
@@ -216,8 +239,15 @@ def test_cosmic_ray_tracks_lengthen_with_incidence():
     lengths, footprints = [], []
     for theta_deg in (0.0, 30.0, 60.0, 75.0):
         theta = np.radians(theta_deg)
-        rays = s.CosmicRays(np.array([50.0]), np.array([50.0]), np.array([theta]), np.array([0.0]),
-                            np.array([1000.0]), p.pixel_depth_um, p.pixel_pitch_um)
+        rays = s.CosmicRays(
+            np.array([50.0]),
+            np.array([50.0]),
+            np.array([theta]),
+            np.array([0.0]),
+            np.array([1000.0]),
+            p.pixel_depth_um,
+            p.pixel_pitch_um,
+        )
         img = s.cosmic_ray_image(rays, (101, 101))
         lengths.append(float(rays.length_px[0]))
         footprints.append(int(np.count_nonzero(img)))
@@ -247,17 +277,20 @@ def test_auto_exposure_fills_the_brightest_lit_pixels():
     assert info["exposure_s"] == p.auto_exposure_max_s and info["auto_exposure_capped"]
 
 
-@pytest.mark.parametrize("change, key", [
-    ({"gain_e_per_dn": -1.0}, "sensor.gain_e_per_dn"),
-    ({"bit_depth": 40}, "sensor.bit_depth"),
-    ({"full_well_e": 5.0, "read_noise_e": 10.0}, "sensor.full_well_e"),
-    ({"prnu_fraction": 1.5}, "sensor.prnu_fraction"),
-    ({"hot_pixel_fraction": -0.1}, "sensor.hot_pixel_fraction"),
-    ({"dark_doubling_c": 0.0}, "sensor.dark_doubling_c"),
-    ({"black_offset_dn": 300, "bit_depth": 8}, "sensor.black_offset_dn"),
-    ({"serial": -3}, "sensor.serial"),
-    ({"exposure_s": -1.0}, "sensor.exposure_s"),
-])
+@pytest.mark.parametrize(
+    "change, key",
+    [
+        ({"gain_e_per_dn": -1.0}, "sensor.gain_e_per_dn"),
+        ({"bit_depth": 40}, "sensor.bit_depth"),
+        ({"full_well_e": 5.0, "read_noise_e": 10.0}, "sensor.full_well_e"),
+        ({"prnu_fraction": 1.5}, "sensor.prnu_fraction"),
+        ({"hot_pixel_fraction": -0.1}, "sensor.hot_pixel_fraction"),
+        ({"dark_doubling_c": 0.0}, "sensor.dark_doubling_c"),
+        ({"black_offset_dn": 300, "bit_depth": 8}, "sensor.black_offset_dn"),
+        ({"serial": -3}, "sensor.serial"),
+        ({"exposure_s": -1.0}, "sensor.exposure_s"),
+    ],
+)
 def test_bad_parameters_name_the_key(change, key):
     p = dataclasses.replace(s.SensorParams(), **change)
     with pytest.raises(s.SensorError, match=key.replace(".", r"\.")) as err:

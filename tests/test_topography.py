@@ -29,8 +29,6 @@ def _angle_deg(lon_deg, lat_deg, lon0_deg, lat0_deg):
     return np.degrees(np.arccos(np.clip(c, -1, 1)))
 
 
-
-
 def test_big_endian_bytes(tmp_path):
     path = tmp_path / "tiny.img"
     path.write_bytes(struct.pack(">hh", 1000, -2000))
@@ -60,8 +58,9 @@ def test_bilinear_is_exact_for_a_latitude_ramp():
     ppd = 2 * rows / 360.0
     lat = np.array([80.0, 33.3, 0.0, -45.7, -85.0])
     expected = 100 * ((90.0 - lat) * ppd - 0.5)
-    np.testing.assert_allclose(topo.height_at(dem, np.array([0.1, 359.9, 180.0, 12.0, 271.0]), lat), expected,
-                               atol=1e-9)
+    np.testing.assert_allclose(
+        topo.height_at(dem, np.array([0.1, 359.9, 180.0, 12.0, 271.0]), lat), expected, atol=1e-9
+    )
 
 
 def test_bad_files_are_named(tmp_path):

@@ -11,7 +11,9 @@ def test_auto_prefers_llvm_when_usable(monkeypatch):
 
 
 def test_auto_falls_back_to_scalar_with_a_warning(monkeypatch):
-    monkeypatch.setattr(variants, "llvm_status", lambda: (False, "Dr.Jit loaded LLVM 14.0.6, but Mitsuba needs LLVM 17 or newer"))
+    monkeypatch.setattr(
+        variants, "llvm_status", lambda: (False, "Dr.Jit loaded LLVM 14.0.6, but Mitsuba needs LLVM 17 or newer")
+    )
     variants._warn_fallback.cache_clear()
     with pytest.warns(RuntimeWarning, match="scalar_spectral.*libllvm19"):
         assert variants.resolve_variant("auto") == "scalar_spectral"
