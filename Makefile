@@ -25,6 +25,8 @@ demo: setup
 	@echo "demo dataset: shards and manifest in $(DEMO)/, contact sheet $(DEMO)-contact-sheet.png"
 
 test: setup
+	$(BIN)/ruff check .
+	$(BIN)/ruff format --check .
 	$(BIN)/pytest -q
 
 bench: setup

@@ -73,10 +73,23 @@ def export_onnx(model: MarsNet, path: Path) -> Path:
         staged = tmp.with_name(tmp.name + ".onnx")
         try:
             program.save(str(staged))
-            staged.rename(tmp)
+            strip_source_locations(staged, tmp)
         finally:
             staged.unlink(missing_ok=True)
     return path
+
+
+def strip_source_locations(src: Path, dst: Path) -> None:
+    """Copy the ONNX file ``src`` to ``dst`` without the per-node metadata and doc strings that ``torch.onnx``
+    records (Python stack traces naming the exporting machine's files); the graph and its weights are unchanged."""
+    import onnx
+
+    proto = onnx.load(str(src))
+    for graph in [proto.graph, *(f for f in proto.functions)]:
+        for node in graph.node:
+            node.doc_string = ""
+            del node.metadata_props[:]
+    onnx.save(proto, str(dst))
 
 
 def read_config_json(path: Path) -> dict:

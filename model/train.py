@@ -469,7 +469,7 @@ def train(opts: TrainOptions, console=None) -> TrainResult:
         "outputs": {"mean_px": list(LABELS), "log_var_px2": [f"log sigma^2 of {k}" for k in LABELS]},
         "datasets": [
             {
-                "directory": str(Path(d).resolve()),
+                "directory": _portable_path(d),
                 "manifest_sha256": sha,
                 "valid_samples": int(n),
                 "skipped_invalid": int(s),
@@ -527,9 +527,19 @@ def train(opts: TrainOptions, console=None) -> TrainResult:
 
 def _options_json(opts: TrainOptions) -> dict:
     d = asdict(opts)
-    d["data_dirs"] = [str(Path(p).resolve()) for p in opts.data_dirs]
-    d["out_dir"] = str(Path(opts.out_dir).resolve())
+    d["data_dirs"] = [_portable_path(p) for p in opts.data_dirs]
+    d["out_dir"] = _portable_path(opts.out_dir)
     return d
+
+
+def _portable_path(path) -> str:
+    """``path`` relative to the working directory when it lies below it (a card that names no machine's folders),
+    else absolute."""
+    resolved = Path(path).resolve()
+    try:
+        return str(resolved.relative_to(Path.cwd().resolve()))
+    except ValueError:
+        return str(resolved)
 
 
 def _write_metrics(out: Path, metrics: list[dict]) -> None:
