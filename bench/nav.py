@@ -57,23 +57,44 @@ def peer_row(name: str, directory: Path, frames: list, peer_python: str) -> dict
 
     export = ROOT / "out" / f"{name}-png"
     if not (export / "data.csv").exists():
-        subprocess.run([str(ROOT / ".venv" / "bin" / "marsopnav"), "export", str(directory), "--format", "png",
-                        "--out", str(export)], check=True)
+        subprocess.run(
+            [
+                str(ROOT / ".venv" / "bin" / "marsopnav"),
+                "export",
+                str(directory),
+                "--format",
+                "png",
+                "--out",
+                str(export),
+            ],
+            check=True,
+        )
     f0 = frames[0]
     sidecar = {
         "fov_rad": float(2 * np.arctan(f0.camera.width_px / (2 * f0.camera.fx_px))),
         "resolution_px": [f0.camera.width_px, f0.camera.height_px],
-        "x0_km": np.concatenate([f0.r_true_km + TABLE4_R_ERROR_KM,
-                                 f0.v_true_km_per_s + TABLE4_V_ERROR_KM_PER_S]).tolist(),
-        "frames": [{"file": f"{f.sample_id:08d}.png", "time_s": f.time_s,
-                    "sigma_BN": mrp_from_dcm(f.dcm_cn_estimated).tolist(), "r_true_km": f.r_true_km.tolist(),
-                    "v_true_km_per_s": f.v_true_km_per_s.tolist(), "valid": f.valid} for f in frames],
+        "x0_km": np.concatenate(
+            [f0.r_true_km + TABLE4_R_ERROR_KM, f0.v_true_km_per_s + TABLE4_V_ERROR_KM_PER_S]
+        ).tolist(),
+        "frames": [
+            {
+                "file": f"{f.sample_id:08d}.png",
+                "time_s": f.time_s,
+                "sigma_BN": mrp_from_dcm(f.dcm_cn_estimated).tolist(),
+                "r_true_km": f.r_true_km.tolist(),
+                "v_true_km_per_s": f.v_true_km_per_s.tolist(),
+                "valid": f.valid,
+            }
+            for f in frames
+        ],
     }
     side, out = ROOT / "out" / f"{name}-peer-in.json", ROOT / "out" / f"{name}-peer-out.json"
     side.write_text(json.dumps(sidecar))
     t0 = time.perf_counter()
-    subprocess.run([peer_python, str(Path(__file__).resolve().parent / "nav_basilisk_peer.py"), str(export), str(side),
-                    str(out)], check=True)
+    subprocess.run(
+        [peer_python, str(Path(__file__).resolve().parent / "nav_basilisk_peer.py"), str(export), str(side), str(out)],
+        check=True,
+    )
     elapsed = time.perf_counter() - t0
     res = json.loads(out.read_text())
     centre, radius = [], []
@@ -83,15 +104,25 @@ def peer_row(name: str, directory: Path, frames: list, peer_python: str) -> dict
             centre.append(float(np.hypot(dx, dy)))
             radius.append(float(r["circle_px"][2] - f.circle_true_px[2]))
     rms = lambda v: float(np.sqrt(np.mean(np.square(v)))) if v else float("nan")  # noqa: E731
-    return {"dataset": name, "method": "basilisk-peer", "images": res["images"],
-            "pos_rms_pct": res["position_rms_percent"], "vel_rms_pct": res["velocity_rms_percent"],
-            "nees_in_95": float("nan"), "nis_in_95": float("nan"), "cad_center_rmse_px": rms(centre),
-            "cad_radius_rmse_px": rms(radius), "rejected": 0, "none": res["images"] - res["circles_found"],
-            "ms_per_image": 1e3 * elapsed / max(res["images"], 1)}
+    return {
+        "dataset": name,
+        "method": "basilisk-peer",
+        "images": res["images"],
+        "pos_rms_pct": res["position_rms_percent"],
+        "vel_rms_pct": res["velocity_rms_percent"],
+        "nees_in_95": float("nan"),
+        "nis_in_95": float("nan"),
+        "cad_center_rmse_px": rms(centre),
+        "cad_radius_rmse_px": rms(radius),
+        "rejected": 0,
+        "none": res["images"] - res["circles_found"],
+        "ms_per_image": 1e3 * elapsed / max(res["images"], 1),
+    }
 
 
-def run_dataset(name: str, directory: Path, calibration_dir: Path, runs: int, limit: int | None,
-                peer_python: str | None = None) -> tuple[list[dict], dict]:
+def run_dataset(
+    name: str, directory: Path, calibration_dir: Path, runs: int, limit: int | None, peer_python: str | None = None
+) -> tuple[list[dict], dict]:
     from marsopnav.nav.cnn import CNNOptions, load_cnn, model_available
     from marsopnav.nav.evaluate import EvalOptions, calibrate_limb, evaluate, parse_methods
     from marsopnav.nav.limb import LimbOptions
@@ -108,35 +139,50 @@ def run_dataset(name: str, directory: Path, calibration_dir: Path, runs: int, li
     if _complete(calibration_dir):
         calibration = calibrate_limb(list(iter_frames(calibration_dir)))
     else:
-        calibration = {"offset_px": 0.0, "correlation_px": LimbOptions().correlation_px,
-                       "note": f"{calibration_dir} not rendered: no limb calibration"}
+        calibration = {
+            "offset_px": 0.0,
+            "correlation_px": LimbOptions().correlation_px,
+            "note": f"{calibration_dir} not rendered: no limb calibration",
+        }
     limb = LimbOptions(edge_offset_px=calibration["offset_px"], correlation_px=calibration["correlation_px"])
-    options = EvalOptions(runs=runs, star_tracker_sigma_deg=sigma_deg, limb=limb,
-                          ukf_by_method={"hough": paper_filter})
+    options = EvalOptions(runs=runs, star_tracker_sigma_deg=sigma_deg, limb=limb, ukf_by_method={"hough": paper_filter})
     t0 = time.perf_counter()
     frames = list(iter_frames(directory, limit))
     evaluation = evaluate(frames, methods, options, predictor)
     elapsed = time.perf_counter() - t0
-    write_report(evaluation, frames, ROOT / "out" / "nav-bench" / name, str(directory),
-                 {"runs": runs, "cnn": "used" if cnn_ok else f"skipped: {cnn_why}", "limb_calibration": calibration})
+    write_report(
+        evaluation,
+        frames,
+        ROOT / "out" / "nav-bench" / name,
+        str(directory),
+        {"runs": runs, "cnn": "used" if cnn_ok else f"skipped: {cnn_why}", "limb_calibration": calibration},
+    )
     rows = []
     for m, s in evaluation["summary"].items():
-        rows.append({
-            "dataset": name, "method": m, "images": s["images"],
-            "pos_rms_pct": s["position_rms_percent"], "vel_rms_pct": s["velocity_rms_percent"],
-            "nees_in_95": s["nees_fraction_inside_95"], "nis_in_95": s["nis_fraction_inside_95"],
-            "cad_center_rmse_px": s["cad_center_error_px"]["rmse"],
-            "cad_radius_rmse_px": s["cad_radius_error_px"]["rmse"],
-            "rejected": s["measurements"]["rejected"], "none": s["measurements"]["none"],
-            "ms_per_image": s["ms_per_image"]["mean"],
-        })
+        rows.append(
+            {
+                "dataset": name,
+                "method": m,
+                "images": s["images"],
+                "pos_rms_pct": s["position_rms_percent"],
+                "vel_rms_pct": s["velocity_rms_percent"],
+                "nees_in_95": s["nees_fraction_inside_95"],
+                "nis_in_95": s["nis_fraction_inside_95"],
+                "cad_center_rmse_px": s["cad_center_error_px"]["rmse"],
+                "cad_radius_rmse_px": s["cad_radius_error_px"]["rmse"],
+                "rejected": s["measurements"]["rejected"],
+                "none": s["measurements"]["none"],
+                "ms_per_image": s["ms_per_image"]["mean"],
+            }
+        )
     summary = evaluation["summary"]
     best = min(summary.values(), key=lambda s: s["position_rms_percent"])
     checks = {
         "hough_within_1.5x_of_paper": bool(
             "hough" in summary
             and PAPER_HOUGH[0] / 1.5 <= summary["hough"]["position_rms_percent"] <= PAPER_HOUGH[0] * 1.5
-            and PAPER_HOUGH[1] / 1.5 <= summary["hough"]["velocity_rms_percent"] <= PAPER_HOUGH[1] * 1.5),
+            and PAPER_HOUGH[1] / 1.5 <= summary["hough"]["velocity_rms_percent"] <= PAPER_HOUGH[1] * 1.5
+        ),
         "best_method": best["method"],
         "best_pos_le_0.3_pct": bool(best["position_rms_percent"] <= 0.3),
         "best_vel_le_1.0_pct": bool(best["velocity_rms_percent"] <= 1.0),
@@ -150,11 +196,13 @@ def run_dataset(name: str, directory: Path, calibration_dir: Path, runs: int, li
         rows.append(peer)
         checks["basilisk_peer_within_1.5x_of_paper"] = bool(
             PAPER_HOUGH[0] / 1.5 <= peer["pos_rms_pct"] <= PAPER_HOUGH[0] * 1.5
-            and PAPER_HOUGH[1] / 1.5 <= peer["vel_rms_pct"] <= PAPER_HOUGH[1] * 1.5)
+            and PAPER_HOUGH[1] / 1.5 <= peer["vel_rms_pct"] <= PAPER_HOUGH[1] * 1.5
+        )
         ours = next(r for r in rows if r["method"] == "hough")
         checks["hough_cad_errors_equal_basilisk_peer"] = bool(
             abs(peer["cad_center_rmse_px"] - ours["cad_center_rmse_px"]) < 1e-6
-            and abs(peer["cad_radius_rmse_px"] - ours["cad_radius_rmse_px"]) < 1e-6)
+            and abs(peer["cad_radius_rmse_px"] - ours["cad_radius_rmse_px"]) < 1e-6
+        )
     return rows, checks
 
 
@@ -164,12 +212,18 @@ def main() -> None:
     ap.add_argument("--reference", type=Path, default=ROOT / "out" / "paper-reference")
     ap.add_argument("--cmos", type=Path, default=ROOT / "out" / "paper-reference-cmos")
     ap.add_argument("--limit", type=int, default=None, help="only the first N images of each sequence")
-    ap.add_argument("--peer", default=None, metavar="PYTHON",
-                    help="an interpreter with Basilisk (e.g. /tmp/bskvenv/bin/python): add Basilisk's own pipeline")
+    ap.add_argument(
+        "--peer",
+        default=None,
+        metavar="PYTHON",
+        help="an interpreter with Basilisk (e.g. /tmp/bskvenv/bin/python): add Basilisk's own pipeline",
+    )
     args = ap.parse_args()
     rows, checks = [], {}
-    cases = (("paper-reference", args.reference, ROOT / "out" / "nav-calib-basilisk"),
-             ("cmos-space", args.cmos, ROOT / "out" / "nav-calib-cmos"))
+    cases = (
+        ("paper-reference", args.reference, ROOT / "out" / "nav-calib-basilisk"),
+        ("cmos-space", args.cmos, ROOT / "out" / "nav-calib-cmos"),
+    )
     for name, directory, calibration_dir in cases:
         if not (directory / "manifest.json").exists():
             print(f"{name}: {directory} not rendered; skipped (see this file's docstring for the command)")
@@ -179,10 +233,26 @@ def main() -> None:
         checks[name] = c
     if not rows:
         sys.exit("no dataset rendered: nothing to benchmark")
-    report("nav", f"Navigation on the reference orbit ({args.runs} runs each)",
-           ["dataset", "method", "images", "pos_rms_pct", "vel_rms_pct", "nees_in_95", "nis_in_95",
-            "cad_center_rmse_px", "cad_radius_rmse_px", "rejected", "none", "ms_per_image"], rows,
-           {"paper": {"hough": PAPER_HOUGH, "cnn": PAPER_CNN}, "checks": checks, "runs": args.runs})
+    report(
+        "nav",
+        f"Navigation on the reference orbit ({args.runs} runs each)",
+        [
+            "dataset",
+            "method",
+            "images",
+            "pos_rms_pct",
+            "vel_rms_pct",
+            "nees_in_95",
+            "nis_in_95",
+            "cad_center_rmse_px",
+            "cad_radius_rmse_px",
+            "rejected",
+            "none",
+            "ms_per_image",
+        ],
+        rows,
+        {"paper": {"hough": PAPER_HOUGH, "cnn": PAPER_CNN}, "checks": checks, "runs": args.runs},
+    )
     for name, c in checks.items():
         print(name, c)
 

@@ -89,13 +89,19 @@ def main(export_dir: str, sidecar: str, out: str) -> None:
         ukf.UpdateState(t_ns)
         circles = hough.opnavCirclesOutMsg.read()
         nav = ukf.navStateOutMsg.read()
-        rows.append({
-            "file": frame["file"], "valid": frame["valid"],
-            "circle_px": [circles.circlesCenters[0], circles.circlesCenters[1], circles.circlesRadii[0]]
-            if circles.valid else None,
-            "r_est_km": [x / 1e3 for x in nav.r_BN_N], "v_est_km_per_s": [x / 1e3 for x in nav.v_BN_N],
-            "r_true_km": frame["r_true_km"], "v_true_km_per_s": frame["v_true_km_per_s"],
-        })
+        rows.append(
+            {
+                "file": frame["file"],
+                "valid": frame["valid"],
+                "circle_px": [circles.circlesCenters[0], circles.circlesCenters[1], circles.circlesRadii[0]]
+                if circles.valid
+                else None,
+                "r_est_km": [x / 1e3 for x in nav.r_BN_N],
+                "v_est_km_per_s": [x / 1e3 for x in nav.v_BN_N],
+                "r_true_km": frame["r_true_km"],
+                "v_true_km_per_s": frame["v_true_km_per_s"],
+            }
+        )
 
     def pct(est, true):
         e, t = np.asarray(est), np.asarray(true)
@@ -104,9 +110,13 @@ def main(export_dir: str, sidecar: str, out: str) -> None:
     valid = [r for r in rows if r["valid"]]
     pos = pct([r["r_est_km"] for r in valid], [r["r_true_km"] for r in valid])
     vel = pct([r["v_est_km_per_s"] for r in valid], [r["v_true_km_per_s"] for r in valid])
-    result = {"position_rms_percent": float(np.sqrt(np.mean(pos**2))),
-              "velocity_rms_percent": float(np.sqrt(np.mean(vel**2))),
-              "circles_found": sum(r["circle_px"] is not None for r in rows), "images": len(rows), "rows": rows}
+    result = {
+        "position_rms_percent": float(np.sqrt(np.mean(pos**2))),
+        "velocity_rms_percent": float(np.sqrt(np.mean(vel**2))),
+        "circles_found": sum(r["circle_px"] is not None for r in rows),
+        "images": len(rows),
+        "rows": rows,
+    }
     Path(out).write_text(json.dumps(result))
     print(json.dumps({k: v for k, v in result.items() if k != "rows"}))
 

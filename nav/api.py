@@ -9,9 +9,19 @@ from dataclasses import replace
 from pathlib import Path
 
 
-def nav_eval(seq_dir, report, method: str = "all", runs: int = 1, seed: int = 0, model=None,
-             noise_sf: float = 1.0, limb_offset_px: float | None = None, limb_calibration=None,
-             limit: int | None = None, progress=None) -> dict:
+def nav_eval(
+    seq_dir,
+    report,
+    method: str = "all",
+    runs: int = 1,
+    seed: int = 0,
+    model=None,
+    noise_sf: float = 1.0,
+    limb_offset_px: float | None = None,
+    limb_calibration=None,
+    limit: int | None = None,
+    progress=None,
+) -> dict:
     """Evaluate every requested method on the sequences of ``seq_dir`` and write the report into ``report``.
 
     ``method``: ``hough``, ``hough-tuned``, ``limb``, ``cnn`` (comma-separated) or ``all`` (``cnn`` only when a
@@ -43,8 +53,13 @@ def nav_eval(seq_dir, report, method: str = "all", runs: int = 1, seed: int = 0,
         limb = replace(limb, edge_offset_px=calibration["offset_px"], correlation_px=calibration["correlation_px"])
     if limb_offset_px is not None:
         limb = replace(limb, edge_offset_px=float(limb_offset_px))
-    options = EvalOptions(runs=runs, seed=seed, star_tracker_sigma_deg=sigma_deg, limb=limb.check(),
-                          ukf=replace(UKFOptions(), noise_sf=noise_sf)).check()
+    options = EvalOptions(
+        runs=runs,
+        seed=seed,
+        star_tracker_sigma_deg=sigma_deg,
+        limb=limb.check(),
+        ukf=replace(UKFOptions(), noise_sf=noise_sf),
+    ).check()
     total = count_frames(seq_dir) if limit is None else min(limit, count_frames(seq_dir))
     step = progress("reading", total) if progress else None
     frames = []
@@ -54,7 +69,13 @@ def nav_eval(seq_dir, report, method: str = "all", runs: int = 1, seed: int = 0,
             step()
     step = progress(f"measuring ({', '.join(methods)})", len(frames)) if progress else None
     evaluation = evaluate(frames, methods, options, predictor, progress=step)
-    extra = {"job": job.get("name"), "runs": runs, "seed": seed, "noise_sf": noise_sf,
-             "limb_edge_offset_px": limb.edge_offset_px, "limb_calibration": calibration,
-             "cnn": "used" if "cnn" in methods else (f"skipped: {cnn_why}" if not cnn_ok else "not requested")}
+    extra = {
+        "job": job.get("name"),
+        "runs": runs,
+        "seed": seed,
+        "noise_sf": noise_sf,
+        "limb_edge_offset_px": limb.edge_offset_px,
+        "limb_calibration": calibration,
+        "cnn": "used" if "cnn" in methods else (f"skipped: {cnn_why}" if not cnn_ok else "not requested"),
+    }
     return write_report(evaluation, frames, Path(report), str(seq_dir), extra)

@@ -20,11 +20,15 @@ def register(app: typer.Typer) -> None:
         model: Optional[Path] = typer.Option(None, "--model", help="ONNX model for cnn (default: the shipped one)."),
         report: Path = typer.Option(..., "--report", help="Directory for summary.json/.md, estimates.parquet, plots."),
         noise_sf: float = typer.Option(1.0, "--noise-sf", help="Basilisk's noiseSF of the UKF (the paper: 5)."),
-        limb_offset_px: Optional[float] = typer.Option(None, "--limb-offset-px",
-                                                       help="The limb detector's calibrated edge offset (px)."),
+        limb_offset_px: Optional[float] = typer.Option(
+            None, "--limb-offset-px", help="The limb detector's calibrated edge offset (px)."
+        ),
         limb_calibration: Optional[Path] = typer.Option(
-            None, "--limb-calibration", help="Calibrate the limb edge offset on this dataset (known truth, same camera "
-                                             "and sensor, not the evaluated sequence)."),
+            None,
+            "--limb-calibration",
+            help="Calibrate the limb edge offset on this dataset (known truth, same camera "
+            "and sensor, not the evaluated sequence).",
+        ),
         limit: Optional[int] = typer.Option(None, "--limit", help="Only the first N images (a quick look)."),
         quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
     ):
@@ -44,9 +48,19 @@ def register(app: typer.Typer) -> None:
                     task = bar.add_task(stage, total=total)
                     return lambda: bar.advance(task)
 
-                summary = run(seq_dir, report, method=method, runs=runs, seed=seed, model=model, noise_sf=noise_sf,
-                              limb_offset_px=limb_offset_px, limb_calibration=limb_calibration, limit=limit,
-                              progress=progress)
+                summary = run(
+                    seq_dir,
+                    report,
+                    method=method,
+                    runs=runs,
+                    seed=seed,
+                    model=model,
+                    noise_sf=noise_sf,
+                    limb_offset_px=limb_offset_px,
+                    limb_calibration=limb_calibration,
+                    limit=limit,
+                    progress=progress,
+                )
             typer.echo(markdown(summary["methods"], str(seq_dir)))
             typer.echo(f"report written to {report}")
 

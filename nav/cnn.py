@@ -70,16 +70,19 @@ def _sigma(pred: dict, key: str, i: int) -> float:
     raise DataError(f"the CNN predictor returned no {f'sigma_{key}'} (keys: {sorted(pred)})")
 
 
-def cnn_measurements(predictor, images: list[np.ndarray], camera: CameraModel,
-                     options: CNNOptions = CNNOptions()) -> list[Measurement | None]:
+def cnn_measurements(
+    predictor, images: list[np.ndarray], camera: CameraModel, options: CNNOptions = CNNOptions()
+) -> list[Measurement | None]:
     """CNN measurements of a batch of images ``(H, W)`` (None where the predicted radius is not positive);
     :class:`ModelMismatch` when the model cannot read them."""
     try:
         pred = predictor.predict(np.stack([np.asarray(im) for im in images]))
     except (ValueError, RuntimeError) as exc:
         shape = np.asarray(images[0]).shape
-        raise ModelMismatch(f"the CNN model does not accept these images ({shape}, {np.asarray(images[0]).dtype}): "
-                            f"{str(exc).splitlines()[0] if str(exc) else type(exc).__name__}") from None
+        raise ModelMismatch(
+            f"the CNN model does not accept these images ({shape}, {np.asarray(images[0]).dtype}): "
+            f"{str(exc).splitlines()[0] if str(exc) else type(exc).__name__}"
+        ) from None
     out: list[Measurement | None] = []
     for i in range(len(images)):
         circle = np.array([float(np.asarray(pred[k]).ravel()[i]) for k in CIRCLE_KEYS])

@@ -29,8 +29,9 @@ def chi2_bounds(dof: int, runs: int = 1, probability: float = 0.95) -> tuple[flo
     return float(lo / runs), float(hi / runs)
 
 
-def fraction_inside(values_by_run: np.ndarray, dof: int,
-                    probability: float = 0.95) -> tuple[float, tuple[float, float]]:
+def fraction_inside(
+    values_by_run: np.ndarray, dof: int, probability: float = 0.95
+) -> tuple[float, tuple[float, float]]:
     """Fraction of steps whose run-averaged value lies inside its bounds; ``values_by_run`` of shape
     ``(runs, steps)`` with NaN where a step has no value (those steps are skipped)."""
     v = np.atleast_2d(np.asarray(values_by_run, dtype=float))

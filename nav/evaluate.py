@@ -52,8 +52,9 @@ def parse_methods(text: str, cnn_available: bool) -> list[str]:
     names = [t.strip() for t in text.split(",") if t.strip()]
     bad = [n for n in names if n not in METHODS]
     if bad or not names:
-        raise NavOptionsError(f"--method {text!r}: unknown method {', '.join(bad) or '(none)'}; expected "
-                              f"{', '.join(METHODS)} or all")
+        raise NavOptionsError(
+            f"--method {text!r}: unknown method {', '.join(bad) or '(none)'}; expected {', '.join(METHODS)} or all"
+        )
     return names
 
 
@@ -103,8 +104,14 @@ def measure(method: str, frame, options: EvalOptions) -> Measurement | None:
         return Measurement(method, r_cam, cov, circle, {}, jac[:, 2])
     if method == "limb":
         try:
-            return limb_measurement(frame.image, frame.camera, frame.dcm_cn_estimated, frame.dcm_bn,
-                                    frame.sun_direction_inertial, options.limb)
+            return limb_measurement(
+                frame.image,
+                frame.camera,
+                frame.dcm_cn_estimated,
+                frame.dcm_bn,
+                frame.sun_direction_inertial,
+                options.limb,
+            )
         except LimbFailure:
             return None
     raise NavOptionsError(f"unknown method {method!r}")
@@ -124,8 +131,9 @@ def calibrate_limb(frames: list, options: LimbOptions = LimbOptions()) -> dict:
     offsets = []
     good = [f for f in frames if f.valid]
     for f in good:
-        pts = lit_limb_points(f.image, f.camera, f.dcm_cn_estimated @ f.sun_direction_inertial,
-                              replace(options, edge_offset_px=0.0))
+        pts = lit_limb_points(
+            f.image, f.camera, f.dcm_cn_estimated @ f.sun_direction_inertial, replace(options, edge_offset_px=0.0)
+        )
         if len(pts):
             off = limb_offsets_px(pts, f.camera, -f.dcm_cn_true @ f.r_true_km, f.dcm_bn @ f.dcm_cn_true.T)
             offsets.append(off[np.abs(off) < 3.0])
@@ -142,9 +150,15 @@ def calibrate_limb(frames: list, options: LimbOptions = LimbOptions()) -> dict:
         e = m.r_cam_km + f.dcm_cn_true @ f.r_true_km
         nees.append(float(normalized_error_squared(e, m.cov_cam_km2)))
     scale = float(np.mean(nees)) / 3.0 if nees else 1.0
-    return {"offset_px": corrected.edge_offset_px, "correlation_px": options.correlation_px * max(scale, 1.0),
-            "nees_mean": float(np.mean(nees)) if nees else float("nan"), "frames": len(good), "points": int(allv.size),
-            "p10_px": float(np.percentile(allv, 10)), "p90_px": float(np.percentile(allv, 90))}
+    return {
+        "offset_px": corrected.edge_offset_px,
+        "correlation_px": options.correlation_px * max(scale, 1.0),
+        "nees_mean": float(np.mean(nees)) if nees else float("nan"),
+        "frames": len(good),
+        "points": int(allv.size),
+        "p10_px": float(np.percentile(allv, 10)),
+        "p90_px": float(np.percentile(allv, 90)),
+    }
 
 
 @dataclass
@@ -156,8 +170,9 @@ class MethodTrack:
     seconds: list = field(default_factory=list)
 
 
-def measure_all(frames: list, methods: list[str], options: EvalOptions, cnn_predictor=None,
-                progress=None) -> dict[str, MethodTrack]:
+def measure_all(
+    frames: list, methods: list[str], options: EvalOptions, cnn_predictor=None, progress=None
+) -> dict[str, MethodTrack]:
     """Measure every frame with every method, timing each method side by side on the same frame."""
     from .cnn import cnn_measurements
 
@@ -222,8 +237,12 @@ def _attitude_for_run(frame, run: int, rng: np.random.Generator, sigma_deg: floa
     return dcm_from_mrp(delta) @ frame.dcm_cn_true
 
 
-def run_filter(track: MethodTrack, frames: list, options: EvalOptions, rejected_by_cross_check: np.ndarray,
-               ) -> FilterResult:
+def run_filter(
+    track: MethodTrack,
+    frames: list,
+    options: EvalOptions,
+    rejected_by_cross_check: np.ndarray,
+) -> FilterResult:
     """Filter every episode ``options.runs`` times with one method's measurements (module docstring)."""
     runs, n = options.runs, len(frames)
     ukf_options = options.ukf_for(track.method)
@@ -270,8 +289,9 @@ def run_filter(track: MethodTrack, frames: list, options: EvalOptions, rejected_
                     else:
                         z, r_cov = to_inertial(meas.r_cam_km, meas.cov_cam_km2, dcm, sigma_att)
                         d_n = None
-                    used, value = ukf.update(z, r_cov, gate=None if streak >= options.reacquire_after else gate,
-                                             bias_direction_km=d_n)
+                    used, value = ukf.update(
+                        z, r_cov, gate=None if streak >= options.reacquire_after else gate, bias_direction_km=d_n
+                    )
                     nis[run, i] = value
                     if used:
                         reacq += streak >= options.reacquire_after
@@ -341,8 +361,10 @@ def summarize(track: MethodTrack, result: FilterResult, frames: list, cross_chec
         },
         "reacquisitions": result.reacquisitions,
         "sqrt_fallbacks": result.fallbacks,
-        "ms_per_image": {"mean": float(np.mean(ms)) if ms.size else float("nan"),
-                         "median": float(np.median(ms)) if ms.size else float("nan")},
+        "ms_per_image": {
+            "mean": float(np.mean(ms)) if ms.size else float("nan"),
+            "median": float(np.median(ms)) if ms.size else float("nan"),
+        },
     }
 
 

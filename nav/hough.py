@@ -59,8 +59,19 @@ class HoughOptions:
 
 HOUGH_SETS: dict[str, HoughOptions] = {
     "basilisk": HoughOptions(),
-    "tuned": HoughOptions(name="tuned", binary_threshold_dn=None, blur_px=0, gaussian_sigma_px=1.5, dp=1.0,
-                          min_dist_px=1000.0, canny=None, votes=30, min_radius_px=8, refine=True, sigma_px=0.7),
+    "tuned": HoughOptions(
+        name="tuned",
+        binary_threshold_dn=None,
+        blur_px=0,
+        gaussian_sigma_px=1.5,
+        dp=1.0,
+        min_dist_px=1000.0,
+        canny=None,
+        votes=30,
+        min_radius_px=8,
+        refine=True,
+        sigma_px=0.7,
+    ),
 }
 
 
@@ -86,8 +97,9 @@ def to_gray8(image: np.ndarray) -> np.ndarray:
     return np.clip(255.0 * f / top if top > 0 else f, 0, 255).astype(np.uint8)
 
 
-def hough_circle(image: np.ndarray, options: HoughOptions = HOUGH_SETS["basilisk"],
-                 sun_direction_image: np.ndarray | None = None) -> np.ndarray | None:
+def hough_circle(
+    image: np.ndarray, options: HoughOptions = HOUGH_SETS["basilisk"], sun_direction_image: np.ndarray | None = None
+) -> np.ndarray | None:
     """The strongest circle ``(x, y, radius)`` px of ``image`` ``(H, W)`` (or ``(H, W, 3)``), or None.
 
     ``sun_direction_image`` (unit 2-vector, +x right, +y down: the Sun's direction projected into the image) lets
@@ -107,8 +119,16 @@ def hough_circle(image: np.ndarray, options: HoughOptions = HOUGH_SETS["basilisk
     if canny is None:
         otsu, _ = cv2.threshold(work, 0, 255, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
         canny = float(max(2.0 * otsu, 20.0))
-    circles = cv2.HoughCircles(work, cv2.HOUGH_GRADIENT, options.dp, options.min_dist_px, param1=canny,
-                               param2=options.votes, minRadius=options.min_radius_px, maxRadius=options.max_radius_px)
+    circles = cv2.HoughCircles(
+        work,
+        cv2.HOUGH_GRADIENT,
+        options.dp,
+        options.min_dist_px,
+        param1=canny,
+        param2=options.votes,
+        minRadius=options.min_radius_px,
+        maxRadius=options.max_radius_px,
+    )
     if circles is None or len(circles[0]) == 0:
         return None
     circle = np.asarray(circles[0][0], dtype=float)

@@ -80,13 +80,21 @@ class LimbOptions:
     def check(self) -> LimbOptions:
         if self.radius_bias_sigma_px < 0:
             raise NavOptionsError(f"LimbOptions.radius_bias_sigma_px = {self.radius_bias_sigma_px} must be >= 0")
-        for key in ("smoothing_sigma_px", "profile_half_length_px", "profile_step_px", "ransac_threshold_px",
-                    "edge_sigma_floor_px", "correlation_px", "threshold_fraction"):
+        for key in (
+            "smoothing_sigma_px",
+            "profile_half_length_px",
+            "profile_step_px",
+            "ransac_threshold_px",
+            "edge_sigma_floor_px",
+            "correlation_px",
+            "threshold_fraction",
+        ):
             if not getattr(self, key) > 0:
                 raise NavOptionsError(f"LimbOptions.{key} = {getattr(self, key)} must be positive")
         if self.ransac_sample < 3 or self.min_points < self.ransac_sample or self.ransac_iterations < 1:
-            raise NavOptionsError("LimbOptions: ransac_sample >= 3, min_points >= ransac_sample, "
-                                  "ransac_iterations >= 1")
+            raise NavOptionsError(
+                "LimbOptions: ransac_sample >= 3, min_points >= ransac_sample, ransac_iterations >= 1"
+            )
         if not -1.0 < self.sun_margin < 1.0:
             raise NavOptionsError(f"LimbOptions.sun_margin = {self.sun_margin} must lie in (-1, 1)")
         return self
@@ -114,8 +122,9 @@ def _float_image(image: np.ndarray, srgb_uint8: bool) -> np.ndarray:
     return out
 
 
-def lit_limb_points(image: np.ndarray, camera: CameraModel, sun_direction_cam: np.ndarray,
-                    options: LimbOptions = LimbOptions()) -> np.ndarray:
+def lit_limb_points(
+    image: np.ndarray, camera: CameraModel, sun_direction_cam: np.ndarray, options: LimbOptions = LimbOptions()
+) -> np.ndarray:
     """Sub-pixel lit-limb points ``(N, 2)`` (x, y px) of ``image`` ``(H, W)``; step 1 of the module docstring."""
     options.check()
     smooth = cv2.GaussianBlur(_float_image(image, options.srgb_uint8), (0, 0), options.smoothing_sigma_px)
@@ -185,8 +194,9 @@ def _scaled_rays(points_px: np.ndarray, camera: CameraModel, b_mat: np.ndarray) 
     return sp / norms[:, None], norms
 
 
-def _sigma_per_px(n: np.ndarray, s: np.ndarray, norms: np.ndarray, b_mat: np.ndarray,
-                  camera: CameraModel) -> np.ndarray:
+def _sigma_per_px(
+    n: np.ndarray, s: np.ndarray, norms: np.ndarray, b_mat: np.ndarray, camera: CameraModel
+) -> np.ndarray:
     """``sigma_i`` of ``y_i = s_i^T n`` per pixel of image noise (module docstring, step 3)."""
     v = (n[None, :] - s * (s @ n)[:, None]) / norms[:, None]
     w = v @ b_mat @ np.linalg.inv(camera.k)
@@ -202,8 +212,13 @@ def _solve_n(s: np.ndarray, weights: np.ndarray | None = None) -> np.ndarray:
     return n
 
 
-def horizon_position(points_px: np.ndarray, camera: CameraModel, dcm_pc: np.ndarray, radii_km=MARS_RADII_KM,
-                     options: LimbOptions = LimbOptions()) -> tuple[np.ndarray, np.ndarray, dict]:
+def horizon_position(
+    points_px: np.ndarray,
+    camera: CameraModel,
+    dcm_pc: np.ndarray,
+    radii_km=MARS_RADII_KM,
+    options: LimbOptions = LimbOptions(),
+) -> tuple[np.ndarray, np.ndarray, dict]:
     """Mars' centre in frame C (km), its covariance (km^2) and fit statistics from horizon points ``(N, 2)`` px.
 
     ``dcm_pc`` maps frame-C components to Mars' body frame (``[BN] [CN]^T``). Steps 2-4 of the module docstring.
@@ -259,13 +274,22 @@ def horizon_position(points_px: np.ndarray, camera: CameraModel, dcm_pc: np.ndar
     n_shift = _solve_n(s_shift, 1.0 / sig**2)
     dr = b_inv @ (n_shift / np.sqrt(n_shift @ n_shift - 1.0)) - r_cam if n_shift @ n_shift > 1.0 else np.zeros(3)
     cov = cov + options.radius_bias_sigma_px**2 * np.outer(dr, dr)
-    stats = {"points": int(len(pts)), "inliers": int(inl.sum()), "edge_sigma_px": edge_sigma_px,
-             "offset_sensitivity_km_per_px": dr.tolist()}
+    stats = {
+        "points": int(len(pts)),
+        "inliers": int(inl.sum()),
+        "edge_sigma_px": edge_sigma_px,
+        "offset_sensitivity_km_per_px": dr.tolist(),
+    }
     return r_cam, 0.5 * (cov + cov.T), stats
 
 
-def limb_offsets_px(points_px: np.ndarray, camera: CameraModel, r_cam_true_km: np.ndarray, dcm_pc_true: np.ndarray,
-                    radii_km=MARS_RADII_KM) -> np.ndarray:
+def limb_offsets_px(
+    points_px: np.ndarray,
+    camera: CameraModel,
+    r_cam_true_km: np.ndarray,
+    dcm_pc_true: np.ndarray,
+    radii_km=MARS_RADII_KM,
+) -> np.ndarray:
     """Signed distance (px, positive outwards, first order) of each point ``(N, 2)`` from the true limb of Mars at
     ``r_cam_true_km`` (frame C), with frame C -> B by ``dcm_pc_true``: ``-(s_i^T n - 1) / sigma_i`` (module
     docstring, steps 2-3; a ray that misses the ellipsoid has ``s_i^T n < 1``)."""
@@ -276,9 +300,15 @@ def limb_offsets_px(points_px: np.ndarray, camera: CameraModel, r_cam_true_km: n
     return -(s @ n - 1.0) / _sigma_per_px(n, s, norms, b_mat, camera)
 
 
-def limb_measurement(image: np.ndarray, camera: CameraModel, dcm_cn: np.ndarray, dcm_bn: np.ndarray,
-                     sun_direction_inertial: np.ndarray, options: LimbOptions = LimbOptions(),
-                     radii_km=MARS_RADII_KM) -> Measurement:
+def limb_measurement(
+    image: np.ndarray,
+    camera: CameraModel,
+    dcm_cn: np.ndarray,
+    dcm_bn: np.ndarray,
+    sun_direction_inertial: np.ndarray,
+    options: LimbOptions = LimbOptions(),
+    radii_km=MARS_RADII_KM,
+) -> Measurement:
     """The limb method on one image: Mars' centre in frame C with its covariance (:class:`Measurement`).
 
     ``dcm_cn``: the star tracker's attitude; ``dcm_bn``: Mars' IAU orientation at the image's epoch;
@@ -289,5 +319,12 @@ def limb_measurement(image: np.ndarray, camera: CameraModel, dcm_cn: np.ndarray,
     sun_cam = c_cn @ np.asarray(sun_direction_inertial, dtype=float)
     pts = lit_limb_points(image, camera, sun_cam, options)
     r_cam, cov, stats = horizon_position(pts, camera, np.asarray(dcm_bn, dtype=float) @ c_cn.T, radii_km, options)
-    return Measurement("limb", r_cam, cov, position_to_circle(r_cam, camera), stats,
-                       np.asarray(stats["offset_sensitivity_km_per_px"]), options.radius_bias_sigma_px)
+    return Measurement(
+        "limb",
+        r_cam,
+        cov,
+        position_to_circle(r_cam, camera),
+        stats,
+        np.asarray(stats["offset_sensitivity_km_per_px"]),
+        options.radius_bias_sigma_px,
+    )

@@ -44,8 +44,9 @@ class CameraModel:
     def project(self, p_cam: np.ndarray) -> np.ndarray:
         """Pixel coordinates ``(..., 2)`` of frame-C points ``(..., 3)`` with ``Z > 0``."""
         p = np.asarray(p_cam, dtype=float)
-        return np.stack([self.fx_px * p[..., 0] / p[..., 2] + self.cx_px,
-                         self.fy_px * p[..., 1] / p[..., 2] + self.cy_px], axis=-1)
+        return np.stack(
+            [self.fx_px * p[..., 0] / p[..., 2] + self.cx_px, self.fy_px * p[..., 1] / p[..., 2] + self.cy_px], axis=-1
+        )
 
 
 @dataclass
@@ -74,8 +75,9 @@ class Measurement:
         return self.cov_cam_km2 - self.bias_sigma_px**2 * np.outer(d, d)
 
 
-def circle_to_position(circle_px, cov_circle_px2, camera: CameraModel,
-                       radius_km: float = MARS_EQUATORIAL_RADIUS_KM) -> tuple[np.ndarray, np.ndarray]:
+def circle_to_position(
+    circle_px, cov_circle_px2, camera: CameraModel, radius_km: float = MARS_EQUATORIAL_RADIUS_KM
+) -> tuple[np.ndarray, np.ndarray]:
     """Mars' centre in frame C (km, ``(3,)``) and its covariance (km^2, ``(3, 3)``) from a CAD circle.
 
     ``circle_px = (x, y, rho)`` and its ``(3, 3)`` covariance in px^2. Equations: module docstring.
@@ -84,8 +86,9 @@ def circle_to_position(circle_px, cov_circle_px2, camera: CameraModel,
     return r, cov
 
 
-def circle_to_position_jacobian(circle_px, cov_circle_px2, camera: CameraModel,
-                                radius_km: float = MARS_EQUATORIAL_RADIUS_KM):
+def circle_to_position_jacobian(
+    circle_px, cov_circle_px2, camera: CameraModel, radius_km: float = MARS_EQUATORIAL_RADIUS_KM
+):
     """:func:`circle_to_position` and its Jacobian ``d r / d (x, y, rho)`` (km per px, ``(3, 3)``)."""
     x, y, rho = (float(v) for v in circle_px)
     if not rho > 0:
@@ -96,17 +99,20 @@ def circle_to_position_jacobian(circle_px, cov_circle_px2, camera: CameraModel,
     t = rho / camera.fx_px
     range_km = radius_km * np.sqrt(1.0 + t * t) / t
     proj = (np.eye(3) - np.outer(d, d)) / un
-    jac = np.column_stack([
-        range_km * proj[:, 0] / camera.fx_px,
-        range_km * proj[:, 1] / camera.fy_px,
-        -radius_km / (t * t * np.sqrt(1.0 + t * t)) * d / camera.fx_px,
-    ])
+    jac = np.column_stack(
+        [
+            range_km * proj[:, 0] / camera.fx_px,
+            range_km * proj[:, 1] / camera.fy_px,
+            -radius_km / (t * t * np.sqrt(1.0 + t * t)) * d / camera.fx_px,
+        ]
+    )
     cov = jac @ np.asarray(cov_circle_px2, dtype=float) @ jac.T
     return range_km * d, 0.5 * (cov + cov.T), jac
 
 
-def position_to_circle(r_cam_km: np.ndarray, camera: CameraModel,
-                       radius_km: float = MARS_EQUATORIAL_RADIUS_KM) -> np.ndarray:
+def position_to_circle(
+    r_cam_km: np.ndarray, camera: CameraModel, radius_km: float = MARS_EQUATORIAL_RADIUS_KM
+) -> np.ndarray:
     """The CAD circle ``(x, y, rho)`` px of Mars' centre at ``r_cam_km`` (frame C): the inverse of
     :func:`circle_to_position` (``rho = fx tan(asin(R / |r|))``, as :mod:`marsopnav.renderer.labels` defines it)."""
     r = np.asarray(r_cam_km, dtype=float)
@@ -115,8 +121,9 @@ def position_to_circle(r_cam_km: np.ndarray, camera: CameraModel,
     return np.array([xy[0], xy[1], rho])
 
 
-def to_inertial(r_cam_km: np.ndarray, cov_cam_km2: np.ndarray, dcm_cn: np.ndarray,
-                attitude_sigma_rad: float) -> tuple[np.ndarray, np.ndarray]:
+def to_inertial(
+    r_cam_km: np.ndarray, cov_cam_km2: np.ndarray, dcm_cn: np.ndarray, attitude_sigma_rad: float
+) -> tuple[np.ndarray, np.ndarray]:
     """Spacecraft position in frame N (km) and its covariance (km^2) from Mars' centre in frame C.
 
     ``r_N = -[CN]^T r_C``; ``P_N = [CN]^T (P_C + [r_C x] sigma^2 [r_C x]^T) [CN]`` (module docstring).

@@ -25,9 +25,25 @@ PAPER = {"hough": (1.60, 3.8), "cnn": (0.72, 1.73)}
 
 
 def _table(evaluation: dict, frames: list) -> pa.Table:
-    cols: dict[str, list] = {k: [] for k in ("method", "run", "sample_id", "episode", "time_s", "r_est_km", "r_true_km",
-                                             "v_est_km_per_s", "v_true_km_per_s", "sigma_r_km", "sigma_v_km_per_s",
-                                             "measurement", "nees", "nis")}
+    cols: dict[str, list] = {
+        k: []
+        for k in (
+            "method",
+            "run",
+            "sample_id",
+            "episode",
+            "time_s",
+            "r_est_km",
+            "r_true_km",
+            "v_est_km_per_s",
+            "v_true_km_per_s",
+            "sigma_r_km",
+            "sigma_v_km_per_s",
+            "measurement",
+            "nees",
+            "nis",
+        )
+    }
     for m, res in evaluation["results"].items():
         sig = np.sqrt(np.maximum(np.diagonal(res.cov, axis1=-2, axis2=-1), 0.0))
         for run in range(res.r_est_km.shape[0]):
@@ -47,8 +63,16 @@ def _table(evaluation: dict, frames: list) -> pa.Table:
                 cols["nees"].append(float(res.nees[run, i]))
                 cols["nis"].append(float(res.nis[run, i]))
     vec = pa.list_(pa.float64(), 3)
-    types = {"method": pa.string(), "run": pa.int32(), "sample_id": pa.int64(), "episode": pa.int64(),
-             "time_s": pa.float64(), "measurement": pa.string(), "nees": pa.float64(), "nis": pa.float64()}
+    types = {
+        "method": pa.string(),
+        "run": pa.int32(),
+        "sample_id": pa.int64(),
+        "episode": pa.int64(),
+        "time_s": pa.float64(),
+        "measurement": pa.string(),
+        "nees": pa.float64(),
+        "nis": pa.float64(),
+    }
     return pa.table({k: pa.array(v, type=types.get(k, vec)) for k, v in cols.items()})
 
 
@@ -58,10 +82,13 @@ def _fmt(x, digits=3) -> str:
 
 def markdown(summary: dict, header: str) -> str:
     """The side-by-side table of ``summary.md``."""
-    lines = [f"# nav-eval: {header}", "",
-             "| method | CAD centre RMSE / p95 px | CAD radius RMSE / p95 px | position RMS % | velocity RMS % | "
-             "paper pos / vel % | NEES in 95 % | NIS in 95 % | used / rejected / none | ms per image |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
+    lines = [
+        f"# nav-eval: {header}",
+        "",
+        "| method | CAD centre RMSE / p95 px | CAD radius RMSE / p95 px | position RMS % | velocity RMS % | "
+        "paper pos / vel % | NEES in 95 % | NIS in 95 % | used / rejected / none | ms per image |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
     for m, s in summary.items():
         paper = PAPER.get(m)
         meas = s["measurements"]
@@ -71,10 +98,14 @@ def markdown(summary: dict, header: str) -> str:
             f"| {_fmt(s['position_rms_percent'])} | {_fmt(s['velocity_rms_percent'])} "
             f"| {f'{paper[0]} / {paper[1]}' if paper else '-'} | {_fmt(s['nees_fraction_inside_95'])} "
             f"| {_fmt(s['nis_fraction_inside_95'])} | {meas['used']} / {meas['rejected']} / {meas['none']} "
-            f"| {_fmt(s['ms_per_image']['mean'])} |")
-    lines += ["", "Percent errors: 100 |x_est - x_true| / |x_true| per step over the steps with a valid image, RMS "
-              "over all runs (REFERENCE section 1). NEES/NIS: fraction of steps whose run-averaged value lies in the "
-              "two-sided 95 % chi-square interval."]
+            f"| {_fmt(s['ms_per_image']['mean'])} |"
+        )
+    lines += [
+        "",
+        "Percent errors: 100 |x_est - x_true| / |x_true| per step over the steps with a valid image, RMS "
+        "over all runs (REFERENCE section 1). NEES/NIS: fraction of steps whose run-averaged value lies in the "
+        "two-sided 95 % chi-square interval.",
+    ]
     return "\n".join(lines) + "\n"
 
 
@@ -92,8 +123,9 @@ def _plots(evaluation: dict, frames: list, out: Path) -> list[str]:
         fig, axes = plt.subplots(3, 2, figsize=(11, 7), sharex=True)
         sig = np.sqrt(np.maximum(np.diagonal(res.cov[0], axis1=-2, axis2=-1), 0.0))
         for k in range(3):
-            for col, (err, s, unit) in enumerate(((res.r_est_km[0] - r_true, sig[:, :3], "km"),
-                                                  (res.v_est_km_per_s[0] - v_true, sig[:, 3:], "km/s"))):
+            for col, (err, s, unit) in enumerate(
+                ((res.r_est_km[0] - r_true, sig[:, :3], "km"), (res.v_est_km_per_s[0] - v_true, sig[:, 3:], "km/s"))
+            ):
                 ax = axes[k, col]
                 ax.plot(t_min, err[:, k], lw=0.8, label="error")
                 ax.plot(t_min, 3 * s[:, k], "r--", lw=0.6, label="3 sigma")

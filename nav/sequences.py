@@ -22,9 +22,30 @@ from marsopnav.scenes.orientation import dcm_body_from_inertial
 
 from .measurement import CameraModel
 
-COLUMNS = ("sample_id", "episode", "index", "time_s", "epoch_utc", "image", "image_shape", "image_dtype",
-           "position_km", "velocity_km_per_s", "attitude_mrp", "attitude_mrp_estimated", "valid", "center_x_px",
-           "center_y_px", "radius_px", "fx_px", "fy_px", "cx_px", "cy_px", "width_px", "height_px")
+COLUMNS = (
+    "sample_id",
+    "episode",
+    "index",
+    "time_s",
+    "epoch_utc",
+    "image",
+    "image_shape",
+    "image_dtype",
+    "position_km",
+    "velocity_km_per_s",
+    "attitude_mrp",
+    "attitude_mrp_estimated",
+    "valid",
+    "center_x_px",
+    "center_y_px",
+    "radius_px",
+    "fx_px",
+    "fy_px",
+    "cx_px",
+    "cy_px",
+    "width_px",
+    "height_px",
+)
 
 
 class SequenceError(UserInputError):
@@ -73,23 +94,34 @@ def check_sequences(directory: Path) -> dict:
     job = dataset_job(directory)
     per_episode = int(job.get("images_per_episode", 0))
     if per_episode < 2:
-        raise SequenceError(f"{directory}: images_per_episode = {per_episode}; nav-eval needs sequences (episodes of "
-                            "more than one image, e.g. the paper-reference preset)")
+        raise SequenceError(
+            f"{directory}: images_per_episode = {per_episode}; nav-eval needs sequences (episodes of "
+            "more than one image, e.g. the paper-reference preset)"
+        )
     dataset_shards(Path(directory))  # a missing or unlisted shard is named here (ShardError, exit 1)
     return job
 
 
 def _frame(row: dict, image: np.ndarray) -> Frame:
-    cam = CameraModel(row["fx_px"], row["fy_px"], row["cx_px"], row["cy_px"], int(row["width_px"]),
-                      int(row["height_px"]))
+    cam = CameraModel(
+        row["fx_px"], row["fy_px"], row["cx_px"], row["cy_px"], int(row["width_px"]), int(row["height_px"])
+    )
     epoch = parse_utc(row["epoch_utc"])
     sun, _ = sun_direction_and_distance(epoch)
     return Frame(
-        sample_id=int(row["sample_id"]), episode=int(row["episode"]), index=int(row["index"]),
-        time_s=float(row["time_s"]), epoch_utc=row["epoch_utc"], image=image, camera=cam,
-        dcm_cn_estimated=dcm_from_mrp(row["attitude_mrp_estimated"]), dcm_cn_true=dcm_from_mrp(row["attitude_mrp"]),
-        dcm_bn=dcm_body_from_inertial(epoch.days_tdb_since_j2000), sun_direction_inertial=sun,
-        r_true_km=np.asarray(row["position_km"], dtype=float), v_true_km_per_s=np.asarray(row["velocity_km_per_s"]),
+        sample_id=int(row["sample_id"]),
+        episode=int(row["episode"]),
+        index=int(row["index"]),
+        time_s=float(row["time_s"]),
+        epoch_utc=row["epoch_utc"],
+        image=image,
+        camera=cam,
+        dcm_cn_estimated=dcm_from_mrp(row["attitude_mrp_estimated"]),
+        dcm_cn_true=dcm_from_mrp(row["attitude_mrp"]),
+        dcm_bn=dcm_body_from_inertial(epoch.days_tdb_since_j2000),
+        sun_direction_inertial=sun,
+        r_true_km=np.asarray(row["position_km"], dtype=float),
+        v_true_km_per_s=np.asarray(row["velocity_km_per_s"]),
         valid=bool(row["valid"]),
         circle_true_px=np.array([row["center_x_px"], row["center_y_px"], row["radius_px"]], dtype=float),
     )

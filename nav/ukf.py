@@ -53,10 +53,17 @@ class UKFOptions:
     def check(self) -> UKFOptions:
         if not 0 < self.alpha <= 1:
             raise NavOptionsError(f"UKFOptions.alpha = {self.alpha} must lie in (0, 1]")
-        if (self.beta < 0 or self.noise_sf <= 0 or self.process_noise_km2_per_s3 < 0 or self.max_step_s <= 0
-                or self.bias_random_walk_px2_per_s < 0):
-            raise NavOptionsError("UKFOptions: beta >= 0, noise_sf > 0, process_noise_km2_per_s3 >= 0, max_step_s > 0, "
-                                  "bias_random_walk_px2_per_s >= 0")
+        if (
+            self.beta < 0
+            or self.noise_sf <= 0
+            or self.process_noise_km2_per_s3 < 0
+            or self.max_step_s <= 0
+            or self.bias_random_walk_px2_per_s < 0
+        ):
+            raise NavOptionsError(
+                "UKFOptions: beta >= 0, noise_sf > 0, process_noise_km2_per_s3 >= 0, max_step_s > 0, "
+                "bias_random_walk_px2_per_s >= 0"
+            )
         if self.kappa + 6 <= 0:
             raise NavOptionsError(f"UKFOptions.kappa = {self.kappa} must exceed -6 (the state's dimension)")
         return self
@@ -76,8 +83,8 @@ def cholupdate(s_lower: np.ndarray, x: np.ndarray, sign: float) -> np.ndarray:
         c, sn = r / s[k, k], x[k] / s[k, k]
         s[k, k] = r
         if k + 1 < n:
-            s[k + 1:, k] = (s[k + 1:, k] + sign * sn * x[k + 1:]) / c
-            x[k + 1:] = c * x[k + 1:] - sn * s[k + 1:, k]
+            s[k + 1 :, k] = (s[k + 1 :, k] + sign * sn * x[k + 1 :]) / c
+            x[k + 1 :] = c * x[k + 1 :] - sn * s[k + 1 :, k]
     return s
 
 
@@ -172,15 +179,20 @@ class SquareRootUKF:
         dt = abs(dt_s)
         n = self.x.size
         q_mat = np.zeros((n, n))
-        q_mat[:6, :6] = q * np.block([[dt**3 / 3 * np.eye(3), dt**2 / 2 * np.eye(3)],
-                                      [dt**2 / 2 * np.eye(3), dt * np.eye(3)]])
+        q_mat[:6, :6] = q * np.block(
+            [[dt**3 / 3 * np.eye(3), dt**2 / 2 * np.eye(3)], [dt**2 / 2 * np.eye(3), dt * np.eye(3)]]
+        )
         q_mat[6:, 6:] = self.options.bias_random_walk_px2_per_s * dt * np.eye(n - 6)
         extra = np.linalg.cholesky(q_mat + 1e-30 * np.eye(n)) if np.any(q_mat) else None
         self.S, fell = _robust_sqrt((pts - self.x).T, self.wi, self.wc0, extra)
         self.fallbacks += fell
 
-    def innovation(self, z_km: np.ndarray, r_km2: np.ndarray, bias_direction_km: np.ndarray | None = None,
-                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    def innovation(
+        self,
+        z_km: np.ndarray,
+        r_km2: np.ndarray,
+        bias_direction_km: np.ndarray | None = None,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Innovation ``nu``, its covariance ``Pyy``, the cross covariance ``Pxy`` and ``Syy`` (noiseSF applied)."""
         pts = self._sigma_points()
         ys = pts[:, :3]
@@ -195,8 +207,13 @@ class SquareRootUKF:
         pxy = self.wi * dx[:, 1:] @ dy[:, 1:].T + self.wc0 * np.outer(dx[:, 0], dy[:, 0])
         return np.asarray(z_km, dtype=float) - y_mean, syy @ syy.T, pxy, syy
 
-    def update(self, z_km: np.ndarray, r_km2: np.ndarray, gate: float | None = None,
-               bias_direction_km: np.ndarray | None = None) -> tuple[bool, float]:
+    def update(
+        self,
+        z_km: np.ndarray,
+        r_km2: np.ndarray,
+        gate: float | None = None,
+        bias_direction_km: np.ndarray | None = None,
+    ) -> tuple[bool, float]:
         """Measurement update with a position ``z_km`` (frame N) of covariance ``r_km2`` (and, with the offset
         state, its sensitivity ``bias_direction_km``, km per px, frame N).
 

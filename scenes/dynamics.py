@@ -101,8 +101,9 @@ def point_mass_acceleration(r_km: np.ndarray, mu_km3_per_s2: float) -> np.ndarra
     return -mu_km3_per_s2 * r / rn**3
 
 
-def zonal_acceleration(r_km: np.ndarray, pole_unit: np.ndarray, mu_km3_per_s2: float, radius_km: float,
-                       coefficients: dict[int, float]) -> np.ndarray:
+def zonal_acceleration(
+    r_km: np.ndarray, pole_unit: np.ndarray, mu_km3_per_s2: float, radius_km: float, coefficients: dict[int, float]
+) -> np.ndarray:
     """Acceleration of the zonal terms ``{n: J_n}`` (module docstring), km/s^2, ``r_km`` of shape ``(..., 3)``."""
     r = np.asarray(r_km, dtype=float)
     k = np.asarray(pole_unit, dtype=float)
@@ -149,8 +150,9 @@ def mars_pole_inertial(epoch: Epoch) -> np.ndarray:
 def acceleration(t_s: float, r_km: np.ndarray, model: ForceModel, epoch: Epoch, pole_unit: np.ndarray) -> np.ndarray:
     """Total acceleration (km/s^2, frame N) on a spacecraft at ``r_km`` ``t_s`` seconds after ``epoch``."""
     a = point_mass_acceleration(r_km, model.mu_km3_per_s2)
-    a = a + zonal_acceleration(r_km, pole_unit, model.mu_km3_per_s2, model.reference_radius_km,
-                               {2: model.j2, 3: model.j3})
+    a = a + zonal_acceleration(
+        r_km, pole_unit, model.mu_km3_per_s2, model.reference_radius_km, {2: model.j2, 3: model.j3}
+    )
     if model.third_bodies:
         bodies = body_positions_from_mars_km(epoch, t_s, model.third_bodies)
         for name, d in zip(model.third_bodies, bodies):
@@ -158,8 +160,14 @@ def acceleration(t_s: float, r_km: np.ndarray, model: ForceModel, epoch: Epoch, 
     return a
 
 
-def integrate(r0_km: np.ndarray, v0_km_per_s: np.ndarray, epoch: Epoch, times_s, model: ForceModel,
-              pole_unit: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+def integrate(
+    r0_km: np.ndarray,
+    v0_km_per_s: np.ndarray,
+    epoch: Epoch,
+    times_s,
+    model: ForceModel,
+    pole_unit: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
     """Positions (km) and velocities (km/s), each ``(len(times_s), 3)`` frame N, at ``times_s`` (s after ``epoch``,
     non-decreasing, from 0) of the trajectory that starts at ``(r0_km, v0_km_per_s)`` at ``epoch``.
 
@@ -182,8 +190,7 @@ def integrate(r0_km: np.ndarray, v0_km_per_s: np.ndarray, epoch: Epoch, times_s,
     def rhs(time_s, y):
         return np.concatenate([y[3:], acceleration(time_s, y[:3], model, epoch, k)])
 
-    sol = solve_ivp(rhs, (0.0, float(t[-1])), y0, method="DOP853", rtol=model.rtol, atol=model.atol,
-                    dense_output=True)
+    sol = solve_ivp(rhs, (0.0, float(t[-1])), y0, method="DOP853", rtol=model.rtol, atol=model.atol, dense_output=True)
     if not sol.success:
         raise DynamicsError(f"the truth integration failed: {sol.message}")
     y = sol.sol(t).T
@@ -192,8 +199,14 @@ def integrate(r0_km: np.ndarray, v0_km_per_s: np.ndarray, epoch: Epoch, times_s,
 
 
 @functools.lru_cache(maxsize=8)
-def episode_trajectory(r0_km: tuple[float, float, float], v0_km_per_s: tuple[float, float, float], epoch_utc: str,
-                       n_images: int, cadence_s: float, dynamics: str) -> tuple[np.ndarray, np.ndarray]:
+def episode_trajectory(
+    r0_km: tuple[float, float, float],
+    v0_km_per_s: tuple[float, float, float],
+    epoch_utc: str,
+    n_images: int,
+    cadence_s: float,
+    dynamics: str,
+) -> tuple[np.ndarray, np.ndarray]:
     """States at ``index * cadence_s`` for ``index < n_images`` of an episode, ``(n_images, 3)`` each (cached).
 
     One integration per episode, always over the whole episode: any sample of it, planned in any process or
@@ -201,8 +214,13 @@ def episode_trajectory(r0_km: tuple[float, float, float], v0_km_per_s: tuple[flo
     """
     from .ephemeris import parse_utc
 
-    r, v = integrate(np.array(r0_km), np.array(v0_km_per_s), parse_utc(epoch_utc),
-                     np.arange(n_images) * float(cadence_s), force_model(dynamics))
+    r, v = integrate(
+        np.array(r0_km),
+        np.array(v0_km_per_s),
+        parse_utc(epoch_utc),
+        np.arange(n_images) * float(cadence_s),
+        force_model(dynamics),
+    )
     r.setflags(write=False)
     v.setflags(write=False)
     return r, v

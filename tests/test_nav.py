@@ -176,8 +176,9 @@ def test_ukf_offset_state_recovers_a_constant_measurement_bias():
     dynamics: the seven-state filter must recover it within 3 sigma (and to better than 0.2 px) and keep the
     position error within 3 sigma."""
     dt, sigma_z = 60.0, 0.2
-    opts = UKFOptions(mu_km3_per_s2=0.0, j2=0.0, process_noise_km2_per_s3=1e-12, bias_random_walk_px2_per_s=0.0,
-                      max_step_s=60.0)
+    opts = UKFOptions(
+        mu_km3_per_s2=0.0, j2=0.0, process_noise_km2_per_s3=1e-12, bias_random_walk_px2_per_s=0.0, max_step_s=60.0
+    )
     pole = np.array([0.0, 0.0, 1.0])
     rng = np.random.default_rng(5)
     truth = np.array([1000.0, -500.0, 200.0, 0.3, 0.1, -0.2])
@@ -201,9 +202,14 @@ def test_cnn_prediction_without_a_positive_radius_is_no_measurement():
 
     class Answers:
         def predict(self, images):
-            return {"center_x_px": np.array([255.5, 250.0]), "center_y_px": np.array([255.5, 260.0]),
-                    "radius_px": np.array([-0.2, 150.0]), "sigma_center_x_px": np.array([1.0, 1.0]),
-                    "sigma_center_y_px": np.array([1.0, 1.0]), "sigma_radius_px": np.array([1.0, 2.0])}
+            return {
+                "center_x_px": np.array([255.5, 250.0]),
+                "center_y_px": np.array([255.5, 260.0]),
+                "radius_px": np.array([-0.2, 150.0]),
+                "sigma_center_x_px": np.array([1.0, 1.0]),
+                "sigma_center_y_px": np.array([1.0, 1.0]),
+                "sigma_radius_px": np.array([1.0, 2.0]),
+            }
 
     bad, good = cnn_measurements(Answers(), [np.zeros((512, 512), np.uint8)] * 2, CAMERA)
     assert bad is None

@@ -25,8 +25,15 @@ from marsopnav.scenes.ephemeris import parse_utc
 from marsopnav.scenes.orientation import dcm_body_from_inertial
 
 NOISE_FREE = ["sensor.gaussian=0.0", "sensor.hot_dead=0.0", "sensor.blur=0.0", "sensor.cosmic_rays=0.0"]
-SEQUENCE = ["job.images_per_episode=10", "job.cadence_s=600.0", "job.shard_size=10", "job.row_group_size=10",
-            "camera.resolution_px=[256, 256]", "render.spp=4", "scene.mesh_level=6"]
+SEQUENCE = [
+    "job.images_per_episode=10",
+    "job.cadence_s=600.0",
+    "job.shard_size=10",
+    "job.row_group_size=10",
+    "camera.resolution_px=[256, 256]",
+    "render.spp=4",
+    "scene.mesh_level=6",
+]
 
 
 @pytest.fixture(scope="module")
@@ -37,7 +44,7 @@ def sequence(tmp_path_factory):
     root = tmp_path_factory.mktemp("nav")
     text = resources.files("marsopnav.datasets.presets").joinpath("paper-reference.toml").read_text()
     job_file = root / "sequence.toml"
-    job_file.write_text(text[:text.index("[sensor]")] + '[sensor]\nmode = "none"\n')
+    job_file.write_text(text[: text.index("[sensor]")] + '[sensor]\nmode = "none"\n')
     out = root / "seq"
     spec = load_job(str(job_file), SEQUENCE)
     assert spec.job.resolved_dynamics == "full"
@@ -112,8 +119,9 @@ def test_filter_converges_from_the_table4_error(sequence):
     cannot do much better; the 600-image bench measures the converged accuracy. The process noise is the
     near-deterministic 1e-12 km^2/s^3 here and the six-state filter: an offset state needs a longer arc.)"""
     frames = list(iter_frames(sequence))
-    ev = evaluate(frames, ["limb"], EvalOptions(runs=1, ukf=UKFOptions(process_noise_km2_per_s3=1e-12),
-                                                offset_state_methods=()))
+    ev = evaluate(
+        frames, ["limb"], EvalOptions(runs=1, ukf=UKFOptions(process_noise_km2_per_s3=1e-12), offset_state_methods=())
+    )
     res = ev["results"]["limb"]
     r_err = np.linalg.norm(res.r_est_km[0, -1] - frames[-1].r_true_km)
     v_err = np.linalg.norm(res.v_est_km_per_s[0, -1] - frames[-1].v_true_km_per_s)
@@ -125,15 +133,28 @@ def test_filter_converges_from_the_table4_error(sequence):
 
 def test_nav_eval_command_writes_the_report(sequence, tmp_path):
     report = tmp_path / "report"
-    res = CliRunner().invoke(app, ["nav-eval", str(sequence), "--method", "hough,limb", "--runs", "2", "--report",
-                                   str(report), "-q"])
+    res = CliRunner().invoke(
+        app, ["nav-eval", str(sequence), "--method", "hough,limb", "--runs", "2", "--report", str(report), "-q"]
+    )
     assert res.exit_code == 0, res.output
     summary = json.loads((report / "summary.json").read_text())
     assert set(summary["methods"]) == {"hough", "limb"}
     assert summary["methods"]["limb"]["position_rms_percent"] < summary["methods"]["hough"]["position_rms_percent"]
     table = pq.read_table(report / "estimates.parquet")
-    for col in ("method", "run", "sample_id", "episode", "time_s", "r_est_km", "r_true_km", "v_est_km_per_s",
-                "v_true_km_per_s", "sigma_r_km", "sigma_v_km_per_s", "measurement"):
+    for col in (
+        "method",
+        "run",
+        "sample_id",
+        "episode",
+        "time_s",
+        "r_est_km",
+        "r_true_km",
+        "v_est_km_per_s",
+        "v_true_km_per_s",
+        "sigma_r_km",
+        "sigma_v_km_per_s",
+        "measurement",
+    ):
         assert col in table.column_names
     assert table.num_rows == 2 * 2 * 10
     assert set(table.column("measurement").to_pylist()) <= {"used", "rejected", "none"}
@@ -152,8 +173,19 @@ def test_nav_eval_bad_inputs(sequence, tmp_path):
     assert res.exit_code == 2 and "needs sequences" in res.output
     res = runner.invoke(app, ["nav-eval", str(sequence), "--method", "sextant", "--report", str(tmp_path / "r")])
     assert res.exit_code == 2 and "unknown method sextant" in res.output
-    res = runner.invoke(app, ["nav-eval", str(sequence), "--method", "cnn", "--model", str(tmp_path / "none.onnx"),
-                              "--report", str(tmp_path / "r")])
+    res = runner.invoke(
+        app,
+        [
+            "nav-eval",
+            str(sequence),
+            "--method",
+            "cnn",
+            "--model",
+            str(tmp_path / "none.onnx"),
+            "--report",
+            str(tmp_path / "r"),
+        ],
+    )
     assert res.exit_code == 2 and "none.onnx" in res.output
 
 
@@ -162,8 +194,9 @@ def test_nav_eval_python_call_matches_the_command(sequence, tmp_path):
     from marsopnav.nav.api import nav_eval
 
     summary = nav_eval(sequence, tmp_path / "api", method="limb", limit=4)
-    res = CliRunner().invoke(app, ["nav-eval", str(sequence), "--method", "limb", "--limit", "4", "--report",
-                                   str(tmp_path / "cli"), "-q"])
+    res = CliRunner().invoke(
+        app, ["nav-eval", str(sequence), "--method", "limb", "--limit", "4", "--report", str(tmp_path / "cli"), "-q"]
+    )
     assert res.exit_code == 0, res.output
     from_cli = json.loads((tmp_path / "cli" / "summary.json").read_text())
     assert summary["methods"]["limb"]["position_rms_percent"] == from_cli["methods"]["limb"]["position_rms_percent"]
