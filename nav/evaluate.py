@@ -37,6 +37,7 @@ from .consistency import fraction_inside, normalized_error_squared, percent_erro
 from .hough import HOUGH_SETS, HoughOptions, NavOptionsError, hough_circle
 from .limb import LimbFailure, LimbOptions, limb_measurement, limb_offsets_px, lit_limb_points
 from .measurement import Measurement, circle_to_position_jacobian, to_inertial
+from .sequences import check_episode_start
 from .ukf import SquareRootUKF, UKFOptions
 
 METHODS = ("hough", "hough-tuned", "limb", "cnn")
@@ -258,6 +259,8 @@ def run_filter(
     episodes: dict[int, list[int]] = {}
     for i, f in enumerate(frames):
         episodes.setdefault(f.episode, []).append(i)
+    for idx in episodes.values():
+        check_episode_start(frames[idx[0]], len(idx))
     p0 = np.diag([P0_SIGMA_R_KM**2] * 3 + [P0_SIGMA_V_KM_PER_S**2] * 3)
     for run in range(runs):
         rng = np.random.default_rng(np.random.SeedSequence(options.seed, spawn_key=(run,)))

@@ -90,16 +90,33 @@ def dataset_job(directory: Path) -> dict:
 
 
 def check_sequences(directory: Path) -> dict:
-    """The job table, after checking the dataset holds episodes of more than one image and at least one shard."""
+    """The job table, after checking the dataset holds episodes of more than one image and at least one shard.
+
+    A trajectory job (``[job.trajectory]``) has no ``images_per_episode``: its episodes are the rows' ``episode``
+    column, of any length, so the check is left to the frames (:func:`check_episode_start`)."""
     job = dataset_job(directory)
-    per_episode = int(job.get("images_per_episode", 0))
-    if per_episode < 2:
+    per_episode = int(job.get("images_per_episode") or 0)
+    if job.get("trajectory") is None and per_episode < 2:
         raise SequenceError(
             f"{directory}: images_per_episode = {per_episode}; nav-eval needs sequences (episodes of "
             "more than one image, e.g. the paper-reference preset)"
         )
     dataset_shards(Path(directory))  # a missing or unlisted shard is named here (ShardError, exit 1)
     return job
+
+
+def check_episode_start(frame: Frame, n_images: int) -> None:
+    """Refuse an episode the filter cannot start: a single image, or no truth velocity (a trajectory file without
+    ``velocity_km_per_s``), from which the initial state and the velocity errors are taken."""
+    if n_images < 2:
+        raise SequenceError(
+            f"episode {frame.episode} has {n_images} image; nav-eval needs sequences (episodes of more than one image)"
+        )
+    if not np.all(np.isfinite(frame.v_true_km_per_s)):
+        raise SequenceError(
+            f"episode {frame.episode} (sample {frame.sample_id}) has no truth velocity: give velocity_km_per_s in "
+            "the trajectory file, from which nav-eval starts the filter and measures velocity errors"
+        )
 
 
 def _frame(row: dict, image: np.ndarray) -> Frame:

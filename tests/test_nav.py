@@ -214,3 +214,29 @@ def test_cnn_prediction_without_a_positive_radius_is_no_measurement():
     bad, good = cnn_measurements(Answers(), [np.zeros((512, 512), np.uint8)] * 2, CAMERA)
     assert bad is None
     assert np.allclose(position_to_circle(good.r_cam_km, CAMERA), [250.0, 260.0, 150.0])
+
+
+def test_trajectory_datasets_are_sequences_and_need_a_truth_velocity(tmp_path):
+    """A [job.trajectory] dataset has no images_per_episode (its episodes are the file's rows): nav-eval takes it,
+    and refuses in one line an episode without truth velocity, from which the filter would start."""
+    from marsopnav.api import render_job
+    from marsopnav.datasets.trajectory import write_trajectory
+    from marsopnav.nav.api import nav_eval
+    from marsopnav.nav.sequences import SequenceError, check_sequences
+    from marsopnav.scenes.frames import dcm_look_at, quaternion_from_dcm
+    from marsopnav.scenes.orbits import OrbitalElements, propagate_kepler
+
+    t = np.arange(3) * 60.0
+    r, v = propagate_kepler(OrbitalElements(18000.0, 0.6, 10.0, 25.0, 190.0, 80.0), t)
+    q = np.array([quaternion_from_dcm(dcm_look_at(ri, np.zeros(3), [0.0, 0.0, 1.0])) for ri in r])
+    write_trajectory(tmp_path / "t.csv", {"time_s": t, "position_km": r, "q_cn": q})  # no velocity
+    job = {
+        "job": {"trajectory": {"file": "t.csv"}, "shard_size": 3},
+        "camera": {"resolution_px": [32, 32]},
+        "render": {"spp": 1},
+        "sensor": {"mode": "none"},
+    }
+    render_job(job, out=tmp_path / "seq", workers=1, base_dir=tmp_path)  # t.csv resolves against base_dir
+    assert check_sequences(tmp_path / "seq")["trajectory"] is not None
+    with pytest.raises(SequenceError, match="no truth velocity: give velocity_km_per_s"):
+        nav_eval(tmp_path / "seq", tmp_path / "report", method="hough")
