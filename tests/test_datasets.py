@@ -5,35 +5,19 @@ import os
 import shutil
 import signal
 import subprocess
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
+from helpers import CLI, cli
+from helpers import TINY_JOB as TINY
 
 from marsopnav.datasets import ShardDataset, iterable
 from marsopnav.datasets.codec import decode
 from marsopnav.datasets.jobspec import load_job
 from marsopnav.datasets.runner import RunError, run_job
-
-CLI = str(Path(sys.executable).with_name("marsopnav"))
-#: A tiny quick-like job: 2 episodes x 3 images, 32 x 32 px, 2 spp, a coarse mesh, 3 shards of 2 samples.
-TINY = [
-    "job.episodes=2",
-    "job.images_per_episode=3",
-    "job.shard_size=2",
-    "job.row_group_size=2",
-    "camera.resolution_px=[32,32]",
-    "render.spp=2",
-    "scene.mesh_level=4",
-    "scene.albedo_map=none",
-]
-
-
-def cli(*args, timeout=600, **kw):
-    return subprocess.run([CLI, *args], capture_output=True, text=True, timeout=timeout, **kw)
 
 
 def shard_hashes(directory: Path) -> dict:

@@ -8,18 +8,13 @@ import signal
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import pytest
+from helpers import CLI, cli
 
 from marsopnav.config import build_setup, load_render_config
 
-CLI = str(Path(sys.executable).with_name("marsopnav"))
 SMALL = ["camera.resolution_px=[32,32]", "render.spp=1", "scene.mesh_level=4", "scene.albedo_map=none"]
-
-
-def cli(*args, timeout=300):
-    return subprocess.run([CLI, *args], capture_output=True, text=True, timeout=timeout)
 
 
 def test_a_dim_frame_records_that_auto_exposure_hit_its_cap(tmp_path):

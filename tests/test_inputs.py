@@ -4,31 +4,15 @@ command line's option checks. Each test reproduces the reported behaviour first;
 image."""
 
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
+from helpers import TINY_JOB as TINY
+from helpers import cli
 
 from marsopnav.config import ConfigError, load_render_config
 from marsopnav.datasets.jobspec import load_job
 from marsopnav.datasets.sampling import plan_sample
-
-CLI = str(Path(sys.executable).with_name("marsopnav"))
-TINY = [
-    "job.episodes=2",
-    "job.images_per_episode=3",
-    "job.shard_size=2",
-    "job.row_group_size=2",
-    "camera.resolution_px=[32,32]",
-    "render.spp=2",
-    "scene.mesh_level=4",
-    "scene.albedo_map=none",
-]
-
-
-def cli(*args, timeout=300, **kw):
-    return subprocess.run([CLI, *args], capture_output=True, text=True, timeout=timeout, **kw)
 
 
 @pytest.mark.parametrize(

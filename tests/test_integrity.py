@@ -12,26 +12,13 @@ from pathlib import Path
 
 import pyarrow.parquet as pq
 import pytest
+from helpers import TINY_JOB as TINY
+from helpers import cli
 
 from marsopnav.datasets import ShardDataset, iterable
 from marsopnav.datasets.shards import ShardError
 
-CLI = str(Path(sys.executable).with_name("marsopnav"))
-TINY = [
-    "job.episodes=2",
-    "job.images_per_episode=3",
-    "job.shard_size=2",
-    "job.row_group_size=2",
-    "camera.resolution_px=[32,32]",
-    "render.spp=2",
-    "scene.mesh_level=4",
-    "scene.albedo_map=none",
-]
 SETS = [a for s in TINY for a in ("--set", s)]
-
-
-def cli(*args, timeout=600):
-    return subprocess.run([CLI, *args], capture_output=True, text=True, timeout=timeout)
 
 
 def hashes(directory: Path) -> dict:

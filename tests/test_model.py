@@ -8,19 +8,17 @@ from __future__ import annotations
 
 import json
 import shutil
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
+from helpers import cli
 
 from marsopnav.model.config import model_config
 from marsopnav.model.data import dihedral_count, dihedral_image, dihedral_labels, dihedral_params, load_samples, to_grey
 from marsopnav.model.network import MarsNet
 
-CLI = str(Path(sys.executable).with_name("marsopnav"))
 #: Off-pointing widened from Table 6's 0.01 to 0.03 (about 7 deg, 7 px at 64 px) so the centres spread.
 TINY = [
     "job.episodes=4",
@@ -36,11 +34,6 @@ TINY = [
 #: Engines compute in float32 with different operation orders: about 1e-5 px apart at these magnitudes (issue 8
 #: asks for 1e-3 px on the mean and 1e-3 on the log-variance).
 PARITY_PX = 1e-3
-
-
-def cli(*args, timeout=600):
-    """The ``marsopnav`` script in a subprocess (the renderer wants its own process for its workers)."""
-    return subprocess.run([CLI, *map(str, args)], capture_output=True, text=True, timeout=timeout)
 
 
 def invoke(*args):
