@@ -1,10 +1,23 @@
 """Filter consistency: normalized estimation error squared (NEES), normalized innovation squared (NIS), their
 chi-square bounds, and the paper's percent error.
 
-Bar-Shalom, Li and Kirubarajan (2001), section 5.4: for a consistent filter the NEES ``e^T P^-1 e`` of an
-``n``-dimensional state is chi-square with ``n`` degrees of freedom; averaged over ``N`` Monte-Carlo runs,
-``N * mean`` is chi-square with ``N n`` degrees of freedom, so the two-sided 95 % interval of the mean is
-``chi2.ppf([0.025, 0.975], N n) / N``. The NIS of an ``m``-dimensional measurement is treated the same way.
+Bar-Shalom, Li and Kirubarajan, *Estimation with Applications to Tracking and Navigation* (2001), section 5.4: for
+a consistent filter the NEES ``e^T P^-1 e`` of an ``n``-dimensional state is chi-square with ``n`` degrees of
+freedom at every step (5.4.2); the NIS of an ``m``-dimensional measurement is chi-square with ``m`` (5.4.3).
+
+Two statistics are formed from values of shape ``(runs, steps)``:
+
+- :func:`fraction_inside` (the one reported as ``nees_fraction_inside_95``): per run and step, the single value
+  against the two-sided ``probability`` interval of chi-square(``n``); the fraction of (run, step) pairs inside.
+  For a consistent filter its expectation is ``probability`` whatever the runs share, since each value on its own
+  is chi-square(``n``). Steps of one run are correlated, so the fraction scatters more than a binomial would.
+- :func:`fraction_inside_run_averaged`: Bar-Shalom's Monte-Carlo test (5.4.2, eq. 5.4.2-5): ``N`` times the mean
+  over ``N`` runs is chi-square(``N n``), so the mean's interval is ``chi2.ppf([lo, hi], N n) / N``. That holds
+  only for *independent* runs. nav-eval's runs share the images (only the initial error and the star tracker's
+  noise are drawn per run), so once the initial error has decayed the runs' errors are nearly the same and their
+  mean scatters like a single run's: the narrow ``N``-run interval then rejects a consistent filter
+  (``tests/test_nav.py`` shows it on a linear case). It is kept in the report, labelled with that assumption.
+
 Percent error (REFERENCE section 1): ``100 |x_est - x_true| / |x_true|`` per step; RMS over the steps with a
 valid image.
 """
@@ -23,7 +36,7 @@ def normalized_error_squared(err: np.ndarray, cov: np.ndarray) -> np.ndarray:
 
 
 def chi2_bounds(dof: int, runs: int = 1, probability: float = 0.95) -> tuple[float, float]:
-    """Two-sided ``probability`` interval of the mean of ``runs`` chi-square(``dof``) values."""
+    """Two-sided ``probability`` interval of the mean of ``runs`` independent chi-square(``dof``) values."""
     tail = 0.5 * (1.0 - probability)
     lo, hi = chi2.ppf([tail, 1.0 - tail], dof * runs)
     return float(lo / runs), float(hi / runs)
@@ -32,8 +45,21 @@ def chi2_bounds(dof: int, runs: int = 1, probability: float = 0.95) -> tuple[flo
 def fraction_inside(
     values_by_run: np.ndarray, dof: int, probability: float = 0.95
 ) -> tuple[float, tuple[float, float]]:
-    """Fraction of steps whose run-averaged value lies inside its bounds; ``values_by_run`` of shape
-    ``(runs, steps)`` with NaN where a step has no value (those steps are skipped)."""
+    """Fraction of the finite (run, step) values of ``values_by_run`` ``(runs, steps)`` inside the single-value
+    chi-square(``dof``) interval, and that interval (module docstring)."""
+    v = np.atleast_2d(np.asarray(values_by_run, dtype=float))
+    bounds = chi2_bounds(dof, 1, probability)
+    v = v[np.isfinite(v)]
+    if not v.size:
+        return float("nan"), bounds
+    return float(np.mean((v >= bounds[0]) & (v <= bounds[1]))), bounds
+
+
+def fraction_inside_run_averaged(
+    values_by_run: np.ndarray, dof: int, probability: float = 0.95
+) -> tuple[float, tuple[float, float]]:
+    """Fraction of steps whose run-averaged value lies inside the ``N``-run interval (valid for independent runs
+    only: module docstring); steps where a run has no value are skipped."""
     v = np.atleast_2d(np.asarray(values_by_run, dtype=float))
     runs = v.shape[0]
     bounds = chi2_bounds(dof, runs, probability)

@@ -33,7 +33,13 @@ from marsopnav.scenes.dynamics import mars_pole_inertial
 from marsopnav.scenes.ephemeris import parse_utc
 from marsopnav.scenes.frames import dcm_from_mrp
 
-from .consistency import fraction_inside, normalized_error_squared, percent_error, rms
+from .consistency import (
+    fraction_inside,
+    fraction_inside_run_averaged,
+    normalized_error_squared,
+    percent_error,
+    rms,
+)
 from .hough import HOUGH_SETS, HoughOptions, NavOptionsError, hough_circle
 from .limb import LimbFailure, LimbOptions, limb_measurement, limb_offsets_px, lit_limb_points
 from .measurement import Measurement, circle_to_position_jacobian, to_inertial
@@ -336,8 +342,11 @@ def summarize(track: MethodTrack, result: FilterResult, frames: list, cross_chec
     v_true = np.array([f.v_true_km_per_s for f in frames])
     pos_pct = percent_error(result.r_est_km, r_true[None])[:, valid]
     vel_pct = percent_error(result.v_est_km_per_s, v_true[None])[:, valid]
+    nis_used = np.where(result.status == "used", result.nis, np.nan)
     nees_frac, nees_bounds = fraction_inside(result.nees, 6)
-    nis_frac, nis_bounds = fraction_inside(np.where(result.status == "used", result.nis, np.nan), 3)
+    nis_frac, nis_bounds = fraction_inside(nis_used, 3)
+    nees_avg, nees_avg_bounds = fraction_inside_run_averaged(result.nees, 6)
+    nis_avg, nis_avg_bounds = fraction_inside_run_averaged(nis_used, 3)
     centre, radius = cad_errors(track, frames)
     ms = 1e3 * np.asarray(track.seconds)
     return {
@@ -355,6 +364,15 @@ def summarize(track: MethodTrack, result: FilterResult, frames: list, cross_chec
         "nees_bounds": list(nees_bounds),
         "nis_fraction_inside_95": nis_frac,
         "nis_bounds": list(nis_bounds),
+        "nees_fraction_inside_95_run_averaged": nees_avg,
+        "nees_bounds_run_averaged": list(nees_avg_bounds),
+        "nis_fraction_inside_95_run_averaged": nis_avg,
+        "nis_bounds_run_averaged": list(nis_avg_bounds),
+        "consistency_note": (
+            "nees/nis_fraction_inside_95: fraction of (run, step) values inside the single-run chi-square 95 % "
+            "interval; *_run_averaged: Bar-Shalom's N-run average test, which assumes independent runs (these "
+            "runs share the images)"
+        ),
         "measurements": {
             "used": int(np.sum(result.status == "used")),
             "rejected": int(np.sum(result.status == "rejected")),

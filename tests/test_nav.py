@@ -5,7 +5,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from marsopnav.nav.consistency import chi2_bounds, fraction_inside, normalized_error_squared, percent_error
+from marsopnav.nav.consistency import (
+    chi2_bounds,
+    fraction_inside,
+    fraction_inside_run_averaged,
+    normalized_error_squared,
+    percent_error,
+)
 from marsopnav.nav.hough import NavOptionsError, hough_options
 from marsopnav.nav.limb import LimbFailure, LimbOptions, horizon_position
 from marsopnav.nav.measurement import CameraModel, circle_to_position, position_to_circle, to_inertial
@@ -152,8 +158,56 @@ def test_ukf_equals_the_kalman_filter_on_a_linear_case_and_its_nees_is_consisten
                 assert np.allclose(ukf.x, x_kf, rtol=1e-6, atol=1e-6)
                 assert np.allclose(ukf.P, p_kf, rtol=1e-5, atol=1e-9)
             nees[run, k] = normalized_error_squared(ukf.x - truth, ukf.P)
-    frac, _ = fraction_inside(nees, 6)
-    assert frac >= 0.9
+    assert fraction_inside(nees, 6)[0] >= 0.9
+    assert fraction_inside_run_averaged(nees, 6)[0] >= 0.9  # independent runs: the N-run test holds too
+
+
+def _kalman_nees_with_shared_images(seed: int, shared: bool, runs: int = 10, steps: int = 200) -> np.ndarray:
+    """NEES ``(runs, steps)`` of a textbook Kalman filter (constant velocity, position measured, every model
+    exact, so the filter is consistent by construction) whose runs draw their initial errors independently and
+    share the trajectory and the measurement errors (``shared``, as nav-eval's runs share the orbit and the
+    images) or draw their own."""
+    dt, q, sigma_z = 60.0, 1e-8, 0.5
+    f = np.block([[np.eye(3), dt * np.eye(3)], [np.zeros((3, 3)), np.eye(3)]])
+    qm = q * np.block([[dt**3 / 3 * np.eye(3), dt**2 / 2 * np.eye(3)], [dt**2 / 2 * np.eye(3), dt * np.eye(3)]])
+    h = np.hstack([np.eye(3), np.zeros((3, 3))])
+    r = sigma_z**2 * np.eye(3)
+    p0 = np.diag([4.0] * 3 + [1e-2] * 3)
+    rng = np.random.default_rng(seed)
+
+    def draw():
+        truth = [np.zeros(6)]
+        for _ in range(steps):
+            truth.append(f @ truth[-1] + rng.multivariate_normal(np.zeros(6), qm))
+        return truth, rng.normal(0, sigma_z, (steps, 3))
+
+    common = draw()
+    nees = np.zeros((runs, steps))
+    for run in range(runs):
+        truth, noise = common if shared else draw()
+        x, p = truth[0] + rng.multivariate_normal(np.zeros(6), p0), p0.copy()
+        for k in range(steps):
+            x, p = f @ x, f @ p @ f.T + qm
+            gain = p @ h.T @ np.linalg.inv(h @ p @ h.T + r)
+            x = x + gain @ (h @ truth[k + 1] + noise[k] - h @ x)
+            p = (np.eye(6) - gain @ h) @ p
+            nees[run, k] = normalized_error_squared(x - truth[k + 1], p)
+    return nees
+
+
+def test_run_averaged_nees_test_rejects_a_consistent_filter_whose_runs_share_the_images():
+    """Bar-Shalom 5.4.2's N-run average assumes independent runs. With the measurement errors common to all runs
+    (nav-eval's case) the run average of a consistent filter scatters like one run, and the narrow chi2(6N)/N
+    interval keeps only about half the steps (measured 0.38-0.55 over ten seeds); the per-(run, step) single-run
+    interval keeps about 95 % (measured 0.92-0.98). With runs fully independent both tests pass (measured 0.93-0.97
+    run-averaged, seeds 0-5), so the failure is the shared images', not the filter's. Bounds: 0.9 and 0.7 leave
+    room for the scatter of 200 correlated steps."""
+    shared = _kalman_nees_with_shared_images(0, shared=True)
+    assert fraction_inside(shared, 6)[0] >= 0.9
+    assert fraction_inside_run_averaged(shared, 6)[0] < 0.7
+    independent = _kalman_nees_with_shared_images(0, shared=False)
+    assert fraction_inside(independent, 6)[0] >= 0.9
+    assert fraction_inside_run_averaged(independent, 6)[0] >= 0.85
 
 
 def test_chi2_bounds_and_percent_error():
