@@ -143,6 +143,9 @@ class AtmosphereConfig(Strict):
     layers: int = Field(default=8, ge=1, le=64)
     #: Path-tracer bounces (the scene's own default is the one home of this number).
     max_depth: int = Field(default=_SCENE_SPEC_DEFAULTS["haze_max_depth"], ge=2, le=64)
+    #: ``"volumetric"`` (Mitsuba's volumetric path tracer) or ``"single-scatter"`` (the convex kernel's estimator,
+    #: :mod:`marsopnav.scenes.haze_single_scatter`).
+    model: Literal["volumetric", "single-scatter"] = "volumetric"
 
     def build(self):
         from marsopnav.scenes.atmosphere import DustHaze
@@ -154,6 +157,7 @@ class AtmosphereConfig(Strict):
             self.asymmetry,
             self.top_km,
             self.layers,
+            self.model,
         )
 
 

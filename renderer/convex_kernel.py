@@ -29,6 +29,18 @@ table is built).
 Every sample's random numbers come from (seed, pixel, sample index): a pixel's value does not depend on which
 pixels were rendered around it.
 
+Dust haze (``scene.atmosphere.model = "single-scatter"``): the estimator of
+:mod:`marsopnav.scenes.haze_single_scatter`. The pixels rendered grow to every pixel whose square the haze shell
+(the ellipsoid grown by the haze's top height) can reach, and the night side is kept (the twilight haze lights it).
+Each camera sample adds, to the surface's BSDF term times the two slant transmittances ``T(0, mu0) T(0, mu)``, the
+sky's light on the surface (the sky irradiance ``E_sky(mu0)`` times one cosine-weighted BSDF sample, times
+``T(0, mu)``) and the haze along its ray: :data:`HAZE_NODES` nodes evenly spaced over the ray's segment in the shell,
+offset together by one variate stratified over the pixel's samples (as the wavelengths are), each adding
+``omega sigma T_c [T_s P / (4 pi) + (1 - f) Psi] dt`` from the tables (bilinear in height and cosine; ``f`` the
+delta scaling's forward fraction). Heights are along the
+radius above the ellipsoid and cosines against the radial direction (the tables are for the sphere of the
+ellipsoid's mean radius); the surface terms take the ellipsoid's normal.
+
 Pixels follow :mod:`marsopnav.scenes.frames`: pixel (i, j) covers ``[i - 0.5, i + 0.5] x [j - 0.5, j + 0.5]``;
 camera +z is the boresight, +x right, +y down.
 """
@@ -68,6 +80,8 @@ def sobol_02_points(n: int) -> np.ndarray:
 
 #: Steps of the guide table over the cumulative distribution of wavelengths.
 GUIDE_CELLS = 16384
+#: Quadrature nodes along each camera sample's ray through the haze (module docstring).
+HAZE_NODES = 8
 
 
 @dataclass(frozen=True)
@@ -118,7 +132,10 @@ def _grow(mask: np.ndarray) -> np.ndarray:
 
 
 def classify_pixels(
-    hit_corners: np.ndarray, lit_corners: np.ndarray | None = None, tiny_box_px: tuple[int, int, int, int] | None = None
+    hit_corners: np.ndarray,
+    lit_corners: np.ndarray | None = None,
+    tiny_box_px: tuple[int, int, int, int] | None = None,
+    shell_corners: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Interior and edge pixel indices (flat, row-major) from the corner maps ``(H + 1, W + 1)`` (corner ``(j, i)``
     is the point ``(i - 0.5, j - 0.5)``; ``hit``: the ray meets Mars, ``lit``: there ``mu0 > 0``).
@@ -127,7 +144,10 @@ def classify_pixels(
     others with a corner on Mars within one pixel. Interior pixels on the night side are dropped (they are 0) when
     none of their corners, nor any corner of their eight neighbours, is lit: the terminator is a smooth curve
     across the disk, so a pixel that far from every lit corner holds no lit surface. ``tiny_box_px`` ``(i0, j0,
-    i1, j1)`` (half-open) marks a disk too small to cover corners reliably: those pixels are edges."""
+    i1, j1)`` (half-open) marks a disk too small to cover corners reliably: those pixels are edges.
+
+    With ``shell_corners`` (``(H + 1, W + 1)``: the ray meets the haze shell) the first set also holds every other
+    pixel within one pixel of a corner in the shell (the sky the haze lights), and no pixel is dropped as night."""
 
     def corners(c, op):
         return op(op(c[:-1, :-1], c[:-1, 1:]), op(c[1:, :-1], c[1:, 1:]))
@@ -138,6 +158,8 @@ def classify_pixels(
         i0, j0, i1, j1 = tiny_box_px
         any4[j0:j1, i0:i1] = True
     edge = _grow(any4) & ~all4
+    if shell_corners is not None:
+        return np.flatnonzero(_grow(corners(shell_corners, np.logical_or)) & ~edge), np.flatnonzero(edge)
     if lit_corners is not None:
         all4 &= _grow(corners(lit_corners, np.logical_or) | ~all4)
     return np.flatnonzero(all4), np.flatnonzero(edge)
@@ -180,7 +202,9 @@ class ConvexDiskKernel:
         reference_shape: np.ndarray,
         lambda_ref_nm: float,
         importance_exponent: float = 1.0,
+        haze=None,
     ):
+        """``haze``: :class:`marsopnav.scenes.haze_single_scatter.HazeTables` to render the haze with, or ``None``."""
         import drjit as dr
 
         self.mi, self.dr, self.bsdf = mi, dr, bsdf
@@ -196,6 +220,37 @@ class ConvexDiskKernel:
         self._guide = [mi.UInt32(np.ascontiguousarray(g)) for g in tab.guide]
         self._weights = [mi.Float(np.ascontiguousarray(w, dtype=np.float32)) for w in tab.weights]
         self._nets: dict = {}
+        self._haze = None if haze is None else self._upload_haze(haze)
+
+    def _upload_haze(self, tables) -> dict:
+        """The haze tables as Dr.Jit arrays, with the grid constants the look-ups need."""
+        mi = self.mi
+        shell = tables.shell
+
+        def grid(t):
+            return {
+                "values": mi.Float(np.ascontiguousarray(t.values, dtype=np.float32).ravel()),
+                "n_h": t.values.shape[0],
+                "n_mu": t.values.shape[1],
+                "h_scale": (t.values.shape[0] - 1) / float(t.h_km[-1] - t.h_km[0]),
+                "mu0": float(t.mu[0]),
+                "mu_scale": (t.values.shape[1] - 1) / float(t.mu[-1] - t.mu[0]),
+            }
+
+        return {
+            "T": grid(tables.transmittance),
+            "Psi": grid(tables.multiple),
+            "sky": mi.Float(np.asarray(tables.sky_irradiance, dtype=np.float32)),
+            "sky_mu0": float(tables.sky_mu[0]),
+            "sky_scale": (len(tables.sky_mu) - 1) / float(tables.sky_mu[-1] - tables.sky_mu[0]),
+            "sigma": mi.Float(np.asarray(shell.extinction_per_km, dtype=np.float32)),
+            "layers": len(shell.extinction_per_km),
+            "top_km": shell.top_km,
+            "omega": shell.single_scattering_albedo,
+            "kept": 1.0 - shell.forward_fraction,
+            "g": shell.asymmetry,
+            "shell_radii_km": tuple(r + shell.top_km for r in self.radii_km),
+        }
 
     # -- per-frame values ---------------------------------------------------------------------------------------
     def _frame(self, intr, camera_position_b_km, dcm_bc, sun_direction_b, seed):
@@ -223,17 +278,22 @@ class ConvexDiskKernel:
         d = mi.Vector3f(*[m[r][0] * dc[0] + m[r][1] * dc[1] + m[r][2] for r in range(3)])
         return mi.Vector3f(*f["o"]), d
 
-    def _hit(self, o, d):
-        """Distance along ``d`` to the ellipsoid's near side (in units of ``|d|``) and whether it hits."""
+    def _intersect(self, o, d, radii_km):
+        """Distances along ``d`` (in units of ``|d|``) to the near and far sides of the ellipsoid ``radii_km`` and
+        whether the line meets it."""
         dr, mi = self.dr, self.mi
-        inv_r = mi.Vector3f(*[1.0 / r for r in self.radii_km])
+        inv_r = mi.Vector3f(*[1.0 / r for r in radii_km])
         os_, ds_ = o * inv_r, d * inv_r
         a = dr.squared_norm(ds_)
         b = dr.dot(os_, ds_)
         disc = a - dr.squared_norm(dr.cross(os_, ds_))
-        hit = (disc > 0) & (b < 0)
-        t = (-b - dr.sqrt(dr.maximum(disc, 0.0))) / a
-        return t, hit
+        root = dr.sqrt(dr.maximum(disc, 0.0))
+        return (-b - root) / a, (-b + root) / a, disc > 0
+
+    def _hit(self, o, d):
+        """Distance along ``d`` to the ellipsoid's near side (in units of ``|d|``) and whether it hits."""
+        t, t_far, meets = self._intersect(o, d, self.radii_km)
+        return t, meets & (t > 0)
 
     def _normal(self, p):
         """Outward unit normal of the ellipsoid at surface point ``p`` (frame B)."""
@@ -241,8 +301,9 @@ class ConvexDiskKernel:
         a, b, c = (r * r for r in self.radii_km)
         return dr.normalize(mi.Vector3f(p.x / a, p.y / b, p.z / c))
 
-    def _corners(self, f) -> tuple[np.ndarray, np.ndarray]:
-        """Whether the ray through each pixel corner meets Mars, and meets it lit (``mu0 > 0``): ``(H + 1, W + 1)``."""
+    def _corners(self, f) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+        """Whether the ray through each pixel corner meets Mars, meets it lit (``mu0 > 0``), and (with haze) meets
+        the haze shell: ``(H + 1, W + 1)`` each (the last ``None`` without haze)."""
         dr, mi = self.dr, self.mi
         w1 = self.width_px + 1
         idx = dr.arange(mi.UInt32, w1 * (self.height_px + 1))
@@ -251,9 +312,14 @@ class ConvexDiskKernel:
         o, d = self._ray(f, mi.Float(i) - 0.5, mi.Float(j) - 0.5)
         t, hit = self._hit(o, d)
         lit = hit & (dr.dot(self._normal(o + t * d), mi.Vector3f(*f["sun"])) > 0)
-        dr.eval(hit, lit)
+        shell = None
+        if self._haze is not None:
+            _, t_far, meets = self._intersect(o, d, self._haze["shell_radii_km"])
+            shell = meets & (t_far > 0)
+        dr.eval(hit, lit, *([] if shell is None else [shell]))
         shape = (self.height_px + 1, w1)
-        return np.asarray(hit, dtype=bool).reshape(shape), np.asarray(lit, dtype=bool).reshape(shape)
+        maps = [np.asarray(m, dtype=bool).reshape(shape) for m in (hit, lit)]
+        return maps[0], maps[1], None if shell is None else np.asarray(shell, dtype=bool).reshape(shape)
 
     def wavelengths(self, u):
         """Wavelength (nm, Float) and bin (index into the tables' bins, UInt32) for variates ``u`` in [0, 1)."""
@@ -318,27 +384,94 @@ class ConvexDiskKernel:
         si.wavelengths = mi.Spectrum(*lam)
         wo = si.sh_frame.to_local(mi.Vector3f(*f["sun"]))
         value = self.bsdf.eval(mi.BSDFContext(), si, wo, hit)
+        active = hit
+        if self._haze is not None:
+            u_haze = (mi.Float((s + shift_y % spp) % spp) + rng.next_float32()) * (1.0 / spp)
+            value, active = self._hazy(f, o, d, t, hit, n_b, si, value, rng, u_haze)
         acc = []
         for c in range(self.n_channels):
             total = mi.Float(0.0)
             for k in range(4):
-                w = dr.gather(mi.Float, self._weights[c], bins[k], hit)
+                w = dr.gather(mi.Float, self._weights[c], bins[k], active)
                 if c % 2 == 1:
                     w = w * lam[k] * (1.0 / self.lambda_ref_nm)
                 total += value[k] * w
-            acc.append(dr.select(hit, total, 0.0))
+            acc.append(dr.select(active, total, 0.0))
         dr.eval(*acc)  # one kernel for all channels
         out = [dr.block_sum(a, spp) * (1.0 / (4 * spp)) for a in acc]
         dr.eval(*out)
         return np.stack([np.asarray(v, dtype=np.float32) for v in out], axis=-1)
 
+    def _lookup(self, tab: dict, h_km, mu):
+        """Bilinear look-up of a ``(h, mu)`` table (:func:`marsopnav.scenes.haze_single_scatter.bilinear`)."""
+        dr, mi = self.dr, self.mi
+        nh, nm = tab["n_h"], tab["n_mu"]
+        fh = dr.clip(h_km * tab["h_scale"], 0.0, nh - 1.0)
+        fm = dr.clip((mu - tab["mu0"]) * tab["mu_scale"], 0.0, nm - 1.0)
+        i0 = dr.minimum(mi.UInt32(fh), nh - 2)
+        j0 = dr.minimum(mi.UInt32(fm), nm - 2)
+        a, b = fh - mi.Float(i0), fm - mi.Float(j0)
+        idx = i0 * nm + j0
+        v = tab["values"]
+        v00, v01 = dr.gather(mi.Float, v, idx), dr.gather(mi.Float, v, idx + 1)
+        v10, v11 = dr.gather(mi.Float, v, idx + nm), dr.gather(mi.Float, v, idx + nm + 1)
+        return (1.0 - a) * (v00 + b * (v01 - v00)) + a * (v10 + b * (v11 - v10))
+
+    def _hazy(self, f, o, d, t, hit, n_b, si, value, rng, u):
+        """The haze of the module docstring for one sample per lane: the surface's value (``f mu0``, Spectrum)
+        attenuated and sky-lit, plus the haze along the ray (``u``: the nodes' offset variate). Returns the lane's
+        radiance per unit irradiance and the lanes that see something (the surface or the shell)."""
+        dr, mi = self.dr, self.mi
+        hz = self._haze
+        sun = mi.Vector3f(*f["sun"])
+        d_len = dr.norm(d)
+        dh = d / d_len
+        mu0, mu = dr.dot(n_b, sun), -dr.dot(n_b, dh)
+        tab_t = hz["T"]
+        # The sky's light on the surface: an isotropic sky of irradiance E_sky(mu0) on a cosine-weighted BSDF sample
+        # (the sample's weight is pi f).
+        _, weight = self.bsdf.sample(
+            mi.BSDFContext(), si, rng.next_float32(), mi.Point2f(rng.next_float32(), rng.next_float32()), hit
+        )
+        fs = dr.clip((mu0 - hz["sky_mu0"]) * hz["sky_scale"], 0.0, dr.width(hz["sky"]) - 1.0)
+        k0 = dr.minimum(mi.UInt32(fs), dr.width(hz["sky"]) - 2)
+        e0, e1 = dr.gather(mi.Float, hz["sky"], k0), dr.gather(mi.Float, hz["sky"], k0 + 1)
+        e_sky = e0 + (fs - mi.Float(k0)) * (e1 - e0)
+        surface = (value * self._lookup(tab_t, 0.0, mu0) + weight * (e_sky * (1.0 / math.pi))) * self._lookup(
+            tab_t, 0.0, mu
+        )
+        t_in, t_out, meets = self._intersect(o, d, hz["shell_radii_km"])
+        t_in = dr.maximum(t_in, 0.0)
+        length_km = dr.maximum(dr.select(hit, t, t_out) - t_in, 0.0) * d_len
+        meets = meets & (length_km > 0)
+        g = hz["g"]
+        den = 1.0 + g * g - 2.0 * g * dr.dot(dh, sun)
+        phase = (1.0 - g * g) / (4.0 * math.pi) / (den * dr.sqrt(den))
+        inv_r = mi.Vector3f(*[1.0 / r for r in self.radii_km])
+        step_km = length_km * (1.0 / HAZE_NODES)
+        start_km = t_in * d_len
+        layers, top = hz["layers"], hz["top_km"]
+        total = mi.Float(0.0)
+        for k in range(HAZE_NODES):
+            p = o + dh * (start_km + (k + u) * step_km)
+            r = dr.norm(p)
+            h = r * (1.0 - 1.0 / dr.norm(p * inv_r))
+            mu_s, mu_c = dr.dot(p, sun) / r, -dr.dot(p, dh) / r
+            layer = dr.minimum(mi.UInt32(dr.maximum(h, 0.0) * (layers / top)), layers - 1)
+            sigma = dr.select(h < top, dr.gather(mi.Float, hz["sigma"], layer), 0.0)
+            source = self._lookup(tab_t, h, mu_s) * phase + self._lookup(hz["Psi"], h, mu_s) * hz["kept"]
+            total += sigma * source * self._lookup(tab_t, h, mu_c)
+        haze = dr.select(meets, total * (hz["omega"] * step_km), 0.0)
+        return dr.select(hit, surface, 0.0) + haze, hit | meets
+
     def render(self, intr, camera_position_b_km, dcm_bc, sun_direction_b, seed: int) -> np.ndarray:
         """Film channels ``(H, W, C)`` float32 (radiance and photon channel of each response, Sun at 1 au); the
         pixel counts of the last render are kept in :attr:`last_counts`."""
         f = self._frame(intr, camera_position_b_km, dcm_bc, sun_direction_b, seed)
-        interior, edge = classify_pixels(
-            *self._corners(f), tiny_disk_box(intr, camera_position_b_km, dcm_bc, max(self.radii_km))
-        )
+        hit, lit, shell = self._corners(f)
+        reach_km = max(self.radii_km) + (0.0 if self._haze is None else self._haze["top_km"])
+        tiny = tiny_disk_box(intr, camera_position_b_km, dcm_bc, reach_km)
+        interior, edge = classify_pixels(hit, lit, tiny, shell)
         img = np.zeros((self.height_px * self.width_px, self.n_channels), np.float32)
         img[interior] = self._pixels(f, interior, self.spp)
         img[edge] = self._pixels(f, edge, self.edge_spp)

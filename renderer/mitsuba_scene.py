@@ -25,7 +25,8 @@ BSDF and the layer's medium inside.
 
 ``SceneSpec.method = "convex"`` (:func:`resolve_method`; the default for the bare ellipsoid in llvm_ad_spectral)
 builds no Mitsuba scene at all: :mod:`marsopnav.renderer.convex_kernel` renders the same film channels with the
-same surface BSDF, analytically and over the disk's pixels only.
+same surface BSDF, analytically and over the disk's pixels only, and renders haze of model ``"single-scatter"``
+with the estimator of :mod:`marsopnav.scenes.haze_single_scatter` (its ground the law's Bond albedo at V).
 """
 
 from __future__ import annotations
@@ -37,6 +38,8 @@ import numpy as np
 
 from marsopnav.scenes.atmosphere import DustHaze, layer_boundaries_km, layer_extinction_per_km
 from marsopnav.scenes.constants import PLANCK_J_S, SPEED_OF_LIGHT_M_PER_S
+from marsopnav.scenes.haze_single_scatter import haze_tables
+from marsopnav.scenes.phase_curve import bond_albedo
 from marsopnav.scenes.photometry import PhotometricLaw
 from marsopnav.scenes.shape import ellipsoid_mesh
 from marsopnav.scenes.spectra import GRID_NM, solar_irradiance_1au
@@ -89,24 +92,33 @@ class MethodUnavailable(ValueError):
     """``render.method = "convex"`` asked for a scene it cannot render."""
 
 
-def resolve_method(requested: str, variant: str, has_haze: bool, has_dem: bool) -> str:
+def resolve_method(requested: str, variant: str, has_haze: bool, has_dem: bool, haze_model: str = "volumetric") -> str:
     """The render method for ``render.method = requested``.
 
-    ``auto`` takes the convex kernel for the bare ellipsoid (no haze, no relief) in ``llvm_ad_spectral``, and
-    Mitsuba's integrators otherwise (haze, relief, the scalar variant, and ``cuda_ad_spectral``, whose path this
-    project has not measured with the kernel). ``convex`` insists on the kernel (any JIT variant).
+    ``auto`` takes the convex kernel for the bare ellipsoid (no volumetric haze, no relief) in ``llvm_ad_spectral``,
+    and Mitsuba's integrators otherwise (volumetric haze, relief, the scalar variant, and ``cuda_ad_spectral``, whose
+    path this project has not measured with the kernel). ``convex`` insists on the kernel (any JIT variant). Haze of
+    ``haze_model = "single-scatter"`` is the kernel's own estimator: only ``convex`` (or ``auto``) renders it.
     """
     if requested not in METHODS:
         raise MethodUnavailable(f"render.method = {requested!r}: expected one of {', '.join(METHODS)}")
     why = (
-        "dust haze needs the volumetric path tracer"
-        if has_haze
-        else "relief shadows itself and needs a mesh"
+        "relief shadows itself and needs a mesh"
         if has_dem
         else "the scalar variant has no vectorized kernel"
         if variant.startswith("scalar")
         else ""
     )
+    if has_haze and haze_model == "single-scatter":
+        if requested == "mitsuba" or why:
+            raise MethodUnavailable(
+                "scene.atmosphere.model = 'single-scatter' is rendered by the convex kernel only"
+                + (f" ({why})" if why else "")
+                + "; use render.method = 'auto' or 'convex', or scene.atmosphere.model = 'volumetric'"
+            )
+        return "convex"
+    if has_haze:
+        why = "dust haze of model 'volumetric' needs the volumetric path tracer"
     if requested == "convex" and why:
         raise MethodUnavailable(f"render.method = 'convex' cannot render this scene: {why}; use 'auto' or 'mitsuba'")
     if requested == "auto":
@@ -248,6 +260,10 @@ class MarsScene:
         shape_for_sampling = reflectance_shape if sampling_shape is None else sampling_shape
         self.kernel = None
         if spec.method == "convex":
+            tables = None
+            if spec.haze is not None:
+                mean_radius_km = float(np.prod(spec.radii_km)) ** (1.0 / 3.0)
+                tables = haze_tables(spec.haze, mean_radius_km, bond_albedo(spec.law, spec.albedo_v))
             self.kernel = ConvexDiskKernel(
                 mi,
                 bsdf,
@@ -260,6 +276,7 @@ class MarsScene:
                 shape_for_sampling,
                 LAMBDA_REF_NM,
                 IMPORTANCE_EXPONENT[spec.spectral_importance],
+                haze=tables,
             )
             self._view = None
             return

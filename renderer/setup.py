@@ -278,7 +278,8 @@ def build_setup(cfg: RenderImageConfig, base_dir: Path | None = None) -> RenderS
     haze = {} if sc.atmosphere is None else {"haze": sc.atmosphere.build(), "haze_max_depth": sc.atmosphere.max_depth}
     variant = resolve_variant(rd.variant)
     try:
-        method = resolve_method(rd.method, variant, sc.atmosphere is not None, dem is not None)
+        haze_model = "volumetric" if sc.atmosphere is None else sc.atmosphere.model
+        method = resolve_method(rd.method, variant, sc.atmosphere is not None, dem is not None, haze_model)
     except MethodUnavailable as exc:
         raise ConfigError(str(exc)) from None
     spec = SceneSpec(

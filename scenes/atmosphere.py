@@ -9,6 +9,11 @@ al. 1999; Wolff et al. 2009). Spectrally flat here: extinction, albedo and asymm
 The render uses ``layers`` nested shells of equal thickness, each with its layer's mean extinction, so every layer's
 optical depth is exact. Equal thickness (7.5 km for the defaults) rather than equal optical depth keeps the layers
 thick compared with the renderer's ray offsets (:func:`layer_extinction_per_km`).
+
+Two models render the same layered medium (``model``): ``"volumetric"``, Mitsuba's volumetric path tracer through
+the layer shells (every order of scattering, noisy, about 30 times a clear render), and ``"single-scatter"``, the
+estimator of :mod:`marsopnav.scenes.haze_single_scatter` in the convex kernel (single scattering integrated along
+each ray, an approximate multiple-scattering term and the sky's light on the surface).
 """
 
 from __future__ import annotations
@@ -16,6 +21,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+
+#: The haze's render models (module docstring).
+MODELS = ("volumetric", "single-scatter")
 
 
 @dataclass(frozen=True)
@@ -28,6 +36,8 @@ class DustHaze:
     asymmetry: float = 0.65
     top_km: float = 60.0
     layers: int = 8
+    #: ``"volumetric"`` or ``"single-scatter"`` (see the module docstring).
+    model: str = "volumetric"
 
     def check(self) -> None:
         for name in ("optical_depth", "scale_height_km", "top_km"):
@@ -41,6 +51,8 @@ class DustHaze:
             raise ValueError(f"scene.atmosphere.asymmetry = {self.asymmetry} must be in (-1, 1)")
         if not 1 <= self.layers <= 64:
             raise ValueError(f"scene.atmosphere.layers = {self.layers} must be in 1..64")
+        if self.model not in MODELS:
+            raise ValueError(f"scene.atmosphere.model = {self.model!r}: expected one of {', '.join(MODELS)}")
 
 
 def surface_extinction_per_km(haze: DustHaze) -> float:

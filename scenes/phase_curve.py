@@ -125,6 +125,16 @@ def geometric_albedo(law: PhotometricLaw, albedo=1.0, n: int = 64) -> float:
     return float(disk_integrated_reflectance(law, 0.0, albedo, n))
 
 
+@functools.lru_cache(maxsize=16)
+def bond_albedo(law: PhotometricLaw, albedo: float = 1.0, n: int = 32) -> float:
+    """Spherical (Bond) albedo ``A = p q = 2 int_0^pi p Phi(alpha) sin(alpha) d alpha`` (Russell 1916), by
+    ``n``-point Gauss-Legendre in phase; a Lambert sphere gives its albedo."""
+    x, w = np.polynomial.legendre.leggauss(n)
+    alpha = 0.5 * np.pi * (x + 1.0)
+    p_phi = disk_integrated_reflectance(law, np.degrees(alpha), albedo, n)
+    return float(np.sum(w * 0.5 * np.pi * 2.0 * p_phi * np.sin(alpha)))
+
+
 def albedo_for_geometric(law: PhotometricLaw, p: float, n: int = 64, albedo_max: float = 1.0) -> float:
     """The law's albedo parameter (in (0, ``albedo_max``]) whose geometric albedo is ``p``; a 1-D root find.
 

@@ -1,0 +1,387 @@
+"""A fast estimator of Mars' dust haze: single scattering along each ray plus an approximate multiple-scattering term.
+
+The haze is the layered shell of :mod:`marsopnav.scenes.atmosphere` (``layers`` shells of equal thickness, each
+homogeneous with its layer's mean extinction: the medium Mitsuba's volumetric path tracer renders), here over a
+sphere of radius ``radius_km``. Every quantity is per unit solar irradiance (the haze is spectrally flat, so the
+solar spectrum multiplies the result) and the geometry of a point is its height ``h_km`` above the sphere and the
+cosine ``mu`` between the local vertical (the radial direction) and a direction.
+
+Radiance reaching the camera along a ray (direction ``d``, unit; the Sun towards ``s``), from the formal solution
+of the transfer equation with the source split into orders (Chandrasekhar 1960, *Radiative Transfer*):
+
+    L = T(p, -d) [f mu0 T(p, s) + E_sky(mu0) A_h(mu) / pi]                    (the surface, if the ray hits it at p)
+      + integral over the ray in the shell of omega sigma(y) T(y, -d) [T(y, s) P(s . d) / (4 pi) + (1 - f) Psi(y)] dt
+
+* Forward peak: the dust's HG phase function (``g`` about 0.65) sends much of the light it scatters within 20-30 deg
+  of its path, so every transmittance ``T`` is delta scaled (Joseph, Wiscombe and Weinman 1976, J. Atmos. Sci.
+  33, 2452): the fraction ``f = g^2`` of the scattering counts as unscattered, the attenuation is
+  ``sigma (1 - omega f)`` (:attr:`Shell.attenuation_per_km`), and the diffuse light (the multiple-scattering and
+  sky terms) is scattered with ``omega sigma (1 - f)`` and the remaining phase function, HG with
+  ``g' = g / (1 + g)`` (:func:`truncated_scattering`). The single scattering towards the camera keeps the exact
+  phase function (the TMS correction of Nakajima and Tanaka 1988, JQSRT 40, 51).
+* ``T(y, u) = exp(-tau')`` from ``y`` along ``u`` to space, 0 where the planet is in the way: the exact slant column
+  through the layered spherical shells (:func:`optical_depth_to_space`, tabulated over ``(h, mu)`` by
+  :func:`transmittance_table`; a spherical Chapman-type column, not the plane-parallel ``tau / mu``); towards the
+  camera, ``T(y, -d)`` is the path back along the ray.
+* ``P`` the Henyey-Greenstein phase function (:func:`henyey_greenstein`) of the scattering angle, ``cos = s . d``.
+* ``Psi(h, mu_s)``, sr^-1: the radiance scattered a second time and more per unit (diffuse) scattering coefficient,
+  after Hillaire (2020, "A Scalable and Production Ready Sky and Atmosphere Rendering Technique", Computer
+  Graphics Forum 39(4), 13-22): at each point the second-order radiance ``L_2`` is integrated over the sphere of
+  directions (the first scattering with the truncated phase function, the ground a Lambert surface of the
+  tables' ``ground_albedo`` lit by the attenuated Sun), and the higher orders are summed as a geometric series
+  ``L_2 / (1 - f_ms)``, with ``f_ms`` the fraction of isotropically scattered light scattered again on its way out
+  (:func:`multiple_scattering_table`). The orders past the second are isotropic there.
+* ``E_sky(mu0)`` the diffuse sky irradiance on the ground (the truncated single scattering and ``Psi`` integrated
+  over the upper hemisphere, :func:`sky_irradiance_table`), which lights the surface as an isotropic sky; ``A_h(mu)``
+  is the surface's directional-hemispherical albedo towards the camera (for the renderer: one cosine-weighted BSDF
+  sample per camera sample).
+
+The choice of these approximations (delta scaling on every path, isotropic higher orders in the truncated medium)
+was made against Mitsuba's volumetric path tracer (``bench/haze.py``; variants with the similarity transform for
+the higher orders or without delta scaling missed it by 4-13 % in flux).
+
+Ellipsoid: the kernel (:mod:`marsopnav.renderer.convex_kernel`) takes the height of a point above the ellipsoid
+along its radius and the cosines against the radial direction, and evaluates these tables built for the sphere
+of the ellipsoid's mean radius; Mars' flattening (0.6 %) changes a slant column by well under 1 %.
+
+Units: km, km^-1, radiance per unit irradiance in sr^-1. Pure NumPy functions; the kernel evaluates the tables.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .atmosphere import DustHaze, layer_boundaries_km, layer_extinction_per_km
+
+#: Lowest ``mu`` of the transmittance tables: below it every ray from inside a 200 km shell meets the planet.
+MU_MIN = -0.25
+
+
+@dataclass(frozen=True)
+class Shell:
+    """The layered haze over a sphere: radius (km), layer boundaries ``(N + 1,)`` (km above it), extinction per
+    layer ``(N,)`` (km^-1), single-scattering albedo, HG asymmetry and the forward-peak fraction ``f`` of the
+    delta scaling (module docstring)."""
+
+    radius_km: float
+    boundaries_km: np.ndarray
+    extinction_per_km: np.ndarray
+    single_scattering_albedo: float
+    asymmetry: float
+    forward_fraction: float = 0.0
+
+    @property
+    def top_km(self) -> float:
+        return float(self.boundaries_km[-1])
+
+    @property
+    def attenuation_per_km(self) -> np.ndarray:
+        """The delta-scaled extinction ``sigma (1 - omega f)`` that every transmittance here uses, km^-1."""
+        return self.extinction_per_km * (1.0 - self.single_scattering_albedo * self.forward_fraction)
+
+
+def shell_of(haze: DustHaze, radius_km: float, forward_fraction: float = 0.0) -> Shell:
+    """The :class:`Shell` of ``haze`` over a sphere of ``radius_km`` (the layers' exact optical depths), with the
+    delta scaling's forward-peak fraction ``forward_fraction`` (0: none)."""
+    haze.check()
+    return Shell(
+        float(radius_km),
+        layer_boundaries_km(haze),
+        layer_extinction_per_km(haze),
+        float(haze.single_scattering_albedo),
+        float(haze.asymmetry),
+        float(forward_fraction),
+    )
+
+
+def henyey_greenstein(cos_theta, g: float):
+    """Henyey-Greenstein phase function ``(1 - g^2) / (1 + g^2 - 2 g cos theta)^1.5``, normalised to 4 pi over the
+    sphere (divide by 4 pi for sr^-1); ``theta`` the scattering angle (0: forward), ``g > 0`` forward scattering
+    (Henyey and Greenstein 1941, ApJ 93, 70; Mitsuba's ``hg`` with the same ``g``)."""
+    c = np.asarray(cos_theta, dtype=float)
+    den = 1.0 + g * g - 2.0 * g * c
+    return (1.0 - g * g) / (den * np.sqrt(den))
+
+
+def truncated_scattering(shell: Shell) -> tuple[float, float]:
+    """The diffuse source of the delta-scaled medium: the factor ``1 - f`` on the scattering coefficient and the
+    asymmetry ``g' = (g - f) / (1 - f)`` of the phase function left when the forward peak ``f`` is taken out
+    (Joseph, Wiscombe and Weinman 1976, J. Atmos. Sci. 33, 2452; ``g' = g / (1 + g)`` for ``f = g^2``)."""
+    f, g = shell.forward_fraction, shell.asymmetry
+    return 1.0 - f, (g - f) / (1.0 - f)
+
+
+def extinction_at_height(shell: Shell, h_km):
+    """Extinction (km^-1) at height ``h_km``: the layer's, 0 below the ground and above the top."""
+    h = np.asarray(h_km, dtype=float)
+    k = np.searchsorted(shell.boundaries_km, h, side="right") - 1
+    inside = (h >= 0.0) & (h < shell.top_km)
+    return np.where(inside, shell.extinction_per_km[np.clip(k, 0, len(shell.extinction_per_km) - 1)], 0.0)
+
+
+def chord_in_sphere_km(r_km, mu, sphere_km):
+    """Length (km) of the half-line from a point at radius ``r_km``, leaving at cosine ``mu`` to the radial
+    direction, that lies inside the sphere of radius ``sphere_km``."""
+    r, mu = np.asarray(r_km, dtype=float), np.asarray(mu, dtype=float)
+    b = r * mu
+    disc = b * b - (r * r - sphere_km * sphere_km)
+    root = np.sqrt(np.maximum(disc, 0.0))
+    return np.where(disc > 0.0, np.maximum(-b + root, 0.0) - np.maximum(-b - root, 0.0), 0.0)
+
+
+def hits_ground(shell: Shell, h_km, mu):
+    """Whether the half-line from height ``h_km`` at cosine ``mu`` meets the sphere (the planet's shadow)."""
+    r = shell.radius_km + np.maximum(np.asarray(h_km, dtype=float), 0.0)
+    mu = np.asarray(mu, dtype=float)
+    return (mu < 0.0) & (r * r * (1.0 - mu * mu) < shell.radius_km**2)
+
+
+def optical_depth_to_space(shell: Shell, h_km, mu):
+    """(Delta-scaled) optical depth from height ``h_km`` along the direction of cosine ``mu`` to space, exact for the
+    layered spherical shells (with :attr:`Shell.attenuation_per_km`):
+    ``sum_k sigma_k (chord(r_k) - chord(r_{k-1}))`` with ``chord(r)`` the length of the path inside
+    the sphere of radius ``r`` (:func:`chord_in_sphere_km`); ``inf`` where the path meets the planet."""
+    h = np.maximum(np.asarray(h_km, dtype=float), 0.0)
+    mu = np.asarray(mu, dtype=float)
+    r = shell.radius_km + h
+    tau = np.zeros(np.broadcast(h, mu).shape)
+    inner = chord_in_sphere_km(r, mu, shell.radius_km)
+    for k, sigma in enumerate(shell.attenuation_per_km):
+        outer = chord_in_sphere_km(r, mu, shell.radius_km + shell.boundaries_km[k + 1])
+        tau = tau + sigma * (outer - inner)
+        inner = outer
+    return np.where(hits_ground(shell, h, mu), np.inf, tau)
+
+
+@dataclass(frozen=True)
+class Table2D:
+    """Values on a regular grid of height (km, ``(n_h,)``) and cosine (``(n_mu,)``), ``values`` ``(n_h, n_mu)``,
+    read with bilinear interpolation (:meth:`__call__`; clamped at the edges)."""
+
+    h_km: np.ndarray
+    mu: np.ndarray
+    values: np.ndarray
+
+    def __call__(self, h_km, mu):
+        return bilinear(self, h_km, mu)
+
+
+def bilinear(table: Table2D, h_km, mu):
+    """Bilinear interpolation in ``table`` (the scheme the kernel repeats in Dr.Jit), clamped to the grid."""
+    nh, nm = table.values.shape
+    fh = np.clip((np.asarray(h_km, float) - table.h_km[0]) / (table.h_km[-1] - table.h_km[0]) * (nh - 1), 0, nh - 1)
+    fm = np.clip((np.asarray(mu, float) - table.mu[0]) / (table.mu[-1] - table.mu[0]) * (nm - 1), 0, nm - 1)
+    i0 = np.minimum(np.floor(fh).astype(int), nh - 2)
+    j0 = np.minimum(np.floor(fm).astype(int), nm - 2)
+    a, b = fh - i0, fm - j0
+    v = table.values
+    return (1 - a) * ((1 - b) * v[i0, j0] + b * v[i0, j0 + 1]) + a * ((1 - b) * v[i0 + 1, j0] + b * v[i0 + 1, j0 + 1])
+
+
+def transmittance_table(shell: Shell, n_h: int = 241, n_mu: int = 1201) -> Table2D:
+    """``exp(-tau)`` of :func:`optical_depth_to_space` on ``h`` in [0, top] and ``mu`` in [:data:`MU_MIN`, 1]
+    (0 where the planet blocks the path). The default grid (0.25 km by 0.001) interpolates it to about 1e-3."""
+    h = np.linspace(0.0, shell.top_km, n_h)
+    mu = np.linspace(MU_MIN, 1.0, n_mu)
+    return Table2D(h, mu, np.exp(-optical_depth_to_space(shell, h[:, None], mu[None, :])))
+
+
+def _directions(n_mu: int, n_phi: int, upper_only: bool = False):
+    """Quadrature over directions: Gauss-Legendre in the cosine to the vertical (the whole sphere, or the upper
+    hemisphere), midpoints in azimuth over [0, pi] (the fields here are symmetric about the Sun's vertical plane);
+    returns the unit vectors ``(M, 3)`` (vertical +z, Sun in the x-z plane) and weights summing to 4 pi (2 pi)."""
+    x, w = np.polynomial.legendre.leggauss(n_mu)
+    if upper_only:
+        x, w = 0.5 * (x + 1.0), 0.5 * w
+    phi = (np.arange(n_phi) + 0.5) * np.pi / n_phi
+    c = np.repeat(x, n_phi)
+    sn = np.sqrt(np.maximum(1.0 - c * c, 0.0))
+    p = np.tile(phi, n_mu)
+    dirs = np.stack([sn * np.cos(p), sn * np.sin(p), c], axis=1)
+    return dirs, np.repeat(w, n_phi) * (2.0 * np.pi / n_phi)
+
+
+def _march(shell: Shell, h_km: float, dirs: np.ndarray, n_steps: int):
+    """Midpoints along each direction from height ``h_km`` to the ground or the top: positions relative to the
+    sphere's centre ``(M, S, 3)`` (the start on +z), step lengths ``(M,)``, the ground-hit mask ``(M,)`` and the
+    ground point ``(M, 3)``."""
+    r0 = shell.radius_km + h_km
+    outer = shell.radius_km + shell.top_km
+    mu = dirs[:, 2]
+    b = r0 * mu
+    ground = hits_ground(shell, h_km, mu)
+    disc_g = np.maximum(b * b - (r0 * r0 - shell.radius_km**2), 0.0)
+    t_ground = -b - np.sqrt(disc_g)
+    t_top = -b + np.sqrt(np.maximum(b * b - (r0 * r0 - outer * outer), 0.0))
+    t_end = np.where(ground, t_ground, t_top)
+    dt = t_end / n_steps
+    t = (np.arange(n_steps) + 0.5)[None, :] * dt[:, None]
+    start = np.array([0.0, 0.0, r0])
+    pts = start + t[..., None] * dirs[:, None, :]
+    return pts, dt, ground, start + t_end[:, None] * dirs
+
+
+def _local(shell: Shell, pts: np.ndarray, sun: np.ndarray):
+    """Height (km) and the cosine of the Sun to the local vertical at points ``(..., 3)``."""
+    r = np.linalg.norm(pts, axis=-1)
+    return r - shell.radius_km, (pts @ sun) / r
+
+
+@dataclass(frozen=True)
+class HazeTables:
+    """What the estimator evaluates: the shell, its transmittance ``T(h, mu)``, the multiple-scattering term
+    ``Psi(h, mu_s)`` (sr^-1) and the sky irradiance on the ground ``E_sky(mu0)`` (per unit solar irradiance) on
+    ``sky_mu``; ``ground_albedo`` is the Lambert albedo the multiple-scattering term assumed for the ground."""
+
+    shell: Shell
+    transmittance: Table2D
+    multiple: Table2D
+    sky_mu: np.ndarray
+    sky_irradiance: np.ndarray
+    ground_albedo: float
+
+    def sky(self, mu0):
+        """``E_sky(mu0)`` by linear interpolation (clamped)."""
+        return np.interp(np.asarray(mu0, float), self.sky_mu, self.sky_irradiance)
+
+
+def multiple_scattering_table(
+    shell: Shell,
+    transmittance: Table2D,
+    ground_albedo: float,
+    n_h: int = 13,
+    n_mu: int = 41,
+    n_dir_mu: int = 16,
+    n_dir_phi: int = 12,
+    n_steps: int = 40,
+) -> Table2D:
+    """``Psi(h, mu_s)`` (sr^-1) of the module docstring (Hillaire 2020, eqs. 6-10, with the delta-scaled medium),
+    on ``h`` in [0, top], ``mu_s`` in [:data:`MU_MIN`, 1]: ``Psi = L_2 / (1 - f_ms)`` with, per unit solar
+    irradiance and ``T`` the delta-scaled transmittance,
+
+    ``L_2 = (1 / 4 pi) int dw [int omega' sigma T(x, y) T(y, s) P'(s . w) / (4 pi) dt``
+    ``+ T(x, g) (A / pi) mu0_g T(g, s)]``,
+    ``f_ms = (1 / 4 pi) int dw int omega' sigma T(x, y) dt``, ``omega' = omega (1 - f)``, ``P'`` HG with ``g'``.
+    Directions: Gauss-Legendre in the cosine times midpoints in azimuth; ``n_steps`` midpoints along each.
+    """
+    omega = shell.single_scattering_albedo
+    scaled = 1.0 - omega * shell.forward_fraction
+    kept, g_diffuse = truncated_scattering(shell)
+    dirs, wdir = _directions(n_dir_mu, n_dir_phi)
+    hs = np.linspace(0.0, shell.top_km, n_h)
+    mus = np.linspace(MU_MIN, 1.0, n_mu)
+    out = np.zeros((n_h, n_mu))
+    for i, h in enumerate(hs):
+        pts, dt, ground, gpt = _march(shell, h, dirs, n_steps)
+        hy = np.linalg.norm(pts, axis=-1) - shell.radius_km
+        step_tau = extinction_at_height(shell, hy) * dt[:, None]
+        tau_mid = np.cumsum(step_tau, axis=1) - 0.5 * step_tau
+        t_xy = np.exp(-scaled * tau_mid)
+        t_xg = np.exp(-scaled * np.sum(step_tau, axis=1))
+        f_ms = np.sum(wdir * np.sum(omega * kept * step_tau * t_xy, axis=1)) / (4 * np.pi)
+        gr = np.linalg.norm(gpt, axis=-1)
+        for j, mu_s in enumerate(mus):
+            sun = np.array([math.sqrt(max(1.0 - mu_s * mu_s, 0.0)), 0.0, mu_s])
+            hh, ms = _local(shell, pts, sun)
+            phase = kept * henyey_greenstein(dirs @ sun, g_diffuse)[:, None] / (4 * np.pi)
+            single = np.sum(omega * step_tau * t_xy * transmittance(hh, ms) * phase, axis=1)
+            mu0g = (gpt @ sun) / gr
+            lit_ground = np.where(ground, t_xg * ground_albedo / np.pi * np.maximum(mu0g, 0.0), 0.0)
+            lit_ground = lit_ground * transmittance(0.0, mu0g)
+            out[i, j] = np.sum(wdir * (single + lit_ground)) / (4 * np.pi) / (1.0 - f_ms)
+    return Table2D(hs, mus, out)
+
+
+def sky_irradiance_table(
+    shell: Shell,
+    transmittance: Table2D,
+    multiple: Table2D,
+    n_mu0: int = 61,
+    n_dir_mu: int = 20,
+    n_dir_phi: int = 36,
+    n_steps: int = 48,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Diffuse irradiance on the ground per unit solar irradiance, ``E_sky(mu0) = int_{2 pi} L_sky(w) mu dw``, with
+    ``L_sky(w) = int omega sigma T(x, y) [T_s(y) P(s . w) / (4 pi) + Psi(y)] dt`` along the upward direction ``w``;
+    ``mu0`` in [:data:`MU_MIN`, 1] (below 0: twilight, the Sun under the horizon). Returns ``(mu0, E_sky)``."""
+    omega = shell.single_scattering_albedo
+    dirs, wdir = _directions(n_dir_mu, n_dir_phi, upper_only=True)
+    pts, dt, _, _ = _march(shell, 0.0, dirs, n_steps)
+    hy = np.linalg.norm(pts, axis=-1) - shell.radius_km
+    step_tau = extinction_at_height(shell, hy) * dt[:, None]
+    scaled = 1.0 - omega * shell.forward_fraction
+    kept, g_diffuse = truncated_scattering(shell)
+    t_xy = np.exp(-scaled * (np.cumsum(step_tau, axis=1) - 0.5 * step_tau))
+    mu0s = np.linspace(MU_MIN, 1.0, n_mu0)
+    out = np.zeros(n_mu0)
+    for j, mu_s in enumerate(mu0s):
+        sun = np.array([math.sqrt(max(1.0 - mu_s * mu_s, 0.0)), 0.0, mu_s])
+        hh, ms = _local(shell, pts, sun)
+        phase = kept * henyey_greenstein(dirs @ sun, g_diffuse)[:, None] / (4 * np.pi)
+        source = transmittance(hh, ms) * phase + multiple(hh, ms)
+        radiance = np.sum(omega * step_tau * t_xy * source, axis=1)
+        out[j] = np.sum(wdir * radiance * dirs[:, 2])
+    return mu0s, out
+
+
+@functools.lru_cache(maxsize=8)
+def haze_tables(haze: DustHaze, radius_km: float, ground_albedo: float) -> HazeTables:
+    """All the tables of ``haze`` over a sphere of ``radius_km`` with a Lambert ground of ``ground_albedo``, delta
+    scaled with ``f = g^2`` (delta-Eddington; module docstring); cached: about a second of NumPy."""
+    shell = shell_of(haze, radius_km, float(haze.asymmetry) ** 2)
+    trans = transmittance_table(shell)
+    ms = multiple_scattering_table(shell, trans, ground_albedo)
+    mu0, sky = sky_irradiance_table(shell, trans, ms)
+    return HazeTables(shell, trans, ms, mu0, sky, float(ground_albedo))
+
+
+def ray_segments(shell: Shell, origins_km: np.ndarray, directions: np.ndarray):
+    """Entry and exit distances (km) of rays (origins ``(N, 3)`` from the sphere's centre, unit directions) through
+    the shell, and whether each ends on the ground (then the exit is the ground hit). Rays that miss the shell get
+    an empty segment."""
+    o, d = np.asarray(origins_km, float), np.asarray(directions, float)
+    b = np.sum(o * d, axis=-1)
+    oo = np.sum(o * o, axis=-1)
+    outer = shell.radius_km + shell.top_km
+    disc_o = b * b - (oo - outer * outer)
+    disc_g = b * b - (oo - shell.radius_km**2)
+    t_in = np.maximum(-b - np.sqrt(np.maximum(disc_o, 0.0)), 0.0)
+    t_out = -b + np.sqrt(np.maximum(disc_o, 0.0))
+    ground = (disc_g > 0.0) & (-b - np.sqrt(np.maximum(disc_g, 0.0)) > 0.0)
+    t_out = np.where(ground, -b - np.sqrt(np.maximum(disc_g, 0.0)), t_out)
+    t_out = np.where(disc_o > 0.0, t_out, t_in)
+    return t_in, np.maximum(t_out, t_in), ground
+
+
+def haze_radiance(
+    tables: HazeTables, origins_km, directions, sun, n_nodes: int = 400, exact: bool = False, multiple: bool = True
+):
+    """The haze's own radiance per unit solar irradiance (sr^-1) along rays (the integral of the module docstring,
+    midpoint rule with ``n_nodes`` nodes over each ray's segment in the shell); ``exact`` evaluates the slant
+    columns with :func:`optical_depth_to_space` instead of the table; ``multiple = False`` keeps single scattering
+    only. ``sun`` is the unit vector towards the Sun. Returns ``(N,)``."""
+    shell = tables.shell
+    o, d = np.atleast_2d(np.asarray(origins_km, float)), np.atleast_2d(np.asarray(directions, float))
+    sun = np.asarray(sun, float)
+    t_in, t_out, _ = ray_segments(shell, o, d)
+    dt = (t_out - t_in) / n_nodes
+    t = t_in[:, None] + (np.arange(n_nodes) + 0.5)[None, :] * dt[:, None]
+    p = o[:, None, :] + t[..., None] * d[:, None, :]
+    r = np.linalg.norm(p, axis=-1)
+    h = r - shell.radius_km
+    mu_s = (p @ sun) / r
+    mu_c = -np.sum(p * d[:, None, :], axis=-1) / r
+    if exact:
+        t_s = np.exp(-optical_depth_to_space(shell, h, mu_s))
+        t_c = np.exp(-optical_depth_to_space(shell, h, mu_c))
+    else:
+        t_s, t_c = tables.transmittance(h, mu_s), tables.transmittance(h, mu_c)
+    phase = henyey_greenstein(d @ sun, shell.asymmetry)[:, None] / (4 * np.pi)
+    kept, _ = truncated_scattering(shell)
+    source = t_s * phase + (kept * tables.multiple(h, mu_s) if multiple else 0.0)
+    sig = extinction_at_height(shell, h)
+    return np.sum(shell.single_scattering_albedo * sig * t_c * source, axis=1) * dt

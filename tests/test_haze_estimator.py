@@ -1,0 +1,193 @@
+"""The single-scatter haze estimator (issue 14 part 3): slant columns against closed forms, the tables against the
+exact integrals, the kernel against the NumPy reference of the same integral, and the config's model key.
+
+The check against Mitsuba's volumetric path tracer at two optical depths is `bench/haze.py` (too slow for a unit
+test: the path tracer needs thousands of samples per pixel); its numbers are in the README.
+"""
+
+import math
+
+import numpy as np
+import pytest
+from helpers import setup_from
+
+from marsopnav.renderer.config_schema import ConfigError
+from marsopnav.scenes import haze_single_scatter as hs
+from marsopnav.scenes.atmosphere import DustHaze
+from marsopnav.scenes.spectra import solar_irradiance_1au, spectral_response
+
+R_KM = 3389.5
+
+
+def test_vertical_column_is_the_optical_depth_and_slant_columns_follow_the_sphere():
+    shell = hs.shell_of(DustHaze(optical_depth=0.7), R_KM)
+    assert hs.optical_depth_to_space(shell, 0.0, 1.0) == pytest.approx(0.7, rel=1e-12)
+    # Plane-parallel tau / mu is the flat limit: the sphere's slant column is shorter by about (1 - mu^2) H / (R mu^2)
+    # (first order in H / R), 0.8 % at mu = 0.5 for the shell's effective height near 10 km.
+    slant = float(hs.optical_depth_to_space(shell, 0.0, 0.5))
+    assert 0.99 * 1.4 < slant < 1.4
+    # Down through the planet: blocked; from the top straight down: the whole column again.
+    assert np.isinf(hs.optical_depth_to_space(shell, 0.0, -0.01))
+    assert hs.optical_depth_to_space(shell, 1000.0, -1.0) == np.inf
+    assert hs.optical_depth_to_space(shell, shell.top_km, 1.0) == pytest.approx(0.0, abs=1e-12)
+
+
+def test_homogeneous_shell_chords_are_exact():
+    # One layer: the horizontal column at the ground is sigma times the chord to the top, sqrt((R + H)^2 - R^2).
+    haze = DustHaze(optical_depth=0.4, layers=1, top_km=50.0)
+    shell = hs.shell_of(haze, R_KM)
+    chord = math.sqrt((R_KM + 50.0) ** 2 - R_KM**2)
+    assert hs.optical_depth_to_space(shell, 0.0, 0.0) == pytest.approx(0.4 / 50.0 * chord, rel=1e-9)
+
+
+def test_grazing_column_of_a_fine_exponential_shell_is_chapmans():
+    # Many thin layers approach the exponential profile, whose horizontal column at the ground is
+    # tau sqrt(pi x / 2) (1 + 1 / (8 x)), x = R / H (Chapman 1931 grazing incidence). 1 %: 64 layers of 1.25 km
+    # (each holding its exact optical depth) shift the grazing column by about a tenth of a layer's thickness over
+    # the scale height, 0.5 %.
+    haze = DustHaze(optical_depth=0.5, scale_height_km=11.6, top_km=80.0, layers=64)
+    shell = hs.shell_of(haze, R_KM)
+    x = R_KM / 11.6
+    chapman = math.sqrt(math.pi * x / 2.0) * (1.0 + 1.0 / (8.0 * x))
+    assert hs.optical_depth_to_space(shell, 0.0, 0.0) / 0.5 == pytest.approx(chapman, rel=0.01)
+
+
+@pytest.fixture(scope="module")
+def tables():
+    return hs.haze_tables(DustHaze(optical_depth=0.6), R_KM, 0.2)
+
+
+def test_transmittance_table_interpolates_the_exact_column(tables):
+    rng = np.random.default_rng(1)
+    h = rng.uniform(0.0, 60.0, 4000)
+    mu = rng.uniform(hs.MU_MIN, 1.0, 4000)
+    exact = np.exp(-hs.optical_depth_to_space(tables.shell, h, mu))
+    # The grid (0.25 km by 0.001 in mu) against the column's curvature: 2e-3 absolute for 99 % of the points. A
+    # downward path whose tangent point grazes a layer boundary has a chord with a square-root kink there, and the
+    # path that just misses the planet steps down to 0 between two grid points: there, within 0.02.
+    err = np.abs(tables.transmittance(h, mu) - exact)
+    assert np.mean(err < 2e-3) > 0.99
+    assert err.max() < 0.02
+
+
+def _limb_rays(n: int, heights_km, sun):
+    """Rays from 20,000 km along -x whose tangent points lie at ``heights_km`` above the sphere on +y."""
+    heights_km = np.asarray(heights_km, dtype=float)
+    o = np.stack([np.full(n, 20000.0), R_KM + heights_km, np.zeros(n)], axis=1)
+    d = np.tile([-1.0, 0.0, 0.0], (n, 1))
+    return o, d, np.asarray(sun, dtype=float)
+
+
+def test_thin_haze_single_scattering_is_phase_times_column():
+    # Optically thin: the limb's radiance is omega P(theta) / (4 pi) times the tangent column (Sun overhead the
+    # tangent point, theta = 90 deg), 1 %: the attenuation exp(-tau) of a 1e-4 column and the midpoint rule.
+    haze = DustHaze(optical_depth=1e-4, single_scattering_albedo=0.9, asymmetry=0.6)
+    tab = hs.haze_tables(haze, R_KM, 0.0)
+    o, d, sun = _limb_rays(3, [2.0, 10.0, 30.0], [0.0, 1.0, 0.0])
+    got = hs.haze_radiance(tab, o, d, sun, n_nodes=4000, exact=True, multiple=False)
+    column = 2.0 * hs.optical_depth_to_space(hs.shell_of(haze, R_KM), np.array([2.0, 10.0, 30.0]), 0.0)
+    want = 0.9 * hs.henyey_greenstein(0.0, 0.6) / (4 * math.pi) * column
+    np.testing.assert_allclose(got, want, rtol=0.01)
+
+
+def test_table_and_exact_columns_give_the_same_haze(tables):
+    o, d, sun = _limb_rays(5, [0.5, 5.0, 12.0, 25.0, 45.0], [0.3, 0.9, 0.3])
+    sun = sun / np.linalg.norm(sun)
+    tab = hs.haze_radiance(tables, o, d, sun, n_nodes=2000)
+    exact = hs.haze_radiance(tables, o, d, sun, n_nodes=2000, exact=True)
+    np.testing.assert_allclose(tab, exact, rtol=0.01)
+
+
+def test_multiple_scattering_and_sky_light_are_physical(tables):
+    # The diffuse sky irradiance at an overhead Sun lies between 0 and the light the haze removes from the beam,
+    # 1 - exp(-tau), and grows with the Sun's height; higher orders are positive and vanish far into the night.
+    removed = 1.0 - math.exp(-0.6)
+    assert 0.0 < tables.sky(1.0) < removed
+    assert np.all(np.diff(tables.sky(np.linspace(0.0, 1.0, 11))) > 0)
+    assert np.all(tables.multiple.values >= 0.0)
+    assert tables.multiple(0.0, hs.MU_MIN) < 1e-3 * tables.multiple(0.0, 1.0)
+
+
+def _render(variant, haze: dict, res: int, fov: float, spp: int, look_at=None, sun=(1.0, 0.0, 0.0), law="lambert"):
+    scene = {
+        "albedo_map": "none",
+        "reflectance_spectrum": "flat",
+        "albedo": 0.3,
+        "photometry": law,
+        "radii_km": [R_KM, R_KM, R_KM],
+        "sun_direction": list(sun),
+        "sun_distance_au": 1.0,
+    }
+    if haze:
+        scene["atmosphere"] = haze
+    camera = {
+        "orbit": None,
+        "position_km": [20000.0, 0.0, 0.0],
+        "look_at_km": look_at or [0.0, 0.0, 0.0],
+        "up": [0.0, 0.0, 1.0],
+        "resolution_px": [res, res],
+        "fov_deg": fov,
+        "spectral_response": "flat:500:600",
+    }
+    _, setup = setup_from({"scene": scene, "camera": camera, "render": {"variant": variant, "spp": spp}})
+    return setup, setup.render()
+
+
+def _llvm(fast_variant):
+    if fast_variant != "llvm_ad_spectral":
+        pytest.skip("the convex kernel needs a JIT variant (LLVM)")
+    return fast_variant
+
+
+def test_absorbing_haze_in_the_kernel_dims_the_surface_by_both_slant_paths(fast_variant):
+    variant = _llvm(fast_variant)
+    tau = 0.3
+    args = dict(res=33, fov=5.0, spp=64)
+    _, clear = _render(variant, {}, **args)
+    _, hazy = _render(
+        variant, {"optical_depth": tau, "single_scattering_albedo": 0.0, "model": "single-scatter"}, **args
+    )
+    # Sun behind the camera, near-vertical paths: exp(-2 tau) at the sub-solar point, 0.5 %: the paths lean by up
+    # to 2.5 deg over the 9 x 9 central pixels (0.2 % in 1 / mu) and the sphere's slant column.
+    ratio = hazy.radiance_w_per_m2_sr[12:21, 12:21].mean() / clear.radiance_w_per_m2_sr[12:21, 12:21].mean()
+    assert ratio == pytest.approx(math.exp(-2 * tau), rel=0.005)
+
+
+def test_kernel_haze_beyond_the_limb_matches_the_numpy_integral(fast_variant):
+    variant = _llvm(fast_variant)
+    # Zoomed on the limb at +y (1.3 km per pixel, 1 deg over 48 px): the pixels beyond the limb see the haze alone.
+    limb = [R_KM**2 / 20000.0, R_KM * math.sqrt(1 - (R_KM / 20000.0) ** 2), 0.0]
+    sun = np.array([0.2, 0.9, 0.3])
+    sun /= np.linalg.norm(sun)
+    haze = {"optical_depth": 0.6, "model": "single-scatter"}
+    setup, frame = _render(variant, haze, res=48, fov=0.2, spp=64, look_at=limb, sun=tuple(sun))
+    img = frame.radiance_w_per_m2_sr.astype(np.float64)
+    e_band = float(np.sum(spectral_response("flat:500:600") * solar_irradiance_1au()))
+    intr = setup.intrinsics
+    dcm_bc = setup.dcm_bn @ setup.pose.dcm_cn.T
+    o_b = setup.dcm_bn @ setup.pose.position_km
+    sun_b = setup.dcm_bn @ sun
+    tab = hs.haze_tables(DustHaze(optical_depth=0.6, model="single-scatter"), R_KM, 0.3)
+    ys, xs = np.mgrid[0:48, 0:48]
+    dc = np.stack([(xs - intr.cx_px) / intr.fx_px, (ys - intr.cy_px) / intr.fy_px, np.ones_like(xs, float)], -1)
+    d_b = dc.reshape(-1, 3) @ dcm_bc.T
+    d_b /= np.linalg.norm(d_b, axis=1, keepdims=True)
+    _, _, ground = hs.ray_segments(tab.shell, np.tile(o_b, (len(d_b), 1)), d_b)
+    want = hs.haze_radiance(tab, np.tile(o_b, (len(d_b), 1)), d_b, sun_b, n_nodes=1000).reshape(48, 48)
+    sky = (~ground.reshape(48, 48)) & (want > 0.05 * want.max())
+    assert sky.sum() > 200
+    # 3 % per pixel: a pixel is the mean over its square (the haze's scale height is 9 pixels, so the mean and the
+    # centre value differ by ~1e-3), the kernel's 8 nodes x 64 samples stratified along the ray (~1 %), the
+    # kernel's radial heights over the ellipsoid code path; the sum over the sky region to 1 %.
+    got = img / e_band
+    np.testing.assert_allclose(got[sky], want[sky], rtol=0.03)
+    assert got[sky].sum() == pytest.approx(want[sky].sum(), rel=0.01)
+    # Beyond the shell nothing is lit.
+    assert np.all(img[~sky & (want == 0) & ~ground.reshape(48, 48)] == 0.0)
+
+
+def test_model_key_is_checked_and_the_mitsuba_method_refuses_the_estimator():
+    with pytest.raises(Exception, match="scene.atmosphere.model"):
+        setup_from({"scene": {"atmosphere": {"model": "two-stream"}}})
+    with pytest.raises(ConfigError, match="single-scatter"):
+        setup_from({"scene": {"atmosphere": {"model": "single-scatter"}}, "render": {"method": "mitsuba"}})
