@@ -82,21 +82,34 @@ def register(app: typer.Typer) -> None:
     def validate(
         out_dir: Path = typer.Option(..., "--out", "-o", help="Output directory for report.md and its figures."),
         quick: bool = typer.Option(False, "--quick", help="A reduced run (under a minute; no twin)."),
+        model: Optional[Path] = typer.Option(
+            None, "--model", help="ONNX CNN model for the twin's CNN method (default: the shipped one)."
+        ),
+        heldout: Optional[Path] = typer.Option(
+            None, "--heldout", help="A dataset of renders (e.g. the vmc-sim2real job): the methods' errors on it too."
+        ),
     ):
         """Re-run the project's fidelity checks and write DIR/report.md; exits 1 when a check fails."""
         from marsopnav.cli import out, run_guarded
 
         def run():
+            from marsopnav.scenes.errors import UserInputError
+
             from .validate import run_checks, write_report
 
+            if heldout is not None and not (heldout / "manifest.json").is_file():
+                raise UserInputError(f"--heldout {heldout}: not a dataset (no manifest.json)")
+            if model is not None and not model.is_file():
+                raise UserInputError(f"--model {model}: no such file")
+
             def show(c):
-                colour = {"pass": "green", "fail": "red", "skipped": "yellow"}[c.status]
+                colour = {"pass": "green", "fail": "red", "skipped": "yellow", "reported": "cyan"}[c.status]
                 out.print(
                     f"[{colour}]{c.status:>7}[/] {c.name}: {c.value} (target: {c.target}; {c.seconds:.1f} s)",
                     highlight=False,
                 )
 
-            checks = run_checks(out_dir, quick, show)
+            checks = run_checks(out_dir, quick, show, heldout, str(model) if model else None)
             path = write_report(out_dir, checks, quick)
             out.print(f"report: {path}")
             if any(c.status == "fail" for c in checks):

@@ -58,11 +58,13 @@ def methods_on_renders(directory: Path, limit: int | None = None, model_path: st
         if not lab["valid"]:
             continue
         img = np.asarray(image, dtype=np.float32)
-        grey = demosaic(img).mean(axis=0) if img.ndim == 2 and _is_bayer(directory) else img
+        bayer = img.ndim == 2 and _is_bayer(directory)
+        grey = demosaic(img).mean(axis=0) if bayer else img
         dcm_cn = np.asarray(lab["dcm_cn"], dtype=float).reshape(3, 3)
         sun_n = dcm_cn.T @ np.asarray(lab["sun_direction_cam"], dtype=float)
         dcm_bn = dcm_body_from_inertial(parse_utc(lab["epoch_utc"]).days_tdb_since_j2000)
-        methods = methods_on_frame(grey, intr, dcm_cn, dcm_bn, sun_n, MARS_RADII_KM, model_path)
+        # The CNN sees the image as recorded (the mosaic it learned from), the other methods the demosaiced grey.
+        methods = methods_on_frame(grey, intr, dcm_cn, dcm_bn, sun_n, MARS_RADII_KM, model_path, img if bayer else None)
         truth = {k: float(lab[k]) for k in ("center_x_px", "center_y_px", "radius_px")}
         frames.append(
             {

@@ -22,6 +22,8 @@ from .limb import Circle, edge_scans
 
 #: Rings outside the limb where the halo is measured, px from the limb.
 HALO_RINGS_PX = ((5, 10), (10, 20), (20, 40), (40, 80), (80, 10_000))
+#: Bin edges of the halo's radial profile (px from the limb; about logarithmic, for the figure).
+HALO_PROFILE_EDGES_PX = (2, 3, 4, 6, 8, 11, 16, 23, 32, 45, 64, 90, 128, 180, 256, 360)
 
 
 def radius_map(shape: tuple[int, int], circle: Circle) -> np.ndarray:
@@ -50,6 +52,7 @@ def edge_spread(image: np.ndarray, circle: Circle, angles_rad: np.ndarray) -> di
         return {"n": 0, "width_10_90_px_median": float("nan")}
     w = np.array([r[1] for r in rows])
     prof = np.stack([(r[4] - r[3]) / max(r[2] - r[3], 1e-9) for r in rows])
+    seen = np.isfinite(prof).sum(axis=0)
     return {
         "n": len(rows),
         "width_10_90_px_median": float(np.median(w)),
@@ -57,7 +60,7 @@ def edge_spread(image: np.ndarray, circle: Circle, angles_rad: np.ndarray) -> di
         "width_10_90_px_p90": float(np.percentile(w, 90)),
         "width_10_90_px_spread": float(1.4826 * np.median(np.abs(w - np.median(w)))),
         "offsets_px": offsets.tolist(),
-        "mean_profile": np.nanmean(prof, axis=0).tolist(),
+        "mean_profile": np.where(seen > 0, np.nansum(prof, axis=0) / np.maximum(seen, 1), np.nan).tolist(),
     }
 
 
@@ -134,6 +137,16 @@ def colour_ratios(
     return out
 
 
+def dark_sky_mask(shape: tuple[int, int], circle: Circle, rows_ok: np.ndarray | None = None) -> np.ndarray:
+    """Where :func:`background` takes the dark level: sky beyond 150 px from the limb (beyond 40 px when that
+    leaves fewer than 100 pixels), rows flagged by ``rows_ok`` ``(H,)`` excluded; ``(H, W)`` bool."""
+    h, w = shape
+    ok = np.ones((h, w), bool) if rows_ok is None else np.broadcast_to(np.asarray(rows_ok)[:, None], (h, w))
+    dist_px = (radius_map(shape, circle) - 1.0) * circle.radius_px
+    far = ok & (dist_px > 150)
+    return far if far.sum() >= 100 else ok & (dist_px > 40)
+
+
 def background(
     image: np.ndarray, circle: Circle, rows_ok: np.ndarray | None = None, hot_threshold_dn: float = 10.0
 ) -> dict:
@@ -141,16 +154,15 @@ def background(
     ``noise_dn`` the standard deviation of its high-pass (pixel minus its 5 x 5 median, clipped at the hot
     threshold), ``hot_pixels`` the sky pixels above their 5 x 5 median by more than ``hot_threshold_dn``, and
     ``halo_dn`` the mean excess over ``dark_dn`` in the rings of :data:`HALO_RINGS_PX`; with ``halo_fraction`` each
-    ring's excess over the disk's 99th-percentile level."""
+    ring's excess over the disk's 99th-percentile level (above the dark level), and ``halo_profile`` the same
+    fraction in the finer bins of :data:`HALO_PROFILE_EDGES_PX` (``distance_px``: the bins' mean distances)."""
     from scipy.ndimage import median_filter
 
     img = np.asarray(image, dtype=np.float64)
     h, w = img.shape
     ok = np.ones((h, w), bool) if rows_ok is None else np.broadcast_to(np.asarray(rows_ok)[:, None], (h, w)).copy()
     dist_px = (radius_map(img.shape, circle) - 1.0) * circle.radius_px
-    far = ok & (dist_px > 150)
-    if far.sum() < 100:
-        far = ok & (dist_px > 40)
+    far = dark_sky_mask(img.shape, circle, rows_ok)
     dark = float(np.median(img[far])) if far.any() else float("nan")
     hp = img - median_filter(img, size=5, mode="nearest")
     sky = ok & (dist_px > 20)
@@ -161,15 +173,21 @@ def background(
     for lo, hi in HALO_RINGS_PX:
         sel = ok & (dist_px > lo) & (dist_px <= hi)
         halo[f"{lo}-{hi if hi < 10_000 else 'inf'}"] = float(img[sel].mean() - dark) if sel.any() else None
+    level = disk - dark if np.isfinite(disk) else float("nan")
+    dist, frac = [], []
+    for lo, hi in zip(HALO_PROFILE_EDGES_PX[:-1], HALO_PROFILE_EDGES_PX[1:]):
+        sel = ok & (dist_px > lo) & (dist_px <= hi)
+        if sel.sum() >= 20:
+            dist.append(float(dist_px[sel].mean()))
+            frac.append(float((img[sel].mean() - dark) / level))
     return {
         "dark_dn": dark,
         "noise_dn": float(quiet.std()) if quiet.size else float("nan"),
         "hot_pixels": int(hot.sum()),
         "sky_pixels": int(sky.sum()),
         "halo_dn": halo,
-        "halo_fraction": {
-            k: (None if v is None or not np.isfinite(disk) else v / (disk - dark)) for k, v in halo.items()
-        },
+        "halo_fraction": {k: (None if v is None or not np.isfinite(level) else v / level) for k, v in halo.items()},
+        "halo_profile": {"distance_px": dist, "fraction": frac},
     }
 
 

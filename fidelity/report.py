@@ -2,14 +2,17 @@
 
 :func:`make_twin` runs :func:`marsopnav.fidelity.twin.fit_geometry`, renders the fitted pose with Mitsuba through
 the preset's camera (scene as configured, default: the fitted Hapke law and the Viking map), refines the camera
-chain on the render (:func:`marsopnav.fidelity.twin.refine_camera`), captures the twin through the sensor
+chain on the render (:func:`marsopnav.fidelity.twin.refine_camera`: exposure, vignetting and the PSF's core width;
+the preset's halo is kept), captures the twin through the sensor
 (RGGB mosaic, noise, 8 bits) and demosaics it by the renderer's path, then compares real and twin with
 :mod:`marsopnav.fidelity.measure` and runs the navigation layer's measurement methods on the real frame.
 
 Files in the output folder: ``real.png``, ``twin.png`` (8-bit R, G, B as the camera delivers them),
 ``side_by_side.png``, ``difference.png`` (signed grey difference twin - real, blue negative, red positive, the
 scale in ``twin.json``), ``twin.json`` and the figures ``edge_spread.png``, ``sun_line.png``, ``colour.png``,
-``background.png``, ``albedo_detail.png``.
+``background.png``, ``halo.png``, ``albedo_detail.png``. ``twin.json``'s ``realism`` holds issue 14's targets, real
+and twin side by side (:func:`marsopnav.fidelity.realism.realism_table`), ``methods_table`` the methods' errors on
+the real frame, the twin and held-out renders (:func:`marsopnav.fidelity.realism.methods_table`).
 """
 
 from __future__ import annotations
@@ -25,16 +28,16 @@ from marsopnav.renderer.capture import OpticsSetup, capture
 from marsopnav.renderer.config_load import apply_overrides
 from marsopnav.renderer.config_schema import RenderImageConfig
 from marsopnav.renderer.imageio import write_json
-from marsopnav.renderer.optics import gaussian_psf
 from marsopnav.renderer.setup import build_setup
 from marsopnav.scenes.frames import quaternion_from_dcm
 from marsopnav.scenes.shape import planetocentric_lonlat_deg
 
 from . import measure
-from .forward import Surface, gaussian_blur, radial_vignetting
+from .forward import Surface, radial_vignetting
 from .presets import camera_preset
 from .realframe import Frame, demosaic, load_frame
-from .twin import TwinOptions, fit_geometry, nav_camera, psf_for_edge_width, refine_camera
+from .realism import methods_table, realism_table
+from .twin import TwinOptions, TwinPsf, fit_geometry, nav_camera, psf_for_edge_width, refine_camera, twin_psf
 
 
 def twin_tables(
@@ -191,14 +194,12 @@ def _cnn_on_frame(image: np.ndarray, cam, model_path: str | None) -> dict:
 
 
 def chain_image(
-    electrons_rgb: np.ndarray, intr, gain: float, sky_dn: float, sigma_px: float, vignetting: float
+    electrons_rgb: np.ndarray, intr, gain: float, sky_dn: float, psf: TwinPsf, sigma_px: float, vignetting: float
 ) -> np.ndarray:
     """The noiseless camera chain on a rendered ``(H, W, 3)`` electron rate: ``(3, H, W)`` DN
-    (``gain x vignetting x blur(e) + sky`` per channel)."""
+    (``gain x vignetting x psf(e) + sky`` per channel, ``psf`` at core sigma ``sigma_px``)."""
     v = radial_vignetting(intr, vignetting)
-    return np.stack(
-        [gain * gaussian_blur(electrons_rgb[:, :, k].astype(np.float64), sigma_px) * v + sky_dn for k in range(3)]
-    )
+    return np.stack([gain * psf.blur(electrons_rgb[:, :, k], sigma_px) * v + sky_dn for k in range(3)])
 
 
 def make_twin(
@@ -232,26 +233,38 @@ def make_twin(
     cfg = RenderImageConfig.model_validate(twin_tables(camera, epoch_utc, overrides, fit.pose, spp, seed))
     setup = build_setup(cfg)
     result = setup.render()
+    # The electron rate as the sensor weighs it: a colour camera's white balance scales each channel's sites before
+    # the ADC, so the demosaiced grey the fit compares with is the mean of the balanced channels.
+    wb = np.asarray(getattr(setup.sensor, "white_balance_rgb", None) or (1.0, 1.0, 1.0), dtype=np.float64)
     e = np.asarray(result.electrons_per_s, dtype=np.float64)
-    if e.ndim == 2:
-        e = np.repeat(e[:, :, None], 3, axis=2)
+    e = np.repeat(e[:, :, None], 3, axis=2) if e.ndim == 2 else e * wb
     rows_ok = measure.good_rows(grey)
     weight = np.broadcast_to(rows_ok[:, None], grey.shape).astype(float)
     dark_dn = measure.background(grey, fit.circle, rows_ok)["dark_dn"]
     angles = limb_angles(fit)
     clean = np.where(rows_ok[:, None], grey, np.median(grey))
     real_width = measure.edge_spread(clean, fit.circle, angles)["width_10_90_px_median"]
-    sigma_px = psf_for_edge_width(e.mean(axis=2), fit.circle, angles, real_width)
-    chain, chain_sd, chain_rms = refine_camera(e.mean(axis=2), grey, intr, weight, dark_dn, sigma_px, fit.camera)
+    psf = twin_psf(cfg.optics, setup.optics.psf_kernel)
+    sigma_px = psf_for_edge_width(e.mean(axis=2), fit.circle, angles, real_width, psf)
+    dark_mask = measure.dark_sky_mask(grey.shape, fit.circle, rows_ok)
+    chain, chain_sd, chain_rms = refine_camera(
+        e.mean(axis=2), grey, intr, weight, dark_dn, dark_mask, psf, sigma_px, fit.camera
+    )
 
-    # The twin through the sensor: exposure from the fitted gain (DN per e-/s) times the sensor's e-/DN.
+    # The twin through the sensor: exposure from the fitted gain (DN per e-/s) times the sensor's e-/DN; the PSF the
+    # preset's with the fitted core.
     sensor = setup.sensor
     optics = OpticsSetup(
-        setup.optics.distortion, gaussian_psf(chain.psf_sigma_px), radial_vignetting(intr, chain.vignetting), "gaussian"
+        setup.optics.distortion,
+        psf.kernel(chain.psf_sigma_px),
+        radial_vignetting(intr, chain.vignetting),
+        setup.optics.psf_name,
     )
     if sensor is not None and hasattr(sensor, "gain_e_per_dn"):
         sensor = dataclasses.replace(
-            sensor, exposure_s=float(chain.gain_dn * sensor.gain_e_per_dn), black_offset_dn=int(round(chain.sky_dn))
+            sensor,
+            exposure_s=float(chain.gain_dn * sensor.gain_e_per_dn),
+            black_offset_dn=max(0, int(round(chain.sky_dn))),
         )
     rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(10,)))
     shot = capture(result.electrons_per_s, result.labels, intr, optics, sensor, (0.0, 0.0, 0.0), rng)
@@ -267,15 +280,27 @@ def make_twin(
     )
     lam = build_setup(lam_cfg).render()
     le = np.asarray(lam.electrons_per_s, dtype=np.float64)
-    le = le if le.ndim == 3 else np.repeat(le[:, :, None], 3, axis=2)
+    le = le * wb if le.ndim == 3 else np.repeat(le[:, :, None], 3, axis=2)
     lam_gain = chain.gain_dn * float(np.sum(e) / max(np.sum(le), 1e-30))
-    lambert_grey = chain_image(le, intr, lam_gain, chain.sky_dn, chain.psf_sigma_px, chain.vignetting).mean(axis=0)
+    lambert_grey = chain_image(le, intr, lam_gain, chain.sky_dn, psf, chain.psf_sigma_px, chain.vignetting).mean(axis=0)
 
     record = measurements(
         frame, grey, twin_rgb, twin_grey, mosaic if mosaic.ndim == 2 else None, lambert_grey, fit, rows_ok
     )
     # The best estimate of the real frame's truth: the CAD circle of the fitted pose (the twin's own label), with the
     # horizon fit's covariance carried to pixels (centre: f sigma_xy / z; radius: its range term).
+    cr, ct = record["colour"]["real"], record["colour"]["twin"]
+    if getattr(sensor, "white_balance_rgb", None) is not None and "r_over_g_sites" in cr and "r_over_g_sites" in ct:
+        record["colour"]["white_balance_fit"] = {
+            "current": [float(g) for g in wb],
+            "fitted": [
+                float(wb[0] * cr["r_over_g_sites"] / ct["r_over_g_sites"]),
+                float(wb[1]),
+                float(wb[2] * cr["b_over_g_sites"] / ct["b_over_g_sites"]),
+            ],
+            "how": "one fixed-point step: each gain times the real / twin ratio of its sites to G's (the ratios "
+            "are linear in the gains; quantisation and noise move them by under 1 %)",
+        }
     lab = result.labels
     r_cam = np.asarray(fit.geometry.r_cam_km)
     sig = np.sqrt(np.diag(fit.r_cam_limb_cov_km2))
@@ -345,8 +370,11 @@ def make_twin(
             "camera_fitted": {
                 "exposure_gain_dn_per_e_per_s": chain.gain_dn,
                 "sky_dn": chain.sky_dn,
+                "sky_dn_is": "the black level under the halo: the twin's dark-sky median equals the frame's",
+                "dark_dn_real": dark_dn,
                 "psf_sigma_px": chain.psf_sigma_px,
-                "psf_from": "the real lit limb's 10-90 % width",
+                "psf_from": "core sigma: the real lit limb's 10-90 % width; the rest of the kernel: the preset",
+                "psf": psf.describe(chain.psf_sigma_px),
                 "vignetting_at_corner": chain.vignetting,
                 "sigma": chain_sd,
                 "exposure_s": getattr(sensor, "exposure_s", None),
@@ -373,6 +401,8 @@ def make_twin(
             "seconds_total": time.perf_counter() - t0,
         }
     )
+    record["realism"] = [row.as_dict() for row in realism_table(record)]
+    record["methods_table"] = methods_table(record)
     out_dir.mkdir(parents=True, exist_ok=True)
     real8, twin8 = _to8(frame.rgb_dn), _to8(twin_rgb)
     _write_rgb(out_dir / "real.png", real8)
@@ -530,6 +560,19 @@ def write_figures(out_dir: Path, record: dict, grey: np.ndarray, twin_grey: np.n
     ax.set_title("Light outside the limb (halo) and the sky")
     ax.legend(fontsize=7)
     save(fig, "background.png")
+
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for key, style in (("real", "k.-"), ("twin", "r.--")):
+        prof = b[key]["halo_profile"]
+        d, f = np.array(prof["distance_px"]), np.array(prof["fraction"])
+        keep = f > 0
+        ax.loglog(d[keep], f[keep], style, label=key)
+    psf = record["camera_fitted"]["psf"]
+    ax.set_xlabel("distance outside the lit limb, px")
+    ax.set_ylabel("mean excess over the sky / disk level")
+    ax.set_title(f"Halo: real vs twin (PSF {psf['kind']}, halo fraction {psf.get('halo_fraction', 0):.3f})")
+    ax.legend()
+    save(fig, "halo.png")
 
     d = record["albedo_detail"]
     circle = record["limb_circle_px"]

@@ -16,10 +16,17 @@ Steps (:func:`fit_geometry`, then :func:`marsopnav.fidelity.report.make_twin`):
    deviations from the Jacobian at the solution scaled by the residual rms (they assume independent pixel
    residuals, which model errors are not: read them as lower bounds). The horizon fit is then repeated on the IAU
    ellipsoid with the fitted attitude, and its centre (and covariance) is the pose's.
-4. The Mitsuba render of that pose through the camera preset: its PSF sigma set so that its lit-limb 10-90 %
-   width equals the real frame's (:func:`psf_for_edge_width`), its exposure and vignetting refined by least squares
-   on the full frame with the sky at the frame's dark level (:func:`refine_camera`), then captured through the
-   sensor (Bayer mosaic, noise, 8 bits) and demosaiced by the same path as the real frame.
+4. The Mitsuba render of that pose through the camera preset: its PSF core sigma set so that its lit-limb 10-90 %
+   width equals the real frame's (:func:`psf_for_edge_width`; the preset's halo, :class:`TwinPsf`, is kept as it
+   is, so that the twin's halo is the preset's and is measured against the real frame's), its exposure and
+   vignetting refined by least squares on the full frame with the sky tied to the frame's dark level
+   (:func:`refine_camera`), then captured through the sensor (Bayer mosaic, noise, 8 bits) and demosaiced by the
+   same path as the real frame.
+
+Steps 1-3 run on a fast NumPy model of the same law and map with a Gaussian PSF (:mod:`marsopnav.fidelity.forward`,
+a few ms a frame at 160 px against about 1 s for a Mitsuba render): the pose is refined on it, not by rendering in
+the loop. Its errors (no halo, no twilight, the Gaussian core) are the model mismatch the pose's uncertainty
+carries (README, sim-to-real).
 
 The ephemeris gives the Sun's direction (frame N) at the epoch and the IAU model Mars' orientation; only the
 camera's pose is unknown.
@@ -334,26 +341,120 @@ def fit_geometry(
     )
 
 
+@dataclass(frozen=True, eq=False)
+class TwinPsf:
+    """The twin's PSF: the camera preset's kernel with only its core's width free (issue 10 fits the core width,
+    vignetting and exposure; the halo stays the preset's, so that the twin measures it against the real frame).
+
+    ``kind``: ``"core-halo"``, a Gaussian core of free sigma plus the preset's halo kernel ``halo_kernel`` (sum 1)
+    holding ``halo_fraction`` of the energy (:func:`marsopnav.renderer.optics.core_halo_psf`); ``"gaussian"``, a
+    Gaussian of free sigma (a preset with a Gaussian PSF or none); ``"fixed"``, any other kernel (an Airy core,
+    defocus, a file), applied as the preset gives it with nothing fitted. ``preset_sigma_px``: the preset's core
+    sigma (NaN for ``"fixed"``). Convolution by :func:`marsopnav.renderer.optics.apply_psf` (zero padding), as in
+    the capture: the core-halo sum below equals the capture's single kernel to float rounding (linearity)."""
+
+    kind: str
+    preset_sigma_px: float
+    halo_fraction: float = 0.0
+    halo_kernel: np.ndarray | None = None
+    fixed_kernel: np.ndarray | None = None
+    #: ``(halo_scale_px, halo_power, halo_profile, halo_radius_px)`` of the preset's halo.
+    halo_shape: tuple = ()
+
+    def kernel(self, sigma_px: float) -> np.ndarray:
+        """The full kernel at core sigma ``sigma_px`` (odd square, sum 1), as the capture applies it."""
+        from marsopnav.renderer.optics import core_halo_psf, gaussian_psf
+
+        if self.kind == "fixed":
+            return self.fixed_kernel
+        core = gaussian_psf(sigma_px)
+        if self.kind == "gaussian":
+            return core
+        return core_halo_psf(core, self.halo_fraction, *self.halo_shape)
+
+    def halo_part(self, image: np.ndarray) -> np.ndarray | None:
+        """``image`` ``(H, W)`` convolved with the halo kernel alone (independent of the core sigma: computed once
+        per image), None without a halo."""
+        from marsopnav.renderer.optics import apply_psf
+
+        if self.kind != "core-halo":
+            return None
+        return apply_psf(image, self.halo_kernel).astype(np.float64)
+
+    def blur(self, image: np.ndarray, sigma_px: float, halo_part: np.ndarray | None = None) -> np.ndarray:
+        """``image`` ``(H, W)`` through the PSF at core sigma ``sigma_px``: ``(1 - f) core * image + f halo *
+        image`` (``halo_part``: the second convolution, precomputed by :meth:`halo_part`)."""
+        from marsopnav.renderer.optics import apply_psf, gaussian_psf
+
+        img = np.asarray(image, dtype=np.float64)
+        if self.kind == "fixed":
+            return apply_psf(img, self.fixed_kernel).astype(np.float64)
+        core = apply_psf(img, gaussian_psf(max(float(sigma_px), 0.0))).astype(np.float64)
+        if self.kind == "gaussian":
+            return core
+        h = self.halo_part(img) if halo_part is None else halo_part
+        return (1.0 - self.halo_fraction) * core + self.halo_fraction * h
+
+    def describe(self, sigma_px: float) -> dict:
+        """The PSF as ``twin.json`` records it."""
+        out = {"kind": self.kind, "core_sigma_px": float(sigma_px), "preset_core_sigma_px": self.preset_sigma_px}
+        if self.kind == "core-halo":
+            scale, power, profile, radius = self.halo_shape
+            out.update(
+                halo_fraction=self.halo_fraction,
+                halo_scale_px=scale,
+                halo_power=power,
+                halo_profile=profile,
+                halo_radius_px=radius,
+                halo_from="the camera preset (held, not fitted: the twin measures it)",
+            )
+        return out
+
+
+def twin_psf(optics_cfg, preset_kernel: np.ndarray | None) -> TwinPsf:
+    """The :class:`TwinPsf` of a render configuration's ``[optics]`` table (``optics_cfg``, the validated model)
+    whose kernel the renderer built as ``preset_kernel`` (None: no PSF)."""
+    from marsopnav.renderer.optics import halo_psf
+
+    if optics_cfg.psf == "core-halo" and optics_cfg.psf_core == "gaussian":
+        shape = (
+            float(optics_cfg.halo_scale_px),
+            float(optics_cfg.halo_power),
+            str(optics_cfg.halo_profile),
+            int(optics_cfg.halo_radius_px),
+        )
+        sigma, f = float(optics_cfg.psf_sigma_px), float(optics_cfg.halo_fraction)
+        return TwinPsf("core-halo", sigma, f, halo_psf(*shape), halo_shape=shape)
+    if optics_cfg.psf in ("gaussian", "none") or preset_kernel is None:
+        return TwinPsf("gaussian", float(optics_cfg.psf_sigma_px) if optics_cfg.psf == "gaussian" else 0.0)
+    return TwinPsf("fixed", float("nan"), fixed_kernel=np.asarray(preset_kernel, dtype=np.float64))
+
+
 def psf_for_edge_width(
     electrons: np.ndarray,
     circle: Circle,
     angles_rad: np.ndarray,
     target_width_px: float,
+    psf: TwinPsf,
     lo_px: float = 0.05,
     hi_px: float = 12.0,
 ) -> float:
-    """The Gaussian PSF sigma (px) that gives a rendered electron image ``(H, W)`` the lit-limb 10-90 % width
+    """The PSF core sigma (px) that gives a rendered electron image ``(H, W)`` the lit-limb 10-90 % width
     ``target_width_px`` measured on the real frame (same scans: ``circle``, ``angles_rad``; the width is independent
-    of gain and sky). Brent's root of ``width(sigma) - target``; the bracket's end when the render's own edge is
-    already wider (``lo_px``) or the target is out of reach (``hi_px``)."""
+    of gain and sky), the rest of ``psf`` (its halo) held. Brent's root of ``width(sigma) - target``; the bracket's
+    end when the render's own edge is already wider (``lo_px``) or the target is out of reach (``hi_px``); the
+    preset's sigma (NaN) for a ``"fixed"`` PSF."""
     from scipy.optimize import brentq
 
     from .measure import edge_spread
 
+    if psf.kind == "fixed":
+        return psf.preset_sigma_px
     e = np.asarray(electrons, dtype=np.float64)
+    halo = psf.halo_part(e)
 
     def gap(sigma):
-        w = edge_spread(gaussian_blur(e, sigma), circle, angles_rad)["width_10_90_px_median"]
+        w = edge_spread(psf.blur(e, sigma, halo), circle, angles_rad)["width_10_90_px_median"]
         return (w if np.isfinite(w) else 0.0) - target_width_px
 
     g_lo, g_hi = gap(lo_px), gap(hi_px)
@@ -369,26 +470,37 @@ def refine_camera(
     image_dn: np.ndarray,
     intr: Intrinsics,
     weight: np.ndarray,
-    sky_dn: float,
+    dark_dn: float,
+    dark_mask: np.ndarray,
+    psf: TwinPsf,
     psf_sigma_px: float,
     start: ChainModel,
 ) -> tuple[ChainModel, dict, float]:
-    """Gain and vignetting of ``image_dn ~ gain x vignetting x blur(electrons) + sky`` for a rendered electron image
+    """Gain and vignetting of ``image_dn ~ gain x vignetting x psf(electrons) + sky`` for a rendered electron image
     ``(H, W)`` (e-/s, the mean over colour channels), by least squares on the ``weight``-ed pixels, with the PSF
-    sigma given (from the edge width: :func:`psf_for_edge_width`) and the sky held at the frame's measured dark
-    level ``sky_dn``, so that light the model lacks (a halo, the map's contrast) shows as a residual instead of
-    blurring the twin or raising its sky. Returns the chain, standard deviations and the residual rms (DN)."""
+    (``psf`` at core sigma ``psf_sigma_px``, from the edge width: :func:`psf_for_edge_width`) given and the sky
+    tied to the frame's measured dark level: ``sky = dark_dn - median(model over dark_mask)`` (the dark level is
+    the median over ``dark_mask``, :func:`marsopnav.fidelity.measure.dark_sky_mask`; a wide halo lights even
+    that sky, so the black level is what is left below it). Light the model lacks (a halo beyond the preset's,
+    the map's contrast) then shows as a residual instead of blurring the twin or raising its sky. Returns the
+    chain (its ``sky_dn`` the black level), standard deviations and the residual rms (DN)."""
     from scipy.optimize import least_squares
 
     e = np.asarray(electrons, dtype=np.float64)
     scale = float(np.percentile(e, 99.5)) or 1.0
-    blurred = gaussian_blur(e / scale, psf_sigma_px)
-    data = np.asarray(image_dn, dtype=np.float64) - sky_dn
+    blurred = psf.blur(e / scale, psf_sigma_px)
+    data = np.asarray(image_dn, dtype=np.float64)
     w = np.asarray(weight, dtype=np.float64)
-    g0, _, _ = _linear_gain_sky(blurred, data, w)
+    far = np.asarray(dark_mask, dtype=bool)
+    g0, _, _ = _linear_gain_sky(blurred, data - dark_dn, w)
+
+    def model(p):
+        m = p[0] * blurred * radial_vignetting(intr, p[1])
+        return m, dark_dn - float(np.median(m[far]))
 
     def residual(p):
-        return ((p[0] * blurred * radial_vignetting(intr, p[1]) - data) * w).ravel()
+        m, sky = model(p)
+        return ((m + sky - data) * w).ravel()
 
     sol = least_squares(
         residual,
@@ -399,5 +511,6 @@ def refine_camera(
     )
     rms = float(np.sqrt(2 * sol.cost / float(np.sum(w > 0))))
     sd = np.sqrt(np.clip(np.diag(np.linalg.pinv(sol.jac.T @ sol.jac)), 0, None)) * rms
-    cam = ChainModel(float(sol.x[0] / scale), float(sky_dn), float(psf_sigma_px), float(sol.x[1]))
+    sky = model(sol.x)[1]
+    cam = ChainModel(float(sol.x[0] / scale), float(sky), float(psf_sigma_px), float(sol.x[1]))
     return cam, {"gain_dn_per_e_per_s": float(sd[0] / scale), "vignetting": float(sd[1])}, rms

@@ -17,8 +17,11 @@ checks and where their targets come from:
 * ``mc_noise``: the Monte-Carlo noise of a uniform sphere falls at least as ``1 / sqrt(spp)`` (ratio >= 1.6 from 4
   to 16 spp; stratified sampling does better) and at 16 spp lies below the photon shot noise of a pixel filled to
   80 % of a 13,500 e- well (the cmos-space preset), so that a render's noise is the camera's.
-* ``twin``: the twin of the real VMC frame (``../shared/data/real``; not in quick mode): lit-region IoU >= 0.98,
-  lit-limb 10-90 % width within 20 % of the real, colour ratios within 5 % (issue 14's targets).
+* ``twin_*``: the twin of the real VMC frame (``../shared/data/real``; not in quick mode) with the scene of
+  :data:`REAL_FRAME_SCENE`: one check per issue 14 target (:mod:`marsopnav.fidelity.realism`: band-pass detail
+  within a factor 1.3, edge width and each halo ring within 20 %, Sun-line shape rms <= 0.03, R/G and B/G within
+  5 %, lit-region IoU >= 0.98), real and twin side by side; the pose and the measurement methods' errors (the
+  sim-to-real gap, issue 10 part 4) are reported.
 * ``relief_limb``: a 20 km mountain on the limb moves the rendered limb as its label says, within 0.3 px.
 * ``haze_attenuation``: an absorbing haze dims the surface by ``exp(-2 tau)`` seen and lit from overhead, within
   2 % (the haze's limb glow is measured by ``twin``'s halo rings, not checked here).
@@ -38,7 +41,8 @@ from marsopnav.renderer.setup import build_setup
 
 @dataclass
 class Check:
-    """One check's outcome: ``status`` is ``pass``, ``fail`` or ``skipped`` (with the reason in ``details``)."""
+    """One check's outcome: ``status`` is ``pass``, ``fail``, ``skipped`` (with the reason in ``details``) or
+    ``reported`` (a number with no target of its own)."""
 
     name: str
     target: str
@@ -356,31 +360,80 @@ def real_frame_path() -> Path | None:
 REAL_FRAME_EPOCH_UTC = "2015-04-12T03:53:54"
 
 
-def check_twin(out_dir: Path) -> Check:
+#: The scene of the real frame's twin: the default scene plus issue 14's fitted values, the Viking mosaic's contrast
+#: stretch undone (``scene.albedo_map_contrast`` 0.46, fitted on the real frame's band-pass detail after the
+#: ``vmc`` preset's blur); the ``vmc`` camera preset carries the fitted PSF and white balance.
+REAL_FRAME_SCENE = ("scene.albedo_map_contrast=0.46",)
+
+
+def check_twin(out_dir: Path, heldout: Path | None = None, model_path: str | None = None) -> list[Check]:
+    """The twin of the real frame (:data:`REAL_FRAME_SCENE`): one check per issue 14 target
+    (:func:`marsopnav.fidelity.realism.realism_table`, real and twin side by side), plus the pose and the
+    measurement methods' errors (reported; ``heldout`` renders and the CNN ``model_path`` add theirs)."""
+    from .realism import methods_table, realism_table
     from .report import make_twin
 
     path = real_frame_path()
     if path is None:
-        return Check("twin", "real frame present", "../shared/data/real absent", "skipped")
-    rec = make_twin(path, "vmc", REAL_FRAME_EPOCH_UTC, out_dir / "twin")
-    iou = rec["lit_region_iou"]
-    we = rec["edge_spread"]
-    wr = we["twin"]["width_10_90_px_median"] / we["real"]["width_10_90_px_median"] - 1
-    c = rec["colour"]
-    cr = max(abs(c["twin"][k] / c["real"][k] - 1) for k in ("r_over_g", "b_over_g"))
-    ok = iou >= 0.98 and abs(wr) <= 0.2 and cr <= 0.05
-    return Check(
-        "twin",
-        "lit IoU >= 0.98, edge width within 20 %, R/G and B/G within 5 %",
-        f"IoU {iou:.3f}, edge width {100 * wr:+.0f} %, colour {100 * cr:.0f} %",
-        "pass" if ok else "fail",
-        details={"twin_json": "twin/twin.json"},
-        figure="twin/side_by_side.png",
+        return [Check("twin", "real frame present", "../shared/data/real absent", "skipped")]
+    rec = make_twin(
+        path,
+        "vmc",
+        REAL_FRAME_EPOCH_UTC,
+        out_dir / "twin",
+        list(REAL_FRAME_SCENE),
+        model_path=model_path,
+        heldout=heldout,
     )
+    p, res = rec["pose"], rec["residuals"]
+    lat = p["sub_spacecraft_lat_deg"]
+    checks = [
+        Check(
+            "twin_pose",
+            "(reported) pose from the image alone; scene: " + ", ".join(REAL_FRAME_SCENE),
+            f"range {p['range_km']:.0f} km, phase {p['phase_deg']:.1f} deg, sub-spacecraft "
+            f"{p['sub_spacecraft_lon_deg']:.1f} E {abs(lat):.1f} {'N' if lat >= 0 else 'S'}; residual "
+            f"{res['twin_minus_real_rms_dn']:.1f} DN rms",
+            "reported",
+            details={"twin_json": "twin/twin.json"},
+            figure="twin/side_by_side.png",
+        )
+    ]
+    for r in realism_table(rec):
+        real = "-" if r.real is None else f"{r.real:.4g}"
+        checks.append(
+            Check(
+                f"twin_{r.name}",
+                f"{r.quantity}: {r.target}",
+                f"real {real}, twin {r.twin:.4g} ({r.error})",
+                "reported" if r.passed is None else ("pass" if r.passed else "fail"),
+                details=r.as_dict(),
+            )
+        )
+    methods = methods_table(rec)
+    best = [m for m in methods if "error" not in m["real"]]
+    checks.append(
+        Check(
+            "twin_methods",
+            "(reported) centre / radius error on the real frame against the truth estimate",
+            "; ".join(
+                f"{m['method']} {m['real']['center_error_px']:.2f} / {m['real']['radius_error_px']:+.2f} px"
+                for m in best
+            )
+            or "no method measured the real frame",
+            "reported",
+            details={"methods": methods, "truth_estimate": rec["truth_estimate"]},
+            figure="twin/halo.png",
+        )
+    )
+    return checks
 
 
-def run_checks(out_dir: Path, quick: bool = False, on_check=None) -> list[Check]:
-    """Run every check (module docstring) into ``out_dir``; ``on_check(check)`` is called after each."""
+def run_checks(
+    out_dir: Path, quick: bool = False, on_check=None, heldout: Path | None = None, model_path: str | None = None
+) -> list[Check]:
+    """Run every check (module docstring) into ``out_dir``; ``on_check(check)`` is called after each (a job that
+    gives several, the twin's, calls it for each). ``heldout`` and ``model_path``: see :func:`check_twin`."""
     from marsopnav.renderer.sensor import list_presets, load_preset
 
     out_dir = Path(out_dir)
@@ -402,20 +455,22 @@ def run_checks(out_dir: Path, quick: bool = False, on_check=None) -> list[Check]
             "twin",
             (lambda: Check("twin", "the real frame's twin", "not run with --quick", "skipped"))
             if quick
-            else (lambda: check_twin(out_dir)),
+            else (lambda: check_twin(out_dir, heldout, model_path)),
         )
     )
     checks = []
     for name, job in jobs:
         t0 = time.perf_counter()
         try:
-            c = job()
+            got = job()
         except Exception as exc:  # a check that cannot run fails visibly, and the others still run
-            c = Check(name, "runs to completion", f"error: {type(exc).__name__}: {exc}", "fail")
-        c.seconds = time.perf_counter() - t0
-        checks.append(c)
-        if on_check is not None:
-            on_check(c)
+            got = Check(name, "runs to completion", f"error: {type(exc).__name__}: {exc}", "fail")
+        got = got if isinstance(got, list) else [got]
+        for c in got:
+            c.seconds = (time.perf_counter() - t0) / len(got)
+            checks.append(c)
+            if on_check is not None:
+                on_check(c)
     return checks
 
 
@@ -423,7 +478,7 @@ def write_report(out_dir: Path, checks: list[Check], quick: bool) -> Path:
     """``report.md`` (and ``report.json``) of the checks in ``out_dir``."""
     from marsopnav.renderer.imageio import write_json
 
-    mark = {"pass": "PASS", "fail": "**FAIL**", "skipped": "skipped"}
+    mark = {"pass": "PASS", "fail": "**FAIL**", "skipped": "skipped", "reported": "(reported)"}
     lines = [
         f"# marsopnav validate{' --quick' if quick else ''}",
         "",
@@ -440,6 +495,24 @@ def write_report(out_dir: Path, checks: list[Check], quick: bool) -> Path:
     for c in checks:
         lines.append(f"| {c.name} | {cell(c.target)} | {cell(c.value)} | {mark[c.status]} | {c.seconds:.1f} |")
     lines.append("")
+    twin = [c for c in checks if c.name.startswith("twin_") and c.name not in ("twin_pose", "twin_methods")]
+    if twin:
+        from .realism import Row, methods_markdown, realism_markdown
+
+        lines += ["## The real frame and its twin, side by side (issue 14's targets)", ""]
+        lines += realism_markdown([Row(**c.details) for c in twin]) + [""]
+        meth = next((c for c in checks if c.name == "twin_methods"), None)
+        if meth is not None:
+            t = meth.details["truth_estimate"]
+            lines += [
+                "## Measurement methods: the sim-to-real gap (issue 10, part 4)",
+                "",
+                f"Truth estimate: {t['how']}; centre ({t['center_x_px']:.2f}, {t['center_y_px']:.2f}) px "
+                f"+- {t['sigma_center_px']:.2f}, radius {t['radius_px']:.2f} +- {t['sigma_radius_px']:.2f} px.",
+                "",
+                *methods_markdown(meth.details["methods"]),
+                "",
+            ]
     for c in checks:
         if c.figure:
             lines += [f"## {c.name}", "", f"![{c.name}]({c.figure})", ""]

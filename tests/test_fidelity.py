@@ -125,9 +125,31 @@ def test_synthetic_twin_recovers_the_pose(tmp_path):
         "sun_line.png",
         "colour.png",
         "background.png",
+        "halo.png",
         "albedo_detail.png",
     ):
         assert (out / name).is_file(), name
+    # The twin keeps the preset's core-halo PSF and fits its core: the frame was rendered with the preset's own
+    # (sigma 3.0 px), so the fitted core lands near it (the edge width's scatter at half size: ~0.3 px), and the
+    # twin reproduces the frame's halo. Measured as the light above the black level (the frame's: the preset's;
+    # the twin's: its fitted one) in each ring, since at half size the 400 px halo lights the whole sky (a few
+    # DN) and the rings' excess over the sky is a fraction of a DN: within 10 % (measured 0-4 %; a twin without
+    # the halo has a tenth of it).
+    psf = rec["camera_fitted"]["psf"]
+    from marsopnav.fidelity.presets import camera_preset
+
+    assert psf["kind"] == "core-halo" and psf["halo_fraction"] == camera_preset("vmc")["optics"]["halo_fraction"]
+    assert psf["core_sigma_px"] == pytest.approx(3.0, abs=0.5)
+    bg = rec["background"]
+    from marsopnav.renderer.sensor import load_preset
+
+    black = {"real": load_preset("vmc")["black_offset_dn"], "twin": max(0, round(rec["camera_fitted"]["sky_dn"]))}
+    for ring in ("5-10", "10-20", "20-40", "40-80"):
+        real, twin = (bg[k]["halo_dn"][ring] + bg[k]["dark_dn"] - black[k] for k in ("real", "twin"))
+        assert real > 1.0 and twin == pytest.approx(real, rel=0.1), (ring, real, twin)
+    rows = {r["name"]: r for r in rec["realism"]}
+    assert rows["r_over_g"]["passed"] and rows["b_over_g"]["passed"] and rows["edge_width"]["passed"]
+    assert rec["residuals"]["twin_minus_real_rms_dn_lit"] < 3.0
     p = rec["pose"]
     # Tolerances: the limb gives the range to about 0.5 % at this size (a 0.3 px radius error of ~120 px); the
     # terminator gives the phase to about a degree; the map places the sub-spacecraft point to a few degrees
@@ -143,6 +165,114 @@ def test_synthetic_twin_recovers_the_pose(tmp_path):
     assert c["radius_px"] == pytest.approx(truth["circle"][2], rel=0.01)
     assert set(rec["limb_circle_px"]) >= {"center_x_px", "center_y_px", "radius_px"}
     assert rec["lit_region_iou"] > 0.95
+
+
+def _disk(size: int = 256, radius_px: float = 80.0, supersample: int = 4):
+    """A uniform disk of brightness 1 (pixel-integrated by supersampling) centred in a ``size`` square."""
+    from marsopnav.fidelity.limb import Circle
+
+    c = (size - 1) / 2
+    s = (np.arange(size * supersample) + 0.5) / supersample - 0.5
+    inside = np.hypot(s[None, :] - c, s[:, None] - c) <= radius_px
+    img = inside.reshape(size, supersample, size, supersample).mean(axis=(1, 3))
+    return img, Circle(c, c, radius_px, 0.0)
+
+
+def test_twin_psf_keeps_the_presets_halo_and_fits_its_core():
+    """The twin's PSF is the ``vmc`` preset's kernel at any core sigma; blurring by core and halo apart equals the
+    capture's single convolution; the core sigma is recovered from an edge width with the halo held."""
+    from marsopnav.fidelity import measure
+    from marsopnav.fidelity.presets import camera_preset
+    from marsopnav.fidelity.twin import psf_for_edge_width, twin_psf
+    from marsopnav.renderer.config_schema import OpticsConfig
+    from marsopnav.renderer.optics import apply_psf, core_halo_psf, gaussian_psf
+
+    oc = OpticsConfig.model_validate(camera_preset("vmc")["optics"])
+    psf = twin_psf(oc, None)
+    assert psf.kind == "core-halo" and psf.halo_fraction == oc.halo_fraction > 0
+    ref = core_halo_psf(
+        gaussian_psf(oc.psf_sigma_px),
+        oc.halo_fraction,
+        oc.halo_scale_px,
+        oc.halo_power,
+        oc.halo_profile,
+        oc.halo_radius_px,
+    )
+    np.testing.assert_array_equal(psf.kernel(oc.psf_sigma_px), ref)
+    img, circle = _disk()
+    # float32 FFTs of a 0..1 image: round-off of order 1e-6.
+    np.testing.assert_allclose(psf.blur(img, 2.5), apply_psf(img, psf.kernel(2.5)), atol=2e-5)
+    angles = np.radians(np.arange(0, 360, 10.0))
+    target = measure.edge_spread(psf.blur(img, 2.5), circle, angles)["width_10_90_px_median"]
+    # Brent's xtol is 0.02 px.
+    assert psf_for_edge_width(img, circle, angles, target, psf) == pytest.approx(2.5, abs=0.05)
+    # The halo's light outside the limb does not depend on the core (5 px beyond the limb the 2-3 px cores are
+    # 1e-3 of the disk): the twin measures the preset's halo, whatever core the edge asks for. Its veil (a quarter
+    # of the energy over a 400 px disk) lights the ring 20-40 px out to about 1 % of the disk (the frame's own
+    # sky is as bright, so the light is compared, not its excess over the sky).
+    light = [
+        {k: v + bg["dark_dn"] for k, v in bg["halo_dn"].items()}
+        for bg in (measure.background(psf.blur(img, s), circle) for s in (2.0, 3.0))
+    ]
+    assert light[0]["20-40"] > 0.005 and light[1]["20-40"] == pytest.approx(light[0]["20-40"], rel=0.01)
+    assert twin_psf(oc.model_copy(update={"psf": "gaussian"}), gaussian_psf(3.0)).kind == "gaussian"
+    airy = oc.model_copy(update={"psf": "airy"})
+    fixed = twin_psf(airy, gaussian_psf(1.0))
+    assert fixed.kind == "fixed" and np.isnan(psf_for_edge_width(img, circle, angles, target, fixed))
+
+
+def _record(edge=(7.78, 7.92), halo_twin=0.6, rg=(1.033, 1.031), iou=0.975, shape=0.094) -> dict:
+    """A twin record's measured numbers (the real frame's, twin values as given)."""
+    rings = ("5-10", "10-20", "20-40", "40-80", "80-inf")
+    real = dict(zip(rings, (3.5, 2.9, 2.5, 2.1, 1.2)))
+    return {
+        "albedo_detail": {"band_pass_rms_real": 0.0246, "band_pass_rms_twin": 0.0247},
+        "edge_spread": {"real": {"width_10_90_px_median": edge[0]}, "twin": {"width_10_90_px_median": edge[1]}},
+        "background": {
+            "real": {"halo_fraction": {k: v / 100 for k, v in real.items()}},
+            "twin": {"halo_fraction": {**{k: v / 100 for k, v in real.items()}, "80-inf": halo_twin / 100}},
+        },
+        "sun_line": {
+            "shape_rms_twin_minus_real": shape,
+            "real": {"ratio_0p9_to_centre": 1.89, "past_terminator_m0p7": 0.018},
+            "twin_hapke": {"ratio_0p9_to_centre": 1.47, "past_terminator_m0p7": 0.037},
+        },
+        "colour": {
+            "real": {"r_over_g": 1.0, "b_over_g": 1.0, "r_over_g_sites": rg[0], "b_over_g_sites": 0.917},
+            "twin": {"r_over_g": 1.0, "b_over_g": 1.0, "r_over_g_sites": rg[1], "b_over_g_sites": 0.917},
+        },
+        "lit_region_iou": iou,
+        "method_errors": {
+            "real": {"limb": {"center_error_px": 0.0, "radius_error_px": 0.0}, "cnn": {"error": "no model"}},
+            "twin": {"limb": {"center_error_px": 0.02, "radius_error_px": 0.11}, "cnn": {"error": "no model"}},
+        },
+        "heldout": {
+            "summary": {
+                "limb": {"n": 20, "failures": 2, "center_error_px_median": 0.6, "radius_error_px_median_abs": 0.6}
+            }
+        },
+    }
+
+
+def test_realism_table_applies_issue_14s_targets():
+    from marsopnav.fidelity.realism import methods_markdown, methods_table, realism_markdown, realism_table
+
+    rows = {r.name: r for r in realism_table(_record())}
+    assert rows["detail"].passed and rows["edge_width"].passed and rows["halo_5-10"].passed
+    assert rows["r_over_g"].passed and rows["b_over_g"].passed and rows["r_over_g"].real == 1.033  # mosaic sites
+    # The far halo at half the real, the Sun line's shape and IoU 0.975 miss (issue 14's last measured state).
+    assert not rows["halo_80-inf"].passed and not rows["sun_line_shape"].passed and not rows["lit_iou"].passed
+    assert rows["sun_line_past_terminator_m0p7"].passed is None  # reported, inside the shape rms
+    # The boundaries: 20 % on the edge, 5 % on colour, factor 1.3 on detail, 0.03 on the shape, 0.98 on IoU.
+    edges = {r.name: r for r in realism_table(_record(edge=(7.0, 8.45), rg=(1.0, 1.06), iou=0.98, shape=0.03))}
+    assert not edges["edge_width"].passed and not edges["r_over_g"].passed
+    assert edges["lit_iou"].passed and edges["sun_line_shape"].passed
+    text = "\n".join(realism_markdown(list(rows.values())))
+    assert "| 0.0246 | 0.0247 |" in text and "**FAIL**" in text and "(reported)" in text
+    meth = {m["method"]: m for m in methods_table(_record())}
+    assert meth["limb"]["heldout"]["center_error_px_median"] == 0.6 and "error" in meth["cnn"]["real"]
+    lines = methods_markdown(list(meth.values()))
+    assert any(line.startswith("| limb | 0.00 / +0.00 | 0.02 / +0.11 | 0.60 / 0.60 (20, 2)") for line in lines)
 
 
 def test_twin_rejects_bad_input(tmp_path):
