@@ -9,8 +9,13 @@ same medium), the default Hapke law without a map, the Johnson V response, seen 
   in 1-pixel bins of distance to the limb (the label conic), from 100 km inside to 60 km outside.
 
 The reference is ``model = "volumetric"`` with ``max_depth`` 32 (every order that matters) at many samples; its
-Monte-Carlo error is estimated from two renders of different seeds. Timing rows: the default 512 x 512 scene, clear
-and with the estimator, 16 spp.
+Monte-Carlo error is estimated from two renders of different seeds (flux) and from the spread within each bin
+(limb). Two shells (:data:`SHELLS`): a homogeneous 30 km layer, where the path tracer's rays cross one boundary,
+and the default eight layers, where Mitsuba's ray offsets at Mars scale (about 0.25 km, restarted along the
+normal at each of up to 16 boundary crossings) lower a grazing ray by up to a few kilometres and so brighten the
+path tracer's limb: there the reference itself is biased near the limb (measured with an optically thin haze,
+tau 0.005, where single scattering is exact: the path tracer 9 % above it beyond the limb, 3 % with one layer).
+Timing rows: the default 512 x 512 scene, clear and with the estimator, 16 spp.
 
     .venv/bin/python bench/haze.py [--quick] [--tau 0.3 0.9]
 """
@@ -18,7 +23,6 @@ and with the estimator, 16 spp.
 from __future__ import annotations
 
 import argparse
-import copy
 import os
 import sys
 import time
@@ -34,7 +38,14 @@ RANGE_KM = 12500.0
 PHASE_DEG = 60.0
 
 
-def _config(tau: float | None, model: str, view: str, spp: int, seed: int = 0, max_depth: int = 32) -> dict:
+#: The shells compared: one homogeneous 30 km layer (one boundary for the path tracer's rays to cross), and the
+#: default eight exponential layers, whose boundaries the path tracer's ray offsets bias at grazing incidence.
+SHELLS = {"homogeneous-30km": {"layers": 1, "top_km": 30.0}, "default-8-layers": {}}
+
+
+def _config(
+    tau: float | None, model: str, view: str, spp: int, seed: int = 0, max_depth: int = 32, shell: dict | None = None
+) -> dict:
     a = np.radians(PHASE_DEG)
     scene = {
         "albedo_map": "none",
@@ -43,7 +54,7 @@ def _config(tau: float | None, model: str, view: str, spp: int, seed: int = 0, m
         "sun_distance_au": 1.0,
     }
     if tau is not None:
-        scene["atmosphere"] = {"optical_depth": tau, "model": model}
+        scene["atmosphere"] = {"optical_depth": tau, "model": model, **(shell or {})}
         if model == "volumetric":
             scene["atmosphere"]["max_depth"] = max_depth
     camera = {
@@ -100,16 +111,21 @@ def _profile(frame, edges_km: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return np.array(means), np.array(errs)
 
 
-def compare(tau: float, ref_spp_disk: int, ref_spp_limb: int, spp: int) -> dict:
+def compare(tau: float, shell_name: str, ref_spp_disk: int, ref_spp_limb: int, spp: int) -> dict:
     edges = np.arange(-100.0, 61.0, 5.0)
-    out = {"optical_depth": tau}
-    clear, _ = _render(_config(None, "", "disk", spp))
-    out["flux_clear"] = _flux(clear, _config(None, "", "disk", spp))
-    est_disk, t_est = _render(_config(tau, "single-scatter", "disk", spp))
-    out["flux_estimator"] = _flux(est_disk, _config(tau, "single-scatter", "disk", spp))
+    shell = SHELLS[shell_name]
+    out = {"shell": shell_name, "optical_depth": tau}
+
+    def cfg(model, view, n, seed=0):
+        return _config(tau if model else None, model, view, n, seed, shell=shell)
+
+    clear, _ = _render(cfg("", "disk", spp))
+    out["flux_clear"] = _flux(clear, cfg("", "disk", spp))
+    est_disk, t_est = _render(cfg("single-scatter", "disk", spp))
+    out["flux_estimator"] = _flux(est_disk, cfg("single-scatter", "disk", spp))
     refs = []
     for seed in (1, 2):
-        data = _config(tau, "volumetric", "disk", ref_spp_disk // 2, seed)
+        data = cfg("volumetric", "disk", ref_spp_disk // 2, seed)
         frame, t_ref = _render(data)
         refs.append(_flux(frame, data))
     out["flux_volpath"] = float(np.mean(refs))
@@ -118,9 +134,9 @@ def compare(tau: float, ref_spp_disk: int, ref_spp_limb: int, spp: int) -> dict:
     out["flux_haze_effect_pct"] = 100 * (out["flux_volpath"] / out["flux_clear"] - 1)
     out["volpath_disk_s"] = t_ref
     out["estimator_disk_s"] = t_est
-    est_limb, _ = _render(_config(tau, "single-scatter", "limb", 4 * spp))
-    ref_limb, t_ref_limb = _render(_config(tau, "volumetric", "limb", ref_spp_limb, 3))
-    clear_limb, _ = _render(_config(None, "", "limb", 4 * spp))
+    est_limb, _ = _render(cfg("single-scatter", "limb", 4 * spp))
+    ref_limb, t_ref_limb = _render(cfg("volumetric", "limb", ref_spp_limb, 3))
+    clear_limb, _ = _render(cfg("", "limb", 4 * spp))
     p_est, _ = _profile(est_limb, edges)
     p_ref, e_ref = _profile(ref_limb, edges)
     p_clear, _ = _profile(clear_limb, edges)
@@ -150,16 +166,15 @@ def cost_rows(reps: int) -> list[dict]:
     import marsopnav
 
     rows = []
-    base = {"render": {"spp": 16}}
-    hazy = copy.deepcopy(base)
-    hazy["scene"] = {"atmosphere": {"optical_depth": 0.5, "model": "single-scatter"}}
+    base = {"render.spp": 16}
+    hazy = {**base, "scene.atmosphere": {"optical_depth": 0.5, "model": "single-scatter"}}
     times = {}
-    for name, data in (("clear", base), ("single-scatter tau 0.5", hazy)):
-        marsopnav.render_image(data)  # compile and build tables
+    for name, sets in (("clear", base), ("single-scatter tau 0.5", hazy)):
+        marsopnav.render_image(None, overrides=sets)  # compile and build tables
         ts = []
         for _ in range(reps):
             t0 = time.process_time()
-            marsopnav.render_image(data)
+            marsopnav.render_image(None, overrides=sets)
             ts.append(time.process_time() - t0)
         times[name] = float(np.median(ts))
         rows.append({"case": name, "cpu_s_per_image": times[name]})
@@ -172,11 +187,12 @@ def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="fewer reference samples (for a try, not a result)")
     ap.add_argument("--tau", type=float, nargs="+", default=[0.3, 0.9])
+    ap.add_argument("--shell", nargs="+", default=list(SHELLS), choices=list(SHELLS))
     ap.add_argument("--skip-cost", action="store_true")
     args = ap.parse_args(argv)
     ref_disk, ref_limb = (128, 256) if args.quick else (1024, 2048)
     load = os.getloadavg()
-    rows = [compare(tau, ref_disk, ref_limb, 64) for tau in args.tau]
+    rows = [compare(tau, shell, ref_disk, ref_limb, 64) for shell in args.shell for tau in args.tau]
     extra = {"reference_spp_disk": ref_disk, "reference_spp_limb": ref_limb, "load_average_start": load}
     if not args.skip_cost:
         extra["cost"] = cost_rows(3 if args.quick else 6)
@@ -191,6 +207,7 @@ def main(argv=None) -> None:
         "haze",
         "single-scatter haze estimator vs volumetric path tracer (sphere, Hapke, V, phase 60 deg, 12,500 km)",
         [
+            "shell",
             "optical_depth",
             "flux_error_pct",
             "flux_volpath_mc_error_pct",

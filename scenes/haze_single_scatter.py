@@ -57,6 +57,8 @@ import numpy as np
 
 from .atmosphere import DustHaze, layer_boundaries_km, layer_extinction_per_km
 
+#: The delta scaling's forward fraction is ``g`` to this power (module docstring).
+FORWARD_FRACTION_EXPONENT = 2
 #: Lowest ``mu`` of the transmittance tables: below it every ray from inside a 200 km shell meets the planet.
 MU_MIN = -0.25
 
@@ -332,7 +334,7 @@ def sky_irradiance_table(
 def haze_tables(haze: DustHaze, radius_km: float, ground_albedo: float) -> HazeTables:
     """All the tables of ``haze`` over a sphere of ``radius_km`` with a Lambert ground of ``ground_albedo``, delta
     scaled with ``f = g^2`` (delta-Eddington; module docstring); cached: about a second of NumPy."""
-    shell = shell_of(haze, radius_km, float(haze.asymmetry) ** 2)
+    shell = shell_of(haze, radius_km, float(haze.asymmetry) ** FORWARD_FRACTION_EXPONENT)
     trans = transmittance_table(shell)
     ms = multiple_scattering_table(shell, trans, ground_albedo)
     mu0, sky = sky_irradiance_table(shell, trans, ms)
@@ -385,3 +387,40 @@ def haze_radiance(
     source = t_s * phase + (kept * tables.multiple(h, mu_s) if multiple else 0.0)
     sig = extinction_at_height(shell, h)
     return np.sum(shell.single_scattering_albedo * sig * t_c * source, axis=1) * dt
+
+
+_DISK_TERMS: dict = {}
+
+
+def haze_disk_reflectance(tables: HazeTables, alpha_deg, n_rho: int = 20, n_psi: int = 48, n_nodes: int = 48):
+    """The haze's own share of the disk-integrated reflectance ``p Phi(alpha)`` (the light it scatters, over the
+    disk and the shell beyond the limb): ``(1 / R^2) int L_haze / E dA`` over the image plane of an observer at
+    infinity (the normalisation of :func:`marsopnav.scenes.phase_curve.disk_integrated_reflectance`; ``R`` the
+    sphere's radius). Polar coordinates about the disk's centre: Gauss-Legendre in radius on [0, R - 150 km],
+    [R - 150 km, R] and [R, R + top] (``n_rho`` nodes each), midpoints in position angle over one side of the
+    plane of the Sun and the observer (the other side mirrors it), :func:`haze_radiance` with ``n_nodes`` along each
+    ray. Cached per tables and phases. Returns ``(A,)``."""
+    alpha = tuple(float(x) for x in np.atleast_1d(alpha_deg))
+    key = (id(tables), alpha, n_rho, n_psi, n_nodes)
+    if key not in _DISK_TERMS:
+        r, top = tables.shell.radius_km, tables.shell.top_km
+        x, w = np.polynomial.legendre.leggauss(n_rho)
+        rho, w_rho = [], []
+        for lo, hi in ((0.0, r - 150.0), (r - 150.0, r), (r, r + top)):
+            rho.append(lo + 0.5 * (hi - lo) * (x + 1.0))
+            w_rho.append(0.5 * (hi - lo) * w)
+        rho, w_rho = np.concatenate(rho), np.concatenate(w_rho)
+        psi = (np.arange(n_psi) + 0.5) * np.pi / n_psi
+        rr, pp = np.meshgrid(rho, psi, indexing="ij")
+        y, z = (rr * np.cos(pp)).ravel(), (rr * np.sin(pp)).ravel()
+        origins = np.stack([np.full_like(y, 10.0 * r), y, z], axis=1)
+        directions = np.tile([-1.0, 0.0, 0.0], (len(y), 1))
+        area = (w_rho[:, None] * rho[:, None] * np.full(n_psi, 2.0 * np.pi / n_psi)).ravel()
+        out = []
+        for a in np.radians(alpha):
+            sun = np.array([math.cos(a), math.sin(a), 0.0])
+            out.append(float(np.sum(haze_radiance(tables, origins, directions, sun, n_nodes=n_nodes) * area) / r**2))
+        if len(_DISK_TERMS) > 256:
+            _DISK_TERMS.clear()
+        _DISK_TERMS[key] = np.array(out)
+    return _DISK_TERMS[key]

@@ -34,6 +34,21 @@ photometry measures.
 
 It is an effective, disk-integrated fit that absorbs Mars' atmosphere (Mallama's curve is the real planet's, haze
 included), not a retrieval of surface properties (REFERENCE section 4).
+
+With the haze on
+----------------
+A scene rendered with dust haze (``scene.atmosphere``) sees the surface through it, so its law must be the surface
+under the haze: :func:`fit_hapke` with ``haze`` fits the curve of :func:`disk_integrated_reflectance` seen through
+the single-scatter estimator (the haze attenuating and lighting the surface and adding its own light). With the
+haze of :data:`MARS_HAZE_OPTICAL_DEPTH` (0.01) the refit gives :data:`MARS_HAPKE_UNDER_HAZE` (b 0.1114, c 0,
+roughness 31.95 deg, b0 0.881, h 0.0959; w: U 0.3053, B 0.4198, V 0.6682, R 0.8685, I 0.9107) with rms 0.0275 mag
+over 0-50 deg and 0.0581 over 50-120 deg (the clear law seen through that haze: 0.0258 / 0.0764); rendered
+(``marsopnav photometry phase-curve`` with these keys) 0.0256 / 0.0656 mag and UBVRI albedos within 1.5 %. The
+fit sits on ``c = 0``. Thicker haze of the same dust does not fit: 0.02 leaves 0.076 mag over 50-120 deg in the
+fit (0.092 rendered), 0.05 0.137 and 0.3 0.475, because the haze brightens the crescent at high phase (Mitsuba's
+volumetric path tracer agrees: tau 0.3 makes the disk 2.5 times brighter at phase 100 deg, ``bench/haze.py``'s
+geometry). The default law above is the "without haze" set: it stays the default, for scenes without
+``scene.atmosphere``.
 """
 
 from __future__ import annotations
@@ -65,6 +80,16 @@ MARS_HAPKE_W_BY_BAND = {"U": 0.3050, "B": 0.4175, "V": 0.6627, "R": 0.8627, "I":
 #: The default law's V-band single-scattering albedo.
 MARS_HAPKE_W_V = MARS_HAPKE_W_BY_BAND["V"]
 
+#: The "with haze" set: the optical depth of the single-scatter haze (:mod:`marsopnav.scenes.haze_single_scatter`,
+#: every other haze parameter at its default) and the Hapke surface refitted under it by :func:`fit_hapke` with
+#: ``haze`` (n = 32; module docstring). 0.01 keeps the 50-120 deg aim in the NumPy fit and in renders with the
+#: renderer's own albedo solution: with the literature dust (albedo 0.95, asymmetry 0.65, scale height 11.6 km)
+#: the refit leaves 0.076 mag rms there at 0.02 (0.092 rendered), 0.137 at 0.05 and 0.475 at 0.3 (the haze lights
+#: the thin crescent far more than Mallama's curve allows).
+MARS_HAZE_OPTICAL_DEPTH = 0.01
+MARS_HAPKE_UNDER_HAZE = Hapke(b=0.1114, c=0.0, roughness_deg=31.95, b0=0.881, h=0.0959)
+MARS_HAPKE_UNDER_HAZE_W_BY_BAND = {"U": 0.3053, "B": 0.4198, "V": 0.6682, "R": 0.8685, "I": 0.9107}
+
 
 def mallama_v(alpha_deg):
     """Mars' disk-integrated V(1, alpha), Mallama and Hilton (2018, Astron. Comput. 25, 10; from Mallama 2007).
@@ -85,7 +110,24 @@ def v_magnitude(p_phi):
     return V_ZERO_MAG - 2.5 * np.log10(np.asarray(p_phi, dtype=float))
 
 
-def disk_integrated_reflectance(law: PhotometricLaw, alpha_deg, albedo=1.0, n: int = 64):
+def hemispherical_albedo(law: PhotometricLaw, albedo: float, mu, n: int = 16):
+    """Directional-hemispherical albedo ``A_h(mu) = int f(mu', mu, g) mu' dOmega'`` over the incoming hemisphere
+    (by reciprocity the fraction of an isotropic sky's irradiance sent towards emission cosine ``mu``, times pi:
+    the radiance is ``E_sky A_h / pi``); Gauss-Legendre in ``mu'`` (``n`` nodes) and in azimuth (``2 n``).
+    A Lambert surface gives its albedo."""
+    mu = np.asarray(mu, dtype=float)
+    x, w = np.polynomial.legendre.leggauss(n)
+    mu_in = 0.5 * (x + 1.0)
+    xp, wp = np.polynomial.legendre.leggauss(2 * n)
+    phi = np.pi * (xp + 1.0)  # [0, 2 pi]
+    m = mu[..., None, None]
+    mi_, ph = mu_in[:, None], phi[None, :]
+    cos_g = m * mi_ + np.sqrt(np.maximum(1 - m * m, 0)) * np.sqrt(1 - mi_ * mi_) * np.cos(ph)
+    f = law.brdf(mi_ + 0.0 * m, m + 0.0 * mi_, cos_g, albedo)
+    return np.sum(f * mi_ * (0.5 * w)[:, None] * (np.pi * wp)[None, :], axis=(-2, -1))
+
+
+def disk_integrated_reflectance(law: PhotometricLaw, alpha_deg, albedo=1.0, n: int = 64, haze=None):
     """``p Phi(alpha)`` of a sphere with the law ``law`` and uniform albedo parameter ``albedo``.
 
     ``p Phi = (1 / (pi R^2)) integral of pi f mu0 mu dA`` over the lit, visible surface, which for a unit sphere is
@@ -96,6 +138,12 @@ def disk_integrated_reflectance(law: PhotometricLaw, alpha_deg, albedo=1.0, n: i
     Gauss-Legendre with ``n`` nodes in latitude and ``n`` in each of the two longitude panels split at
     ``lam = alpha / 2``, the meridian where ``i = e``, where laws with two branches (Hapke's roughness) have a kink.
     Returns an array shaped like ``alpha_deg``.
+
+    ``haze``: :class:`marsopnav.scenes.haze_single_scatter.HazeTables` to see the sphere through (then ``albedo``
+    is a number): the surface's radiance becomes that of the estimator of :mod:`marsopnav.scenes.haze_single_scatter`,
+    ``[f mu0 T(mu0) + E_sky(mu0) A_h(mu) / pi] T(mu)`` (:func:`hemispherical_albedo`), and the haze's own light
+    (:func:`marsopnav.scenes.haze_single_scatter.haze_disk_reflectance`) is added. The sky light on the night side
+    of the terminator (below 1 % of ``E_sky`` at an overhead Sun) is left out.
     """
     a = np.radians(np.asarray(alpha_deg, dtype=float))
     shape = a.shape
@@ -115,14 +163,24 @@ def disk_integrated_reflectance(law: PhotometricLaw, alpha_deg, albedo=1.0, n: i
     mu = cb * np.cos(lam)
     mu0 = cb * np.cos(lam - a)
     f = law.brdf(np.clip(mu0, 0.0, 1.0), np.clip(mu, 0.0, 1.0), np.cos(a) + 0.0 * mu, albedo)
-    integrand = f * mu0 * mu * cb
-    total = np.sum(integrand * w_lam * w_beta[None, :, None], axis=(1, 2))
+    radiance = f * mu0
+    if haze is not None:
+        grid = np.linspace(0.0, 1.0, 65)
+        a_h = np.interp(np.clip(mu, 0.0, 1.0), grid, hemispherical_albedo(law, float(albedo), grid))
+        sky = haze.sky(mu0) * a_h / np.pi
+        radiance = (radiance * haze.transmittance(0.0, mu0) + sky) * haze.transmittance(0.0, mu)
+    total = np.sum(radiance * mu * cb * w_lam * w_beta[None, :, None], axis=(1, 2))
+    if haze is not None:
+        from .haze_single_scatter import haze_disk_reflectance
+
+        total = total + haze_disk_reflectance(haze, np.degrees(a.ravel()))
     return total.reshape(shape)
 
 
-def geometric_albedo(law: PhotometricLaw, albedo=1.0, n: int = 64) -> float:
-    """Geometric albedo ``p = p Phi(0)`` (including any opposition surge, which peaks at ``alpha = 0``)."""
-    return float(disk_integrated_reflectance(law, 0.0, albedo, n))
+def geometric_albedo(law: PhotometricLaw, albedo=1.0, n: int = 64, haze=None) -> float:
+    """Geometric albedo ``p = p Phi(0)`` (including any opposition surge, which peaks at ``alpha = 0``; through
+    ``haze`` if given)."""
+    return float(disk_integrated_reflectance(law, 0.0, albedo, n, haze))
 
 
 @functools.lru_cache(maxsize=16)
@@ -135,20 +193,21 @@ def bond_albedo(law: PhotometricLaw, albedo: float = 1.0, n: int = 32) -> float:
     return float(np.sum(w * 0.5 * np.pi * 2.0 * p_phi * np.sin(alpha)))
 
 
-def albedo_for_geometric(law: PhotometricLaw, p: float, n: int = 64, albedo_max: float = 1.0) -> float:
-    """The law's albedo parameter (in (0, ``albedo_max``]) whose geometric albedo is ``p``; a 1-D root find.
+def albedo_for_geometric(law: PhotometricLaw, p: float, n: int = 64, albedo_max: float = 1.0, haze=None) -> float:
+    """The law's albedo parameter (in (0, ``albedo_max``]) whose geometric albedo is ``p`` (seen through ``haze``
+    if given); a 1-D root find.
 
     ``ValueError`` naming the law and ``p`` when even ``albedo_max`` cannot reach it.
     """
     from scipy.optimize import brentq
 
-    p_max = geometric_albedo(law, albedo_max, n)
+    p_max = geometric_albedo(law, albedo_max, n, haze)
     if not 0.0 < p <= p_max:
         raise ValueError(
             f"geometric albedo p = {p} is out of reach of {law.params()}: it spans (0, {p_max:.4f}] for albedo "
             f"parameters up to {albedo_max}"
         )
-    return float(brentq(lambda a: geometric_albedo(law, a, n) - p, 1e-9, albedo_max, xtol=1e-10, rtol=1e-12))
+    return float(brentq(lambda a: geometric_albedo(law, a, n, haze) - p, 1e-9, albedo_max, xtol=1e-10, rtol=1e-12))
 
 
 @dataclass(frozen=True)
@@ -164,10 +223,13 @@ class PhaseCurveResiduals:
         return self.rms_0_50_mag <= AIM_RMS_0_50_MAG and self.rms_50_120_mag <= AIM_RMS_50_120_MAG
 
 
-def phase_curve_residuals(law: PhotometricLaw, albedo_v: float, alpha_deg=None, n: int = 64) -> PhaseCurveResiduals:
-    """The law's disk-integrated ``V(1, alpha)`` minus Mallama's, at ``alpha_deg`` (default 0-120 deg by 2)."""
+def phase_curve_residuals(
+    law: PhotometricLaw, albedo_v: float, alpha_deg=None, n: int = 64, haze=None
+) -> PhaseCurveResiduals:
+    """The law's disk-integrated ``V(1, alpha)`` (through ``haze`` if given) minus Mallama's, at ``alpha_deg``
+    (default 0-120 deg by 2)."""
     a = np.arange(0.0, 120.1, 2.0) if alpha_deg is None else np.asarray(alpha_deg, dtype=float)
-    res = v_magnitude(disk_integrated_reflectance(law, a, albedo_v, n)) - mallama_v(a)
+    res = v_magnitude(disk_integrated_reflectance(law, a, albedo_v, n, haze)) - mallama_v(a)
     low, high = a <= 50.0, a > 50.0
     return PhaseCurveResiduals(
         alpha_deg=a,
@@ -198,6 +260,7 @@ def fit_hapke(
     n: int = 32,
     fixed: dict | None = None,
     geometric_albedo_v: float | None = MARS_GEOMETRIC_ALBEDO["V"],
+    haze=None,
 ) -> HapkeFit:
     """Fit Hapke's parameters so that the disk-integrated V(1, alpha) follows Mallama and Hilton (2018).
 
@@ -210,7 +273,9 @@ def fit_hapke(
 
     With ``geometric_albedo_v`` set (default: Mallama et al. 2017's 0.170), ``w`` is not free: for each trial of the
     other parameters it is solved by :func:`albedo_for_geometric`, so the fitted curve is the one the renderer gets
-    with the band albedos of :func:`band_single_scattering_albedos`. ``None`` fits ``w`` with the rest.
+    with the band albedos of :func:`band_single_scattering_albedos`. ``None`` fits ``w`` with the rest. ``haze``
+    (:class:`marsopnav.scenes.haze_single_scatter.HazeTables`): the curve is the one seen through the haze
+    (:func:`disk_integrated_reflectance`), so the fitted law is the surface under it.
     """
     from scipy.optimize import least_squares
 
@@ -243,12 +308,12 @@ def fit_hapke(
         w = values.pop("w")
         law = Hapke(**values)
         if geometric_albedo_v is not None:
-            w = albedo_for_geometric(law, geometric_albedo_v, n)
+            w = albedo_for_geometric(law, geometric_albedo_v, n, haze=haze)
         return law, w
 
     def residuals(x):
         law, w = unpack(x)
-        return (v_magnitude(disk_integrated_reflectance(law, a, w, n)) - target) / scale
+        return (v_magnitude(disk_integrated_reflectance(law, a, w, n, haze)) - target) / scale
 
     x0 = np.clip([x0_all[k] for k in free], [bounds[k][0] for k in free], [bounds[k][1] for k in free])
     sol = least_squares(
@@ -259,10 +324,10 @@ def fit_hapke(
         diff_step=1e-4,
     )
     law, w = unpack(sol.x)
-    return HapkeFit(law=law, w_v=w, residuals=phase_curve_residuals(law, w, a, n))
+    return HapkeFit(law=law, w_v=w, residuals=phase_curve_residuals(law, w, a, n, haze))
 
 
-def band_single_scattering_albedos(law: PhotometricLaw, geometric: dict | None = None, n: int = 64) -> dict:
+def band_single_scattering_albedos(law: PhotometricLaw, geometric: dict | None = None, n: int = 64, haze=None) -> dict:
     """Per band, the albedo parameter that gives the law the geometric albedo ``geometric[band]``.
 
     Default targets: Mars' U, B, V, R, I geometric albedos (Mallama et al. 2017,
@@ -270,7 +335,7 @@ def band_single_scattering_albedos(law: PhotometricLaw, geometric: dict | None =
     (:func:`albedo_for_geometric`) with the law's other parameters fixed.
     """
     targets = MARS_GEOMETRIC_ALBEDO if geometric is None else geometric
-    return {band: albedo_for_geometric(law, p, n) for band, p in targets.items()}
+    return {band: albedo_for_geometric(law, p, n, haze=haze) for band, p in targets.items()}
 
 
 def single_scattering_albedo_spectrum(w_by_band: dict | None = None, grid_nm: np.ndarray = GRID_NM) -> np.ndarray:

@@ -191,3 +191,58 @@ def test_model_key_is_checked_and_the_mitsuba_method_refuses_the_estimator():
         setup_from({"scene": {"atmosphere": {"model": "two-stream"}}})
     with pytest.raises(ConfigError, match="single-scatter"):
         setup_from({"scene": {"atmosphere": {"model": "single-scatter"}}, "render": {"method": "mitsuba"}})
+
+
+def test_hemispherical_albedo_of_lambert_is_its_albedo():
+    from marsopnav.scenes.phase_curve import hemispherical_albedo
+    from marsopnav.scenes.photometry import Lambert
+
+    np.testing.assert_allclose(hemispherical_albedo(Lambert(), 0.3, np.array([0.05, 0.5, 1.0])), 0.3, rtol=1e-9)
+
+
+def test_hazy_phase_curve_integral_matches_the_kernel(fast_variant):
+    # The NumPy disk integration the surface-law refit uses (phase_curve.disk_integrated_reflectance with haze)
+    # against the kernel's render of the same scene, through renderer.disk_photometry at phase 60 deg. 1.5 %: the
+    # kernel's pixels (the 60 km shell is under a pixel wide at the photometry's range) and 64 samples, the
+    # integral's quadrature (the haze term converges to 0.5 %, test above), the night-side sky light it leaves out.
+    variant = _llvm(fast_variant)
+    from marsopnav.config import RenderImageConfig, build_setup
+    from marsopnav.renderer.disk_photometry import render_disk_reflectance
+    from marsopnav.scenes.phase_curve import bond_albedo, disk_integrated_reflectance
+    from marsopnav.scenes.photometry import Hapke
+
+    w = 0.66
+    haze = {"optical_depth": 0.5, "model": "single-scatter"}
+    base = {
+        "scene": {
+            "albedo_map": "none",
+            "reflectance_spectrum": "flat",
+            "albedo": w,
+            "radii_km": [R_KM, R_KM, R_KM],
+            "atmosphere": haze,
+        },
+        "render": {"variant": variant},
+    }
+    rendered = render_disk_reflectance(
+        base, [60.0], "V", 96, 64, lambda d: build_setup(RenderImageConfig.model_validate(d))
+    )[0].p_phi
+    tables = hs.haze_tables(DustHaze(**haze), R_KM, bond_albedo(Hapke(), w))
+    assert rendered == pytest.approx(float(disk_integrated_reflectance(Hapke(), 60.0, w, 64, tables)), rel=0.015)
+
+
+def test_the_with_haze_surface_keeps_mallamas_curve_through_its_haze():
+    # The "with haze" set (phase_curve.MARS_HAPKE_UNDER_HAZE under MARS_HAZE_OPTICAL_DEPTH) meets issue 4's aims
+    # seen through the haze (the NumPy integral the refit used, n = 32 as in the fit), better than the clear law
+    # seen through the same haze at high phase.
+    from marsopnav.scenes import phase_curve as pc
+    from marsopnav.scenes.constants import MARS_RADII_KM
+
+    radius = float(np.prod(MARS_RADII_KM)) ** (1 / 3)
+    haze = DustHaze(optical_depth=pc.MARS_HAZE_OPTICAL_DEPTH, model="single-scatter")
+    tables = hs.haze_tables(haze, radius, pc.bond_albedo(pc.Hapke(), pc.MARS_HAPKE_W_V))
+    law, w = pc.MARS_HAPKE_UNDER_HAZE, pc.MARS_HAPKE_UNDER_HAZE_W_BY_BAND["V"]
+    refit = pc.phase_curve_residuals(law, w, n=32, haze=tables)
+    assert refit.meets_aims()
+    clear = pc.phase_curve_residuals(pc.Hapke(), pc.MARS_HAPKE_W_V, n=32, haze=tables)
+    assert refit.rms_50_120_mag < clear.rms_50_120_mag - 0.01
+    assert pc.geometric_albedo(law, w, 32, tables) == pytest.approx(0.170, rel=0.01)
