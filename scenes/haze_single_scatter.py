@@ -37,8 +37,9 @@ of the transfer equation with the source split into orders (Chandrasekhar 1960, 
   sample per camera sample).
 
 The choice of these approximations (delta scaling on every path, isotropic higher orders in the truncated medium)
-was made against Mitsuba's volumetric path tracer (``bench/haze.py``; variants with the similarity transform for
-the higher orders or without delta scaling missed it by 4-13 % in flux).
+was made against Mitsuba's volumetric path tracer (``bench/haze.py``'s geometry: van de Hulst's similarity
+transform for the higher orders instead missed the disk's flux by -4 % at tau 0.3 and -13 % at 0.9; no delta scaling
+missed the disk centre by -10 % at tau 0.3).
 
 Ellipsoid: the kernel (:mod:`marsopnav.renderer.convex_kernel`) takes the height of a point above the ellipsoid
 along its radius and the cosines against the radial direction, and evaluates these tables built for the sphere

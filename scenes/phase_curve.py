@@ -13,7 +13,8 @@ The default Mars law
 Hilton's (2018) curve over 0-120 deg, then the single-scattering albedo per band solved so that the law's geometric
 albedo equals Mallama et al.'s (2017) U, B, V, R, I values (``w`` at V is solved inside the fit from p_V = 0.170,
 so the fitted curve is the one a render with those band albedos gets). Result, rounded, and its residuals
-(``python -m marsopnav.scenes.phase_curve`` re-measures them; ``--fit`` reruns the fit first, about 10 s):
+(``python -m marsopnav.scenes.phase_curve`` re-measures them; ``--fit`` reruns the fit first, about 10 s; ``--fit
+--haze TAU`` fits under the haze, a few minutes):
 
     b 0.132, c 0.0, roughness_deg 30.4, b0 1.0, h 0.109; w: U 0.3050, B 0.4175, V 0.6627, R 0.8627, I 0.9053
     V(1, alpha) minus Mallama: rms 0.0247 mag over 0-50 deg (aim 0.05), 0.0460 mag over 50-120 deg (aim 0.08),
@@ -408,11 +409,22 @@ def _report(n: int = 64) -> str:
 if __name__ == "__main__":
     import sys
 
+    tables = None
+    if "--haze" in sys.argv:  # --haze TAU: the fit under the single-scatter haze of that optical depth
+        from .atmosphere import DustHaze
+        from .constants import MARS_RADII_KM
+        from .haze_single_scatter import haze_tables
+
+        tau = float(sys.argv[sys.argv.index("--haze") + 1])
+        radius_km = float(np.prod(MARS_RADII_KM)) ** (1.0 / 3.0)
+        haze = DustHaze(optical_depth=tau, model="single-scatter")
+        tables = haze_tables(haze, radius_km, bond_albedo(default_mars_law(), MARS_HAPKE_W_V))
     if "--fit" in sys.argv:
-        fit = fit_hapke()
+        fit = fit_hapke(haze=tables)
         print(
             f"fit: {fit.law.params()}, w_V {fit.w_v:.4f}, rms 0-50 {fit.residuals.rms_0_50_mag:.4f}, "
             f"rms 50-120 {fit.residuals.rms_50_120_mag:.4f}"
         )
-        print("band w:", band_single_scattering_albedos(fit.law))
-    print(_report())
+        print("band w:", band_single_scattering_albedos(fit.law, n=32 if tables else 64, haze=tables))
+    if tables is None:
+        print(_report())
