@@ -114,7 +114,7 @@ def realism_table(record: dict) -> list[Row]:
     rows.append(
         Row(
             "sun_line_shape",
-            "Sun-line profile, rms of twin - real (normalised at the maximum, |x| <= 0.95 R)",
+            "Sun-line profile, rms of twin - real (normalised at the maximum, abs(x) <= 0.95 R)",
             None,
             shape,
             f"<= {SUN_LINE_RMS_MAX}",

@@ -322,7 +322,14 @@ def make_twin(
     diff = twin_grey - grey
     lit = measure.lit_mask(grey) & rows_ok[:, None]
     real_errors = method_errors(real_methods, truth)
-    record["sim_to_real_gap_px"] = sim_to_real_gap(real_errors, method_errors(twin_methods, truth))
+    twin_errors = method_errors(twin_methods, truth)
+    record["sim_to_real_gap_px"] = sim_to_real_gap(real_errors, twin_errors)
+    # The truth estimate is the limb method's own answer on the real frame; its systematic error is about that
+    # method's error on the twin, whose truth (the same CAD circle: the twin is rendered at the fitted pose) is exact.
+    if "error" not in twin_errors.get("limb", {"error": ""}):
+        truth["systematic_center_px"] = twin_errors["limb"]["center_error_px"]
+        truth["systematic_radius_px"] = abs(twin_errors["limb"]["radius_error_px"])
+        truth["how"] += "; systematic error about the limb method's error on the twin (exact truth there)"
     if heldout is not None:
         from .heldout import methods_on_renders
 

@@ -508,7 +508,10 @@ def write_report(out_dir: Path, checks: list[Check], quick: bool) -> Path:
                 "## Measurement methods: the sim-to-real gap (issue 10, part 4)",
                 "",
                 f"Truth estimate: {t['how']}; centre ({t['center_x_px']:.2f}, {t['center_y_px']:.2f}) px "
-                f"+- {t['sigma_center_px']:.2f}, radius {t['radius_px']:.2f} +- {t['sigma_radius_px']:.2f} px.",
+                f"+- {t['sigma_center_px']:.2f} (systematic {t.get('systematic_center_px', float('nan')):.2f}), "
+                f"radius {t['radius_px']:.2f} +- {t['sigma_radius_px']:.2f} px (systematic "
+                f"{t.get('systematic_radius_px', float('nan')):.2f}). The limb method defines it, so its real-frame "
+                "error is 0 by construction and its gaps are not a measurement.",
                 "",
                 *methods_markdown(meth.details["methods"]),
                 "",
