@@ -246,3 +246,34 @@ def test_the_with_haze_surface_keeps_mallamas_curve_through_its_haze():
     clear = pc.phase_curve_residuals(pc.Hapke(), pc.MARS_HAPKE_W_V, n=32, haze=tables)
     assert refit.rms_50_120_mag < clear.rms_50_120_mag - 0.01
     assert pc.geometric_albedo(law, w, 32, tables) == pytest.approx(0.170, rel=0.01)
+
+
+def test_pixel_classes_grow_to_the_shell_and_keep_the_night_side():
+    from marsopnav.renderer.convex_kernel import classify_pixels
+
+    # A 12 x 12 pixel frame (13 x 13 corners): the planet covers the corners within 3 of the centre, the shell
+    # those within 4.5; no corner is lit (night side). Without haze the interior pixels away from the edge are
+    # dropped (the centre's four); with it, none is.
+    jj, ii = np.mgrid[0:13, 0:13]
+    r = np.hypot(ii - 6.0, jj - 6.0)
+    hit, shell = r <= 3.0, r <= 4.5
+    dark = np.zeros_like(hit)
+    centre = {5 * 12 + 5, 5 * 12 + 6, 6 * 12 + 5, 6 * 12 + 6}
+    interior, edge = classify_pixels(hit, dark)
+    assert not centre & set(interior) and len(edge) > 0
+    inner, edge_h = classify_pixels(hit, dark, None, shell)
+    np.testing.assert_array_equal(edge_h, edge)
+    all4 = hit[:-1, :-1] & hit[:-1, 1:] & hit[1:, :-1] & hit[1:, 1:]
+    assert set(np.flatnonzero(all4)) <= set(inner) and centre <= set(inner)
+    any_shell = shell[:-1, :-1] | shell[:-1, 1:] | shell[1:, :-1] | shell[1:, 1:]
+    assert set(np.flatnonzero(any_shell)) - set(edge) <= set(inner)
+
+
+def test_auto_method_picks_the_kernel_for_the_estimator_only():
+    from marsopnav.renderer.mitsuba_scene import MethodUnavailable, resolve_method
+
+    assert resolve_method("auto", "llvm_ad_spectral", True, False, "single-scatter") == "convex"
+    assert resolve_method("auto", "llvm_ad_spectral", True, False, "volumetric") == "mitsuba"
+    for variant, dem in (("scalar_spectral", False), ("llvm_ad_spectral", True)):
+        with pytest.raises(MethodUnavailable, match="single-scatter"):
+            resolve_method("auto", variant, True, dem, "single-scatter")
