@@ -4,20 +4,24 @@ Datasets (render them first, under ``nice``, in the background):
 
     nice -n 10 .venv/bin/marsopnav render paper-reference --out out/paper-reference    # Table 7 noise, Basilisk mode
     nice -n 10 .venv/bin/marsopnav render bench/nav-cmos-space.toml --out out/paper-reference-cmos  # physical
+    nice -n 10 .venv/bin/marsopnav render bench/nav-calib-seq-basilisk.toml --out out/nav-calib-seq-basilisk
+    nice -n 10 .venv/bin/marsopnav render bench/nav-calib-seq-cmos.toml --out out/nav-calib-seq-cmos
 
     .venv/bin/python bench/nav.py [--runs 10] [--reference DIR] [--cmos DIR] [--limit N] [--peer PYTHON]
 
-For each dataset present: ``hough`` (Basilisk's flight settings) with the paper's filter (Table 4, noiseSF 5),
-``hough-tuned``, ``limb`` and ``cnn`` (when a model is shipped) with noiseSF 1, all on the same frames, the
-per-image latency of each measured side by side in this one run. Checks (the issue's targets): Hough within a
-factor 1.5 of the paper's 1.60 % / 3.8 %; the best method <= 0.3 % position and <= 1.0 % velocity RMS; NEES inside
-its 95 % bounds at least 90 % of the time for every method. Prints a table and writes ``bench/results/nav.json``
-and a full nav-eval report per dataset under ``out/nav-bench/``. The limb detector's edge offset is calibrated on
-separate frames of other orbits with the same camera and sensor (``bench/nav-calib-basilisk.toml``,
-``bench/nav-calib-cmos.toml``, rendered to ``out/nav-calib-basilisk`` and ``out/nav-calib-cmos``). With ``--peer``
-(a Python with ``pip install bsk bsk-opnav``, never a project dependency) Basilisk's own houghCircles ->
-pixelLineConverter -> relativeODuKF run on the PNG export of the same frames (``bench/nav_basilisk_peer.py``, the
-settings of Basilisk's ``BSK_OpNavFsw.py``: noiseSF 7.5, its qNoise and initial covariance) and print beside ours.
+For each dataset present, on the same frames, the per-image latency of each measured side by side in this one run:
+``hough-paper`` (Basilisk's Hough settings through the paper's filter: Basilisk's relativeODuKF semantics,
+``nav.evaluate.PAPER_UKF``) and, through our filter (two-body + J2, each method's calibrated error model:
+``nav.errormodel``), ``hough``, ``hough-tuned``, ``limb`` and ``cnn`` (when a model is shipped). The limb's edge
+offset and every error model are calibrated on sequences of other orbits with the same camera and sensor
+(``bench/nav-calib-seq-*.toml``, rendered as above), never on the evaluated one. Checks (the issue's targets):
+``hough-paper`` within a factor 1.5 of the paper's 1.60 % / 3.8 %; the best of our methods <= 0.3 % position and
+<= 1.0 % velocity RMS; NEES inside its single-run 95 % interval for at least 90 % of the (run, step) pairs for
+each of our methods (``nav.consistency``). Prints a table and writes ``bench/results/nav.json`` and a full
+nav-eval report per dataset under ``out/nav-bench/``. With ``--peer`` (a Python with
+``pip install bsk bsk-opnav``, never a project dependency) Basilisk's own houghCircles -> pixelLineConverter ->
+relativeODuKF run on 8-bit PNGs of the same frames (``bench/nav_basilisk_peer.py``: Basilisk's ``BSK_OpNavFsw.py``
+settings with the paper's noiseSF 5) and print beside ours, with the ratio of our vote count to Basilisk's.
 """
 
 from __future__ import annotations
@@ -31,10 +35,12 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+import numpy as np  # noqa: E402
 from common import report  # noqa: E402
 
 PAPER_HOUGH = (1.60, 3.8)
 PAPER_CNN = (0.72, 1.73)
+PAPER_NOISE_SF = 5.0  # Table 4 (Basilisk's BSK_OpNavFsw.py sets 7.5)
 
 
 def _complete(directory: Path) -> bool:
@@ -44,33 +50,30 @@ def _complete(directory: Path) -> bool:
     return bool(manifest and manifest.get("complete"))
 
 
-def peer_row(name: str, directory: Path, frames: list, peer_python: str) -> dict:
+def peer_row(name: str, frames: list, peer_python: str) -> dict:
     """Basilisk's own houghCircles -> pixelLineConverter -> relativeODuKF (bench/nav_basilisk_peer.py, run with
-    ``peer_python``, an interpreter that has Basilisk) on the PNG export of ``directory``, on the same frames."""
+    ``peer_python``, an interpreter that has Basilisk; the paper's noiseSF 5) on the same frames, written as the
+    8-bit PNGs our Hough sees: uint8 frames as they are, a physical sensor's 16-bit DN through
+    ``nav.hough.to_gray8`` (the 1st percentile, the sky's black level, to 0 and the 99.9th to 255: a linear
+    per-frame stretch, as an 8-bit flight pipeline's automatic gain does; Basilisk's ``imread`` makes 16-bit PNGs
+    nearly black)."""
     import json
     import subprocess
 
+    import cv2
     import numpy as np
 
     from marsopnav.nav.evaluate import TABLE4_R_ERROR_KM, TABLE4_V_ERROR_KM_PER_S
+    from marsopnav.nav.hough import to_gray8
     from marsopnav.scenes.frames import mrp_from_dcm
 
-    export = ROOT / "out" / f"{name}-png"
-    if not (export / "data.csv").exists():
-        subprocess.run(
-            [
-                str(ROOT / ".venv" / "bin" / "marsopnav"),
-                "export",
-                str(directory),
-                "--format",
-                "png",
-                "--out",
-                str(export),
-            ],
-            check=True,
-        )
+    export = ROOT / "out" / f"{name}-peer-png8"
+    (export / "images").mkdir(parents=True, exist_ok=True)
+    for f in frames:  # 8-bit frames, as our Hough sees them (nav.hough.to_gray8; uint8 frames are written as they are)
+        cv2.imwrite(str(export / "images" / f"{f.sample_id:08d}.png"), to_gray8(f.image))
     f0 = frames[0]
     sidecar = {
+        "noise_sf": PAPER_NOISE_SF,
         "fov_rad": float(2 * np.arctan(f0.camera.width_px / (2 * f0.camera.fx_px))),
         "resolution_px": [f0.camera.width_px, f0.camera.height_px],
         "x0_km": np.concatenate(
@@ -117,35 +120,39 @@ def peer_row(name: str, directory: Path, frames: list, peer_python: str) -> dict
         "rejected": 0,
         "none": res["images"] - res["circles_found"],
         "ms_per_image": 1e3 * elapsed / max(res["images"], 1),
+        "circle_variance_px2": [r["circle_variance_px2"] for r in res["rows"]],
     }
 
 
 def run_dataset(
     name: str, directory: Path, calibration_dir: Path, runs: int, limit: int | None, peer_python: str | None = None
 ) -> tuple[list[dict], dict]:
-    from marsopnav.nav.cnn import CNNOptions, load_cnn, model_available
-    from marsopnav.nav.evaluate import EvalOptions, calibrate_limb, evaluate, parse_methods
-    from marsopnav.nav.limb import LimbOptions
+    from marsopnav.nav.cnn import CNNOptions, load_cnn, model_available, sensor_refusal
+    from marsopnav.nav.evaluate import EvalOptions, calibrate, evaluate, parse_methods
     from marsopnav.nav.report import write_report
-    from marsopnav.nav.sequences import check_sequences, iter_frames
-    from marsopnav.nav.ukf import UKFOptions
+    from marsopnav.nav.sequences import check_sequences, dataset_sensor, iter_frames
 
     job = check_sequences(directory)
     cnn_ok, cnn_why = model_available()
     methods = parse_methods("all", cnn_ok)
     predictor = load_cnn(CNNOptions()) if cnn_ok else None
+    refusal = sensor_refusal(predictor, *dataset_sensor(directory), name) if predictor is not None else None
+    if refusal:
+        methods, predictor, cnn_ok, cnn_why = [m for m in methods if m != "cnn"], None, False, refusal
     sigma_deg = float(job.get("attitude", {}).get("star_tracker_sigma_deg", 1.0 / 3600.0))
-    paper_filter = replace(UKFOptions(), noise_sf=5.0)
+    options = EvalOptions(runs=runs, star_tracker_sigma_deg=sigma_deg)
+    t0 = time.perf_counter()
     if _complete(calibration_dir):
-        calibration = calibrate_limb(list(iter_frames(calibration_dir)))
-    else:
+        calibrated = calibrate(list(iter_frames(calibration_dir)), methods, options, predictor)
+        options = replace(options, limb=calibrated["limb_options"], error_models=calibrated["models"])
         calibration = {
-            "offset_px": 0.0,
-            "correlation_px": LimbOptions().correlation_px,
-            "note": f"{calibration_dir} not rendered: no limb calibration",
+            "dataset": str(calibration_dir.relative_to(ROOT)),
+            "limb": calibrated["limb"],
+            "error_models": {m: e.to_dict() for m, e in calibrated["models"].items()},
+            "seconds": time.perf_counter() - t0,
         }
-    limb = LimbOptions(edge_offset_px=calibration["offset_px"], correlation_px=calibration["correlation_px"])
-    options = EvalOptions(runs=runs, star_tracker_sigma_deg=sigma_deg, limb=limb, ukf_by_method={"hough": paper_filter})
+    else:
+        calibration = {"note": f"{calibration_dir} not rendered: no calibration (see this file's docstring)"}
     t0 = time.perf_counter()
     frames = list(iter_frames(directory, limit))
     evaluation = evaluate(frames, methods, options, predictor)
@@ -155,7 +162,7 @@ def run_dataset(
         frames,
         ROOT / "out" / "nav-bench" / name,
         str(directory),
-        {"runs": runs, "cnn": "used" if cnn_ok else f"skipped: {cnn_why}", "limb_calibration": calibration},
+        {"runs": runs, "cnn": "used" if cnn_ok else f"skipped: {cnn_why}", "calibration": calibration},
     )
     rows = []
     for m, s in evaluation["summary"].items():
@@ -168,6 +175,7 @@ def run_dataset(
                 "vel_rms_pct": s["velocity_rms_percent"],
                 "nees_in_95": s["nees_fraction_inside_95"],
                 "nis_in_95": s["nis_fraction_inside_95"],
+                "nees_in_95_run_avg": s["nees_fraction_inside_95_run_averaged"],
                 "cad_center_rmse_px": s["cad_center_error_px"]["rmse"],
                 "cad_radius_rmse_px": s["cad_radius_error_px"]["rmse"],
                 "rejected": s["measurements"]["rejected"],
@@ -176,33 +184,54 @@ def run_dataset(
             }
         )
     summary = evaluation["summary"]
-    best = min(summary.values(), key=lambda s: s["position_rms_percent"])
+    ours = {m: s for m, s in summary.items() if m != "hough-paper"}
+    best = min(ours.values(), key=lambda s: s["position_rms_percent"])
+    paper = summary.get("hough-paper")
     checks = {
-        "hough_within_1.5x_of_paper": bool(
-            "hough" in summary
-            and PAPER_HOUGH[0] / 1.5 <= summary["hough"]["position_rms_percent"] <= PAPER_HOUGH[0] * 1.5
-            and PAPER_HOUGH[1] / 1.5 <= summary["hough"]["velocity_rms_percent"] <= PAPER_HOUGH[1] * 1.5
+        "hough_paper_filter_within_1.5x_of_paper": bool(
+            paper is not None
+            and PAPER_HOUGH[0] / 1.5 <= paper["position_rms_percent"] <= PAPER_HOUGH[0] * 1.5
+            and PAPER_HOUGH[1] / 1.5 <= paper["velocity_rms_percent"] <= PAPER_HOUGH[1] * 1.5
         ),
         "best_method": best["method"],
         "best_pos_le_0.3_pct": bool(best["position_rms_percent"] <= 0.3),
         "best_vel_le_1.0_pct": bool(best["velocity_rms_percent"] <= 1.0),
-        "nees_ge_90pct_every_method": {m: bool(s["nees_fraction_inside_95"] >= 0.9) for m, s in summary.items()},
+        "nees_ge_90pct_every_method": {m: bool(s["nees_fraction_inside_95"] >= 0.9) for m, s in ours.items()},
         "cnn": "used" if cnn_ok else f"skipped: {cnn_why}",
-        "limb_calibration": calibration,
+        "calibration": calibration,
         "seconds": elapsed,
     }
     if peer_python:
-        peer = peer_row(name, directory, frames, peer_python)
+        peer = peer_row(name, frames, peer_python)
         rows.append(peer)
         checks["basilisk_peer_within_1.5x_of_paper"] = bool(
             PAPER_HOUGH[0] / 1.5 <= peer["pos_rms_pct"] <= PAPER_HOUGH[0] * 1.5
             and PAPER_HOUGH[1] / 1.5 <= peer["vel_rms_pct"] <= PAPER_HOUGH[1] * 1.5
         )
-        ours = next(r for r in rows if r["method"] == "hough")
+        ours_hough = next(r for r in rows if r["method"] == "hough")
         checks["hough_cad_errors_equal_basilisk_peer"] = bool(
-            abs(peer["cad_center_rmse_px"] - ours["cad_center_rmse_px"]) < 1e-6
-            and abs(peer["cad_radius_rmse_px"] - ours["cad_radius_rmse_px"]) < 1e-6
+            abs(peer["cad_center_rmse_px"] - ours_hough["cad_center_rmse_px"]) < 1e-6
+            and abs(peer["cad_radius_rmse_px"] - ours_hough["cad_radius_rmse_px"]) < 1e-6
         )
+        if paper is not None:
+            votes = np.array(
+                [
+                    m.info["circle_variance_px2"] if m else np.nan
+                    for m in evaluation["tracks"]["hough-paper"].measurements
+                ]
+            )
+            ratio = votes / np.array([v if v is not None else np.nan for v in peer.pop("circle_variance_px2")])
+            checks["hough_paper_variance_over_basilisk"] = {
+                "median": float(np.nanmedian(ratio)),
+                "p5": float(np.nanpercentile(ratio, 5)),
+                "p95": float(np.nanpercentile(ratio, 95)),
+            }
+            checks["hough_paper_run0_vs_basilisk_peer_pos_vel_pct"] = [
+                paper["position_rms_percent_run0"],
+                paper["velocity_rms_percent_run0"],
+                peer["pos_rms_pct"],
+                peer["vel_rms_pct"],
+            ]
     return rows, checks
 
 
@@ -221,8 +250,8 @@ def main() -> None:
     args = ap.parse_args()
     rows, checks = [], {}
     cases = (
-        ("paper-reference", args.reference, ROOT / "out" / "nav-calib-basilisk"),
-        ("cmos-space", args.cmos, ROOT / "out" / "nav-calib-cmos"),
+        ("paper-reference", args.reference, ROOT / "out" / "nav-calib-seq-basilisk"),
+        ("cmos-space", args.cmos, ROOT / "out" / "nav-calib-seq-cmos"),
     )
     for name, directory, calibration_dir in cases:
         if not (directory / "manifest.json").exists():
@@ -244,6 +273,7 @@ def main() -> None:
             "vel_rms_pct",
             "nees_in_95",
             "nis_in_95",
+            "nees_in_95_run_avg",
             "cad_center_rmse_px",
             "cad_radius_rmse_px",
             "rejected",

@@ -59,7 +59,7 @@ def main(export_dir: str, sidecar: str, out: str) -> None:
     ukf = relativeODuKF.relativeODuKF()
     ukf.opNavInMsg.subscribeTo(pixel.opNavOutMsg)
     ukf.planetIdInit = 2
-    ukf.alpha, ukf.beta, ukf.kappa, ukf.noiseSF = 0.02, 2.0, 0.0, 7.5
+    ukf.alpha, ukf.beta, ukf.kappa, ukf.noiseSF = 0.02, 2.0, 0.0, float(meta.get("noise_sf", 7.5))
     ukf.stateInit = [1e3 * x for x in meta["x0_km"]]
     ukf.covarInit = np.diag([1e6] * 3 + [0.02e6] * 3).reshape(36).tolist()
     q = np.identity(6)
@@ -96,6 +96,8 @@ def main(export_dir: str, sidecar: str, out: str) -> None:
                 "circle_px": [circles.circlesCenters[0], circles.circlesCenters[1], circles.circlesRadii[0]]
                 if circles.valid
                 else None,
+                "circle_variance_px2": circles.uncertainty[0] if circles.valid else None,
+                "covar_N_km2": (np.asarray(pixel.opNavOutMsg.read().covar_N) / 1e6).tolist() if circles.valid else None,
                 "r_est_km": [x / 1e3 for x in nav.r_BN_N],
                 "v_est_km_per_s": [x / 1e3 for x in nav.v_BN_N],
                 "r_true_km": frame["r_true_km"],

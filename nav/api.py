@@ -18,24 +18,25 @@ def nav_eval(
     model=None,
     noise_sf: float = 1.0,
     limb_offset_px: float | None = None,
-    limb_calibration=None,
+    calibration=None,
     limit: int | None = None,
     progress=None,
 ) -> dict:
     """Evaluate every requested method on the sequences of ``seq_dir`` and write the report into ``report``.
 
-    ``method``: ``hough``, ``hough-tuned``, ``limb``, ``cnn`` (comma-separated) or ``all`` (``cnn`` only when a
-    model is available); ``model``: an ONNX file for ``cnn`` (default: the shipped one); ``limb_calibration``: a
-    dataset of other frames with known truth (same camera and sensor) on which the limb detector's edge offset and
-    covariance scale are measured; ``limb_offset_px`` sets the offset directly. ``progress(stage, total)`` returns a
+    ``method``: ``hough``, ``hough-paper``, ``hough-tuned``, ``limb``, ``cnn`` (comma-separated) or ``all``
+    (``cnn`` only when a model is available); ``model``: an ONNX file for ``cnn`` (default: the shipped one);
+    ``calibration``: a dataset of sequences of other orbits with known truth (same camera and sensor, e.g.
+    ``bench/nav-calib-seq-*.toml``) on which the limb detector's edge offset and every method's error model are
+    measured (:func:`marsopnav.nav.evaluate.calibrate`; without it each method is filtered with its own covariance
+    as white noise); ``limb_offset_px`` sets the limb's edge offset directly. ``progress(stage, total)`` returns a
     callable advanced once per frame (``None``: silent). Returns the summary written to ``summary.json``; errors
     are :class:`marsopnav.scenes.errors.MarsOpNavError` subclasses naming the problem.
     """
-    from .cnn import CNNOptions, load_cnn, model_available
-    from .evaluate import EvalOptions, calibrate_limb, evaluate, parse_methods
-    from .limb import LimbOptions
+    from .cnn import CNNOptions, ModelMismatch, load_cnn, model_available, sensor_refusal
+    from .evaluate import EvalOptions, calibrate, evaluate, parse_methods
     from .report import write_report
-    from .sequences import check_sequences, count_frames, dataset_job, iter_frames
+    from .sequences import check_sequences, count_frames, dataset_job, dataset_sensor, iter_frames
     from .ukf import UKFOptions
 
     seq_dir = Path(seq_dir)
@@ -44,22 +45,23 @@ def nav_eval(
     cnn_ok, cnn_why = model_available(model_path)
     methods = parse_methods(method, cnn_ok)
     predictor = load_cnn(CNNOptions(model_path=model_path)) if "cnn" in methods else None
+    if predictor is not None:
+        refusal = sensor_refusal(predictor, *dataset_sensor(seq_dir), str(seq_dir))
+        if refusal and method != "all":
+            raise ModelMismatch(f"--method cnn: {refusal}")
+        if refusal:
+            methods, predictor, cnn_ok, cnn_why = [m for m in methods if m != "cnn"], None, False, refusal
     sigma_deg = float(job.get("attitude", {}).get("star_tracker_sigma_deg", 1.0 / 3600.0))
-    limb = LimbOptions()
-    calibration = None
-    if limb_calibration is not None:
-        dataset_job(Path(limb_calibration))
-        calibration = calibrate_limb(list(iter_frames(Path(limb_calibration))), limb)
-        limb = replace(limb, edge_offset_px=calibration["offset_px"], correlation_px=calibration["correlation_px"])
-    if limb_offset_px is not None:
-        limb = replace(limb, edge_offset_px=float(limb_offset_px))
     options = EvalOptions(
-        runs=runs,
-        seed=seed,
-        star_tracker_sigma_deg=sigma_deg,
-        limb=limb.check(),
-        ukf=replace(UKFOptions(), noise_sf=noise_sf),
+        runs=runs, seed=seed, star_tracker_sigma_deg=sigma_deg, ukf=replace(UKFOptions(), noise_sf=noise_sf)
     ).check()
+    calibrated = None
+    if calibration is not None:
+        dataset_job(Path(calibration))
+        calibrated = calibrate(list(iter_frames(Path(calibration))), methods, options, predictor)
+        options = replace(options, limb=calibrated["limb_options"], error_models=calibrated["models"])
+    if limb_offset_px is not None:
+        options = replace(options, limb=replace(options.limb, edge_offset_px=float(limb_offset_px)).check())
     total = count_frames(seq_dir) if limit is None else min(limit, count_frames(seq_dir))
     step = progress("reading", total) if progress else None
     frames = []
@@ -74,8 +76,14 @@ def nav_eval(
         "runs": runs,
         "seed": seed,
         "noise_sf": noise_sf,
-        "limb_edge_offset_px": limb.edge_offset_px,
-        "limb_calibration": calibration,
+        "limb_edge_offset_px": options.limb.edge_offset_px,
+        "calibration": None
+        if calibrated is None
+        else {
+            "dataset": str(calibration),
+            "limb": calibrated["limb"],
+            "error_models": {m: e.to_dict() for m, e in calibrated["models"].items()},
+        },
         "cnn": "used" if "cnn" in methods else (f"skipped: {cnn_why}" if not cnn_ok else "not requested"),
     }
     return write_report(evaluation, frames, Path(report), str(seq_dir), extra)

@@ -14,7 +14,9 @@ def register(app: typer.Typer) -> None:
     @app.command("nav-eval")
     def nav_eval(
         seq_dir: Path = typer.Argument(..., help="A factory dataset with episodes of more than one image."),
-        method: str = typer.Option("all", "--method", help="hough, hough-tuned, limb, cnn (comma-separated) or all."),
+        method: str = typer.Option(
+            "all", "--method", help="hough, hough-paper, hough-tuned, limb, cnn (comma-separated) or all."
+        ),
         runs: int = typer.Option(1, "--runs", help="Filter runs per episode (drawn initial errors and attitude)."),
         seed: int = typer.Option(0, "--seed", help="Seed of the runs' draws."),
         model: Optional[Path] = typer.Option(None, "--model", help="ONNX model for cnn (default: the shipped one)."),
@@ -23,11 +25,11 @@ def register(app: typer.Typer) -> None:
         limb_offset_px: Optional[float] = typer.Option(
             None, "--limb-offset-px", help="The limb detector's calibrated edge offset (px)."
         ),
-        limb_calibration: Optional[Path] = typer.Option(
+        calibration: Optional[Path] = typer.Option(
             None,
-            "--limb-calibration",
-            help="Calibrate the limb edge offset on this dataset (known truth, same camera "
-            "and sensor, not the evaluated sequence).",
+            "--calibration",
+            help="Calibrate the limb edge offset and every method's error model on these sequences (other "
+            "orbits, known truth, same camera and sensor; e.g. bench/nav-calib-seq-*.toml).",
         ),
         limit: Optional[int] = typer.Option(None, "--limit", help="Only the first N images (a quick look)."),
         quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
@@ -57,7 +59,7 @@ def register(app: typer.Typer) -> None:
                     model=model,
                     noise_sf=noise_sf,
                     limb_offset_px=limb_offset_px,
-                    limb_calibration=limb_calibration,
+                    calibration=calibration,
                     limit=limit,
                     progress=progress,
                 )

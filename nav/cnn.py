@@ -63,6 +63,23 @@ def load_cnn(options: CNNOptions):
         raise ModelMismatch(f"model {options.model_path or 'default'}: cannot be loaded ({exc})") from None
 
 
+def sensor_refusal(predictor, sensor_mode: str, sensor_json: str | None, where: str) -> str | None:
+    """None when the model takes frames of this sensor (a shard's ``sensor_mode`` and ``sensor`` columns), else
+    the learning layer's one-line reason (a model trained on 8-bit Basilisk frames must not read 16-bit DN: its
+    input normalisation is fitted to its training sensor; ``Predictor.check_sensor``)."""
+    from marsopnav.model import errors as model_errors
+
+    check = getattr(predictor, "check_sensor", None)  # a learning layer that records no sensor takes any frames
+    mismatch = getattr(model_errors, "SensorMismatchError", None)
+    if check is None or mismatch is None:
+        return None
+    try:
+        check(sensor_mode, sensor_json, where)
+    except mismatch as exc:
+        return str(exc)
+    return None
+
+
 def _sigma(pred: dict, key: str, i: int) -> float:
     for name in (f"sigma_{key}", f"sigma_{key.removesuffix('_px')}_px", f"sigma_{key.split('_')[-2]}_px"):
         if name in pred:

@@ -1,24 +1,37 @@
 """Navigation evaluation on factory sequences: every method's measurements, the filter over each episode, the
 paper's error metrics, consistency and fault counts.
 
-Methods: ``hough`` (OpenCV Hough circles, Basilisk's flight settings), ``hough-tuned`` (:mod:`marsopnav.nav.hough`'s
-tuned set), ``limb`` (:mod:`marsopnav.nav.limb`) and ``cnn`` (:mod:`marsopnav.nav.cnn`); ``all`` runs every one
-that can run (``cnn`` only with a model). Each image is measured once per method (Mars' centre in frame C with its
-covariance); each run then converts it to frame N with that run's star-tracker attitude and filters the episode.
+Methods: ``hough`` (OpenCV Hough circles, Basilisk's flight settings), ``hough-paper`` (the same circles through
+the paper's filter, below), ``hough-tuned`` (:mod:`marsopnav.nav.hough`'s tuned set), ``limb``
+(:mod:`marsopnav.nav.limb`) and ``cnn`` (:mod:`marsopnav.nav.cnn`); ``all`` runs every one that can run (``cnn``
+only with a model). Each image is measured once per method (Mars' centre in frame C with its covariance and CAD
+circle); each run then converts it to frame N with that run's star-tracker attitude and filters the episode.
 
 Run 0 starts from the paper's Table 4 error (r [10, 10, -10] km, v [0.1, -0.01, 0.01] km/s) with the attitude
 recorded in the shards; runs 1.. draw the initial error from ``P0 = diag(10^2 km^2, 0.1^2 km^2/s^2)`` and the
 star-tracker error afresh (components of the error MRP normal with sigma ``star_tracker_sigma / 4``, as the
-factory draws it). Fault detection: a chi-square gate on each measurement's NIS (``gate_probability``, 3 degrees
-of freedom) and, with several methods, a cross-check: a measurement farther than the gate (in the summed
-covariance) from every other method's measurement of the same image, while those agree with each other, is rejected.
-For the methods in ``offset_state_methods`` (all but ``hough``, which stays the paper's filter) the filter carries
-the method's shared pixel offset as a seventh state (:class:`marsopnav.nav.ukf.SquareRootUKF`; prior sigma
-``offset_sigma0_px``, a random walk): the limb's residual edge offset (it varies by about 0.1 px with the phase
-angle and the range) and a circle's radius bias drift slowly along the orbit, and a filter that took them for
-white noise would follow them (measured on the 600-image reference: limb position 0.24 % -> 0.10 % RMS). NEES
-is computed on the six orbit states. After ``reacquire_after`` rejections in a row, the next measurement is taken
-unconditionally so that a filter that has drifted can recover (counted as ``reacquisitions``).
+factory draws it).
+
+Our filter (every method but ``hough-paper``): two-body + J2, ``P0`` as drawn, and, for a method with an
+:class:`marsopnav.nav.errormodel.ErrorModel` in ``EvalOptions.error_models`` (calibrated by :func:`calibrate` on
+sequences of other orbits), six bias states of its CAD circle (a random constant and a Gauss-Markov bias, three
+components each in the Sun-aligned basis) with the measurement covariance of the model's white part
+(``calibrated``, or the method's own: the CNN's predicted sigmas); a method without a model is filtered with its
+own covariance as white noise. NEES is computed on the six
+orbit states. Fault detection: a chi-square gate on each measurement's NIS (``gate_probability``, 3 degrees of
+freedom) and, with several methods, a cross-check: a measurement farther than the gate (in the summed covariance)
+from every other method's measurement of the same image, while those agree with each other, is rejected. After
+``reacquire_after`` rejections in a row, the next measurement is taken unconditionally so that a filter that has
+drifted can recover (counted as ``reacquisitions``).
+
+The paper's filter (``hough-paper``, Basilisk's ``relativeODuKF`` as the paper ran it, :data:`PAPER_UKF`): the
+measurement covariance of ``pixelLineConverter`` (:func:`marsopnav.nav.measurement.basilisk_pixel_line_covariance`)
+from ``houghCircles``' vote-scaled uncertainty (:func:`marsopnav.nav.hough.hough_votes`), no attitude term;
+noiseSF 5 (Table 4); two-body gravity in one RK4 step per image; Basilisk's discrete process noise (its OpNav
+scenario's ``qNoise``: 1e-3 km, 1e-4 km/s per time update), added twice per image as ``Update_relODuKF`` does when
+the image's time is the call's (a time update to the image, the measurement update, a zero-length time update);
+Basilisk's initial covariance (``covarInit``: 1 km^2, 0.02 km^2/s^2); ``R`` entered as Basilisk's measurement
+update does (``UKFOptions.basilisk_measurement_factor``); no gate, no cross-check.
 """
 
 from __future__ import annotations
@@ -40,20 +53,37 @@ from .consistency import (
     percent_error,
     rms,
 )
-from .hough import HOUGH_SETS, HoughOptions, NavOptionsError, hough_circle
+from .errormodel import ErrorModel, fit_error_model, phase_angle_deg, sun_basis
+from .hough import HOUGH_SETS, HoughOptions, NavOptionsError, hough_circle, hough_votes
 from .limb import LimbFailure, LimbOptions, limb_measurement, limb_offsets_px, lit_limb_points
-from .measurement import Measurement, circle_to_position_jacobian, to_inertial
+from .measurement import (
+    Measurement,
+    basilisk_pixel_line_covariance,
+    circle_to_position_jacobian,
+    to_inertial,
+)
 from .sequences import check_episode_start
 from .ukf import SquareRootUKF, UKFOptions
 
-METHODS = ("hough", "hough-tuned", "limb", "cnn")
+METHODS = ("hough", "hough-paper", "hough-tuned", "limb", "cnn")
 TABLE4_R_ERROR_KM = np.array([10.0, 10.0, -10.0])
 TABLE4_V_ERROR_KM_PER_S = np.array([0.1, -0.01, 0.01])
 P0_SIGMA_R_KM, P0_SIGMA_V_KM_PER_S = 10.0, 0.1
+#: Basilisk's relativeODuKF as the paper configured it (module docstring).
+PAPER_UKF = UKFOptions(
+    noise_sf=5.0,
+    j2=0.0,
+    max_step_s=float("inf"),
+    discrete_process_noise=(1e-3, 1e-4),
+    basilisk_measurement_factor=True,
+)
+PAPER_P0 = np.diag([1.0] * 3 + [0.02] * 3)
+#: houghCircles' noiseSF and voteThresh in the paper's flight software (BSK_OpNavFsw.py SetImageProcessing).
+PAPER_HOUGH_NOISE_SF, PAPER_HOUGH_VOTE_THRESH = 1.0, 25
 
 
 def parse_methods(text: str, cnn_available: bool) -> list[str]:
-    """``hough``, ``hough-tuned``, ``limb``, ``cnn``, comma-separated, or ``all``."""
+    """``hough``, ``hough-paper``, ``hough-tuned``, ``limb``, ``cnn``, comma-separated, or ``all``."""
     if text == "all":
         return [m for m in METHODS if m != "cnn" or cnn_available]
     names = [t.strip() for t in text.split(",") if t.strip()]
@@ -79,8 +109,7 @@ class EvalOptions:
     limb: LimbOptions = LimbOptions()
     ukf: UKFOptions = UKFOptions()
     ukf_by_method: dict = field(default_factory=dict)
-    offset_state_methods: tuple[str, ...] = ("hough-tuned", "limb", "cnn")
-    offset_sigma0_px: dict = field(default_factory=lambda: {"hough": 2.0, "hough-tuned": 1.0, "limb": 0.3, "cnn": 1.0})
+    error_models: dict = field(default_factory=dict)
 
     def check(self) -> EvalOptions:
         if self.runs < 1:
@@ -102,12 +131,17 @@ def _sun_in_image(frame) -> np.ndarray:
 
 def measure(method: str, frame, options: EvalOptions) -> Measurement | None:
     """One method's measurement of one frame (None: nothing found). ``cnn`` is batched: see :func:`measure_cnn`."""
-    if method in ("hough", "hough-tuned"):
-        opts = options.hough if method == "hough" else options.hough_tuned
+    if method in ("hough", "hough-paper", "hough-tuned"):
+        opts = options.hough_tuned if method == "hough-tuned" else options.hough
         circle = hough_circle(frame.image, opts, _sun_in_image(frame))
         if circle is None:
             return None
         r_cam, cov, jac = circle_to_position_jacobian(circle, opts.sigma_px**2 * np.eye(3), frame.camera)
+        if method == "hough-paper":
+            votes = hough_votes(frame.image, circle, opts)
+            variance = PAPER_HOUGH_NOISE_SF * votes / PAPER_HOUGH_VOTE_THRESH
+            cov = basilisk_pixel_line_covariance(circle, variance, frame.camera)
+            return Measurement(method, r_cam, cov, circle, {"votes": votes, "circle_variance_px2": variance})
         return Measurement(method, r_cam, cov, circle, {}, jac[:, 2])
     if method == "limb":
         try:
@@ -130,10 +164,11 @@ def calibrate_limb(frames: list, options: LimbOptions = LimbOptions()) -> dict:
 
     ``offset_px`` (positive outwards): the median over all lit-limb points of the signed distance to the true limb
     (:func:`marsopnav.nav.limb.limb_offsets_px`; points farther than 3 px, terminator or hot pixels, left out).
-    ``correlation_px``: the options' value times the mean single-frame NEES / 3 of the offset-corrected fixes, so
-    that the analytic covariance matches the scatter (edge errors share albedo features along several pixels of
-    the limb, more than the smoothing alone makes them share). Also ``frames``, ``points``, ``nees_mean`` and
-    the offsets' 10th/90th percentiles.
+    ``correlation_px``: the options' value times the single-frame NEES scale of the offset-corrected fixes,
+    ``median(NEES) / median(chi2(3))`` (robust: a frame at the edge of an eclipse can err by 100 px), so that the
+    analytic covariance matches the scatter (edge errors share albedo features along several pixels of the limb,
+    more than the smoothing alone makes them share). Also ``frames``, ``points``, ``nees_median`` and the offsets'
+    10th/90th percentiles.
     """
     offsets = []
     good = [f for f in frames if f.valid]
@@ -156,11 +191,11 @@ def calibrate_limb(frames: list, options: LimbOptions = LimbOptions()) -> dict:
             continue
         e = m.r_cam_km + f.dcm_cn_true @ f.r_true_km
         nees.append(float(normalized_error_squared(e, m.cov_cam_km2)))
-    scale = float(np.mean(nees)) / 3.0 if nees else 1.0
+    scale = float(np.median(nees) / chi2.median(3)) if nees else 1.0
     return {
         "offset_px": corrected.edge_offset_px,
         "correlation_px": options.correlation_px * max(scale, 1.0),
-        "nees_mean": float(np.mean(nees)) if nees else float("nan"),
+        "nees_median": float(np.median(nees)) if nees else float("nan"),
         "frames": len(good),
         "points": int(allv.size),
         "p10_px": float(np.percentile(allv, 10)),
@@ -205,8 +240,8 @@ def _agree(a: Measurement, b: Measurement, gate: float) -> bool:
 
 def _cross_check(tracks: dict[str, MethodTrack], frames: list, gate: float) -> dict[str, np.ndarray]:
     """Per method, frames whose measurement disagrees with all others while the others agree (frame C)."""
-    names = list(tracks)
-    flags = {m: np.zeros(len(frames), bool) for m in names}
+    flags = {m: np.zeros(len(frames), bool) for m in tracks}
+    names = [m for m in tracks if m != "hough-paper"]  # the same circle as hough's: no independent vote
     if len(names) < 3:
         return flags
     for i in range(len(frames)):
@@ -244,6 +279,33 @@ def _attitude_for_run(frame, run: int, rng: np.random.Generator, sigma_deg: floa
     return dcm_from_mrp(delta) @ frame.dcm_cn_true
 
 
+def circle_frame(meas: Measurement, frame, dcm: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The measurement's circle in the error model's units (:mod:`marsopnav.nav.errormodel`): the Jacobian of
+    ``r_C`` on the Sun-aligned circle ``(along, across, radius)`` (km per px, ``(3, 3)``) and ``L``, the lower
+    Cholesky factor of the method's own circle covariance in that basis (px): an error ``e`` px is ``L e~``."""
+    _, _, jac = circle_to_position_jacobian(meas.circle_px, np.eye(3), frame.camera)
+    jac_sun = jac @ sun_basis(dcm @ frame.sun_direction_inertial).T
+    inv = np.linalg.inv(jac_sun)
+    own = inv @ meas.cov_cam_km2 @ inv.T
+    return jac_sun, np.linalg.cholesky(0.5 * (own + own.T))
+
+
+def _measurement_in_n(
+    meas: Measurement, frame, dcm: np.ndarray, sigma_att: float, model: ErrorModel | None, paper: bool
+) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """Position in frame N, its white covariance (attitude knowledge included, except in the paper's filter) and
+    the Jacobian ``D`` on the normalized circle-bias states (km, frame N; None without a model)."""
+    if model is None:
+        z, r_cov = to_inertial(meas.r_cam_km, meas.cov_cam_km2, dcm, 0.0 if paper else sigma_att)
+        return z, r_cov, None
+    jac_sun, chol = circle_frame(meas, frame, dcm)
+    d_cam = jac_sun @ chol * model.phase_scale(phase_angle_deg(meas.r_cam_km, dcm @ frame.sun_direction_inertial))
+    white = meas.cov_cam_km2 if model.white == "own" else d_cam @ model.white_cov @ d_cam.T
+    z, r_cov = to_inertial(meas.r_cam_km, white, dcm, sigma_att)
+    d_n = -dcm.T @ d_cam
+    return z, r_cov, np.hstack([d_n, d_n])  # the constant and the Gauss-Markov parts add
+
+
 def run_filter(
     track: MethodTrack,
     frames: list,
@@ -252,8 +314,10 @@ def run_filter(
 ) -> FilterResult:
     """Filter every episode ``options.runs`` times with one method's measurements (module docstring)."""
     runs, n = options.runs, len(frames)
-    ukf_options = options.ukf_for(track.method)
-    gate = float(chi2.ppf(options.gate_probability, 3))
+    paper = track.method == "hough-paper"
+    ukf_options = PAPER_UKF if paper else options.ukf_for(track.method)
+    model = None if paper else options.error_models.get(track.method)
+    gate = None if paper else float(chi2.ppf(options.gate_probability, 3))
     sigma_att = np.radians(options.star_tracker_sigma_deg)
     r_est = np.full((runs, n, 3), np.nan)
     v_est = np.full((runs, n, 3), np.nan)
@@ -268,6 +332,9 @@ def run_filter(
     for idx in episodes.values():
         check_episode_start(frames[idx[0]], len(idx))
     p0 = np.diag([P0_SIGMA_R_KM**2] * 3 + [P0_SIGMA_V_KM_PER_S**2] * 3)
+    p_filter = PAPER_P0 if paper else p0
+    if model is not None:
+        p_filter = np.block([[p_filter, np.zeros((6, 6))], [np.zeros((6, 6)), model.states_cov]])
     for run in range(runs):
         rng = np.random.default_rng(np.random.SeedSequence(options.seed, spawn_key=(run,)))
         for _, idx in sorted(episodes.items()):
@@ -277,12 +344,15 @@ def run_filter(
             else:
                 err0 = rng.multivariate_normal(np.zeros(6), p0)
             x0 = np.concatenate([first.r_true_km, first.v_true_km_per_s]) + err0
-            p_start = p0
-            offset_state = track.method in options.offset_state_methods
-            if offset_state:
-                x0 = np.append(x0, 0.0)
-                p_start = np.diag(np.append(np.diag(p0), options.offset_sigma0_px.get(track.method, 1.0) ** 2))
-            ukf = SquareRootUKF(x0, p_start, ukf_options, mars_pole_inertial(parse_utc(first.epoch_utc)))
+            if model is not None:
+                x0 = np.append(x0, np.zeros(6))
+            ukf = SquareRootUKF(
+                x0,
+                p_filter,
+                ukf_options,
+                mars_pole_inertial(parse_utc(first.epoch_utc)),
+                model.transition if model is not None else None,
+            )
             t_prev = first.time_s
             streak = 0
             for i in idx:
@@ -292,20 +362,16 @@ def run_filter(
                 meas = track.measurements[i]
                 dcm = _attitude_for_run(f, run, rng, options.star_tracker_sigma_deg)
                 if meas is not None and not rejected_by_cross_check[i]:
-                    if offset_state and meas.bias_direction_cam_km is not None:
-                        z, r_cov = to_inertial(meas.r_cam_km, meas.white_cov_cam_km2, dcm, sigma_att)
-                        d_n = -dcm.T @ meas.bias_direction_cam_km
-                    else:
-                        z, r_cov = to_inertial(meas.r_cam_km, meas.cov_cam_km2, dcm, sigma_att)
-                        d_n = None
-                    used, value = ukf.update(
-                        z, r_cov, gate=None if streak >= options.reacquire_after else gate, bias_direction_km=d_n
-                    )
+                    z, r_cov, d_n = _measurement_in_n(meas, f, dcm, sigma_att, model, paper)
+                    take_all = gate is None or streak >= options.reacquire_after
+                    used, value = ukf.update(z, r_cov, gate=None if take_all else gate, bias_jacobian_km=d_n)
                     nis[run, i] = value
                     if used:
-                        reacq += streak >= options.reacquire_after
+                        reacq += gate is not None and streak >= options.reacquire_after
                         streak = 0
                         status[run, i] = "used"
+                        if paper:
+                            ukf.predict(0.0)  # relativeODuKF's second, zero-length time update
                     else:
                         streak += 1
                         status[run, i] = "rejected"
@@ -317,6 +383,52 @@ def run_filter(
                 nees[run, i] = normalized_error_squared(err, cov[run, i])
             fallbacks += ukf.fallbacks
     return FilterResult(track.method, r_est, v_est, cov, nees, nis, status, int(reacq), int(fallbacks))
+
+
+def normalized_circle_errors(track: MethodTrack, frames: list) -> np.ndarray:
+    """Per frame a method's CAD-circle error ``(along, across, radius)`` in units of its own covariance
+    (``e~ = L^-1 e``, :func:`circle_frame`), NaN where it measured nothing or the frame is not valid; ``(N, 3)``."""
+    out = np.full((len(frames), 3), np.nan)
+    for i, (m, f) in enumerate(zip(track.measurements, frames)):
+        if m is not None and f.valid:
+            _, chol = circle_frame(m, f, f.dcm_cn_estimated)
+            e = sun_basis(f.dcm_cn_estimated @ f.sun_direction_inertial) @ (m.circle_px - f.circle_true_px)
+            out[i] = np.linalg.solve(chol, e)
+    return out
+
+
+def calibrate(frames: list, methods: list[str], options: EvalOptions, cnn_predictor=None, max_lag: int = 60) -> dict:
+    """Measurement models on calibration sequences (other orbits, same camera and sensor, known truth): the limb
+    detector's edge offset and covariance scale (:func:`calibrate_limb`), then, with that limb, every method's
+    :class:`marsopnav.nav.errormodel.ErrorModel` (``cnn``: white part its own predicted covariance; the others:
+    calibrated). ``hough-paper`` gets none (the paper's filter). Returns ``{"limb": ..., "limb_options":
+    LimbOptions, "models": {method: ErrorModel}}``."""
+    limb_cal = calibrate_limb(frames, options.limb)
+    limb = replace(options.limb, edge_offset_px=limb_cal["offset_px"], correlation_px=limb_cal["correlation_px"])
+    fit_methods = [m for m in methods if m != "hough-paper"]
+    tracks = measure_all(frames, fit_methods, replace(options, limb=limb), cnn_predictor)
+    episodes = np.array([f.episode for f in frames])
+    times = np.array([f.time_s for f in frames])
+    steps = np.diff(times)[np.diff(episodes) == 0]
+    if not steps.size:
+        raise NavOptionsError("calibration: the calibration dataset holds no sequences (episodes of one image)")
+    cadence = float(np.median(steps))
+    models = {}
+    for m in fit_methods:
+        phase = [
+            phase_angle_deg(meas.r_cam_km, f.dcm_cn_estimated @ f.sun_direction_inertial) if meas else np.nan
+            for meas, f in zip(tracks[m].measurements, frames)
+        ]
+        models[m] = fit_error_model(
+            m,
+            normalized_circle_errors(tracks[m], frames),
+            episodes,
+            cadence,
+            np.array(phase),
+            max_lag,
+            white="own" if m == "cnn" else "calibrated",
+        )
+    return {"limb": limb_cal, "limb_options": limb, "models": models}
 
 
 def cad_errors(track: MethodTrack, frames: list) -> tuple[np.ndarray, np.ndarray]:

@@ -13,8 +13,12 @@ Its binary mask holds the whole lit crescent, so the terminator pulls the circle
 (no binary mask, Canny's threshold from Otsu's level) and the circle is refined by a least-squares fit to the
 Canny edge points within 3 px of it whose outward normal faces the Sun (the terminator's edges are left out).
 
-Covariance: OpenCV's Python binding returns no vote counts, so Basilisk's vote-scaled uncertainty cannot be
-formed; both sets report ``sigma_px^2 I`` (``HoughOptions.sigma_px``) on (x, y, radius).
+Covariance: both sets report ``sigma_px^2 I`` (``HoughOptions.sigma_px``) on (x, y, radius). Basilisk's module
+reports ``noiseSF votes / voteThresh`` px^2 on each instead (``houghCircles.cpp``, the accumulator count of the
+circle, ``noiseSF = 1`` in the paper's flight software); OpenCV's Python binding returns no vote counts, so
+:func:`hough_votes` counts them again the way OpenCV's radius estimate does: the Canny edge pixels of the image
+Hough saw (thresholds ``Canny / 2, Canny``) within half a pixel of the circle (measured within about 5 % of
+Basilisk's own counts on the reference frames, ``bench/nav.py --peer``).
 """
 
 from __future__ import annotations
@@ -105,20 +109,7 @@ def hough_circle(
     ``sun_direction_image`` (unit 2-vector, +x right, +y down: the Sun's direction projected into the image) lets
     the ``refine`` step keep only lit-limb edges; without it every edge near the circle is used.
     """
-    options.check()
-    gray = to_gray8(image)
-    if options.binary_threshold_dn is not None:
-        _, work = cv2.threshold(gray, options.binary_threshold_dn, 255, cv2.THRESH_BINARY_INV)
-    else:
-        work = gray
-    if options.gaussian_sigma_px > 0:
-        work = cv2.GaussianBlur(work, (0, 0), options.gaussian_sigma_px)
-    if options.blur_px > 0:
-        work = cv2.blur(work, (options.blur_px, options.blur_px))
-    canny = options.canny
-    if canny is None:
-        otsu, _ = cv2.threshold(work, 0, 255, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
-        canny = float(max(2.0 * otsu, 20.0))
+    work, canny = _hough_input(image, options)
     circles = cv2.HoughCircles(
         work,
         cv2.HOUGH_GRADIENT,
@@ -135,6 +126,35 @@ def hough_circle(
     if options.refine:
         circle = _refine(work, circle, canny, sun_direction_image)
     return circle
+
+
+def _hough_input(image: np.ndarray, options: HoughOptions) -> tuple[np.ndarray, float]:
+    """The 8-bit image OpenCV's Hough transform is given (thresholded and blurred per ``options``) and its Canny
+    threshold."""
+    options.check()
+    gray = to_gray8(image)
+    if options.binary_threshold_dn is not None:
+        _, work = cv2.threshold(gray, options.binary_threshold_dn, 255, cv2.THRESH_BINARY_INV)
+    else:
+        work = gray
+    if options.gaussian_sigma_px > 0:
+        work = cv2.GaussianBlur(work, (0, 0), options.gaussian_sigma_px)
+    if options.blur_px > 0:
+        work = cv2.blur(work, (options.blur_px, options.blur_px))
+    canny = options.canny
+    if canny is None:
+        otsu, _ = cv2.threshold(work, 0, 255, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
+        canny = float(max(2.0 * otsu, 20.0))
+    return work, canny
+
+
+def hough_votes(image: np.ndarray, circle: np.ndarray, options: HoughOptions = HOUGH_SETS["basilisk"]) -> int:
+    """The accumulator votes of ``circle`` ``(x, y, radius)`` px found in ``image`` with ``options``: the Canny
+    edge pixels within 0.5 px of it (module docstring)."""
+    work, canny = _hough_input(image, options)
+    rows, cols = np.nonzero(cv2.Canny(work, max(canny / 2.0, 1.0), canny))
+    dist = np.hypot(cols - float(circle[0]), rows - float(circle[1]))
+    return int(np.count_nonzero(np.abs(dist - float(circle[2])) <= 0.5))
 
 
 def _refine(work: np.ndarray, circle: np.ndarray, canny: float, sun_xy: np.ndarray | None) -> np.ndarray:

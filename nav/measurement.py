@@ -110,6 +110,22 @@ def circle_to_position_jacobian(
     return range_km * d, 0.5 * (cov + cov.T), jac
 
 
+def basilisk_pixel_line_covariance(
+    circle_px, circle_variance_px2: float, camera: CameraModel, radius_km: float = MARS_EQUATORIAL_RADIUS_KM
+) -> np.ndarray:
+    """The frame-C covariance (km^2) Basilisk's ``pixelLineConverter`` gives a circle with per-axis variance
+    ``circle_variance_px2`` (its ``houghCircles`` uncertainty): ``M U M`` with ``U = variance I`` and the diagonal
+    map ``M = diag(|r| X, |r| Y, d|r|/drho)``, ``X = 1 / fx``, ``Y = 1 / fy``,
+    ``d|r|/drho = R (X / sqrt(1 + (rho X)^2) - sqrt(1 + (rho X)^2) / (X rho^2))``: each pixel axis mapped onto one
+    camera axis (the range onto the boresight), not along the line of sight as :func:`circle_to_position` does."""
+    rho = float(circle_px[2])
+    x, y = 1.0 / camera.fx_px, 1.0 / camera.fy_px
+    range_km = radius_km / np.sin(np.arctan(x * rho))
+    root = np.sqrt(1.0 + (rho * x) ** 2)
+    m = np.diag([range_km * x, range_km * y, radius_km * (x / root - root / (x * rho * rho))])
+    return m @ (float(circle_variance_px2) * np.eye(3)) @ m
+
+
 def position_to_circle(
     r_cam_km: np.ndarray, camera: CameraModel, radius_km: float = MARS_EQUATORIAL_RADIUS_KM
 ) -> np.ndarray:

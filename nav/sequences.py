@@ -144,6 +144,15 @@ def _frame(row: dict, image: np.ndarray) -> Frame:
     )
 
 
+def dataset_sensor(directory: Path) -> tuple[str, str | None]:
+    """The ``sensor_mode`` and ``sensor`` (JSON) columns of the dataset's first sample (one job, one sensor)."""
+    for reader in dataset_shards(Path(directory)).readers():
+        row = reader.read(0, columns=["sensor_mode", "sensor"]).slice(0, 1).to_pylist()
+        if row:
+            return str(row[0]["sensor_mode"]), row[0]["sensor"]
+    raise SequenceError(f"{directory}: no samples")
+
+
 def count_frames(directory: Path) -> int:
     """Number of samples in the dataset's shards (as the manifest lists them)."""
     return sum(reader.num_rows for reader in dataset_shards(Path(directory)).readers())

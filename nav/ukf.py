@@ -19,8 +19,21 @@ carried through QR factorizations and rank-one Cholesky updates/downdates (van d
 a downdate that would lose positive definiteness (the large negative ``Wc0`` of a small alpha) falls back to the
 Cholesky factor of the symmetrized full covariance, and is counted in ``fallbacks``.
 
-Basilisk's ``noiseSF`` (REFERENCE section 2) scales the sigma points' measurement spread: the innovation
-covariance is ``Pyy = noiseSF^2 Syy Syy^T + R`` (``noise_sf = 1``: the textbook filter).
+Basilisk's ``noiseSF`` (REFERENCE section 2; ``relativeODuKF.c``, ``relODuKFMeasUpdate``) scales the sigma points'
+measurement spread before the QR step, the central point's downdate left unscaled:
+``Pyy = noiseSF^2 sum_(i>=1) Wc_i dy_i dy_i^T + Wc_0 dy_0 dy_0^T + R`` (``noise_sf = 1``: the textbook filter).
+``discrete_process_noise`` gives Basilisk's process noise instead of the continuous one: ``diag(sigma_r^2 I,
+sigma_v^2 I)`` (km, km/s) added at every time update whatever its length (``relODuKFTimeUpdate`` appends
+``chol(qNoise)`` to the QR; Basilisk reads ``qNoise`` in km although its other inputs are in m), a zero-length
+update included. ``basilisk_measurement_factor`` reproduces how ``relODuKFMeasUpdate`` adds ``R``: it copies the
+lower Cholesky factor ``L`` (``R = L L^T``) into the rows of the matrix it QR-factors, so its ``Pyy`` holds
+``L^T L`` (same eigenvalues, other axes) where ``R`` belongs; the time update transposes its factor, this one does
+not. Measured on the 600-image reference: with it our paper-mode filter gives Basilisk's own relativeODuKF
+position error to 0.3 % (``bench/nav.py --peer``), without it 0.89 % instead of 1.16 % RMS.
+
+Measurement biases (:mod:`marsopnav.nav.errormodel`): states ``x[6:]`` (px) with ``b' = phi b + u`` over a
+prediction (``bias_transition(dt) -> (phi, Q_b)``) seen through the measurement's Jacobian ``D`` (km per px,
+frame N): ``h(x) = r + D b``.
 """
 
 from __future__ import annotations
@@ -48,7 +61,8 @@ class UKFOptions:
     j2: float = MARS_J2
     reference_radius_km: float = MARS_EQUATORIAL_RADIUS_KM
     max_step_s: float = 10.0
-    bias_random_walk_px2_per_s: float = 1e-5
+    discrete_process_noise: tuple[float, float] | None = None
+    basilisk_measurement_factor: bool = False
 
     def check(self) -> UKFOptions:
         if not 0 < self.alpha <= 1:
@@ -58,11 +72,11 @@ class UKFOptions:
             or self.noise_sf <= 0
             or self.process_noise_km2_per_s3 < 0
             or self.max_step_s <= 0
-            or self.bias_random_walk_px2_per_s < 0
+            or (self.discrete_process_noise is not None and min(self.discrete_process_noise) < 0)
         ):
             raise NavOptionsError(
                 "UKFOptions: beta >= 0, noise_sf > 0, process_noise_km2_per_s3 >= 0, max_step_s > 0, "
-                "bias_random_walk_px2_per_s >= 0"
+                "discrete_process_noise >= 0"
             )
         if self.kappa + 6 <= 0:
             raise NavOptionsError(f"UKFOptions.kappa = {self.kappa} must exceed -6 (the state's dimension)")
@@ -138,13 +152,17 @@ def propagate_states(states: np.ndarray, dt_s: float, options: UKFOptions, pole_
 class SquareRootUKF:
     """``predict(dt_s)`` and ``update(z_km, r_km2)``; ``x`` and ``P`` as arrays, ``S`` its square root.
 
-    The state is ``(r, v)`` (6,) or ``(r, v, b)`` (7,): ``b`` (px) a measurement offset shared along the sequence
-    (a limb detector's edge offset, a circle-radius bias), a random walk of ``bias_random_walk_px2_per_s``, seen
-    through each measurement's sensitivity ``d`` (km per px, frame N): ``h(x) = r + b d``.
+    The state is ``(r, v)`` (6,) or ``(r, v, b)``: ``b`` (px) measurement biases (module docstring) propagated by
+    ``bias_transition(dt_s) -> (phi, Q_b)`` (required when the state has more than six components).
     """
 
-    def __init__(self, x0: np.ndarray, p0: np.ndarray, options: UKFOptions, pole_unit: np.ndarray):
+    def __init__(
+        self, x0: np.ndarray, p0: np.ndarray, options: UKFOptions, pole_unit: np.ndarray, bias_transition=None
+    ):
         self.options = options.check()
+        if len(x0) > 6 and bias_transition is None:
+            raise NavOptionsError("SquareRootUKF: a state with bias components needs a bias_transition")
+        self.bias_transition = bias_transition
         self.x = np.array(x0, dtype=float)
         self.S = np.linalg.cholesky(0.5 * (p0 + np.asarray(p0).T))
         self.pole_unit = np.asarray(pole_unit, dtype=float)
@@ -169,20 +187,27 @@ class SquareRootUKF:
         return self.wm0 * pts[0] + self.wi * np.sum(pts[1:], axis=0)
 
     def predict(self, dt_s: float) -> None:
-        """Propagate the sigma points by ``dt_s`` seconds and add the process noise."""
-        if dt_s == 0:
+        """Propagate the sigma points by ``dt_s`` seconds and add the process noise (a zero-length update adds
+        only Basilisk's discrete noise, when set)."""
+        discrete = self.options.discrete_process_noise
+        if dt_s == 0 and discrete is None:
             return
         pts = self._sigma_points()
-        pts[:, :6] = propagate_states(pts[:, :6], dt_s, self.options, self.pole_unit)
-        self.x = self._mean(pts)
-        q = self.options.process_noise_km2_per_s3
-        dt = abs(dt_s)
+        if dt_s != 0:
+            pts[:, :6] = propagate_states(pts[:, :6], dt_s, self.options, self.pole_unit)
         n = self.x.size
         q_mat = np.zeros((n, n))
-        q_mat[:6, :6] = q * np.block(
-            [[dt**3 / 3 * np.eye(3), dt**2 / 2 * np.eye(3)], [dt**2 / 2 * np.eye(3), dt * np.eye(3)]]
-        )
-        q_mat[6:, 6:] = self.options.bias_random_walk_px2_per_s * dt * np.eye(n - 6)
+        if n > 6:
+            phi, q_mat[6:, 6:] = self.bias_transition(dt_s)
+            pts[:, 6:] *= phi
+        self.x = self._mean(pts)
+        dt = abs(dt_s)
+        if discrete is not None:
+            q_mat[:6, :6] = np.diag([discrete[0] ** 2] * 3 + [discrete[1] ** 2] * 3)
+        else:
+            q_mat[:6, :6] = self.options.process_noise_km2_per_s3 * np.block(
+                [[dt**3 / 3 * np.eye(3), dt**2 / 2 * np.eye(3)], [dt**2 / 2 * np.eye(3), dt * np.eye(3)]]
+            )
         extra = np.linalg.cholesky(q_mat + 1e-30 * np.eye(n)) if np.any(q_mat) else None
         self.S, fell = _robust_sqrt((pts - self.x).T, self.wi, self.wc0, extra)
         self.fallbacks += fell
@@ -191,18 +216,25 @@ class SquareRootUKF:
         self,
         z_km: np.ndarray,
         r_km2: np.ndarray,
-        bias_direction_km: np.ndarray | None = None,
+        bias_jacobian_km: np.ndarray | None = None,
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Innovation ``nu``, its covariance ``Pyy``, the cross covariance ``Pxy`` and ``Syy`` (noiseSF applied)."""
+        """Innovation ``nu``, its covariance ``Pyy``, the cross covariance ``Pxy`` and ``Syy`` (noiseSF applied as
+        Basilisk does: module docstring)."""
         pts = self._sigma_points()
         ys = pts[:, :3]
-        if self.x.size > 6 and bias_direction_km is not None:
-            ys = ys + pts[:, 6:7] * np.asarray(bias_direction_km, dtype=float)[None, :]
+        if self.x.size > 6:
+            if bias_jacobian_km is None:
+                raise NavOptionsError("SquareRootUKF.update: the bias states need the measurement's bias_jacobian_km")
+            ys = ys + pts[:, 6:] @ np.asarray(bias_jacobian_km, dtype=float).T
         y_mean = self._mean(ys)
         dy = (ys - y_mean).T
         dx = (pts - self.x).T
-        sf = self.options.noise_sf
-        syy, fell = _robust_sqrt(sf * dy, self.wi, self.wc0, np.linalg.cholesky(np.asarray(r_km2, dtype=float)))
+        spread = dy.copy()
+        spread[:, 1:] *= self.options.noise_sf
+        r_factor = np.linalg.cholesky(np.asarray(r_km2, dtype=float))
+        if self.options.basilisk_measurement_factor:
+            r_factor = r_factor.T  # adds L^T L (module docstring)
+        syy, fell = _robust_sqrt(spread, self.wi, self.wc0, r_factor)
         self.fallbacks += fell
         pxy = self.wi * dx[:, 1:] @ dy[:, 1:].T + self.wc0 * np.outer(dx[:, 0], dy[:, 0])
         return np.asarray(z_km, dtype=float) - y_mean, syy @ syy.T, pxy, syy
@@ -212,15 +244,15 @@ class SquareRootUKF:
         z_km: np.ndarray,
         r_km2: np.ndarray,
         gate: float | None = None,
-        bias_direction_km: np.ndarray | None = None,
+        bias_jacobian_km: np.ndarray | None = None,
     ) -> tuple[bool, float]:
-        """Measurement update with a position ``z_km`` (frame N) of covariance ``r_km2`` (and, with the offset
-        state, its sensitivity ``bias_direction_km``, km per px, frame N).
+        """Measurement update with a position ``z_km`` (frame N) of covariance ``r_km2`` (and, with bias states,
+        the Jacobian ``D`` ``(3, n - 6)`` of the measurement on them, km per px, frame N).
 
         Returns ``(used, nis)``; with ``gate`` set, a measurement whose NIS ``nu^T Pyy^-1 nu`` exceeds it is
         rejected and the state left unchanged.
         """
-        nu, pyy, pxy, syy = self.innovation(z_km, r_km2, bias_direction_km)
+        nu, pyy, pxy, syy = self.innovation(z_km, r_km2, bias_jacobian_km)
         nis = float(nu @ np.linalg.solve(pyy, nu))
         self.last_nis = nis
         if gate is not None and nis > gate:

@@ -225,25 +225,24 @@ def test_bad_options_are_named():
         LimbOptions(smoothing_sigma_px=-1).check()
 
 
-def test_ukf_offset_state_recovers_a_constant_measurement_bias():
+def test_ukf_bias_state_recovers_a_constant_measurement_bias():
     """A measurement offset b = 1.5 px seen through a varying sensitivity d (km per px) is observable from the
-    dynamics: the seven-state filter must recover it within 3 sigma (and to better than 0.2 px) and keep the
-    position error within 3 sigma."""
+    dynamics: the seven-state filter (a Gauss-Markov bias of infinite time constant: phi = 1, no process noise)
+    must recover it within 3 sigma (and to better than 0.2 px) and keep the position error within 3 sigma."""
     dt, sigma_z = 60.0, 0.2
-    opts = UKFOptions(
-        mu_km3_per_s2=0.0, j2=0.0, process_noise_km2_per_s3=1e-12, bias_random_walk_px2_per_s=0.0, max_step_s=60.0
-    )
+    opts = UKFOptions(mu_km3_per_s2=0.0, j2=0.0, process_noise_km2_per_s3=1e-12, max_step_s=60.0)
     pole = np.array([0.0, 0.0, 1.0])
     rng = np.random.default_rng(5)
     truth = np.array([1000.0, -500.0, 200.0, 0.3, 0.1, -0.2])
     p0 = np.diag([4.0] * 3 + [1e-2] * 3 + [4.0])
-    ukf = SquareRootUKF(np.append(truth[:6] + rng.normal(0, [2, 2, 2, 0.1, 0.1, 0.1]), 0.0), p0, opts, pole)
+    x0 = np.append(truth[:6] + rng.normal(0, [2, 2, 2, 0.1, 0.1, 0.1]), 0.0)
+    ukf = SquareRootUKF(x0, p0, opts, pole, lambda dt_s: (1.0, np.zeros((1, 1))))
     r = sigma_z**2 * np.eye(3)
     for k in range(60):
         truth = np.concatenate([truth[:3] + dt * truth[3:], truth[3:]])
         d = np.array([np.cos(0.1 * k), np.sin(0.1 * k), 0.5])
         ukf.predict(dt)
-        ukf.update(truth[:3] + 1.5 * d + rng.normal(0, sigma_z, 3), r, bias_direction_km=d)
+        ukf.update(truth[:3] + 1.5 * d + rng.normal(0, sigma_z, 3), r, bias_jacobian_km=d[:, None])
     sig = np.sqrt(np.diag(ukf.P))
     assert abs(ukf.x[6] - 1.5) < 3 * sig[6] and sig[6] < 0.2
     assert np.all(np.abs(ukf.x[:3] - truth[:3]) < 3 * sig[:3])
@@ -294,3 +293,48 @@ def test_trajectory_datasets_are_sequences_and_need_a_truth_velocity(tmp_path):
     assert check_sequences(tmp_path / "seq")["trajectory"] is not None
     with pytest.raises(SequenceError, match="no truth velocity: give velocity_km_per_s"):
         nav_eval(tmp_path / "seq", tmp_path / "report", method="hough")
+
+
+def test_error_model_fit_recovers_a_gauss_markov_bias_white_noise_and_the_phase_scale():
+    """Synthetic CAD-circle errors with known parts: a Gauss-Markov bias (tau 20 min, sigma 1 / 0.5 / 0.7) plus
+    white noise (0.7 / 0.55 / 0.45), all scaled by g(alpha) = 1 + alpha / 90 with alpha drifting along each
+    episode, 20 episodes of 300 images a minute apart. The fit must find tau within a factor 1.5, g's ratio
+    between 150 and 30 deg within 20 % (it is 2: a 15-deg bin holds ~400 frames but only ~10-20 correlation times,
+    so each bin's RMS errs by ~10 %), and each component's slow share (Gauss-Markov plus constant) of the variance
+    within 0.12 (the sampling error of a variance from ~300 correlation times is ~8 %)."""
+    from marsopnav.nav.errormodel import fit_error_model
+
+    rng = np.random.default_rng(11)
+    tau_s, dt = 1200.0, 60.0
+    sb, sw = np.array([1.0, 0.5, 0.7]), np.array([0.7, 0.55, 0.45])
+    phi = np.exp(-dt / tau_s)
+    errors, episodes, phases = [], [], []
+    for ep in range(20):
+        b = rng.normal(0, sb)
+        start = rng.uniform(0, 120)
+        for k in range(300):
+            alpha = start + 60.0 * k / 300
+            errors.append((1 + alpha / 90) * (b + rng.normal(0, sw)))
+            episodes.append(ep)
+            phases.append(alpha)
+            b = phi * b + rng.normal(0, sb * np.sqrt(1 - phi**2))
+    model = fit_error_model("synthetic", np.array(errors), np.array(episodes), dt, np.array(phases), max_lag=60)
+    assert tau_s / 1.5 < model.tau_s < tau_s * 1.5
+    ratio = model.phase_scale(150.0) / model.phase_scale(30.0)
+    assert np.allclose(ratio, 2.0, rtol=0.2)
+    slow = np.diag(model.bias_cov) + np.diag(model.constant_cov)  # the fit may split a slow bias into both
+    assert np.allclose(slow / (slow + np.diag(model.white_cov)), sb**2 / (sb**2 + sw**2), atol=0.12)
+
+
+def test_basilisk_measurement_factor_enters_l_transpose_l():
+    """relativeODuKF copies the lower Cholesky factor L of R into the rows it QR-factors, so its innovation
+    covariance holds L^T L (UKFOptions.basilisk_measurement_factor): with a non-diagonal R the two filters' Pyy
+    differ by exactly L^T L - L L^T."""
+    pole = np.array([0.0, 0.0, 1.0])
+    x0, p0 = np.array([8000.0, 1000.0, -500.0, 0.1, 1.5, 0.2]), np.diag([4.0] * 3 + [1e-2] * 3)
+    a = np.array([[3.0, 0.0, 0.0], [2.0, 1.0, 0.0], [-1.0, 0.5, 0.2]])
+    r = a @ a.T
+    base = SquareRootUKF(x0, p0, UKFOptions(), pole).innovation(x0[:3], r)[1]
+    quirk = SquareRootUKF(x0, p0, UKFOptions(basilisk_measurement_factor=True), pole).innovation(x0[:3], r)[1]
+    low = np.linalg.cholesky(r)
+    assert np.allclose(quirk - base, low.T @ low - r, atol=1e-9)

@@ -117,11 +117,9 @@ def test_filter_converges_from_the_table4_error(sequence):
     and the velocity error at least two-fold within ten images, its final error inside 3 sigma on every axis. (At
     256 px and 4 spp a frame's limb fix errs by 0.1-0.2 % of the range, with a slowly varying part, so ten images
     cannot do much better; the 600-image bench measures the converged accuracy. The process noise is the
-    near-deterministic 1e-12 km^2/s^3 here and the six-state filter: an offset state needs a longer arc.)"""
+    near-deterministic 1e-12 km^2/s^3 here and the six-state filter: bias states need a longer arc.)"""
     frames = list(iter_frames(sequence))
-    ev = evaluate(
-        frames, ["limb"], EvalOptions(runs=1, ukf=UKFOptions(process_noise_km2_per_s3=1e-12), offset_state_methods=())
-    )
+    ev = evaluate(frames, ["limb"], EvalOptions(runs=1, ukf=UKFOptions(process_noise_km2_per_s3=1e-12)))
     res = ev["results"]["limb"]
     r_err = np.linalg.norm(res.r_est_km[0, -1] - frames[-1].r_true_km)
     v_err = np.linalg.norm(res.v_est_km_per_s[0, -1] - frames[-1].v_true_km_per_s)
@@ -131,14 +129,33 @@ def test_filter_converges_from_the_table4_error(sequence):
     assert ev["summary"]["limb"]["measurements"]["used"] == 10
 
 
+def test_filter_with_a_circle_error_model_carries_six_bias_states(sequence):
+    """With an error model (here a hand-set one: the limb's own covariance, a 0.5-sigma constant and Gauss-Markov
+    bias of 30 min) the filter runs with 12 states, reports NEES on the six orbit states and still converges from
+    the Table 4 error within ten images (the bound of the test above)."""
+    from marsopnav.nav.errormodel import ErrorModel
+
+    frames = list(iter_frames(sequence))
+    quarter = tuple((0.25 * np.eye(3)).ravel())
+    model = ErrorModel("limb", quarter, 1800.0, tuple(np.eye(3).ravel()), quarter)
+    opts = EvalOptions(runs=1, ukf=UKFOptions(process_noise_km2_per_s3=1e-12), error_models={"limb": model})
+    res = evaluate(frames, ["limb"], opts)["results"]["limb"]
+    assert np.linalg.norm(res.r_est_km[0, -1] - frames[-1].r_true_km) < 17.3 / 1.5
+    assert res.cov.shape[-1] == 6 and np.all(np.isfinite(res.nees))
+
+
 def test_nav_eval_command_writes_the_report(sequence, tmp_path):
     report = tmp_path / "report"
     res = CliRunner().invoke(
-        app, ["nav-eval", str(sequence), "--method", "hough,limb", "--runs", "2", "--report", str(report), "-q"]
+        app,
+        ["nav-eval", str(sequence), "--method", "hough,hough-paper,limb", "--runs", "2", "--report", str(report), "-q"],
     )
     assert res.exit_code == 0, res.output
     summary = json.loads((report / "summary.json").read_text())
-    assert set(summary["methods"]) == {"hough", "limb"}
+    assert set(summary["methods"]) == {"hough", "hough-paper", "limb"}
+    assert (
+        summary["methods"]["hough-paper"]["cad_center_error_px"] == summary["methods"]["hough"]["cad_center_error_px"]
+    )
     assert summary["methods"]["limb"]["position_rms_percent"] < summary["methods"]["hough"]["position_rms_percent"]
     table = pq.read_table(report / "estimates.parquet")
     for col in (
@@ -156,7 +173,7 @@ def test_nav_eval_command_writes_the_report(sequence, tmp_path):
         "measurement",
     ):
         assert col in table.column_names
-    assert table.num_rows == 2 * 2 * 10
+    assert table.num_rows == 3 * 2 * 10
     assert set(table.column("measurement").to_pylist()) <= {"used", "rejected", "none"}
     for name in ("summary.md", "cad_errors.png", "errors_limb.png", "errors_hough.png"):
         assert (report / name).exists()

@@ -1,0 +1,251 @@
+"""Measurement error models of the navigation methods, calibrated on rendered sequences of other orbits with known
+truth: a phase-dependent scale, then a random constant, a first-order Gauss-Markov bias and white noise.
+
+Every method's measurement implies a CAD circle ``c = (x, y, rho)`` px (Basilisk's definition; for the limb method
+the circle of its fitted position, :func:`marsopnav.nav.measurement.position_to_circle`). Its error
+``e = c - c_true`` is expressed in the Sun-aligned image basis ``(along, across, radius)``: ``along`` the Sun's
+direction projected into the image (``[CN] s_N``, from the ephemeris and the star tracker, known on board),
+``across`` that direction turned +90 deg, ``radius`` the radius. The phase-dependent errors of an image method (a
+crescent pulls a circle towards the Sun; the lit limb's edge offset changes with the phase and the range) keep
+their axes in that basis whatever the Sun's position angle.
+
+Units. The errors' size depends on the geometry, which each method's own covariance ``C_k`` knows in part (the
+limb's analytic covariance follows the lit arc's length, the CNN predicts its sigmas, the Hough sets have a
+constant one); what it does not know, chiefly the phase angle ``alpha`` (at Mars, between the Sun and the
+spacecraft; known on board from the ephemeris, the star tracker and the measured direction to Mars), is a
+calibrated per-component scale ``g(alpha)``. So ``e_k = L_k G_k e'_k`` with ``L_k`` the lower Cholesky factor of
+``C_k`` (Sun-aligned basis), ``G_k = diag(g(alpha_k))``; ``g`` is tabulated as the robust RMS
+(``sqrt(median(e~_j^2) / median chi2(1))``, ``e~ = L^-1 e``) of each component in 15-deg phase bins of the
+calibration frames (bins with fewer than 20 frames left out), interpolated linearly between bin centres and
+constant beyond the outermost.
+
+Process. ``e'_k = c + b_k + w_k`` (Gelb, *Applied Optimal Estimation*, 1974, sections 3.8 and 4.6; Maybeck,
+*Stochastic Models, Estimation and Control* vol. 1, 1979, section 4.9): ``c`` a random constant over an
+arc (``Sigma_c``), ``b`` a first-order Gauss-Markov vector with ``E[b_k b_(k+j)^T] = Sigma_b exp(-|t_(k+j) - t_k| /
+tau)``, ``w`` white (``Sigma_w``; ``I`` with ``white = "own"``: the method's own covariance as it comes, the CNN's
+predicted sigmas). A filter carries ``(c, b)`` as six states, ``c' = c``, ``b' = phi b + u``, ``phi =
+exp(-dt / tau)``, ``E[u u^T] = (1 - phi^2) Sigma_b`` (the exact discretization of the stationary process), prior
+``diag(Sigma_c, Sigma_b)``, and measures ``z = r + D_k L_k G_k (c + b_k + w_k)`` with ``D_k`` the pixel-line
+Jacobian (km per px).
+
+Calibration (method of moments, :func:`fit_error_model`) of ``e'``, on sequences of one cadence ``dt``: the lag
+moments about zero ``M_j = mean(e'_k e'_(k+j)^T)`` over pairs of valid frames ``j`` steps apart in one episode,
+``j = 0 .. max_lag``. About zero, not about the sample mean: the model's errors have zero mean, so a constant
+offset belongs to ``Sigma_c`` (a bias the filter has to estimate). For a trial ``tau`` the model
+``M_j = Sigma_c + rho_j Sigma_b`` (``rho_j = exp(-j dt / tau)``, ``j >= 1``) is a linear least-squares fit per
+element; ``tau`` (between ``dt`` and ``max_lag dt``, a log grid) minimizes its residual; ``Sigma_w = M_0 - Sigma_c
+- Sigma_b``. Each covariance is symmetrized and projected on the positive semi-definite cone with a floor of
+``floor`` (no direction is taken as error-free). Gross failures (a frame at the edge of an eclipse whose lit limb
+is a sliver can err by 100 px) would dominate second moments: frames with ``|e'|^2 > s^2 chi2.ppf(gate, 3)``,
+``s^2 = median |e'|^2 / median chi2(3)`` (a robust scale), are left out, the same gate the filter applies to its
+innovations.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+from scipy.stats import chi2
+
+from .hough import NavOptionsError
+
+
+@dataclass(frozen=True)
+class ErrorModel:
+    """One method's CAD-circle error model (module docstring) in units of its own covariance, Sun-aligned basis
+    ``(along, across, radius)``; ``tau_s`` in s; ``white = "own"``: ``Sigma_w = I``."""
+
+    method: str
+    bias_cov_flat: tuple
+    tau_s: float
+    white_cov_flat: tuple
+    constant_cov_flat: tuple = (0.0,) * 9
+    phase_centres_deg: tuple = (90.0,)
+    phase_scales_flat: tuple = (1.0, 1.0, 1.0)
+    white: str = "calibrated"
+    frames: int = 0
+    pairs: int = 0
+    outliers: int = 0
+
+    @property
+    def bias_cov(self) -> np.ndarray:
+        return np.asarray(self.bias_cov_flat, dtype=float).reshape(3, 3)
+
+    @property
+    def constant_cov(self) -> np.ndarray:
+        return np.asarray(self.constant_cov_flat, dtype=float).reshape(3, 3)
+
+    @property
+    def states_cov(self) -> np.ndarray:
+        """Prior covariance ``(6, 6)`` of the filter's bias states ``(c, b)``: ``diag(Sigma_c, Sigma_b)``."""
+        out = np.zeros((6, 6))
+        out[:3, :3], out[3:, 3:] = self.constant_cov, self.bias_cov
+        return out
+
+    @property
+    def white_cov(self) -> np.ndarray:
+        return np.asarray(self.white_cov_flat, dtype=float).reshape(3, 3)
+
+    def phase_scale(self, phase_deg: float) -> np.ndarray:
+        """``g(alpha)`` ``(3,)`` (module docstring)."""
+        table = np.asarray(self.phase_scales_flat, dtype=float).reshape(-1, 3)
+        centres = np.asarray(self.phase_centres_deg, dtype=float)
+        return np.array([np.interp(phase_deg, centres, table[:, j]) for j in range(3)])
+
+    def transition(self, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
+        """Per-state factors ``(6,)`` (1 for ``c``, ``phi`` for ``b``) and the process noise ``(6, 6)``
+        (``(1 - phi^2) Sigma_b`` on ``b``) of the bias states ``(c, b)`` over ``dt_s`` seconds."""
+        phi = float(np.exp(-abs(dt_s) / self.tau_s))
+        q = np.zeros((6, 6))
+        q[3:, 3:] = (1.0 - phi * phi) * self.bias_cov
+        return np.array([1.0] * 3 + [phi] * 3), q
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["bias_sigma"] = np.sqrt(np.diag(self.bias_cov)).tolist()
+        d["constant_sigma"] = np.sqrt(np.diag(self.constant_cov)).tolist()
+        d["white_sigma"] = np.sqrt(np.diag(self.white_cov)).tolist()
+        return d
+
+
+def sun_basis(sun_direction_cam: np.ndarray) -> np.ndarray:
+    """``(3, 3)`` rotation from image circle components ``(x, y, rho)`` to ``(along, across, rho)``: ``along`` the
+    unit projection of the Sun's direction (frame C) on the image plane (+x right, +y down), ``across`` it turned
+    +90 deg; identity in x, y when the Sun lies on the boresight."""
+    s = np.asarray(sun_direction_cam, dtype=float)[:2]
+    n = np.linalg.norm(s)
+    u = s / n if n > 1e-9 else np.array([1.0, 0.0])
+    return np.array([[u[0], u[1], 0.0], [-u[1], u[0], 0.0], [0.0, 0.0, 1.0]])
+
+
+def _psd(m: np.ndarray, floor: float) -> np.ndarray:
+    m = 0.5 * (m + m.T)
+    w, v = np.linalg.eigh(m)
+    return (v * np.maximum(w, floor)) @ v.T
+
+
+def lag_moments(errors: np.ndarray, episodes: np.ndarray, max_lag: int) -> tuple[np.ndarray, np.ndarray]:
+    """``M_j`` ``(max_lag + 1, 3, 3)`` and the pair counts, from errors ``(N, 3)`` in sample order (NaN rows:
+    frames without a valid measurement) and each row's episode (module docstring)."""
+    e = np.asarray(errors, dtype=float)
+    ep = np.asarray(episodes)
+    moments = np.zeros((max_lag + 1, 3, 3))
+    counts = np.zeros(max_lag + 1, dtype=int)
+    for j in range(max_lag + 1):
+        a, b = e[: len(e) - j], e[j:]
+        ok = np.all(np.isfinite(a), axis=1) & np.all(np.isfinite(b), axis=1) & (ep[: len(e) - j] == ep[j:])
+        counts[j] = int(ok.sum())
+        if counts[j]:
+            moments[j] = a[ok].T @ b[ok] / counts[j]
+    return moments, counts
+
+
+PHASE_BIN_DEG = 15.0
+PHASE_BIN_MIN_FRAMES = 20
+
+
+def phase_angle_deg(r_cam_km: np.ndarray, sun_direction_cam: np.ndarray) -> float:
+    """The phase angle (deg) at Mars between the Sun and the camera, from Mars' centre seen from the camera
+    ``r_cam_km`` and the Sun's direction, both in frame C."""
+    to_camera = -np.asarray(r_cam_km, dtype=float)
+    s = np.asarray(sun_direction_cam, dtype=float)
+    c = to_camera @ s / (np.linalg.norm(to_camera) * np.linalg.norm(s))
+    return float(np.degrees(np.arccos(np.clip(c, -1.0, 1.0))))
+
+
+def phase_scale_table(errors: np.ndarray, phase_deg: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Bin centres (deg) and the robust per-component RMS ``(bins, 3)`` of ``errors`` ``(N, 3)`` (module
+    docstring); NaN rows are ignored."""
+    e = np.asarray(errors, dtype=float)
+    ph = np.asarray(phase_deg, dtype=float)
+    ok = np.all(np.isfinite(e), axis=1) & np.isfinite(ph)
+    centres, scales = [], []
+    for lo in np.arange(0.0, 180.0, PHASE_BIN_DEG):
+        sel = ok & (ph >= lo) & (ph < lo + PHASE_BIN_DEG)
+        if sel.sum() >= PHASE_BIN_MIN_FRAMES:
+            centres.append(lo + 0.5 * PHASE_BIN_DEG)
+            scales.append(np.sqrt(np.median(e[sel] ** 2, axis=0) / chi2.median(1)))
+    if not centres:
+        raise NavOptionsError(
+            f"error model: no phase bin holds {PHASE_BIN_MIN_FRAMES} valid calibration frames: render more"
+        )
+    return np.array(centres), np.maximum(np.array(scales), 1e-3)
+
+
+def fit_error_model(
+    method: str,
+    errors: np.ndarray,
+    episodes: np.ndarray,
+    cadence_s: float,
+    phase_deg: np.ndarray,
+    max_lag: int = 60,
+    white: str = "calibrated",
+    floor: float = 1e-4,
+    gate_probability: float = 0.9999,
+) -> ErrorModel:
+    """The phase scale and the Gauss-Markov + white model of one method's normalized Sun-aligned circle errors
+    ``(N, 3)`` with each frame's phase angle ``phase_deg`` (module docstring; ``floor``: the smallest eigenvalue
+    kept in either covariance).
+
+    Raises :class:`marsopnav.nav.hough.NavOptionsError` when fewer than ``2 max_lag`` pairs exist at the longest
+    lag (the calibration sequences are too short or hold too few valid frames)."""
+    if white not in ("calibrated", "own"):
+        raise NavOptionsError(f"ErrorModel.white = {white!r}: expected 'calibrated' or 'own'")
+    centres, scales = phase_scale_table(errors, phase_deg)
+    g = np.array([[np.interp(p, centres, scales[:, j]) for j in range(3)] for p in np.nan_to_num(phase_deg)])
+    e = np.asarray(errors, dtype=float) / g
+    norm2 = np.sum(e * e, axis=1)
+    scale2 = np.nanmedian(norm2) / chi2.median(3)
+    e[norm2 > scale2 * chi2.ppf(gate_probability, 3)] = np.nan
+    moments, counts = lag_moments(e, episodes, max_lag)
+    if counts[-1] < 2 * max_lag:
+        raise NavOptionsError(
+            f"{method} error model: {counts[-1]} frame pairs {max_lag} images apart in the calibration sequences, "
+            f"fewer than {2 * max_lag}: render longer sequences (bench/nav-calib-seq-*.toml)"
+        )
+    lags = np.arange(1, max_lag + 1)
+    best = None
+    for tau in np.geomspace(cadence_s, max_lag * cadence_s, 121):
+        rho = np.exp(-lags * cadence_s / tau)
+        design = np.column_stack([np.ones_like(rho), rho])
+        coef, *_ = np.linalg.lstsq(design, moments[1:].reshape(max_lag, 9), rcond=None)
+        sc, sb = (0.5 * (c.reshape(3, 3) + c.reshape(3, 3).T) for c in coef)
+        cost = float(np.sum((moments[1:] - sc - rho[:, None, None] * sb) ** 2))
+        if best is None or cost < best[0]:
+            best = (cost, tau, sc, sb)
+    _, tau, sc, sb = best
+    sigma_c = _psd(sc, floor)
+    sigma_b = _psd(sb, floor)
+    sigma_w = np.eye(3) if white == "own" else _psd(moments[0] - sigma_c - sigma_b, floor)
+    return ErrorModel(
+        method=method,
+        bias_cov_flat=tuple(sigma_b.ravel().tolist()),
+        tau_s=float(tau),
+        constant_cov_flat=tuple(sigma_c.ravel().tolist()),
+        white_cov_flat=tuple(sigma_w.ravel().tolist()),
+        phase_centres_deg=tuple(centres.tolist()),
+        phase_scales_flat=tuple(scales.ravel().tolist()),
+        white=white,
+        frames=int(counts[0]),
+        outliers=int(np.sum(np.isfinite(norm2)) - counts[0]),
+        pairs=int(counts.sum() - counts[0]),
+    )
+
+
+def error_model_from_dict(d: dict) -> ErrorModel:
+    """The inverse of :meth:`ErrorModel.to_dict` (for models stored in a report or a JSON file)."""
+    keys = (
+        "method",
+        "bias_cov_flat",
+        "tau_s",
+        "white_cov_flat",
+        "constant_cov_flat",
+        "phase_centres_deg",
+        "phase_scales_flat",
+        "white",
+        "frames",
+        "pairs",
+        "outliers",
+    )
+    return ErrorModel(**{k: (tuple(d[k]) if isinstance(d[k], list) else d[k]) for k in keys})
