@@ -6,10 +6,12 @@ white balance) with ``scene.albedo_map_contrast`` 0.458 (issue 14 part 1) and ar
 numbers are :mod:`marsopnav.fidelity.measure`'s, on the real frame and on the twin (scaled to the real disk by
 least squares over the lit interior, no sensor noise): the Sun-line shape rms (twin - real, each normalised at its
 maximum, over -0.95..0.95 R, as ``twin`` computes it), I(0.9 R) / I(0), the light at -0.7 R and the halo rings.
+``--refit-halo`` refits the PSF's halo fraction per case to the real frame's five halo rings (least squares on
+their log ratios), to show how far the haze and the halo trade against each other.
 
     .venv/bin/marsopnav twin ../shared/data/real/15-102_03.53.54_VMC_Img_No_33.raw --camera vmc \\
         --epoch 2015-04-12T03:53:54 --out out/twin
-    .venv/bin/python bench/haze_twin.py out/twin/twin.json [--set KEY=VALUE ...]
+    .venv/bin/python bench/haze_twin.py out/twin/twin.json [--refit-halo] [--set KEY=VALUE ...]
 """
 
 from __future__ import annotations
@@ -51,6 +53,11 @@ def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("twin_json", type=Path, help="twin.json written by marsopnav twin")
     ap.add_argument("--set", dest="sets", action="append", default=[], help="extra render override, KEY=VALUE")
+    ap.add_argument(
+        "--refit-halo",
+        action="store_true",
+        help="refit the core-halo PSF's halo fraction per case to the real halo rings (the haze-halo degeneracy)",
+    )
     args = ap.parse_args(argv)
 
     from marsopnav.fidelity import measure
@@ -59,7 +66,7 @@ def main(argv=None) -> None:
     from marsopnav.fidelity.report import twin_tables
     from marsopnav.renderer.camera import Pose
     from marsopnav.renderer.config_schema import RenderImageConfig
-    from marsopnav.renderer.optics import apply_psf
+    from marsopnav.renderer.optics import apply_psf, gaussian_psf
     from marsopnav.renderer.setup import build_setup
 
     tw = json.loads(args.twin_json.read_text())
@@ -73,10 +80,12 @@ def main(argv=None) -> None:
     base = [f"scene.albedo_map_contrast={CONTRAST}", *args.sets]
 
     def setup_for(sets):
-        data = twin_tables("vmc", tw["epoch_utc"], sets, pose, spp=16, seed=0)
-        return build_setup(RenderImageConfig.model_validate(data))
+        cfg = RenderImageConfig.model_validate(twin_tables("vmc", tw["epoch_utc"], sets, pose, spp=16, seed=0))
+        return build_setup(cfg), cfg.optics
 
-    s0 = setup_for(base)
+    s0, optics = setup_for(base)
+    if args.refit_halo and (optics.psf != "core-halo" or optics.psf_core != "gaussian" or optics.halo_fraction == 0):
+        raise SystemExit("--refit-halo needs the preset's optics to be a Gaussian core with a halo")
     frame = load_frame(tw["image"], s0.intrinsics.width_px, s0.intrinsics.height_px, 8)
     grey = frame.grey_dn.astype(np.float64)
     rows_ok = measure.good_rows(grey)
@@ -97,12 +106,30 @@ def main(argv=None) -> None:
     ]
     for name, tau, sets in cases():
         haze = [f'scene.atmosphere={{optical_depth={tau}, model="single-scatter"}}'] if tau > 0 else []
-        setup = setup_for(base + sets + haze)
+        setup, _ = setup_for(base + sets + haze)
         t0 = time.perf_counter()
         e = np.asarray(setup.render().electrons_per_s, dtype=np.float64)
         seconds = time.perf_counter() - t0
         gains = setup.sensor.white_balance_rgb
-        g = np.mean([apply_psf(e[:, :, k], setup.optics.psf_kernel) * gains[k] for k in range(3)], axis=0)
+        lin = np.mean([e[:, :, k] * gains[k] for k in range(3)], axis=0)
+        preset = apply_psf(lin, setup.optics.psf_kernel).astype(np.float64)
+        fraction = None
+        g = preset
+        if args.refit_halo:
+            # The preset's kernel is (1 - f0) core + f0 halo: the halo's image follows from the core's, and any
+            # fraction f is (1 - f) core + f halo; f fitted (grid, 0.005) to the log ratios of the five rings.
+            f0 = optics.halo_fraction
+            core = apply_psf(lin, gaussian_psf(optics.psf_sigma_px)).astype(np.float64)
+            halo = (preset - (1.0 - f0) * core) / f0
+            best = None
+            for f in np.arange(0.0, 0.6001, 0.005):
+                trial = (1.0 - f) * core + f * halo
+                sc = float(np.sum((clean - dark)[interior] * trial[interior]) / np.sum(trial[interior] ** 2))
+                tr = measure.background(trial * sc + dark, circle, rows_ok)["halo_fraction"]
+                cost = float(np.sum([np.log(max(tr[k], 1e-6) / real_rings[k]) ** 2 for k in real_rings]))
+                if best is None or cost < best[0]:
+                    best = (cost, f, trial)
+            _, fraction, g = best
         scale = float(np.sum((clean - dark)[interior] * g[interior]) / np.sum(g[interior] ** 2))
         model = g * scale + dark
         line = measure.sun_line_profile(model, circle, sun_angle)
@@ -113,6 +140,8 @@ def main(argv=None) -> None:
             {
                 "case": name,
                 "optical_depth": tau,
+                "halo_fraction_fitted": fraction,
+                "ring_log_rms": float(np.sqrt(np.mean([np.log(rings[k] / real_rings[k]) ** 2 for k in rings]))),
                 "shape_rms": float(np.sqrt(np.mean((profile[on] - real_profile[on]) ** 2))),
                 "ratio_0p9_to_centre": line["ratio_0p9_to_centre"],
                 "past_terminator_m0p7": line["past_terminator_m0p7"],
@@ -122,11 +151,20 @@ def main(argv=None) -> None:
         )
         print(rows[-1], flush=True)
     report(
-        "haze_twin",
+        "haze_twin_refit_halo" if args.refit_halo else "haze_twin",
         "the real VMC frame and its twin, clear and hazy (Sun line, twilight, halo rings)",
-        ["case", "shape_rms", "ratio_0p9_to_centre", "past_terminator_m0p7", "ring_5-10_px", "ring_80-inf_px"],
+        [
+            "case",
+            "halo_fraction_fitted",
+            "shape_rms",
+            "ratio_0p9_to_centre",
+            "past_terminator_m0p7",
+            "ring_5-10_px",
+            "ring_80-inf_px",
+            "ring_log_rms",
+        ],
         rows,
-        {"twin_json": str(args.twin_json), "sets": base},
+        {"twin_json": str(args.twin_json), "sets": base, "refit_halo": args.refit_halo},
     )
 
 
