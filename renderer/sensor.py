@@ -28,7 +28,11 @@ Signal chain (REFERENCE section 5; EMVA 1288 Release 4.0 Linear, section 2; Jane
    (``white_balance_rgb``, R, G, B), as the per-channel programmable-gain amplifier of a colour camera's analogue
    front end scales the signal before the ADC (so read noise and shot noise scale with it, the black offset does
    not, and a gain above 1 can drive a site to the ADC's top code before its well is full);
-9. ``x 1 / gain_e_per_dn``, quantization by rounding to the nearest DN (``floor(v + 1/2)``; the rounding error
+9. response curve (``response_gamma``, a fitted camera property for a camera whose response is not published as
+   linear): the signal ``s`` (e-, after the gains) becomes ``FW sign(s) (|s| / FW)^gamma`` with ``FW`` the full
+   well, so the curve is scale-free (full well maps to full well) and dark noise stays two-sided; ``gamma = 1`` (the
+   default) skips the step, bit for bit;
+10. ``x 1 / gain_e_per_dn``, quantization by rounding to the nearest DN (``floor(v + 1/2)``; the rounding error
    is the uniform 1/12 DN^2 of EMVA 1288's model and the mean carries no half-DN bias), + black offset,
    clip to ``0 .. 2^bit_depth - 1``, ``uint16``.
 
@@ -118,6 +122,8 @@ class SensorParams:
     #: Per-channel gains (R, G, B) of a colour camera's analogue front end before the ADC (white balance); all 1 for
     #: a camera whose channel responses are modelled; unused (must be 1) on a monochrome sensor.
     white_balance_rgb: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    #: Exponent of the response curve before the ADC (module docstring, step 9); 1 is the linear EMVA 1288 sensor.
+    response_gamma: float = 1.0
     #: Seed of this sensor's fixed patterns.
     serial: int = 0
 
@@ -198,6 +204,8 @@ def _validate(p: SensorParams) -> None:
         raise _bad("blooming", p.blooming, "expected true or false")
     if integer("serial") < 0:
         raise _bad("serial", p.serial, "must be a non-negative integer")
+    if not 0.2 <= real("response_gamma") <= 5.0:
+        raise _bad("response_gamma", p.response_gamma, "must be in [0.2, 5] (1: a linear response)")
     wb = p.white_balance_rgb
     if (
         not isinstance(wb, (tuple, list))
@@ -642,6 +650,8 @@ def expose(
     electrons.reshape(-1)[fixed.dead_index] = 0.0
     if balanced:
         electrons *= _site_gains(tuple(params.white_balance_rgb), shape)
+    if params.response_gamma != 1.0:
+        electrons = response_curve(electrons, params.response_gamma, params.full_well_e)
 
     dn = np.floor(electrons * np.float32(1.0 / params.gain_e_per_dn) + np.float32(0.5 + params.black_offset_dn))
     np.clip(dn, 0, params.max_dn, out=dn)
@@ -662,6 +672,13 @@ def expose(
         "serial": int(params.serial),
     }
     return image, info
+
+
+def response_curve(signal_e: np.ndarray, gamma: float, full_well_e: float) -> np.ndarray:
+    """The response curve of step 9 (module docstring): ``FW sign(s) (|s| / FW)^gamma``, e- in and out, float32."""
+    s = np.asarray(signal_e, dtype=np.float32)
+    fw = np.float32(full_well_e)
+    return (np.sign(s) * fw * np.power(np.abs(s) / fw, np.float32(gamma))).astype(np.float32)
 
 
 #: RGGB colour filter array: the channel (0 = R, 1 = G, 2 = B) at (row parity, column parity).
