@@ -2,7 +2,9 @@
 
 Accuracy and calibration of the model (default: the shipped ``marsnet-lite``) on the valid samples of a dataset
 (default ``out/heldout-t6``: ``marsopnav render paper-table6 --set job.seed=1006 ...``, see the README), for the
-fp32 model on onnxruntime and OpenCV DNN and the int8 model beside it; latency per 512 x 512 frame, batch 1, one
+fp32 model on onnxruntime and OpenCV DNN and the int8 model beside it; for a model with the limb refinement also
+the backbone's own coarse circle (what the network learned) beside the refined one (what the fit adds), and both
+split by phase angle (thin crescents above 150 deg apart); latency per 512 x 512 frame, batch 1, one
 thread, of onnxruntime, OpenCV DNN and the int8 model against OpenCV's HoughCircles with Basilisk's settings
 (:func:`marsopnav.nav.hough.hough_circle`) on the same frames in the same run, interleaved so that a change of the
 machine's load hits all alike; Hough's own accuracy on those frames for context; the training time and rate from the
@@ -38,18 +40,30 @@ RMSE_TARGET_PX = 0.5
 COVERAGE_SLACK = (0.05, 0.03)
 
 
-def accuracy(predictor, images: np.ndarray, truth: np.ndarray) -> dict:
-    pred = predictor.predict(images)
-    mean = np.stack([pred[k] for k in LABELS], axis=1)
-    sigma = np.stack([pred[f"sigma_{k}"] for k in LABELS], axis=1)
+CRESCENT_DEG = 150.0
+
+
+def accuracy(predictor, images: np.ndarray, truth: np.ndarray, phase_deg: np.ndarray, coarse: bool = False) -> dict:
+    """Errors and calibration of ``predictor`` (its coarse circle with ``coarse``) over all frames, and over the
+    frames below and above :data:`CRESCENT_DEG` of phase."""
+    pred = predictor.predict(images, coarse=coarse)
+    pre = "coarse_" if coarse else ""
+    mean = np.stack([pred[pre + k] for k in LABELS], axis=1)
+    sigma = np.stack([pred[f"{pre}sigma_{k}"] for k in LABELS], axis=1)
     err = mean - truth
-    cal = calibration_summary(err, 2 * np.log(sigma))
-    return {
-        "rmse_px": np.sqrt(np.mean(err**2, axis=0)).tolist(),
-        "median_abs_px": np.median(np.abs(err), axis=0).tolist(),
-        "p95_abs_px": np.percentile(np.abs(err), 95, axis=0).tolist(),
-        **cal,
-    }
+
+    def stats(sel):
+        e = err[sel]
+        return {
+            "frames": int(sel.sum()),
+            "rmse_px": np.sqrt(np.mean(e**2, axis=0)).tolist(),
+            "median_abs_px": np.median(np.abs(e), axis=0).tolist(),
+            "p95_abs_px": np.percentile(np.abs(e), 95, axis=0).tolist(),
+            **calibration_summary(e, 2 * np.log(sigma[sel])),
+        }
+
+    low = phase_deg <= CRESCENT_DEG
+    return {**stats(np.ones(len(err), bool)), "phase_le_150": stats(low), "phase_gt_150": stats(~low)}
 
 
 def latencies(runners: dict, images: np.ndarray, repeats: int) -> dict:
@@ -87,6 +101,7 @@ def main() -> None:
     )
 
     rows = []
+    phase = samples.meta["phase_deg"]
     int8_path = model_path.with_name(model_path.stem + "-int8.onnx")
     variants = [("onnxruntime fp32", model_path, "onnxruntime"), ("opencv fp32", model_path, "opencv")]
     if int8_path.is_file():
@@ -94,14 +109,20 @@ def main() -> None:
     predictors = {}
     for name, path, engine in variants:
         predictors[name] = load_predictor(path, engine=engine, threads=1)
-        acc = accuracy(predictors[name], images, truth)
-        row = {"method": name}
-        for i, k in enumerate(("x", "y", "r")):
-            row[f"rmse_{k}_px"] = acc["rmse_px"][i]
-        for n in (1, 2):
-            row[f"in{n}sig_%"] = " / ".join(f"{100 * c:.1f}" for c in acc[f"within_{n}_sigma"])
-        row["detail"] = acc
-        rows.append(row)
+        for coarse in (False, True) if predictors[name].refines and engine == "onnxruntime" else (False,):
+            acc = accuracy(predictors[name], images, truth, phase, coarse=coarse)
+            row = {"method": name + (" coarse (backbone only)" if coarse else "")}
+            for i, k in enumerate(("x", "y", "r")):
+                row[f"rmse_{k}_px"] = acc["rmse_px"][i]
+            row["median_px"] = " / ".join(f"{v:.2f}" for v in acc["median_abs_px"])
+            row["p95_px"] = " / ".join(f"{v:.2f}" for v in acc["p95_abs_px"])
+            for n in (1, 2):
+                row[f"in{n}sig_%"] = " / ".join(f"{100 * c:.1f}" for c in acc[f"within_{n}_sigma"])
+            row["nll"] = " / ".join(f"{v:.2f}" for v in acc["nll"])
+            row["rmse_phase<=150"] = " / ".join(f"{v:.2f}" for v in acc["phase_le_150"]["rmse_px"])
+            row["rmse_phase>150"] = " / ".join(f"{v:.2f}" for v in acc["phase_gt_150"]["rmse_px"])
+            row["detail"] = acc
+            rows.append(row)
 
     hough = []
     for im in images:
@@ -126,7 +147,7 @@ def main() -> None:
         p.predict(lat_frames[0])
     lat = latencies(runners, lat_frames, args.repeats)
     for r in rows:
-        r.update(lat[r["method"]])
+        r.update(lat.get(r["method"], {}))
 
     card_path = (
         model_path.with_name("model_card.json")
@@ -148,7 +169,21 @@ def main() -> None:
         "onnxruntime_not_slower_than_hough": lat["onnxruntime fp32"]["median_ms"]
         <= lat["HoughCircles (basilisk)"]["median_ms"],
     }
-    columns = ["method", "rmse_x_px", "rmse_y_px", "rmse_r_px", "in1sig_%", "in2sig_%", "median_ms", "p90_ms"]
+    columns = [
+        "method",
+        "rmse_x_px",
+        "rmse_y_px",
+        "rmse_r_px",
+        "median_px",
+        "p95_px",
+        "in1sig_%",
+        "in2sig_%",
+        "nll",
+        "rmse_phase<=150",
+        "rmse_phase>150",
+        "median_ms",
+        "p90_ms",
+    ]
     report(
         "marsnet",
         "MarsNet, held-out Table 6 episodes (coverage x / y / r; ms per frame, batch 1, 1 thread)",
@@ -162,10 +197,12 @@ def main() -> None:
             "targets": targets,
             "training": {k: training.get(k) for k in ("seconds", "images_per_s", "device", "threads", "epochs_run")},
             "training_samples": card.get("split", {}).get("train_samples"),
+            "frames_phase_le_150": int((phase <= CRESCENT_DEG).sum()),
+            "refinement": card.get("refinement"),
         },
     )
     print("targets:", json.dumps(targets))
-    if training:
+    if training.get("seconds") is not None and training.get("images_per_s") is not None:
         print(
             f"training: {training.get('seconds', float('nan')):.0f} s on {training.get('device')} "
             f"({training.get('threads')} threads), {training.get('images_per_s', float('nan')):.0f} images/s, "

@@ -26,6 +26,8 @@ _LAZY = {
     "read_trajectory": "marsopnav.api",
     "Frame": "marsopnav.api",
     "nav_eval": "marsopnav.nav.api",
+    "train": "marsopnav.model.api",
+    "predict": "marsopnav.model.api",
     "MarsOpNavError": "marsopnav.scenes.errors",
     "UserInputError": "marsopnav.scenes.errors",
     "DataError": "marsopnav.scenes.errors",

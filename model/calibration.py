@@ -67,3 +67,88 @@ def calibration_summary(error_px: np.ndarray, log_var_px2: np.ndarray) -> dict:
         "within_2_sigma": coverage(z, 2.0).tolist(),
         "nll": gaussian_nll(error_px, log_var_px2).tolist(),
     }
+
+
+def combine_gaussian(coarse: np.ndarray, coarse_var: np.ndarray, fit: np.ndarray, fit_cov: np.ndarray):
+    """Two Gaussian measurements of one circle: ``coarse`` ``(N, 3)`` with diagonal variances ``coarse_var`` and
+    ``fit`` ``(N, 3)`` with covariances ``fit_cov`` ``(N, 3, 3)`` -> (mean ``(N, 3)``, covariance ``(N, 3, 3)``), in the
+    gain form the exported graph uses (:meth:`marsopnav.model.refine.LimbRefiner.combine`)."""
+    d = np.eye(3)[None] * np.asarray(coarse_var, dtype=np.float64)[:, :, None]
+    gain = d @ np.linalg.inv(d + fit_cov)
+    mean = coarse + (gain @ (fit - coarse)[:, :, None])[:, :, 0]
+    return mean, d - gain @ d
+
+
+#: Grids of the refinement's error model: the factor on the fit's statistical covariance, the floor's sigma (px).
+NOISE_SCALES = tuple(float(v) for v in np.exp(np.linspace(0.0, math.log(64.0), 13)))
+FLOOR_SIGMAS_PX = (0.03, 0.1, 0.2, 0.3, 0.5, 0.8, 1.2)
+
+
+#: Frames whose fit is off by more than this (px, in any output) are left out of the bias correction's least
+#: squares: a fit that lost the limb says nothing about the limb's systematic error.
+BIAS_FIT_MAX_ERROR_PX = 5.0
+
+
+def fit_bias_correction(truth: np.ndarray, fit: np.ndarray, features: np.ndarray) -> np.ndarray:
+    """Least-squares coefficients ``(F, 3)`` px of the fit's error ``fit - truth`` (``(N, 3)``) on ``features``
+    ``(N, F)`` (:func:`marsopnav.model.refine.bias_features`), over the frames whose error is below
+    :data:`BIAS_FIT_MAX_ERROR_PX`."""
+    err = np.asarray(fit, np.float64) - np.asarray(truth, np.float64)
+    ok = np.all(np.abs(err) < BIAS_FIT_MAX_ERROR_PX, axis=1)
+    if ok.sum() < 2 * features.shape[1]:
+        return np.zeros((features.shape[1], 3))
+    coef, *_ = np.linalg.lstsq(np.asarray(features, np.float64)[ok], err[ok], rcond=None)
+    return coef
+
+
+def fit_refinement_error_model(
+    truth: np.ndarray, coarse: np.ndarray, coarse_var: np.ndarray, fit: np.ndarray, fit_stat_cov: np.ndarray
+) -> dict:
+    """The refinement's error model on validation frames (all ``(N, 3)`` px, covariances ``(N, 3, 3)`` px^2), in two
+    steps that keep accuracy and honesty apart.
+
+    1. The weights of fit and coarse circle: for each pair of a factor ``k`` on the fit's statistical covariance and
+       a floor ``f`` (the same variance added to each output), the fit is combined with the coarse circle; the pair
+       whose combined circle has the smallest median error (summed over x, y, r; ties to the smaller RMSE) wins.
+    2. The sigmas of the combined circle, per output: a variance floor ``f_out^2`` and a scale ``s``
+       (``sigma' = s sqrt(sigma^2 + f_out^2)``, :func:`fit_sigma_scale`) whose z-scores come closest to the Gaussian
+       1- and 2-sigma coverages. Two numbers per output: a heavy tail of hard frames (thin crescents) next to many
+       easy ones is not one Gaussian, and a scale alone cannot match both coverages.
+
+    Returns ``noise_scale``, ``floor_px2`` (3), ``output_floor_px2`` (3), ``calibration_log_var`` (3: 2 ln s) and
+    the search table of step 1.
+    """
+    truth = np.asarray(truth, dtype=np.float64)
+    best, table = None, []
+    for k in NOISE_SCALES:
+        for f in FLOOR_SIGMAS_PX:
+            mean, _ = combine_gaussian(coarse, coarse_var, fit, k * fit_stat_cov + np.eye(3)[None] * f * f)
+            err = mean - truth
+            med = float(np.sum(np.median(np.abs(err), axis=0)))
+            rmse = float(np.sum(np.sqrt(np.mean(err**2, axis=0))))
+            table.append({"noise_scale": k, "floor_px": f, "median_abs_px": med, "rmse_px": rmse})
+            if best is None or (round(med, 3), rmse) < best[0]:
+                best = ((round(med, 3), rmse), k, f)
+    _, k, f = best
+    mean, cov = combine_gaussian(coarse, coarse_var, fit, k * fit_stat_cov + np.eye(3)[None] * f * f)
+    err = mean - truth
+    var = np.clip(np.diagonal(cov, axis1=1, axis2=2), 1e-12, None)
+    floors, scales = [], []
+    for i in range(3):
+        choice = None
+        for fo in (0.0, *FLOOR_SIGMAS_PX):
+            z = err[:, i] / np.sqrt(var[:, i] + fo * fo)
+            sc = fit_sigma_scale(z)
+            zs = z / sc
+            cost = (coverage(zs, 1.0) - COVERAGE_1SIGMA) ** 2 + (coverage(zs, 2.0) - COVERAGE_2SIGMA) ** 2
+            if choice is None or round(float(cost), 5) < choice[0]:
+                choice = (round(float(cost), 5), fo, sc)
+        floors.append(choice[1] ** 2)
+        scales.append(choice[2])
+    return {
+        "noise_scale": k,
+        "floor_px2": [f * f] * 3,
+        "output_floor_px2": floors,
+        "calibration_log_var": [2.0 * math.log(sc) for sc in scales],
+        "search": table,
+    }

@@ -61,6 +61,9 @@ def register(app: typer.Typer) -> None:
         allow_incomplete: bool = typer.Option(
             False, "--allow-incomplete", help="Accept a dataset whose render job is unfinished (its shards so far)."
         ),
+        init: Optional[Path] = typer.Option(
+            None, "--init", help="Start from this checkpoint's weights (with --epochs 0: calibrate and export them)."
+        ),
         quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
     ):
         """Train MarsNet on shards (Adam, Huber + variance NLL, split by episode), calibrate its sigmas, export ONNX."""
@@ -83,6 +86,7 @@ def register(app: typer.Typer) -> None:
                 resume=resume,
                 allow_incomplete=allow_incomplete,
                 progress=not quiet,
+                init=None if init is None else str(init),
             )
             result = train(opts)
             m = result.card["final_metrics"]["val_rmse_px"]

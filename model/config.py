@@ -31,6 +31,26 @@ class MarsNetConfig:
     black_offset_dn: float = 0.0
     scale_dn: float = 255.0
     calibration_log_var: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    #: Limb refinement (:mod:`marsopnav.model.refine`): unrolled iterations (0: the paper's pure regression), the
+    #: gate width of each (full-resolution px; the last repeats), the pooling before the gradient, the camera's
+    #: (f_x, f_y, c_x, c_y) px the fit needs, its error model (a factor on the fit's statistical covariance, a
+    #: variance floor px^2 per output), and the refined outputs' calibration (a variance floor px^2 and a
+    #: log-variance offset per output), fitted on the validation split.
+    refine_iterations: int = 0
+    refine_bands_px: tuple[float, ...] = (8.0, 2.5)
+    refine_pool: int = 2
+    intrinsics_px: tuple[float, float, float, float] | None = None
+    refine_noise_scale: float = 1.0
+    refine_floor_px2: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    refine_calibration_log_var: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    refine_output_floor_px2: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    #: The learned bias correction of the fit, ``(9, 3)`` px (:func:`marsopnav.model.refine.bias_features`); empty:
+    #: none.
+    refine_bias_px: tuple = ()
+    #: The training shards' sensor: ``sensor_mode`` (physical, basilisk, none) and bit depth; a dataset of another
+    #: sensor is refused (:func:`marsopnav.model.data.check_sensor`). None: not recorded (older models).
+    sensor_mode: str | None = None
+    bit_depth: int | None = None
     extra: dict = field(default_factory=dict)
 
     @property
@@ -50,6 +70,18 @@ class MarsNetConfig:
             raise ModelConfigError(f"dropout = {self.dropout}: must lie in [0, 1)")
         if not self.scale_dn > 0:
             raise ModelConfigError(f"scale_dn = {self.scale_dn}: must be positive")
+        if self.refine_iterations < 0:
+            raise ModelConfigError(f"refine_iterations = {self.refine_iterations}: must be >= 0")
+        if self.refine_iterations:
+            if self.intrinsics_px is None:
+                raise ModelConfigError(
+                    f"{self.name}: the limb refinement needs the camera intrinsics (fx_px, fy_px, cx_px, cy_px "
+                    "columns of the shards); set refine_iterations = 0 for the pure regression"
+                )
+            if not self.refine_bands_px or any(not b > 0 for b in self.refine_bands_px):
+                raise ModelConfigError(f"refine_bands_px = {self.refine_bands_px}: need positive gate widths")
+            if self.refine_pool < 1 or h % self.refine_pool or w % self.refine_pool:
+                raise ModelConfigError(f"refine_pool = {self.refine_pool}: must be >= 1 and divide {h} x {w}")
         s = self.total_stride
         if h < s or w < s or h % s or w % s:
             raise ModelConfigError(
@@ -63,7 +95,19 @@ class MarsNetConfig:
         d["input_shape_px"] = list(self.input_shape_px)
         d["widths"] = list(self.widths)
         d["calibration_log_var"] = list(self.calibration_log_var)
+        d["refine_bands_px"] = list(self.refine_bands_px)
+        d["refine_calibration_log_var"] = list(self.refine_calibration_log_var)
+        d["refine_floor_px2"] = list(self.refine_floor_px2)
+        d["refine_output_floor_px2"] = list(self.refine_output_floor_px2)
+        d["refine_bias_px"] = [list(row) for row in self.refine_bias_px]
+        d["intrinsics_px"] = None if self.intrinsics_px is None else list(self.intrinsics_px)
         return d
+
+    @property
+    def bands_px(self) -> tuple[float, ...]:
+        """The gate width of each of the ``refine_iterations`` iterations (the last given width repeats)."""
+        b = self.refine_bands_px
+        return tuple(b[min(k, len(b) - 1)] for k in range(self.refine_iterations))
 
     @classmethod
     def from_json(cls, d: dict) -> MarsNetConfig:
@@ -71,6 +115,16 @@ class MarsNetConfig:
         d["input_shape_px"] = tuple(d["input_shape_px"])
         d["widths"] = tuple(d["widths"])
         d["calibration_log_var"] = tuple(d.get("calibration_log_var", (0.0, 0.0, 0.0)))
+        for k in (
+            "refine_bands_px",
+            "refine_calibration_log_var",
+            "refine_floor_px2",
+            "refine_output_floor_px2",
+            "intrinsics_px",
+        ):
+            if d.get(k) is not None:
+                d[k] = tuple(d[k])
+        d["refine_bias_px"] = tuple(tuple(row) for row in d.get("refine_bias_px", ()))
         return cls(**d)
 
     def architecture(self) -> dict:
@@ -86,20 +140,34 @@ class MarsNetConfig:
 #: ``marsnet-lite``: average-pools the input by 4 (512 x 512 -> 128 x 128) and uses narrow widths, so 40 epochs over a
 #: few thousand images train on a 2-core CPU in minutes, and one 512 x 512 frame runs in about a millisecond; its
 #: dropout is 0.05, since 1/2 in every block held the centre error far above a pixel in trials on the factory's
-#: Table 6 shards. The total stride 32 divides 512, and VMC's 640 x 480 too.
+#: Table 6 shards. The total stride 32 divides 512, and VMC's 640 x 480 too. ``marsnet-lite`` refines its circle
+#: on the limb (2 iterations, :mod:`marsopnav.model.refine`); ``marsnet`` stays the paper's pure regression.
 PRESETS = {
     "marsnet": dict(downsample=1, widths=(16, 32, 64, 128, 256), blocks_per_stage=3, dropout=0.5),
-    "marsnet-lite": dict(downsample=4, widths=(8, 16, 32), blocks_per_stage=3, dropout=0.05),
+    "marsnet-lite": dict(downsample=4, widths=(8, 16, 32), blocks_per_stage=3, dropout=0.05, refine_iterations=2),
 }
 
 
 def model_config(
-    name: str, input_shape_px, black_offset_dn: float = 0.0, scale_dn: float = 255.0, **overrides
+    name: str,
+    input_shape_px,
+    black_offset_dn: float = 0.0,
+    scale_dn: float = 255.0,
+    intrinsics_px=None,
+    **overrides,
 ) -> MarsNetConfig:
-    """The named configuration for ``input_shape_px`` (H, W), validated; ``overrides`` replace preset arguments."""
+    """The named configuration for ``input_shape_px`` (H, W), validated; ``overrides`` replace preset arguments.
+
+    ``intrinsics_px`` (f_x, f_y, c_x, c_y): the camera's, for the limb refinement; without them a preset that
+    refines falls back to the pure regression (``refine_iterations = 0``).
+    """
     if name not in PRESETS:
         raise ModelConfigError(f"unknown model {name!r}: expected one of {', '.join(sorted(PRESETS))}")
     args = dict(PRESETS[name], **overrides)
+    if intrinsics_px is None:
+        args["refine_iterations"] = 0
+    else:
+        args["intrinsics_px"] = tuple(float(v) for v in intrinsics_px)
     return MarsNetConfig(
         name=name,
         input_shape_px=tuple(int(v) for v in input_shape_px),

@@ -28,11 +28,13 @@ from pathlib import Path
 import numpy as np
 
 from .config import OUTPUTS
-from .errors import TrainingDataError
+from .errors import SensorMismatchError, TrainingDataError
 
 LABELS = OUTPUTS
 #: Per-sample columns kept beside the labels (for evaluation bins and the split).
 META_COLUMNS = ("sample_id", "episode", "valid", "range_km", "phase_deg", "sensor_mode", "sensor")
+#: The pinhole intrinsics (px) the limb refinement needs; read when the shards have them.
+INTRINSICS_COLUMNS = ("fx_px", "fy_px", "cx_px", "cy_px")
 
 
 def to_grey(image: np.ndarray) -> np.ndarray:
@@ -60,6 +62,35 @@ def sensor_calibration(sensor_mode: str, sensor_json: str | None) -> tuple[float
     raise TrainingDataError(f"unknown sensor_mode {sensor_mode!r} in the shards")
 
 
+def sensor_bit_depth(sensor_mode: str, sensor_json: str | None) -> int | None:
+    """Bits per sample of one shard row's sensor (8 for Basilisk's mode, None for the e-/s images of ``none``)."""
+    if sensor_mode == "basilisk":
+        return 8
+    if sensor_mode == "physical":
+        return int((json.loads(sensor_json) if sensor_json else {}).get("bit_depth", 12))
+    return None
+
+
+def _sensor_name(mode: str, bits: int | None) -> str:
+    return f"{mode} sensor mode, {bits}-bit" if bits else f"{mode} sensor mode"
+
+
+def check_sensor(config, sensor_mode: str, sensor_json: str | None, where: str = "the data") -> None:
+    """Refuse frames of another sensor than the model's training shards: :class:`SensorMismatchError` (exit 2)
+    naming both when ``sensor_mode`` or the bit depth differs from ``config``'s (a MarsNetConfig). Models that did
+    not record their sensor (``config.sensor_mode`` None) accept everything."""
+    if config.sensor_mode is None:
+        return
+    bits = sensor_bit_depth(sensor_mode, sensor_json)
+    if sensor_mode != config.sensor_mode or bits != config.bit_depth:
+        raise SensorMismatchError(
+            f"{where}: frames of the {_sensor_name(sensor_mode, bits)}, but the model {config.name} was trained on "
+            f"{_sensor_name(config.sensor_mode, config.bit_depth)} frames (its input normalisation, black "
+            f"{config.black_offset_dn:g} DN and scale {config.scale_dn:g} DN, fits only those); train a model on "
+            "shards of this sensor"
+        )
+
+
 @dataclass
 class SampleSet:
     """The valid samples of one or more dataset directories, in memory.
@@ -83,6 +114,9 @@ class SampleSet:
     sensor_mode: str
     input_shape_px: tuple[int, int]
     notes: list[str] = field(default_factory=list)
+    #: (f_x, f_y, c_x, c_y) px when every sample has the same pinhole intrinsics, else None.
+    intrinsics_px: tuple[float, float, float, float] | None = None
+    bit_depth: int | None = None
 
     def __len__(self) -> int:
         return len(self.images)
@@ -125,6 +159,7 @@ class DatasetSamples:
         self.directory = Path(directory)
         names = dataset_columns(self.directory)
         self.drawn = [c for c in names if c.startswith("drawn.")]
+        self.intrinsics = [c for c in INTRINSICS_COLUMNS if c in names]
         self.valid_only, self.allow_missing = valid_only, allow_missing
         self.skipped = 0
 
@@ -133,7 +168,9 @@ class DatasetSamples:
 
         self.skipped = 0
         for image, lab in iterable(
-            self.directory, labels=(*LABELS, *META_COLUMNS, *self.drawn), allow_missing=self.allow_missing
+            self.directory,
+            labels=(*LABELS, *META_COLUMNS, *self.intrinsics, *self.drawn),
+            allow_missing=self.allow_missing,
         ):
             if self.valid_only and not lab["valid"]:
                 self.skipped += 1
@@ -154,7 +191,7 @@ def load_samples(
 
     images, labels, skipped, shas, complete = [], [], [], [], []
     meta: dict[str, list] = {"dataset": [], "episode": [], "sample_id": [], "range_km": [], "phase_deg": []}
-    blacks, scales, modes = [], [], set()
+    blacks, scales, modes, bits, intrinsics = [], [], set(), set(), set()
     shape = tuple(expect_shape_px) if expect_shape_px is not None else None
     for di, d in enumerate(directories):
         samples = DatasetSamples(d, allow_missing=allow_missing)
@@ -174,6 +211,8 @@ def load_samples(
                     f"dataset; train one model per resolution"
                 )
             modes.add(lab["sensor_mode"])
+            bits.add(sensor_bit_depth(lab["sensor_mode"], lab["sensor"]))
+            intrinsics.add(tuple(lab.get(c) for c in INTRINSICS_COLUMNS))
             b, s = sensor_calibration(lab["sensor_mode"], lab["sensor"])
             blacks.append(b)
             scales.append(s)
@@ -203,6 +242,15 @@ def load_samples(
         )
     mode = modes.pop()
     notes = []
+    if len(bits) > 1:
+        raise TrainingDataError(
+            f"{', '.join(map(str, directories))}: shards of different bit depths ({', '.join(map(str, sorted(bits)))})"
+        )
+    camera = intrinsics.pop() if len(intrinsics) == 1 else None
+    if camera is not None and any(v is None for v in camera):
+        camera = None
+    if camera is None:
+        notes.append("the shards do not share one set of pinhole intrinsics: no limb refinement")
     if mode == "none":
         lit = np.concatenate([im[im > 0].ravel() for im in images[:256]])
         black, scale = 0.0, float(np.percentile(lit, 99.9)) if lit.size else 1.0
@@ -227,6 +275,8 @@ def load_samples(
         sensor_mode=mode,
         input_shape_px=tuple(shape),
         notes=notes,
+        intrinsics_px=None if camera is None else tuple(float(v) for v in camera),
+        bit_depth=bits.pop(),
     )
 
 

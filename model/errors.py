@@ -13,5 +13,10 @@ class TrainingDataError(UserInputError):
     """Training or evaluation data the command cannot use: no shards, no valid samples, mixed resolutions (exit 2)."""
 
 
+class SensorMismatchError(UserInputError):
+    """Frames of another sensor (mode or bit depth) than the model's training shards: its input normalisation would
+    be wrong, so the model refuses them (exit 2)."""
+
+
 class ModelFileError(DataError):
     """A model file or checkpoint that is missing or unreadable (exit 1)."""

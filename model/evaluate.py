@@ -26,10 +26,13 @@ N_BINS = 5
 
 def predict_dataset(predictor, directory, valid_only: bool = True, batch: int = 32, progress=None) -> dict:
     """Predictions over a dataset directory: a dict of ``(N,)`` arrays (the predictor's keys, the labels as
-    ``true_*``, ``sample_id``, ``valid``, ``range_km``, ``phase_deg``, the ``drawn.*`` columns, ``latency_ms``)."""
+    ``true_*``, ``sample_id``, ``valid``, ``range_km``, ``phase_deg``, the ``drawn.*`` columns, ``latency_ms``; with a
+    refining model also the backbone's ``coarse_*``). Frames of another sensor than the model's are refused
+    (:class:`marsopnav.model.errors.SensorMismatchError`, exit 2) before anything is predicted."""
     samples = DatasetSamples(directory, valid_only=valid_only)
     rows: dict[str, list] = {}
     images, labs = [], []
+    checked = set()
 
     def flush():
         if not images:
@@ -37,6 +40,10 @@ def predict_dataset(predictor, directory, valid_only: bool = True, batch: int = 
         t0 = time.perf_counter()
         pred = predictor.predict(np.stack(images))
         ms = (time.perf_counter() - t0) * 1e3 / len(images)
+        if predictor.refines:
+            pred.update(
+                {f"coarse_{k}": v for k, v in predictor.predict(np.stack(images), coarse=True).items() if k in pred}
+            )
         for k, v in pred.items():
             rows.setdefault(k, []).extend(v.tolist())
         rows.setdefault("latency_ms", []).extend([ms] * len(images))
@@ -51,6 +58,10 @@ def predict_dataset(predictor, directory, valid_only: bool = True, batch: int = 
         labs.clear()
 
     for image, lab in samples:
+        sensor = (lab["sensor_mode"], lab["sensor"])
+        if sensor not in checked:
+            predictor.check_sensor(*sensor, where=f"{directory}: sample {lab['sample_id']}")
+            checked.add(sensor)
         images.append(to_grey(image) if np.ndim(image) == 3 else np.asarray(image))
         labs.append(lab)
         if len(images) == batch:
@@ -103,6 +114,11 @@ def evaluate(directory, model=None, report_dir=None, engine: str = "onnxruntime"
     mean = np.stack([pred[k] for k in LABELS], axis=1)
     sigma = np.stack([pred[f"sigma_{k}"] for k in LABELS], axis=1)
     err = mean - truth
+    coarse = None
+    if predictor.refines:  # the backbone's circle before the limb refinement, for comparison
+        coarse_err = np.stack([pred[f"coarse_{k}"] for k in LABELS], axis=1) - truth
+        coarse_sigma = np.stack([pred[f"coarse_sigma_{k}"] for k in LABELS], axis=1)
+        coarse = {**error_stats(coarse_err), "calibration": calibration_summary(coarse_err, 2 * np.log(coarse_sigma))}
     report = {
         "dataset": str(Path(directory).resolve()),
         "model": str(predictor.path),
@@ -116,6 +132,7 @@ def evaluate(directory, model=None, report_dir=None, engine: str = "onnxruntime"
             "gaussian_within_2_sigma": COVERAGE_2SIGMA,
         },
         "latency_ms_per_image": float(np.mean(pred["latency_ms"])),
+        "coarse": coarse,
         "binned": {},
     }
     for key in ["range_km", "phase_deg", *sorted(k for k in pred if k.startswith("drawn."))]:
@@ -151,6 +168,14 @@ def summary_markdown(report: dict) -> str:
             f"{report['p95_abs_px'][k]:.3f} | {100 * cal['within_1_sigma'][i]:.1f} % | "
             f"{100 * cal['within_2_sigma'][i]:.1f} % | {cal['nll'][i]:.3f} |"
         )
+    if report.get("coarse"):
+        c, cc = report["coarse"], report["coarse"]["calibration"]
+        for i, k in enumerate(LABELS):
+            lines.append(
+                f"| {k}, coarse (before the limb refinement) | {c['rmse_px'][k]:.3f} | {c['median_abs_px'][k]:.3f} | "
+                f"{c['p95_abs_px'][k]:.3f} | {100 * cc['within_1_sigma'][i]:.1f} % | "
+                f"{100 * cc['within_2_sigma'][i]:.1f} % | {cc['nll'][i]:.3f} |"
+            )
     lines += [
         "",
         f"Gaussian: {100 * COVERAGE_1SIGMA:.1f} % within 1 sigma, {100 * COVERAGE_2SIGMA:.1f} % within 2.",

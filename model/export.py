@@ -2,7 +2,8 @@
 
 Export (REFERENCE section 6, torch 2.13): eval mode, ``torch.onnx.export(dynamo=True, external_data=False)``, opset
 18, only the batch dimension dynamic. One input ``image_dn`` ``(B, 1, H, W)`` float32 raw DN; two outputs
-``mean_px`` ``(B, 3)`` and ``log_var_px2`` ``(B, 3)`` (x, y, r). The model's configuration (input size, the
+``mean_px`` ``(B, 3)`` and ``log_var_px2`` ``(B, 3)`` (x, y, r), and for a model with the limb refinement also
+the backbone's own ``coarse_mean_px`` and ``coarse_log_var_px2``. The model's configuration (input size, the
 normalisation, the calibration) travels in the file's metadata under :data:`METADATA_KEY`, so a predictor needs only
 the ``.onnx``.
 
@@ -10,9 +11,10 @@ Parity: torch, onnxruntime and OpenCV DNN must agree within :data:`PARITY_TOL` (
 log-variance: float32 arithmetic in a different operation order differs by about 1e-5 px at these magnitudes, so
 1e-3 is loose enough for any correct graph and far below anything that matters to navigation).
 
-The int8 model is onnxruntime's static quantization (QDQ, per-channel int8 weights of the convolutions and the
-head, uint8 activations), calibrated
-on training images; its accuracy change is measured on the validation images and reported. It runs in onnxruntime
+The int8 model is onnxruntime's static quantization (QDQ, per-channel int8 weights of the backbone's convolutions
+and head, uint8 activations), calibrated on training images; the limb refinement stays float32 (its Sobel
+convolution and its moment products need the digits: an 8-bit gradient or moment would cost the fit its
+sub-pixel accuracy). Its accuracy change is measured on the validation images and reported. It runs in onnxruntime
 only (OpenCV DNN does not load every QDQ pattern).
 """
 
@@ -33,11 +35,13 @@ from .network import MarsNet
 METADATA_KEY = "marsopnav.model_config"
 INPUT_NAME = "image_dn"
 OUTPUT_NAMES = ("mean_px", "log_var_px2")
+#: The backbone's outputs, also exported by a model with the limb refinement.
+COARSE_OUTPUT_NAMES = ("coarse_mean_px", "coarse_log_var_px2")
 OPSET = 18
 PARITY_TOL = {"mean_px": 1e-3, "log_var_px2": 1e-3}
 #: Operators given int8 weights; BatchNorm follows a LeakyReLU here, so it cannot fold into a convolution and stays
-#: float.
-QUANTIZED_OPS = ("Conv", "Gemm", "MatMul")
+#: float. (The refinement's MatMuls and its Sobel Conv are left float, see the module docstring.)
+QUANTIZED_OPS = ("Conv", "Gemm")
 
 
 def export_onnx(model: MarsNet, path: Path) -> Path:
@@ -63,7 +67,7 @@ def export_onnx(model: MarsNet, path: Path) -> Path:
             external_data=False,
             verbose=False,
             input_names=[INPUT_NAME],
-            output_names=list(OUTPUT_NAMES),
+            output_names=list(OUTPUT_NAMES) + (list(COARSE_OUTPUT_NAMES) if model.refiner is not None else []),
             opset_version=OPSET,
             dynamic_shapes=({0: torch.export.Dim("batch")},),
         )
@@ -123,6 +127,7 @@ class _Calibration:
 
 def quantize_int8(fp32_path: Path, int8_path: Path, calibration_images) -> Path:
     """Static int8 quantization of ``fp32_path`` calibrated on ``calibration_images`` (raw ``(H, W)`` DN)."""
+    import onnx
     from onnxruntime.quantization import CalibrationMethod, QuantFormat, QuantType, quantize_static
     from onnxruntime.quantization.shape_inference import quant_pre_process
 
@@ -132,6 +137,10 @@ def quantize_int8(fp32_path: Path, int8_path: Path, calibration_images) -> Path:
     pre = int8_path.with_name(f".{int8_path.stem}.pre-{os.getpid()}.onnx")
     try:
         quant_pre_process(str(fp32_path), str(pre), skip_symbolic_shape=True)
+        graph = onnx.load(str(pre)).graph
+        shapes = {t.name: tuple(t.dims) for t in graph.initializer}
+        # The refinement's Sobel convolution: 2 output channels of one 3 x 3 input channel.
+        exclude = [n.name for n in graph.node if n.op_type == "Conv" and shapes.get(n.input[1]) == (2, 1, 3, 3)]
         with atomic_path(int8_path) as tmp:
             staged = tmp.with_name(tmp.name + ".onnx")
             try:
@@ -145,6 +154,7 @@ def quantize_int8(fp32_path: Path, int8_path: Path, calibration_images) -> Path:
                     activation_type=QuantType.QUInt8,
                     calibrate_method=CalibrationMethod.MinMax,
                     op_types_to_quantize=list(QUANTIZED_OPS),
+                    nodes_to_exclude=exclude,
                 )
                 staged.rename(tmp)
             finally:

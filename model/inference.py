@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from .config import MarsNetConfig
-from .data import LABELS, to_grey
+from .data import LABELS, check_sensor, to_grey
 from .errors import ModelConfigError, ModelFileError
 
 ENGINES = ("onnxruntime", "opencv", "torch")
@@ -76,21 +76,42 @@ class Predictor:
             )
         return np.ascontiguousarray(a[:, None], dtype=np.float32)
 
-    def predict_raw(self, x: np.ndarray, batch: int = 32) -> tuple[np.ndarray, np.ndarray]:
-        """``(B, 1, H, W)`` float32 DN -> (mean ``(B, 3)`` px, log-variance ``(B, 3)`` px^2), float64."""
+    @property
+    def refines(self) -> bool:
+        """Whether the model refines its circle on the limb (and also gives the backbone's coarse circle)."""
+        return self.config.refine_iterations > 0
+
+    def check_sensor(self, sensor_mode: str, sensor_json: str | None, where: str = "the data") -> None:
+        """:class:`marsopnav.model.errors.SensorMismatchError` (exit 2) unless frames of this sensor (a shard's
+        ``sensor_mode`` and ``sensor`` columns) are what the model was trained on."""
+        check_sensor(self.config, sensor_mode, sensor_json, where)
+
+    def predict_raw(self, x: np.ndarray, batch: int = 32, coarse: bool = False) -> tuple[np.ndarray, np.ndarray]:
+        """``(B, 1, H, W)`` float32 DN -> (mean ``(B, 3)`` px, log-variance ``(B, 3)`` px^2), float64; ``coarse``:
+        the backbone's circle before the limb refinement (a model that refines)."""
+        if coarse and not self.refines:
+            raise ModelConfigError(f"{self.path.name}: a model without the limb refinement has no coarse outputs")
         means, lvs = [], []
         for k in range(0, len(x), batch):
-            m, lv = self._run(np.ascontiguousarray(x[k : k + batch], dtype=np.float32))
+            m, lv = self._run(np.ascontiguousarray(x[k : k + batch], dtype=np.float32), coarse)
             means.append(np.asarray(m, np.float64))
             lvs.append(np.asarray(lv, np.float64))
         return np.concatenate(means), np.concatenate(lvs)
 
-    def predict(self, images) -> dict[str, np.ndarray]:
-        mean, lv = self.predict_raw(self.as_input(images))
-        sigma = np.exp(0.5 * lv)
-        out = {k: mean[:, i] for i, k in enumerate(LABELS)}
-        out.update({k: sigma[:, i] for i, k in enumerate(SIGMA_KEYS)})
+    def predict(self, images, coarse: bool = False) -> dict[str, np.ndarray]:
+        """See the module docstring; ``coarse``: also the backbone's circle and sigmas as ``coarse_*`` keys."""
+        x = self.as_input(images)
+        out = _circle_dict(*self.predict_raw(x))
+        if coarse:
+            out.update({f"coarse_{k}": v for k, v in _circle_dict(*self.predict_raw(x, coarse=True)).items()})
         return out
+
+
+def _circle_dict(mean: np.ndarray, log_var: np.ndarray) -> dict[str, np.ndarray]:
+    sigma = np.exp(0.5 * log_var)
+    out = {k: mean[:, i] for i, k in enumerate(LABELS)}
+    out.update({k: sigma[:, i] for i, k in enumerate(SIGMA_KEYS)})
+    return out
 
 
 def _torch_runner(weights: Path, threads):
@@ -109,10 +130,10 @@ def _torch_runner(weights: Path, threads):
     if threads:
         torch.set_num_threads(threads)
 
-    def run(x):
+    def run(x, coarse=False):
         with torch.no_grad():
-            m, lv = model(torch.from_numpy(x))
-        return m.numpy(), lv.numpy()
+            out = model(torch.from_numpy(x))
+        return [t.numpy() for t in (out[2:] if coarse else out[:2])]
 
     return config, run
 
@@ -122,7 +143,7 @@ def load_predictor(path=None, engine: str = "onnxruntime", threads: int | None =
 
     ``threads``: intra-op threads of the engine (None: its default).
     """
-    from .export import INPUT_NAME, OUTPUT_NAMES, read_config_json
+    from .export import COARSE_OUTPUT_NAMES, INPUT_NAME, OUTPUT_NAMES, read_config_json
 
     if engine not in ENGINES:
         raise ModelConfigError(f"--engine {engine!r}: expected one of {', '.join(ENGINES)}")
@@ -145,8 +166,8 @@ def load_predictor(path=None, engine: str = "onnxruntime", threads: int | None =
             opts.inter_op_num_threads = 1
         sess = ort.InferenceSession(str(p), opts, providers=["CPUExecutionProvider"])
 
-        def run(x):
-            return sess.run(list(OUTPUT_NAMES), {INPUT_NAME: x})
+        def run(x, coarse=False):
+            return sess.run(list(COARSE_OUTPUT_NAMES if coarse else OUTPUT_NAMES), {INPUT_NAME: x})
     else:
         import cv2
 
@@ -157,8 +178,8 @@ def load_predictor(path=None, engine: str = "onnxruntime", threads: int | None =
         except cv2.error as exc:
             raise ModelFileError(f"{p}: OpenCV DNN cannot load this model ({exc})") from None
 
-        def run(x):
+        def run(x, coarse=False):
             net.setInput(x, INPUT_NAME)
-            return net.forward(list(OUTPUT_NAMES))
+            return net.forward(list(COARSE_OUTPUT_NAMES if coarse else OUTPUT_NAMES))
 
     return Predictor(p, engine, config, run)

@@ -9,7 +9,9 @@ function of the constructor arguments:
       -> for each width c in ``widths``: a strided 3 x 3 down-convolution (stride 2) -> LeakyReLU -> BatchNorm,
          then ``blocks_per_stage`` ResNet blocks, each twice (3 x 3 conv -> LeakyReLU -> BatchNorm -> Dropout)
          plus the identity skip
-      -> flatten -> one linear layer -> 6 numbers
+      -> flatten -> one linear layer -> 6 numbers: the coarse circle and its log-variances
+      -> (``refine_iterations`` > 0) the limb refinement on the normalised full-resolution image
+         (:mod:`marsopnav.model.refine`: a gradient-weighted horizon fit, fixed arithmetic, no weights)
 
 The head's six numbers are decoded to full-resolution pixels, in the project's pixel convention (pixel (i, j) is
 column i, row j; its centre at x = i, y = j; see :mod:`marsopnav.scenes.frames`):
@@ -27,6 +29,10 @@ regresses); it reads the features scaled by 1 / sqrt(their count), so Adam's fir
 far off whatever the input size (see ``__init__``). Dropout is identity at inference (PyTorch rescales during training
 instead, the same expectation as the
 paper's "weight each neuron output by half").
+
+With the refinement, :meth:`MarsNet.forward` returns the refined circle and its calibrated log-variances, then the
+coarse ones (four tensors); without it, the coarse two. Training fits the backbone alone
+(:meth:`forward_prepared`); the refinement's error model is calibrated afterwards on the validation split.
 """
 
 from __future__ import annotations
@@ -98,10 +104,18 @@ class MarsNet(nn.Module):
         self.register_buffer(
             "log_var_offset", 2.0 * torch.log(scale) + torch.tensor([float(v) for v in config.calibration_log_var])
         )
+        self.refiner = None
+        if config.refine_iterations:
+            from .refine import LimbRefiner
+
+            self.refiner = LimbRefiner(config.input_shape_px, config.intrinsics_px, config.bands_px, config.refine_pool)
+            self.set_refine_calibration(
+                config.refine_noise_scale, config.refine_floor_px2, config.refine_calibration_log_var, None
+            )
 
     def prepare(self, raw_dn: torch.Tensor) -> torch.Tensor:
         """The fixed, weight-free input stage: ``(B, 1, H, W)`` DN -> ``(B, 1, H / d, W / d)`` normalised."""
-        x = (raw_dn - self.black_offset_dn) * self.inv_scale
+        x = self.normalise(raw_dn)
         d = self.config.downsample
         return nn.functional.avg_pool2d(x, d) if d > 1 else x
 
@@ -110,8 +124,72 @@ class MarsNet(nn.Module):
         u = self.head(torch.flatten(self.features(x), 1) * self.head_input_scale)
         return self.offset_px + self.scale_px * u[:, :3], u[:, 3:] + self.log_var_offset
 
-    def forward(self, raw_dn: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        return self.forward_prepared(self.prepare(raw_dn))
+    def normalise(self, raw_dn: torch.Tensor) -> torch.Tensor:
+        return (raw_dn - self.black_offset_dn) * self.inv_scale
+
+    def forward(self, raw_dn: torch.Tensor):
+        if self.refiner is None:
+            return self.forward_prepared(self.prepare(raw_dn))
+        mean, cov, _, coarse, coarse_lv = self.refine_parts(raw_dn)
+        var = torch.clamp(torch.diagonal(cov, dim1=1, dim2=2) + self.refine_output_floor, min=1e-8)
+        return mean, torch.log(var) + self.refine_log_var_offset, coarse, coarse_lv
+
+    def refine_parts(self, raw_dn: torch.Tensor):
+        """(refined mean, its covariance before the output offsets, the fit's circle, coarse mean, coarse
+        log-variance)."""
+        pooled, coarse, coarse_lv = self._coarse(raw_dn)
+        mean, cov, fit = self.refiner(pooled, coarse, coarse_lv)
+        return mean, cov, fit, coarse, coarse_lv
+
+    def refine_evidence(self, raw_dn: torch.Tensor):
+        """For calibrating the refinement: (coarse mean, coarse log-variance, the fit's circle before the bias
+        correction, its statistical covariance before the error model ``(B, 3, 3)``, the arc's centroid ``(B, 2)``)."""
+        pooled, coarse, coarse_lv = self._coarse(raw_dn)
+        fit, geometry, var_noise, arc = self.refiner.arc_evidence(pooled, coarse)
+        return coarse, coarse_lv, fit, self.refiner.fit_covariance(geometry, var_noise, calibrated=False), arc
+
+    def _coarse(self, raw_dn: torch.Tensor):
+        """Pooling commutes with the affine normalisation, so the image is pooled first, by the refinement's
+        factor, then on to the backbone's when it divides it: (pooled image, coarse mean, coarse log-variance)."""
+        p, d = self.refiner.pool, self.config.downsample
+        pooled = self.normalise(nn.functional.avg_pool2d(raw_dn, p) if p > 1 else raw_dn)
+        if d % p == 0:
+            x = nn.functional.avg_pool2d(pooled, d // p) if d > p else pooled
+        else:
+            x = self.prepare(raw_dn)
+        coarse, coarse_lv = self.forward_prepared(x)
+        return pooled, coarse, coarse_lv
+
+    def set_refine_calibration(
+        self, noise_scale: float, floor_px2, calibration_log_var, bias=None, output_floor_px2=None
+    ) -> None:
+        """The refinement's error model, its outputs' calibration (log-variance offsets, ``output_floor_px2``) and
+        (``bias``, ``(9, 3)`` px) its learned bias correction (see the config); None keeps the config's."""
+        cal = tuple(float(v) for v in calibration_log_var)
+        floor = tuple(float(v) for v in floor_px2)
+        out_floor = tuple(
+            float(v) for v in (self.config.refine_output_floor_px2 if output_floor_px2 is None else output_floor_px2)
+        )
+        bias = self.config.refine_bias_px if bias is None else tuple(tuple(float(v) for v in row) for row in bias)
+        self.config = dataclasses.replace(
+            self.config,
+            refine_noise_scale=float(noise_scale),
+            refine_floor_px2=floor,
+            refine_calibration_log_var=cal,
+            refine_bias_px=bias,
+            refine_output_floor_px2=out_floor,
+        )
+        with torch.no_grad():
+            if bias:
+                self.refiner.bias_coefficients.copy_(torch.tensor(bias))
+            self.refiner.fit_noise_scale.fill_(float(noise_scale))
+            self.refiner.fit_floor_px2.copy_(torch.tensor(floor))
+        if hasattr(self, "refine_log_var_offset"):
+            self.refine_log_var_offset.copy_(torch.tensor(cal))
+            self.refine_output_floor.copy_(torch.tensor(out_floor))
+        else:
+            self.register_buffer("refine_log_var_offset", torch.tensor(cal), persistent=False)
+            self.register_buffer("refine_output_floor", torch.tensor(out_floor), persistent=False)
 
     def set_calibration(self, calibration_log_var) -> None:
         """Replace the calibration offsets (natural log of the variance scale per output)."""

@@ -49,6 +49,8 @@ from .errors import ModelConfigError, ModelFileError, TrainingDataError
 from .network import MarsNet, count_parameters
 
 CHECKPOINT = "checkpoints/last.pt"
+#: Training frames (evenly spread) on which the limb refinement's bias correction is fitted.
+BIAS_FRAMES = 2000
 BEST = "checkpoints/best.pt"
 
 
@@ -81,12 +83,16 @@ class TrainOptions:
     progress: bool = True
     #: Replace preset arguments of the model (``widths``, ``downsample``, ...).
     model_overrides: dict = field(default_factory=dict)
+    #: A checkpoint (``model.pt`` or ``checkpoints/*.pt``) whose weights the run starts from; with ``epochs = 0``
+    #: nothing trains and the run only calibrates and exports those weights (e.g. to add the limb refinement to a
+    #: trained backbone).
+    init: str | None = None
 
     def validate(self) -> TrainOptions:
         if not self.data_dirs:
             raise ModelConfigError("train: give at least one DATA_DIR")
         checks = [
-            ("--epochs", self.epochs >= 1, "an integer >= 1"),
+            ("--epochs", self.epochs >= (0 if self.init else 1), "an integer >= 1 (>= 0 with --init)"),
             ("--batch", self.batch >= 2, "an integer >= 2"),
             ("--lr", self.lr > 0 and math.isfinite(self.lr), "a positive number"),
             ("--val-fraction", 0 < self.val_fraction < 1, "a fraction in (0, 1)"),
@@ -288,7 +294,12 @@ def train(opts: TrainOptions, console=None) -> TrainResult:
     for note in samples.notes:
         say(f"note: {note}")
     cfg = model_config(
-        opts.model, samples.input_shape_px, samples.black_offset_dn, samples.scale_dn, **opts.model_overrides
+        opts.model,
+        samples.input_shape_px,
+        samples.black_offset_dn,
+        samples.scale_dn,
+        intrinsics_px=samples.intrinsics_px,
+        **{"sensor_mode": samples.sensor_mode, "bit_depth": samples.bit_depth, **opts.model_overrides},
     )
     identity = _run_identity(opts, cfg, samples)
     state = None
@@ -313,11 +324,25 @@ def train(opts: TrainOptions, console=None) -> TrainResult:
 
     torch.manual_seed(opts.seed)
     model = MarsNet(cfg)
+    if opts.init:
+        init = load_checkpoint(Path(opts.init))
+        theirs = MarsNetConfig.from_json(init["config"]).architecture()
+        if theirs != cfg.architecture():
+            diff = [k for k in theirs if theirs[k] != cfg.architecture().get(k)]
+            raise ModelConfigError(f"train --init {opts.init}: a model of another architecture ({', '.join(diff)})")
+        model.load_state_dict(init["model"])
+        model.set_calibration(cfg.calibration_log_var)  # the raw head: calibration is fitted again below
+        say(f"weights from {opts.init}")
     prepared = prepare_images(model, samples.images)
     keep_raw = {
         "val": [samples.images[i] for i in val_idx[: opts.parity_images]],
         "train": [samples.images[i] for i in train_idx[:64]],
+        "val_all": [samples.images[i] for i in val_idx] if model.refiner is not None else [],
+        "bias": [samples.images[i] for i in train_idx[:: max(1, len(train_idx) // BIAS_FRAMES)][:BIAS_FRAMES]]
+        if model.refiner is not None
+        else [],
     }
+    bias_idx = train_idx[:: max(1, len(train_idx) // BIAS_FRAMES)][:BIAS_FRAMES]
     samples.images = []  # the prepared copy is what training reads; free the raw frames
     model = model.to(device)
     labels = samples.labels
@@ -430,6 +455,9 @@ def train(opts: TrainOptions, console=None) -> TrainResult:
         else:
             say("interrupted before the first epoch ended: no checkpoint was written")
         raise KeyboardInterrupt
+    if not metrics:  # --epochs 0: the initial weights are the result
+        best = {"epoch": 0, "val_rmse_px": math.nan}
+        _save(best_path, {"config": cfg.to_json(), "model": model.state_dict(), "best": best, "epoch": 0})
     _plot_curves(out / "curves.png", metrics)
     train_s = sum(m["seconds"] for m in metrics)
 
@@ -451,6 +479,12 @@ def train(opts: TrainOptions, console=None) -> TrainResult:
         f"{', '.join(f'{100 * c:.0f} %' for c in after['within_2_sigma'])}"
     )
     model = model.cpu().eval()
+    refinement = None
+    if model.refiner is not None:
+        refinement = calibrate_refinement(
+            model, keep_raw["val_all"], labels[val_idx], keep_raw["bias"], labels[bias_idx], say
+        )
+        cfg = model.config
     torch.save({"config": cfg.to_json(), "model": model.state_dict()}, out / "model.pt")
 
     card = {
@@ -487,8 +521,9 @@ def train(opts: TrainOptions, console=None) -> TrainResult:
         "training": {
             "options": _options_json(opts),
             "epochs_run": len(metrics),
+            "init": opts.init and _portable_path(opts.init),
             "seconds": train_s,
-            "images_per_s": float(np.mean([m["images_per_s"] for m in metrics])),
+            "images_per_s": float(np.mean([m["images_per_s"] for m in metrics])) if metrics else None,
             "device": str(device),
             "torch": torch.__version__,
             "threads": torch.get_num_threads(),
@@ -496,7 +531,12 @@ def train(opts: TrainOptions, console=None) -> TrainResult:
             "loss": "Huber on the mean + Gaussian NLL with the mean detached",
         },
         "code_version": {"marsopnav": __version__, "git_commit": _git_commit()},
-        "final_metrics": {
+        "final_metrics": (refinement or {}).get("metrics")
+        or {
+            "val_rmse_px": dict(zip(LABELS, rmse_px(mean - labels[val_idx]))),
+            "val_median_abs_error_px": dict(zip(LABELS, np.median(np.abs(mean - labels[val_idx]), axis=0).tolist())),
+        },
+        "coarse_metrics": {
             "val_rmse_px": dict(zip(LABELS, rmse_px(mean - labels[val_idx]))),
             "val_median_abs_error_px": dict(zip(LABELS, np.median(np.abs(mean - labels[val_idx]), axis=0).tolist())),
         },
@@ -506,6 +546,7 @@ def train(opts: TrainOptions, console=None) -> TrainResult:
             "before": before,
             "after": after,
         },
+        "refinement": refinement and {k: v for k, v in refinement.items() if k != "metrics"},
         "notes": samples.notes,
     }
     if opts.export:
@@ -523,6 +564,71 @@ def train(opts: TrainOptions, console=None) -> TrainResult:
     write_json(out / "model_card.json", card)
     say(f"wrote {out / 'model_card.json'}")
     return TrainResult(out, card, metrics)
+
+
+def _refine_evidence(model: MarsNet, images, batch: int = 32):
+    parts = []
+    with torch.no_grad():
+        for k in range(0, len(images), batch):
+            x = torch.from_numpy(np.stack([np.asarray(im, np.float32) for im in images[k : k + batch]]))[:, None]
+            parts.append([t.double().numpy() for t in model.refine_evidence(x)])
+    return [np.concatenate(p) for p in zip(*parts)]
+
+
+def calibrate_refinement(model: MarsNet, val_images, val_labels, bias_images, bias_labels, say=print) -> dict:
+    """Fit the limb refinement's bias correction on training frames (``bias_images``, raw ``(H, W)`` DN, and their
+    labels ``(N, 3)``; :func:`marsopnav.model.calibration.fit_bias_correction`), then its error model and output
+    offsets on the validation frames (:func:`marsopnav.model.calibration.fit_refinement_error_model`); set them on
+    ``model`` and return the model card's ``refinement`` section with the validation metrics."""
+    from .calibration import calibration_summary, combine_gaussian, fit_bias_correction, fit_refinement_error_model
+    from .refine import bias_features
+
+    t0 = time.perf_counter()
+    _, _, fit_b, _, arc_b = _refine_evidence(model, bias_images)
+    bias = fit_bias_correction(bias_labels, fit_b, bias_features(arc_b))
+    coarse, coarse_lv, fit, stat, arc = _refine_evidence(model, val_images)
+    fit = fit - bias_features(arc) @ bias
+    truth = np.asarray(val_labels, dtype=np.float64)
+    em = fit_refinement_error_model(truth, coarse, np.exp(coarse_lv), fit, stat)
+    model.set_refine_calibration(
+        em["noise_scale"], em["floor_px2"], em["calibration_log_var"], bias.tolist(), em["output_floor_px2"]
+    )
+    mean, cov = combine_gaussian(coarse, np.exp(coarse_lv), fit, em["noise_scale"] * stat + np.diag(em["floor_px2"]))
+    var = np.diagonal(cov, axis1=1, axis2=2) + np.asarray(em["output_floor_px2"])
+    lv = np.log(np.clip(var, 1e-8, None)) + np.asarray(em["calibration_log_var"])
+    err = mean - truth
+    seconds = time.perf_counter() - t0
+    metrics = {
+        "val_rmse_px": dict(zip(LABELS, rmse_px(err))),
+        "val_median_abs_error_px": dict(zip(LABELS, np.median(np.abs(err), axis=0).tolist())),
+        "val_fit_only_rmse_px": dict(zip(LABELS, rmse_px(fit - truth))),
+        "val_fit_only_median_abs_error_px": dict(zip(LABELS, np.median(np.abs(fit - truth), axis=0).tolist())),
+        "val_calibration": calibration_summary(err, lv),
+    }
+    say(
+        f"limb refinement on {len(truth)} validation frames ({seconds:.0f} s): RMSE x, y, r "
+        f"{', '.join(f'{v:.2f}' for v in metrics['val_rmse_px'].values())} px (coarse "
+        f"{', '.join(f'{v:.2f}' for v in rmse_px(coarse - truth))}), error model: statistical x "
+        f"{em['noise_scale']:.3g}, floor {math.sqrt(em['floor_px2'][0]):.2f} px, bias correction fitted on "
+        f"{len(bias_labels)} training frames; within 1 sigma "
+        f"{', '.join(f'{100 * c:.0f} %' for c in metrics['val_calibration']['within_1_sigma'])}"
+    )
+    return {
+        "method": "gradient-weighted horizon fit on the limb (model/refine.py), combined with the coarse circle",
+        "iterations": model.config.refine_iterations,
+        "bands_px": list(model.config.bands_px),
+        "pool": model.config.refine_pool,
+        "intrinsics_px": list(model.config.intrinsics_px),
+        "noise_scale": em["noise_scale"],
+        "floor_px2": em["floor_px2"],
+        "calibration_log_var": em["calibration_log_var"],
+        "output_floor_px2": em["output_floor_px2"],
+        "bias_px": bias.tolist(),
+        "bias_frames": int(len(bias_labels)),
+        "frames": int(len(truth)),
+        "seconds": seconds,
+        "metrics": metrics,
+    }
 
 
 def _options_json(opts: TrainOptions) -> dict:

@@ -82,3 +82,18 @@ def test_errors_carry_the_cli_message_and_exit_code(tmp_path):
         marsopnav.render_image(None, overrides="camera.fov_deg=3")
     with pytest.raises(marsopnav.UserInputError, match="neither a job file nor a preset"):
         marsopnav.load_job("no-such-job")
+
+
+def test_train_and_predict_are_the_model_stage_calls(tmp_path):
+    """``marsopnav.predict`` gives what the predictor gives; ``marsopnav.train`` raises the command line's error."""
+    from marsopnav.model import load_predictor
+
+    frame = np.full((512, 512), 15, np.uint8)
+    frame[200:300, 180:320] = 200
+    api = marsopnav.predict(frame, coarse=True)
+    direct = load_predictor().predict(frame, coarse=True)
+    assert api.keys() == direct.keys() and all(np.array_equal(api[k], direct[k]) for k in api)
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(marsopnav.UserInputError, match="no manifest.json") as info:
+        marsopnav.train(tmp_path / "empty", tmp_path / "run")
+    assert info.value.exit_code == 2

@@ -210,11 +210,15 @@ def test_run_directory_and_three_engines_agree(run, tiny):
 
     samples = load_samples([tiny])
     images = np.stack(samples.images)
-    out = {e: load_predictor(run / "model.onnx", engine=e).predict(images) for e in ("torch", "onnxruntime", "opencv")}
+    out = {
+        e: load_predictor(run / "model.onnx", engine=e).predict(images, coarse=True)
+        for e in ("torch", "onnxruntime", "opencv")
+    }
+    assert "coarse_center_x_px" in out["torch"], "the tiny run refines its circle (the shards carry intrinsics)"
     for e in ("onnxruntime", "opencv"):
         for k, v in out[e].items():
             # 1e-3 in log-variance is 5e-4 relative in sigma.
-            tol = 5e-4 * out["torch"][k] if k.startswith("sigma") else PARITY_PX
+            tol = 5e-4 * out["torch"][k] if "sigma" in k else PARITY_PX
             assert np.all(np.abs(v - out["torch"][k]) <= tol), (e, k)
     assert out["torch"]["center_x_px"].shape == (len(images),)
     # A colour frame (R, G, B) is its channel mean.
@@ -286,6 +290,67 @@ def test_bad_inputs_exit_2_with_a_message(run, tiny, tmp_path):
     assert r.returncode == 2 and "no manifest.json" in r.stderr
 
 
+@pytest.fixture(scope="module")
+def limb_frame():
+    """One 128 x 128 Basilisk-mode frame of the default scene (phase 90 deg, radius 42 px) and its labels."""
+    import marsopnav
+
+    over = {
+        "camera.resolution_px": [128, 128],
+        "render.spp": 4,
+        "scene.mesh_level": 5,
+        "scene.albedo_map": "none",
+        "sensor.preset": "paper-basilisk",
+        "sensor.gaussian": 1.0,
+        "sensor.blur": 3.0,
+    }
+    frame = marsopnav.render_image(None, overrides=over)
+    return frame.raw, frame.labels
+
+
+def test_the_limb_refinement_finds_the_rendered_limb(limb_frame):
+    """From a coarse circle 3-4 px off, the horizon fit lands on the labelled CAD circle of a rendered frame within
+    0.8 px (x) and 0.4 px (y, r): what is left is the systematic error the learned bias correction removes in a
+    trained model (the oblate limb against the spherical label, 0.25 px here, and Basilisk's zeroing of faint
+    values, which eats the outer half of the dim limb near the cusps and pulls the edge inwards there), while the
+    coarse circle was 3-4 px off. The fit's covariance is that of a well-lit half limb: sub-pixel."""
+    import math
+
+    from marsopnav.model.refine import LimbRefiner
+
+    raw, labels = limb_frame
+    f = 64 / math.tan(math.radians(27.5))  # the default camera: 55 deg across 128 px
+    ref = LimbRefiner((128, 128), (f, f, 63.5, 63.5), (8.0, 4.0, 2.5), 2)
+    truth = torch.tensor([[labels["center_x_px"], labels["center_y_px"], labels["radius_px"]]], dtype=torch.float32)
+    pooled = torch.nn.functional.avg_pool2d((torch.from_numpy(raw.astype(np.float32)) - 15.0)[None, None] / 240, 2)
+    for offset in ([3.0, -2.0, 2.0], [-4.0, 3.0, -3.0]):
+        coarse = truth + torch.tensor([offset])
+        mean, cov, fit = ref(pooled, coarse, torch.log(torch.full((1, 3), 16.0)))
+        err = (fit - truth)[0].numpy()
+        assert abs(err[0]) < 0.8 and abs(err[1]) < 0.4 and abs(err[2]) < 0.4, err
+        sigma = torch.sqrt(torch.diagonal(cov, dim1=1, dim2=2))[0].numpy()
+        assert np.all(sigma < 0.5) and np.all(np.abs((mean - fit)[0].numpy()) < 0.05), (sigma, mean, fit)
+    # An empty frame: no evidence, so the refinement adds nothing: the coarse circle and its sigmas come back.
+    mean, cov, fit = ref(torch.zeros_like(pooled), truth, torch.log(torch.full((1, 3), 16.0)))
+    assert torch.isfinite(mean).all() and torch.isfinite(cov).all() and torch.isfinite(fit).all()
+    np.testing.assert_allclose(mean.numpy(), truth.numpy(), atol=1e-3)
+    np.testing.assert_allclose(torch.diagonal(cov, dim1=1, dim2=2).numpy(), 16.0, rtol=1e-3)
+
+
+def test_a_model_refuses_frames_of_another_sensor(run, tiny, tmp_path):
+    """A model trained on 8-bit Basilisk-mode shards refuses (exit 2, naming the sensor mode and bit depth)
+    shards of the physical 12-bit sensor in evaluate and predict."""
+
+    def physical(row):
+        return {**row, "sensor_mode": "physical", "sensor": json.dumps({"bit_depth": 12, "black_offset_dn": 64})}
+
+    other = rewrite_dataset(tiny, tmp_path / "cmos", physical)
+    for args in (("evaluate", other, "--model", run, "--report", tmp_path / "e"), ("predict", other, "--model", run)):
+        code, _, err = invoke(*args)
+        text = " ".join(err.split())
+        assert code == 2 and "physical sensor mode, 12-bit" in text and "basilisk sensor mode, 8-bit" in text, err
+
+
 def test_the_shipped_default_model():
     """The packaged marsnet-lite loads on every engine, takes 512 x 512 DN, and its card names its training data."""
     from marsopnav.model import default_model_path, load_predictor
@@ -296,8 +361,8 @@ def test_the_shipped_default_model():
     assert card["model"] == "marsnet-lite" and card["datasets"][0]["manifest_sha256"]
     frame = np.full((512, 512), 15, np.uint8)
     frame[200:300, 180:320] = 200
-    out = {e: load_predictor(engine=e).predict(frame) for e in ("onnxruntime", "opencv", "torch")}
-    assert load_predictor().input_shape_px == (512, 512)
+    out = {e: load_predictor(engine=e).predict(frame, coarse=True) for e in ("onnxruntime", "opencv", "torch")}
+    assert load_predictor().input_shape_px == (512, 512) and load_predictor().refines
     for e in ("opencv", "torch"):
         assert abs(out[e]["center_x_px"][0] - out["onnxruntime"]["center_x_px"][0]) < PARITY_PX
     assert all(np.isfinite(v).all() and v.shape == (1,) for v in out["onnxruntime"].values())

@@ -1,0 +1,348 @@
+"""Limb refinement: MarsNet's coarse circle refined in the graph by a gradient-weighted horizon fit.
+
+A regression from a pooled image cannot place the limb to a fraction of a pooled pixel; the image itself can. This
+stage takes the backbone's coarse CAD circle and its sigmas and returns a refined circle whose covariance comes from
+the fit. It is fixed arithmetic plus a few constants fitted after training (no trained weights), exported to ONNX
+with the backbone (Conv, Gather, GatherElements, MatMul and elementwise operators; no TopK, Inverse or loops), and
+runs in onnxruntime and OpenCV DNN alike.
+
+**Edge evidence.** The normalised image, average-pooled by ``pool`` (pooled pixel (i, j) has its centre at full
+resolution x = pool i + (pool - 1) / 2), is differentiated by fixed Sobel kernels (valid convolution: no gradient
+at the frame's border). The fit does not visit every pixel: ``RAYS`` rays from the coarse limb's centre, each
+sampled at one-pooled-pixel steps across +-(2 b_0) of the coarse limb, pick the pooled pixels nearest those points
+(about 4,400 pixels of the 65,000: ORT's cost here is per operator and per element, so the annulus is what makes
+the refinement affordable). The pixels' own coordinates enter the fit, so the rounding costs no accuracy, and the
+rays start from the limb centre and radius rounded to whole pooled pixels, so the picked set does not flicker with
+the last digits in which two engines' coarse circles differ. With the current circle's limb centre ``c_e`` and
+radius ``r_e`` (below), each picked pixel ``p`` gets the weight
+
+    v(p) = relu(-g(p) . (p - c_e)) * exp(-d(p)^2 / (2 b_k^2)),   d(p) = (|p - c_e|^2 - r_e^2) / (2 r_e),
+    w(p) = v(p)^2 / max_p v(p)
+
+the inward radial component of the gradient ``g`` (the lit limb's brightness rises towards the disk; the
+terminator of a crescent and the far side of a cosmic ray point outwards and get no weight), times ``|p - c_e|``
+(which varies by a few percent across the band: a harmless area element), times a Gaussian gate of width ``b_k``
+around the current limb (``d`` is the distance to the limb circle to first order in ``d / r_e``), squared so that
+bright stretches of limb count more than faint ones: near the cusps Basilisk's zeroing of faint values (everything
+at or below 6 g DN) eats the outer half of a dim edge and pulls it inwards. Squaring cut the held-out error at phases
+up to 150 deg from 0.85 / 0.44 / 1.07 px RMSE (x / y / r) to 0.78 / 0.47 / 0.86 px.
+
+**The fit** (Christian and Robinson 2016, "Noniterative Horizon-Based Optical Navigation by Cholesky
+Factorization", JGCD 39(12); Christian 2021, IEEE Access 9). A sphere's limb seen through a pinhole is the cone of
+lines of sight ``s`` (unit vectors) with ``s . n = 1``, ``n = r_hat / cos(rho)``: Mars' centre direction ``r_hat``
+and angular radius ``rho``. With ``q = (x', y', 1)`` the normalised image coordinates (``x' = (x - c_x) / f_x``) and
+``h = |q|``, the condition is linear in ``n``: ``n . q = h``. Each iteration solves for the correction ``dn`` of the
+current ``n_0`` by weighted least squares on the residuals ``e = h - n_0 . q``, in coordinates centred and scaled
+on the current limb (``xi = (x' - a_x) / tan(rho_0)``, likewise ``eta``): a 2 x 2 system by Cramer's rule on the
+weighted central moments, then the intercept from the means, all in float32 without cancellation (raw moments of
+the image coordinates lost three to four digits: a first version with them differed by 6e-3 px between engines).
+The CAD circle follows exactly, perspective included (the projection of Mars' centre is not the centre of its limb
+ellipse: up to 3 px apart in the paper's camera 2 deg off-axis):
+
+    center = (c_x + f_x n_x / n_z, c_y + f_y n_y / n_z),      radius_px = f_x tan(rho) = f_x sqrt(|n|^2 - 1)
+
+the labels' definition (``renderer/labels.py``: ``f tan(asin(R / |r|))``). Each iteration's step is clipped to
++-2 b_k per output, so a frame without a limb cannot throw the circle away (or to infinity).
+
+**The gate follows the limb, not the CAD circle**: for a centre direction at ``theta`` off-axis the limb ellipse
+spans ``f tan(theta +- rho)`` along the radial line, so its centre is ``a (1 + tan^2 rho) / (1 - |a|^2 tan^2 rho)``
+(``a`` the CAD centre in normalised coordinates, ``|a| = tan theta``) and its radial semi-axis
+``tan rho (1 + |a|^2) / (1 - |a|^2 tan^2 rho)``; the tangential semi-axis differs by a factor ``~ 1 + theta^2 / 2``
+(< 0.2 % here), far inside any gate.
+
+**Band schedule** ``b_k`` = (8, 2.5) px, two unrolled iterations. The first gate must hold the coarse error's tail
+(the shipped backbone: RMSE 3-5 px, 99th percentile 9-16 px on held-out Table 6 frames): at ``b_0 = 8`` px an edge
+12 px away keeps ``exp(-1.1)`` of its weight, inside the sampled annulus of +-16 px. The last stays at the blurred
+edge's own width (Basilisk's box blur up to 5 px plus the Sobel and pooling support), since a gate narrower than the
+edge profile pulls the estimate towards the previous iterate instead of the profile's centre. On held-out frames
+(8, 2.5) px matched (8, 4, 2.5) px (median errors 0.46 / 0.16 / 0.45 against 0.47 / 0.15 / 0.45 px) at two
+thirds of the cost, and beat (6, 3, 2), (8, 5, 3) and (10, 5, 3, 3) px; a pooling of 2 beat 4 (median errors
+0.4-0.7 against 0.5-1.2 px) at a tenth of the cost of full resolution; 256 rays matched 384.
+
+**A learned bias correction** (:func:`bias_features`, 9 x 3 coefficients fitted by least squares on training
+frames, ``marsopnav.model.calibration.fit_bias_correction``): the fit's systematic error depends on which part of
+the limb is lit, which the arc's weighted centroid tells. The oblate limb against the spherical CAD label moves the
+fitted centre towards the Sun by up to ``a - b`` (0.5-0.8 px here) and shrinks the radius as much; faint cusps and
+crescents thinner than the blur move the edge with the arc's length. On held-out frames it halved the errors at
+phases up to 150 deg (RMSE 0.78 / 0.47 / 0.86 -> 0.54 / 0.25 / 0.56 px).
+
+**Covariance.** With the weights' sum ``S``, ``N_eff = S^2 / sum w^2`` (the effective number of pixels) and the
+fit's weighted residual variance ``sigma_e^2``, the correction ``u`` has the information ``M N_eff / sigma_e^2``
+with ``M`` the weighted normal matrix over ``S``, carried to pixels by the Jacobian of the map to the CAD circle
+(its diagonal: the terms of the order of the off-axis angle change the sigmas by a few percent). The fit's
+covariance is then ``k`` times the inverse of that plus a floor ``f^2`` per output (the error common to an arc that
+does not average down: the limb's blur profile, what the bias correction leaves), ``k`` (neighbouring pixels are
+correlated through the blur, pooling and Sobel) and ``f`` fitted on the validation split
+(``marsopnav.model.calibration.fit_refinement_error_model``), then per-output log-variance offsets on top. So the
+sigmas follow each image's arc (the normal matrix: a short arc leaves the radius and the centre along its axis
+loose), edge width and noise (the residual). Last, the refined circle is combined with the coarse one as two
+Gaussian measurements (gain form ``G = D (D + S)^-1``, 3 x 3 inverses by the adjugate: ONNX has no Inverse op):
+a well-lit limb dominates, and a frame without evidence (``N_eff`` -> 0: an empty frame, a limb outside the
+annulus) returns the coarse circle and its sigmas, never a NaN.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+from torch import nn
+
+#: Rays and radial samples per ray of the annulus the fit reads.
+RAYS = 256
+RAY_SAMPLES = 17
+#: Regularisers of the sums of weights (a lit limb sums to 1e3-1e5 in these units): an empty frame stays finite
+#: and carries no information.
+EPS_WEIGHT = 1e-3
+EPS_DET = 1e-12
+#: Smallest residual standard deviation of the fit, px (a noise-free synthetic edge would otherwise claim infinite
+#: precision).
+RESID_FLOOR_PX = 0.01
+#: The largest variance a fit can claim, px^2 (a frame with no limb: the coarse circle then stands alone).
+MAX_FIT_VARIANCE_PX2 = 1e6
+
+
+class LimbRefiner(nn.Module):
+    """Normalised image ``(B, 1, H, W)`` and coarse circle -> refined circle and covariance (see the module docstring).
+
+    ``intrinsics_px``: (f_x, f_y, c_x, c_y) of the camera the model is for; ``bands_px``: the gate width of each
+    unrolled iteration (full-resolution px); ``pool``: the average pooling before the gradient.
+    """
+
+    def __init__(self, input_shape_px, intrinsics_px, bands_px, pool: int = 2):
+        super().__init__()
+        h, w = (int(v) for v in input_shape_px)
+        self.pool = p = int(pool)
+        self.bands_px = tuple(float(b) for b in bands_px)
+        fx, fy, cx, cy = (float(v) for v in intrinsics_px)
+        # Annulus half-width: twice the first gate (the coarse error's tail), in whole pooled pixels.
+        half = max(1, int(math.ceil(2.0 * self.bands_px[0] / p)))
+        self.ray_half_width_px = half * p
+        self.n_samples = 2 * half + 1
+        self.valid_shape = (h // p - 2, w // p - 2)
+        buf = {"persistent": False}
+        self.register_buffer("intrinsics", torch.tensor([fx, fy, cx, cy], dtype=torch.float32), **buf)
+        sobel = torch.tensor([[-1.0, 0.0, 1.0], [-2.0, 0.0, 2.0], [-1.0, 0.0, 1.0]]) / 8.0
+        self.register_buffer("sobel", torch.stack([sobel, sobel.T])[:, None], **buf)
+        phi = torch.arange(RAYS, dtype=torch.float64) * (2 * math.pi / RAYS)
+        dirs = torch.stack([torch.cos(phi), torch.sin(phi)])[None, :, :, None]  # (1, 2, M, 1)
+        self.register_buffer("ray_dirs", dirs.float(), **buf)
+        self.register_buffer("ray_offsets", (torch.arange(-half, half + 1, dtype=torch.float32) * p)[None, None], **buf)
+        # Per valid pooled pixel: full-resolution x, y, normalised x', y', and h - 1 = |q| - 1 (in float64 first:
+        # sqrt(1 + s) - 1 loses digits in float32, s / (1 + sqrt(1 + s)) does not).
+        hv, wv = self.valid_shape
+        xs = torch.arange(1, wv + 1, dtype=torch.float64) * p + (p - 1) / 2.0
+        ys = torch.arange(1, hv + 1, dtype=torch.float64) * p + (p - 1) / 2.0
+        yy, xx = torch.meshgrid(ys, xs, indexing="ij")
+        xn, yn = (xx.reshape(-1) - cx) / fx, (yy.reshape(-1) - cy) / fy
+        s2 = xn * xn + yn * yn
+        h1 = s2 / (1.0 + torch.sqrt(1.0 + s2))
+        self.register_buffer("pixel_table", torch.stack([xx.reshape(-1), yy.reshape(-1), xn, yn, h1], 1).float(), **buf)
+        #: The fit's error model (calibrated on the validation split): a factor on the residual variance per
+        #: effective pixel, and the variance (px^2) of an edge error common to the whole arc.
+        self.register_buffer("fit_noise_scale", torch.tensor(1.0), **buf)
+        self.register_buffer("fit_floor_px2", torch.zeros(3), **buf)
+        #: The learned correction of the fit's systematic error: ``(BIAS_FEATURES, 3)`` px.
+        self.register_buffer("bias_coefficients", torch.zeros(BIAS_FEATURES, 3), **buf)
+
+    # -- geometry ------------------------------------------------------------------------------------------------
+
+    def normalised(self, circle: torch.Tensor):
+        """CAD circle ``(B, 3)`` -> the normalised centre ``a = (a_x, a_y)`` ``(B, 2)`` and ``t = tan(rho)``
+        ``(B, 1)``."""
+        return (circle[:, :2] - self.intrinsics[2:]) / self.intrinsics[:2], circle[:, 2:] / self.intrinsics[0]
+
+    def limb_circle(self, circle: torch.Tensor):
+        """CAD circle ``(B, 3)`` -> limb ellipse centre ``(B, 2)`` and radial semi-axis ``(B, 1)`` px (module
+        docstring)."""
+        a, t = self.normalised(circle)
+        a2 = (a * a).sum(1, keepdim=True)
+        inv_den = 1.0 / (1.0 - a2 * t * t)
+        centre = self.intrinsics[2:] + self.intrinsics[:2] * a * ((1.0 + t * t) * inv_den)
+        return centre, self.intrinsics[0] * t * (1.0 + a2) * inv_den
+
+    def cone(self, circle: torch.Tensor):
+        """CAD circle ``(B, 3)`` -> ``n = (a_x, a_y, 1) sqrt(1 + t^2) / |(a_x, a_y, 1)|`` as ``n_xy`` ``(B, 2)`` and
+        ``n_z - 1`` ``(B, 1)``, with ``a`` ``(B, 2)`` and ``t`` ``(B, 1)``."""
+        a, t = self.normalised(circle)
+        a2 = (a * a).sum(1, keepdim=True)
+        t2 = t * t
+        k = torch.sqrt((1.0 + t2) / (1.0 + a2))
+        # k - 1 = (t^2 - |a|^2) / ((1 + |a|^2)(1 + k)), without the cancellation of k - 1 in float32.
+        return k * a, (t2 - a2) / ((1.0 + a2) * (1.0 + k)), a, t
+
+    def circle_from_cone(self, n_xy: torch.Tensor, mz: torch.Tensor):
+        """(n_x, n_y) ``(B, 2)`` and ``n_z - 1`` ``(B, 1)`` -> CAD circle ``(B, 3)`` and ``tan^2 rho`` ``(B, 1)``."""
+        nz = torch.clamp(1.0 + mz, min=0.5)
+        tan2 = torch.clamp((n_xy * n_xy).sum(1, keepdim=True) + mz * (2.0 + mz), min=1e-8)
+        centre = self.intrinsics[2:] + self.intrinsics[:2] * n_xy / nz
+        return torch.cat([centre, self.intrinsics[0] * torch.sqrt(tan2)], 1), tan2
+
+    # -- evidence -------------------------------------------------------------------------------------------------
+
+    def gradient(self, pooled: torch.Tensor) -> torch.Tensor:
+        """Normalised image pooled by ``pool`` ``(B, 1, H / p, W / p)`` -> Sobel gradient ``(B, N, 2)`` over the
+        valid pooled pixels."""
+        return nn.functional.conv2d(pooled, self.sobel).flatten(2).transpose(1, 2)
+
+    def sample(self, grad: torch.Tensor, circle: torch.Tensor):
+        """The annulus around the limb of ``circle``: per picked pixel (x, y, x', y', h - 1) ``(B, K, 5)``, its
+        gradient ``(B, K, 2)`` and a mask ``(B, K)`` of the samples that fell inside the frame.
+
+        The rays start from the limb centre and radius rounded to whole pooled pixels, so the picked pixels do not
+        flicker with the last digits of the coarse circle (engines differ there by ~1e-4 px).
+        """
+        p = self.pool
+        centre, re = self.limb_circle(circle)
+        centre = torch.round((centre - (p - 1) / 2.0) / p) * p + (p - 1) / 2.0
+        rad = torch.clamp(torch.round(re / p) * p, min=float(p))[:, :, None] + self.ray_offsets  # (B, 1, L)
+        pos = centre[:, :, None, None] + rad[:, None] * self.ray_dirs  # (B, 2, M, L)
+        hv, wv = self.valid_shape
+        ij = torch.round((pos - (p - 1) / 2.0) / p) - 1.0  # column, row in the valid grid
+        lim = torch.tensor([wv - 1.0, hv - 1.0], dtype=pos.dtype, device=pos.device)[None, :, None, None]
+        ijc = torch.minimum(torch.clamp(ij, min=0.0), lim)
+        inside = (ijc == ij).all(1).to(grad.dtype).flatten(1)
+        idx = (ijc[:, 1] * wv + ijc[:, 0]).flatten(1).to(torch.int64)  # (B, K)
+        g = torch.gather(grad, 1, idx[:, :, None].expand(-1, -1, 2))
+        return self.pixel_table[idx], g, inside
+
+    def weights(self, table, g, inside, circle, band_px: float) -> torch.Tensor:
+        """Edge weights ``(B, K)`` around the limb of ``circle`` with a gate of ``band_px``."""
+        centre, re = self.limb_circle(circle)
+        d = table[:, :, :2] - centre[:, None, :]
+        inward = torch.relu(-(g * d).sum(2))
+        dist = ((d * d).sum(2) - re * re) / (2.0 * re)
+        w = inward * torch.exp(dist * dist * (-0.5 / band_px**2)) * inside
+        # Squared, relative to the frame's strongest edge: a dim stretch of limb (towards the cusps, where Basilisk's
+        # zeroing of faint values eats the edge's outer half) counts less than a bright one.
+        return w * w / (w.amax(1, keepdim=True) + EPS_WEIGHT)
+
+    # -- the fit --------------------------------------------------------------------------------------------------
+
+    def fit(self, table, w, circle, step_limit_px: float, terms: bool = False):
+        """One horizon fit about ``circle`` ``(B, 3)`` with weights ``w`` ``(B, K)`` -> the new circle ``(B, 3)``.
+
+        With ``terms``, also the parts of its information ``geometry / (k_noise var_noise)``: the geometry
+        ``J^T M J N_eff / (N_eff + 1)`` ``(B, 3, 3)`` and the residual variance per effective pixel ``(B, 1)``.
+        """
+        n_xy, mz, a, t0 = self.cone(circle)
+        xy_n = table[:, :, 2:4]
+        # Design (1, xi, eta) and residual e = h - n0 . q per pixel; all raw moments in one product.
+        xi_eta = (xy_n - a[:, None, :]) / t0[:, :, None]
+        e = table[:, :, 4:5] - (xy_n * n_xy[:, None, :]).sum(2, keepdim=True) - mz[:, :, None]
+        f = torch.cat([torch.ones_like(e), xi_eta, e], 2)  # (B, K, 4)
+        mom = (f * w[:, :, None]).transpose(1, 2) @ f  # (B, 4, 4)
+        # The ten distinct moments as (B, 1) columns (one Split in the graph rather than a Gather per element).
+        m = mom.flatten(1).split(1, dim=1)
+        sw = m[0]
+        s = torch.clamp(sw, min=EPS_WEIGHT)
+        xm, ym, em = m[1] / s, m[2] / s, m[3] / s
+        mean = torch.cat([xm, ym], 1)
+        cxx, cxy, cxe = m[5] / s - xm * xm, m[6] / s - xm * ym, m[7] / s - xm * em
+        cyy, cye, cee = m[10] / s - ym * ym, m[11] / s - ym * em, m[15] / s - em * em
+        det = torch.clamp(cxx * cyy - cxy * cxy, min=EPS_DET)
+        u = torch.cat([cyy * cxe - cxy * cye, cxx * cye - cxy * cxe], 1) / det  # t0 dn_xy
+        u0 = em - (u * mean).sum(1, keepdim=True)  # dn_z + a . dn_xy
+        dn = u / t0
+        cand, tan2 = self.circle_from_cone(n_xy + dn, mz + u0 - (a * dn).sum(1, keepdim=True))
+        new = circle + torch.clamp(cand - circle, -step_limit_px, step_limit_px)
+        if not terms:
+            return new
+        fx = self.intrinsics[0]
+        resid = torch.clamp(cee - (u * torch.cat([cxe, cye], 1)).sum(1, keepdim=True), min=0.0)
+        resid = resid + (RESID_FLOOR_PX / fx) ** 2 * tan2
+        n_eff = sw * sw / ((w * w).sum(1, keepdim=True) + EPS_WEIGHT**2)
+        # Normal matrix of (u_x, u_y, u_0) over S, E_w[(xi, eta, 1)(xi, eta, 1)^T], carried to (center_x, center_y,
+        # radius) by d(u) / d(circle) ~ diag(t0 n_z / f_x, t0 n_z / f_y, t0 / (f_x n_z)): the terms of order
+        # theta (the centre's angle off the axis, < 0.06 rad in the paper's camera) left out change the sigmas by a
+        # few percent, which the calibration absorbs, and the mean not at all.
+        normal = (mom[:, :3, :3] / s[:, :, None])[:, [1, 2, 0]][:, :, [1, 2, 0]]
+        nz = 1.0 + mz
+        k = t0 * torch.cat([nz / self.intrinsics[:2], 1.0 / (self.intrinsics[:1] * nz)], 1)  # (B, 3)
+        evidence = n_eff / (n_eff + 1.0)  # -> 0 without evidence
+        geometry = normal * (evidence * k)[:, :, None] * k[:, None, :]
+        return new, geometry, resid / torch.clamp(n_eff, min=1e-6), mean
+
+    def evidence(self, pooled: torch.Tensor, coarse: torch.Tensor):
+        """The unrolled fits from ``coarse``: (the fit's circle ``(B, 3)``, its geometry ``(B, 3, 3)``, its residual
+        variance per effective pixel ``(B, 1)``), see :meth:`fit`."""
+        table, g, inside = self.sample(self.gradient(pooled), coarse)
+        circle = coarse
+        for band in self.bands_px[:-1]:
+            circle = self.fit(table, self.weights(table, g, inside, circle, band), circle, 2.0 * band)
+        band = self.bands_px[-1]
+        circle, geometry, var_noise, arc = self.fit(
+            table, self.weights(table, g, inside, circle, band), circle, 2.0 * band, terms=True
+        )
+        return circle - bias_features(arc) @ self.bias_coefficients, geometry, var_noise
+
+    def arc_evidence(self, pooled: torch.Tensor, coarse: torch.Tensor):
+        """As :meth:`evidence` without the bias correction, plus the arc's weighted centroid ``(B, 2)`` (relative
+        to the circle's centre, in radii) from which the correction is fitted."""
+        table, g, inside = self.sample(self.gradient(pooled), coarse)
+        circle = coarse
+        for band in self.bands_px[:-1]:
+            circle = self.fit(table, self.weights(table, g, inside, circle, band), circle, 2.0 * band)
+        band = self.bands_px[-1]
+        return self.fit(table, self.weights(table, g, inside, circle, band), circle, 2.0 * band, terms=True)
+
+    def forward(self, pooled: torch.Tensor, coarse: torch.Tensor, coarse_log_var: torch.Tensor):
+        """Normalised image pooled by ``pool`` ``(B, 1, H / p, W / p)``, coarse circle ``(B, 3)`` px and its
+        log-variance ``(B, 3)`` -> (refined circle ``(B, 3)`` px, its covariance ``(B, 3, 3)`` px^2, the fit's own
+        circle ``(B, 3)``)."""
+        circle, geometry, var_noise = self.evidence(pooled, coarse)
+        return self.combine(coarse, coarse_log_var, circle, self.fit_covariance(geometry, var_noise)) + (circle,)
+
+    def fit_covariance(self, geometry: torch.Tensor, var_noise: torch.Tensor, calibrated: bool = True):
+        """The fit's covariance ``(B, 3, 3)`` px^2: ``k_noise`` times the inverse of its information plus the floor
+        (``calibrated``; else the bare statistical part). A ridge of ``1 / MAX_FIT_VARIANCE_PX2`` keeps a frame
+        without evidence finite."""
+        eye = torch.eye(3, dtype=geometry.dtype, device=geometry.device)
+        stat = inverse3(geometry / var_noise[:, :, None] + eye / MAX_FIT_VARIANCE_PX2)
+        return self.fit_noise_scale * stat + torch.diag(self.fit_floor_px2) if calibrated else stat
+
+    @staticmethod
+    def combine(coarse, coarse_log_var, fit, fit_cov):
+        """Coarse circle (diagonal covariance ``exp(log_var)``) and fit circle (``fit_cov``) as two Gaussian
+        measurements: (mean ``(B, 3)``, covariance ``(B, 3, 3)``), in the gain form ``G = D (D + S)^-1`` that stays
+        exact when the fit carries no information (``S`` huge: ``G`` -> 0)."""
+        d = torch.diag_embed(torch.exp(torch.clamp(coarse_log_var, -20.0, 20.0)))
+        gain = d @ inverse3(d + fit_cov)
+        mean = coarse + (gain @ (fit - coarse)[:, :, None])[:, :, 0]
+        return mean, d - gain @ d
+
+
+#: Features of the learned bias correction, see :func:`bias_features`.
+BIAS_FEATURES = 9
+
+
+def bias_features(arc):
+    """The arc's weighted centroid ``c`` ``(B, 2)`` (relative to the circle's centre, in radii: 0 for a full limb,
+    2 / pi for an even half, -> 1 for a short arc; its direction is the Sun's side) -> the features ``(B, 9)`` of the
+    learned correction: ``1, c_x, c_y, c_x |c|^2, c_y |c|^2, c_x^2 - c_y^2, 2 c_x c_y, |c|^2, |c|^4``.
+
+    Works on torch tensors and NumPy arrays. Why these: the fit's systematic error depends on which part of the
+    limb is lit. The oblate limb against the spherical label shifts the centre towards the lit side and shrinks the
+    radius by up to (a - b) when the Sun is across the pole's image, the reverse when along it (the cos 2 phi
+    terms, the pole being near +-y in these jobs); faint stretches near the cusps and crescents thinner than the
+    blur move the edge in or out with the arc's length (the |c| terms).
+    """
+    lib = torch if isinstance(arc, torch.Tensor) else np
+    cx, cy = arc[:, 0:1], arc[:, 1:2]
+    l2 = cx * cx + cy * cy
+    return lib.concatenate([cx * 0 + 1, cx, cy, cx * l2, cy * l2, cx * cx - cy * cy, 2 * cx * cy, l2, l2 * l2], 1)
+
+
+def inverse3(a: torch.Tensor) -> torch.Tensor:
+    """Inverse of symmetric positive definite ``(B, 3, 3)`` matrices by the adjugate (ONNX has no Inverse op)."""
+    a00, a01, a02, _, a11, a12, _, _, a22 = a.flatten(1).split(1, dim=1)
+    c00 = a11 * a22 - a12 * a12
+    c01 = a02 * a12 - a01 * a22
+    c02 = a01 * a12 - a02 * a11
+    c11 = a00 * a22 - a02 * a02
+    c12 = a01 * a02 - a00 * a12
+    c22 = a00 * a11 - a01 * a01
+    det = a00 * c00 + a01 * c01 + a02 * c02
+    adj = torch.cat([c00, c01, c02, c01, c11, c12, c02, c12, c22], 1) / det
+    return adj.reshape(-1, 3, 3)
