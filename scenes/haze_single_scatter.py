@@ -9,8 +9,10 @@ cosine ``mu`` between the local vertical (the radial direction) and a direction.
 Radiance reaching the camera along a ray (direction ``d``, unit; the Sun towards ``s``), from the formal solution
 of the transfer equation with the source split into orders (Chandrasekhar 1960, *Radiative Transfer*):
 
-    L = T(p, -d) [f mu0 T(p, s) + E_sky(mu0) A_h(mu) / pi]                    (the surface, if the ray hits it at p)
+    L = T(p, -d) [rho mu0 T(p, s) + E_sky(mu0) A_h(mu) / pi]                  (the surface, if the ray hits it at p)
       + integral over the ray in the shell of omega sigma(y) T(y, -d) [T(y, s) P(s . d) / (4 pi) + (1 - f) Psi(y)] dt
+
+with ``rho`` the surface's BRDF (sr^-1) and ``mu0``, ``mu`` its cosines of incidence and emission.
 
 * Forward peak: the dust's HG phase function (``g`` about 0.65) sends much of the light it scatters within 20-30 deg
   of its path, so every transmittance ``T`` is delta scaled (Joseph, Wiscombe and Weinman 1976, J. Atmos. Sci.
@@ -187,7 +189,8 @@ def bilinear(table: Table2D, h_km, mu):
 
 def transmittance_table(shell: Shell, n_h: int = 241, n_mu: int = 1201) -> Table2D:
     """``exp(-tau)`` of :func:`optical_depth_to_space` on ``h`` in [0, top] and ``mu`` in [:data:`MU_MIN`, 1]
-    (0 where the planet blocks the path). The default grid (0.25 km by 0.001) interpolates it to about 1e-3."""
+    (0 where the planet blocks the path). The default grid (0.25 km by 0.001) interpolates it to 2e-3 almost
+    everywhere (0.02 where a path's tangent point grazes a layer boundary, the chord's square-root kink)."""
     h = np.linspace(0.0, shell.top_km, n_h)
     mu = np.linspace(MU_MIN, 1.0, n_mu)
     return Table2D(h, mu, np.exp(-optical_depth_to_space(shell, h[:, None], mu[None, :])))
