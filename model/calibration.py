@@ -72,11 +72,12 @@ def calibration_summary(error_px: np.ndarray, log_var_px2: np.ndarray) -> dict:
 def combine_gaussian(coarse: np.ndarray, coarse_var: np.ndarray, fit: np.ndarray, fit_cov: np.ndarray):
     """Two Gaussian measurements of one circle: ``coarse`` ``(N, 3)`` with diagonal variances ``coarse_var`` and
     ``fit`` ``(N, 3)`` with covariances ``fit_cov`` ``(N, 3, 3)`` -> (mean ``(N, 3)``, covariance ``(N, 3, 3)``), in the
-    gain form the exported graph uses (:meth:`marsopnav.model.refine.LimbRefiner.combine`)."""
+    gain and Joseph forms the exported graph uses (:meth:`marsopnav.model.refine.LimbRefiner.combine`)."""
     d = np.eye(3)[None] * np.asarray(coarse_var, dtype=np.float64)[:, :, None]
     gain = d @ np.linalg.inv(d + fit_cov)
     mean = coarse + (gain @ (fit - coarse)[:, :, None])[:, :, 0]
-    return mean, d - gain @ d
+    rest = np.eye(3)[None] - gain
+    return mean, rest @ d @ rest.transpose(0, 2, 1) + gain @ fit_cov @ gain.transpose(0, 2, 1)
 
 
 #: Grids of the refinement's error model: the factor on the fit's statistical covariance, the floor's sigma (px).
@@ -101,8 +102,17 @@ def fit_bias_correction(truth: np.ndarray, fit: np.ndarray, features: np.ndarray
     return coef
 
 
+#: Grid of the outputs' arc term: the variance (px^2) of an edge error common to the arc.
+ARC_VARIANCES_PX2 = (0.0, 0.01, 0.03, 0.1, 0.3, 1.0, 3.0)
+
+
 def fit_refinement_error_model(
-    truth: np.ndarray, coarse: np.ndarray, coarse_var: np.ndarray, fit: np.ndarray, fit_stat_cov: np.ndarray
+    truth: np.ndarray,
+    coarse: np.ndarray,
+    coarse_var: np.ndarray,
+    fit: np.ndarray,
+    fit_stat_cov: np.ndarray,
+    fit_arc_var: np.ndarray,
 ) -> dict:
     """The refinement's error model on validation frames (all ``(N, 3)`` px, covariances ``(N, 3, 3)`` px^2), in two
     steps that keep accuracy and honesty apart.
@@ -110,13 +120,15 @@ def fit_refinement_error_model(
     1. The weights of fit and coarse circle: for each pair of a factor ``k`` on the fit's statistical covariance and
        a floor ``f`` (the same variance added to each output), the fit is combined with the coarse circle; the pair
        whose combined circle has the smallest median error (summed over x, y, r; ties to the smaller RMSE) wins.
-    2. The sigmas of the combined circle, per output: a variance floor ``f_out^2`` and a scale ``s``
-       (``sigma' = s sqrt(sigma^2 + f_out^2)``, :func:`fit_sigma_scale`) whose z-scores come closest to the Gaussian
-       1- and 2-sigma coverages. Two numbers per output: a heavy tail of hard frames (thin crescents) next to many
-       easy ones is not one Gaussian, and a scale alone cannot match both coverages.
+    2. The sigmas of the combined circle, per output: a variance floor ``f_out^2``, an arc term ``c`` times the fit's
+       arc variance ``fit_arc_var`` (``(N, 3)``: what an edge error of 1 px common to the arc does to this frame's
+       circle, large for short arcs) and a scale ``s`` (``sigma' = s sqrt(sigma^2 + f_out^2 + c v_arc)``,
+       :func:`fit_sigma_scale`) whose z-scores come closest to the Gaussian 1- and 2-sigma coverages (ties to the
+       smaller NLL). A scale alone cannot match both coverages: the errors of thin crescents are systematic, not the
+       noise the fit's residual measures, and grow with the arc's shortness.
 
-    Returns ``noise_scale``, ``floor_px2`` (3), ``output_floor_px2`` (3), ``calibration_log_var`` (3: 2 ln s) and
-    the search table of step 1.
+    Returns ``noise_scale``, ``floor_px2`` (3), ``output_floor_px2`` (3), ``output_arc_px2`` (3),
+    ``calibration_log_var`` (3: 2 ln s) and the search table of step 1.
     """
     truth = np.asarray(truth, dtype=np.float64)
     best, table = None, []
@@ -133,22 +145,28 @@ def fit_refinement_error_model(
     mean, cov = combine_gaussian(coarse, coarse_var, fit, k * fit_stat_cov + np.eye(3)[None] * f * f)
     err = mean - truth
     var = np.clip(np.diagonal(cov, axis1=1, axis2=2), 1e-12, None)
-    floors, scales = [], []
+    floors, arcs, scales = [], [], []
     for i in range(3):
         choice = None
         for fo in (0.0, *FLOOR_SIGMAS_PX):
-            z = err[:, i] / np.sqrt(var[:, i] + fo * fo)
-            sc = fit_sigma_scale(z)
-            zs = z / sc
-            cost = (coverage(zs, 1.0) - COVERAGE_1SIGMA) ** 2 + (coverage(zs, 2.0) - COVERAGE_2SIGMA) ** 2
-            if choice is None or round(float(cost), 5) < choice[0]:
-                choice = (round(float(cost), 5), fo, sc)
+            for c in ARC_VARIANCES_PX2:
+                v = var[:, i] + fo * fo + c * fit_arc_var[:, i]
+                z = err[:, i] / np.sqrt(v)
+                sc = fit_sigma_scale(z)
+                zs = z / sc
+                cost = (coverage(zs, 1.0) - COVERAGE_1SIGMA) ** 2 + (coverage(zs, 2.0) - COVERAGE_2SIGMA) ** 2
+                nll = float(gaussian_nll(err[:, i], np.log(v * sc * sc)))
+                key = (round(float(cost), 4), nll)
+                if choice is None or key < choice[0]:
+                    choice = (key, fo, c, sc)
         floors.append(choice[1] ** 2)
-        scales.append(choice[2])
+        arcs.append(choice[2])
+        scales.append(choice[3])
     return {
         "noise_scale": k,
         "floor_px2": [f * f] * 3,
         "output_floor_px2": floors,
+        "output_arc_px2": arcs,
         "calibration_log_var": [2.0 * math.log(sc) for sc in scales],
         "search": table,
     }

@@ -44,6 +44,8 @@ class MarsNetConfig:
     refine_floor_px2: tuple[float, float, float] = (0.0, 0.0, 0.0)
     refine_calibration_log_var: tuple[float, float, float] = (0.0, 0.0, 0.0)
     refine_output_floor_px2: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    #: Variance (px^2) of an edge error common to the arc, times the fit's arc covariance, added per output.
+    refine_output_arc_px2: tuple[float, float, float] = (0.0, 0.0, 0.0)
     #: The learned bias correction of the fit, ``(9, 3)`` px (:func:`marsopnav.model.refine.bias_features`); empty:
     #: none.
     refine_bias_px: tuple = ()
@@ -99,6 +101,7 @@ class MarsNetConfig:
         d["refine_calibration_log_var"] = list(self.refine_calibration_log_var)
         d["refine_floor_px2"] = list(self.refine_floor_px2)
         d["refine_output_floor_px2"] = list(self.refine_output_floor_px2)
+        d["refine_output_arc_px2"] = list(self.refine_output_arc_px2)
         d["refine_bias_px"] = [list(row) for row in self.refine_bias_px]
         d["intrinsics_px"] = None if self.intrinsics_px is None else list(self.intrinsics_px)
         return d
@@ -120,6 +123,7 @@ class MarsNetConfig:
             "refine_calibration_log_var",
             "refine_floor_px2",
             "refine_output_floor_px2",
+            "refine_output_arc_px2",
             "intrinsics_px",
         ):
             if d.get(k) is not None:

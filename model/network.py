@@ -130,23 +130,26 @@ class MarsNet(nn.Module):
     def forward(self, raw_dn: torch.Tensor):
         if self.refiner is None:
             return self.forward_prepared(self.prepare(raw_dn))
-        mean, cov, _, coarse, coarse_lv = self.refine_parts(raw_dn)
-        var = torch.clamp(torch.diagonal(cov, dim1=1, dim2=2) + self.refine_output_floor, min=1e-8)
+        mean, cov, _, arc_cov, coarse, coarse_lv = self.refine_parts(raw_dn)
+        var = torch.diagonal(cov, dim1=1, dim2=2) + self.refine_output_floor
+        var = torch.clamp(var + self.refine_output_arc * torch.diagonal(arc_cov, dim1=1, dim2=2), min=1e-8)
         return mean, torch.log(var) + self.refine_log_var_offset, coarse, coarse_lv
 
     def refine_parts(self, raw_dn: torch.Tensor):
-        """(refined mean, its covariance before the output offsets, the fit's circle, coarse mean, coarse
-        log-variance)."""
+        """(refined mean, its covariance before the outputs' calibration, the fit's circle, its arc covariance,
+        coarse mean, coarse log-variance)."""
         pooled, coarse, coarse_lv = self._coarse(raw_dn)
-        mean, cov, fit = self.refiner(pooled, coarse, coarse_lv)
-        return mean, cov, fit, coarse, coarse_lv
+        mean, cov, fit, arc_cov = self.refiner(pooled, coarse, coarse_lv)
+        return mean, cov, fit, arc_cov, coarse, coarse_lv
 
     def refine_evidence(self, raw_dn: torch.Tensor):
         """For calibrating the refinement: (coarse mean, coarse log-variance, the fit's circle before the bias
-        correction, its statistical covariance before the error model ``(B, 3, 3)``, the arc's centroid ``(B, 2)``)."""
+        correction, its statistical covariance before the error model ``(B, 3, 3)``, its arc covariance, the arc's
+        centroid ``(B, 2)``)."""
         pooled, coarse, coarse_lv = self._coarse(raw_dn)
-        fit, geometry, var_noise, arc = self.refiner.arc_evidence(pooled, coarse)
-        return coarse, coarse_lv, fit, self.refiner.fit_covariance(geometry, var_noise, calibrated=False), arc
+        fit, stat, arc_cov, arc = self.refiner.arc_evidence(pooled, coarse)
+        cap = self.refiner.fit_covariance
+        return coarse, coarse_lv, fit, cap(stat, calibrated=False), cap(arc_cov, calibrated=False), arc
 
     def _coarse(self, raw_dn: torch.Tensor):
         """Pooling commutes with the affine normalisation, so the image is pooled first, by the refinement's
@@ -161,7 +164,7 @@ class MarsNet(nn.Module):
         return pooled, coarse, coarse_lv
 
     def set_refine_calibration(
-        self, noise_scale: float, floor_px2, calibration_log_var, bias=None, output_floor_px2=None
+        self, noise_scale: float, floor_px2, calibration_log_var, bias=None, output_floor_px2=None, output_arc=None
     ) -> None:
         """The refinement's error model, its outputs' calibration (log-variance offsets, ``output_floor_px2``) and
         (``bias``, ``(9, 3)`` px) its learned bias correction (see the config); None keeps the config's."""
@@ -170,6 +173,7 @@ class MarsNet(nn.Module):
         out_floor = tuple(
             float(v) for v in (self.config.refine_output_floor_px2 if output_floor_px2 is None else output_floor_px2)
         )
+        out_arc = tuple(float(v) for v in (self.config.refine_output_arc_px2 if output_arc is None else output_arc))
         bias = self.config.refine_bias_px if bias is None else tuple(tuple(float(v) for v in row) for row in bias)
         self.config = dataclasses.replace(
             self.config,
@@ -178,6 +182,7 @@ class MarsNet(nn.Module):
             refine_calibration_log_var=cal,
             refine_bias_px=bias,
             refine_output_floor_px2=out_floor,
+            refine_output_arc_px2=out_arc,
         )
         with torch.no_grad():
             if bias:
@@ -187,9 +192,11 @@ class MarsNet(nn.Module):
         if hasattr(self, "refine_log_var_offset"):
             self.refine_log_var_offset.copy_(torch.tensor(cal))
             self.refine_output_floor.copy_(torch.tensor(out_floor))
+            self.refine_output_arc.copy_(torch.tensor(out_arc))
         else:
             self.register_buffer("refine_log_var_offset", torch.tensor(cal), persistent=False)
             self.register_buffer("refine_output_floor", torch.tensor(out_floor), persistent=False)
+            self.register_buffer("refine_output_arc", torch.tensor(out_arc), persistent=False)
 
     def set_calibration(self, calibration_log_var) -> None:
         """Replace the calibration offsets (natural log of the variance scale per output)."""

@@ -96,6 +96,8 @@ RAY_SAMPLES = 17
 #: and carries no information.
 EPS_WEIGHT = 1e-3
 EPS_DET = 1e-12
+#: Ridge of the fit's 2 x 2 step, in squared radii (a full limb's moments are 0.5, an even half limb's 0.1 and 0.5).
+RIDGE = 1e-3
 #: Smallest residual standard deviation of the fit, px (a noise-free synthetic edge would otherwise claim infinite
 #: precision).
 RESID_FLOOR_PX = 0.01
@@ -138,7 +140,7 @@ class LimbRefiner(nn.Module):
         xn, yn = (xx.reshape(-1) - cx) / fx, (yy.reshape(-1) - cy) / fy
         s2 = xn * xn + yn * yn
         h1 = s2 / (1.0 + torch.sqrt(1.0 + s2))
-        self.register_buffer("pixel_table", torch.stack([xx.reshape(-1), yy.reshape(-1), xn, yn, h1], 1).float(), **buf)
+        self.register_buffer("pixel_table", torch.stack([xx.reshape(-1), yy.reshape(-1), xn, yn, h1]).float(), **buf)
         #: The fit's error model (calibrated on the validation split): a factor on the residual variance per
         #: effective pixel, and the variance (px^2) of an edge error common to the whole arc.
         self.register_buffer("fit_noise_scale", torch.tensor(1.0), **buf)
@@ -182,13 +184,14 @@ class LimbRefiner(nn.Module):
     # -- evidence -------------------------------------------------------------------------------------------------
 
     def gradient(self, pooled: torch.Tensor) -> torch.Tensor:
-        """Normalised image pooled by ``pool`` ``(B, 1, H / p, W / p)`` -> Sobel gradient ``(B, N, 2)`` over the
+        """Normalised image pooled by ``pool`` ``(B, 1, H / p, W / p)`` -> Sobel gradient ``(B, 2, N)`` over the
         valid pooled pixels."""
-        return nn.functional.conv2d(pooled, self.sobel).flatten(2).transpose(1, 2)
+        return nn.functional.conv2d(pooled, self.sobel).flatten(2)
 
     def sample(self, grad: torch.Tensor, circle: torch.Tensor):
-        """The annulus around the limb of ``circle``: per picked pixel (x, y, x', y', h - 1) ``(B, K, 5)``, its
-        gradient ``(B, K, 2)`` and a mask ``(B, K)`` of the samples that fell inside the frame.
+        """The annulus around the limb of ``circle``: per picked pixel the planes (x, y, x', y', h - 1), each
+        ``(B, K)``, its gradient (g_x, g_y) and a mask ``(B, K)`` of the samples that fell inside the frame. (Planes
+        rather than ``(B, K, 5)``: onnxruntime reduces and broadcasts a short last axis slowly.)
 
         The rays start from the limb centre and radius rounded to whole pooled pixels, so the picked pixels do not
         flicker with the last digits of the coarse circle (engines differ there by ~1e-4 px).
@@ -204,15 +207,16 @@ class LimbRefiner(nn.Module):
         ijc = torch.minimum(torch.clamp(ij, min=0.0), lim)
         inside = (ijc == ij).all(1).to(grad.dtype).flatten(1)
         idx = (ijc[:, 1] * wv + ijc[:, 0]).flatten(1).to(torch.int64)  # (B, K)
-        g = torch.gather(grad, 1, idx[:, :, None].expand(-1, -1, 2))
-        return self.pixel_table[idx], g, inside
+        g = torch.gather(grad, 2, idx[:, None, :].expand(-1, 2, -1))
+        return self.pixel_table[:, idx].unbind(0), g.unbind(1), inside
 
     def weights(self, table, g, inside, circle, band_px: float) -> torch.Tensor:
         """Edge weights ``(B, K)`` around the limb of ``circle`` with a gate of ``band_px``."""
         centre, re = self.limb_circle(circle)
-        d = table[:, :, :2] - centre[:, None, :]
-        inward = torch.relu(-(g * d).sum(2))
-        dist = ((d * d).sum(2) - re * re) / (2.0 * re)
+        dx = table[0] - centre[:, 0:1]
+        dy = table[1] - centre[:, 1:2]
+        inward = torch.relu(-(g[0] * dx + g[1] * dy))
+        dist = (dx * dx + dy * dy - re * re) * (0.5 / re)
         w = inward * torch.exp(dist * dist * (-0.5 / band_px**2)) * inside
         # Squared, relative to the frame's strongest edge: a dim stretch of limb (towards the cusps, where Basilisk's
         # zeroing of faint values eats the edge's outer half) counts less than a bright one.
@@ -223,16 +227,18 @@ class LimbRefiner(nn.Module):
     def fit(self, table, w, circle, step_limit_px: float, terms: bool = False):
         """One horizon fit about ``circle`` ``(B, 3)`` with weights ``w`` ``(B, K)`` -> the new circle ``(B, 3)``.
 
-        With ``terms``, also the parts of its information ``geometry / (k_noise var_noise)``: the geometry
-        ``J^T M J N_eff / (N_eff + 1)`` ``(B, 3, 3)`` and the residual variance per effective pixel ``(B, 1)``.
+        With ``terms``, also its statistical covariance ``(B, 3, 3)`` px^2 (before the error model), its arc
+        covariance ``(B, 3, 3)`` px^2 per px^2 of an edge error common to the arc, and the arc's weighted centroid
+        ``(B, 2)``.
         """
         n_xy, mz, a, t0 = self.cone(circle)
-        xy_n = table[:, :, 2:4]
         # Design (1, xi, eta) and residual e = h - n0 . q per pixel; all raw moments in one product.
-        xi_eta = (xy_n - a[:, None, :]) / t0[:, :, None]
-        e = table[:, :, 4:5] - (xy_n * n_xy[:, None, :]).sum(2, keepdim=True) - mz[:, :, None]
-        f = torch.cat([torch.ones_like(e), xi_eta, e], 2)  # (B, K, 4)
-        mom = (f * w[:, :, None]).transpose(1, 2) @ f  # (B, 4, 4)
+        inv_t = 1.0 / t0
+        xi = (table[2] - a[:, 0:1]) * inv_t
+        eta = (table[3] - a[:, 1:2]) * inv_t
+        e = table[4] - table[2] * n_xy[:, 0:1] - table[3] * n_xy[:, 1:2] - mz
+        f = torch.stack([torch.ones_like(e), xi, eta, e], 1)  # (B, 4, K)
+        mom = (f * w[:, None, :]) @ f.transpose(1, 2)  # (B, 4, 4)
         # The ten distinct moments as (B, 1) columns (one Split in the graph rather than a Gather per element).
         m = mom.flatten(1).split(1, dim=1)
         sw = m[0]
@@ -241,8 +247,12 @@ class LimbRefiner(nn.Module):
         mean = torch.cat([xm, ym], 1)
         cxx, cxy, cxe = m[5] / s - xm * xm, m[6] / s - xm * ym, m[7] / s - xm * em
         cyy, cye, cee = m[10] / s - ym * ym, m[11] / s - ym * em, m[15] / s - em * em
-        det = torch.clamp(cxx * cyy - cxy * cxy, min=EPS_DET)
-        u = torch.cat([cyy * cxe - cxy * cye, cxx * cye - cxy * cxe], 1) / det  # t0 dn_xy
+        # The step solves the 2 x 2 system with a small ridge (Levenberg-Marquardt): along a direction a short arc
+        # leaves loose (variance of xi or eta below ~RIDGE, arcs under ~70 deg) the step shrinks instead of
+        # amplifying float32 rounding into pixels; the information below keeps the unridged moments.
+        rxx, ryy = cxx + RIDGE, cyy + RIDGE
+        det = torch.clamp(rxx * ryy - cxy * cxy, min=EPS_DET)
+        u = torch.cat([ryy * cxe - cxy * cye, rxx * cye - cxy * cxe], 1) / det  # t0 dn_xy
         u0 = em - (u * mean).sum(1, keepdim=True)  # dn_z + a . dn_xy
         dn = u / t0
         cand, tan2 = self.circle_from_cone(n_xy + dn, mz + u0 - (a * dn).sum(1, keepdim=True))
@@ -253,29 +263,42 @@ class LimbRefiner(nn.Module):
         resid = torch.clamp(cee - (u * torch.cat([cxe, cye], 1)).sum(1, keepdim=True), min=0.0)
         resid = resid + (RESID_FLOOR_PX / fx) ** 2 * tan2
         n_eff = sw * sw / ((w * w).sum(1, keepdim=True) + EPS_WEIGHT**2)
-        # Normal matrix of (u_x, u_y, u_0) over S, E_w[(xi, eta, 1)(xi, eta, 1)^T], carried to (center_x, center_y,
-        # radius) by d(u) / d(circle) ~ diag(t0 n_z / f_x, t0 n_z / f_y, t0 / (f_x n_z)): the terms of order
-        # theta (the centre's angle off the axis, < 0.06 rad in the paper's camera) left out change the sigmas by a
-        # few percent, which the calibration absorbs, and the mean not at all.
-        normal = (mom[:, :3, :3] / s[:, :, None])[:, [1, 2, 0]][:, :, [1, 2, 0]]
+        # Covariance of (u_x, u_y, u_0): (residual variance per effective pixel) times the inverse of the normal
+        # matrix, in the centred form [[C^-1, -C^-1 m], [-m^T C^-1, 1 + m^T C^-1 m]] (m the means of xi, eta; C
+        # their 2 x 2 covariance with the step's ridge, so that a frame without a limb gets C^-1 = I / RIDGE, not
+        # 0 / 0): positive semi-definite by construction, no 3 x 3 inversion. The factor (N_eff + 1) / N_eff grows
+        # without bound as the evidence vanishes (capped in fit_covariance).
+        i_xx, i_xy, i_yy = ryy / det, -cxy / det, rxx / det
+        b_x = -(i_xx * xm + i_xy * ym)
+        b_y = -(i_xy * xm + i_yy * ym)
+        c_00 = 1.0 - (xm * b_x + ym * b_y)
+        scale = resid * (n_eff + 1.0) / torch.clamp(n_eff * n_eff, min=1e-12)
+        cov_u = torch.cat([i_xx, i_xy, b_x, i_xy, i_yy, b_y, b_x, b_y, c_00], 1).reshape(-1, 3, 3)
+        # Carried to (center_x, center_y, radius) by d(circle) / d(u) ~ diag(f_x / (t0 n_z), f_y / (t0 n_z),
+        # f_x n_z / t0): the terms of order theta (the centre's angle off the axis, < 0.06 rad in the paper's
+        # camera) left out change the sigmas by a few percent, which the calibration absorbs, and the mean not at
+        # all.
         nz = 1.0 + mz
-        k = t0 * torch.cat([nz / self.intrinsics[:2], 1.0 / (self.intrinsics[:1] * nz)], 1)  # (B, 3)
-        evidence = n_eff / (n_eff + 1.0)  # -> 0 without evidence
-        geometry = normal * (evidence * k)[:, :, None] * k[:, None, :]
-        return new, geometry, resid / torch.clamp(n_eff, min=1e-6), mean
+        jd = torch.cat([self.intrinsics[:2] / nz, self.intrinsics[:1] * nz], 1) * inv_t  # (B, 3)
+        stat = cov_u * (scale * jd)[:, :, None] * jd[:, None, :]
+        # The same geometry for an edge error of 1 px common to the whole arc (N_eff = 1, no residual): how much a
+        # systematic error of the limb (a crescent thinner than the blur, a faint cusp) moves this circle; short arcs
+        # amplify it. Its diagonal enters the outputs' calibration.
+        ja = jd * (t0 / self.intrinsics[0])
+        arc_cov = cov_u * ja[:, :, None] * ja[:, None, :]
+        return new, stat, arc_cov, mean
 
     def evidence(self, pooled: torch.Tensor, coarse: torch.Tensor):
-        """The unrolled fits from ``coarse``: (the fit's circle ``(B, 3)``, its geometry ``(B, 3, 3)``, its residual
-        variance per effective pixel ``(B, 1)``), see :meth:`fit`."""
+        """The unrolled fits from ``coarse``: (the fit's circle ``(B, 3)``, its statistical and arc covariances
+        ``(B, 3, 3)``), see :meth:`fit`."""
         table, g, inside = self.sample(self.gradient(pooled), coarse)
         circle = coarse
         for band in self.bands_px[:-1]:
             circle = self.fit(table, self.weights(table, g, inside, circle, band), circle, 2.0 * band)
         band = self.bands_px[-1]
-        circle, geometry, var_noise, arc = self.fit(
-            table, self.weights(table, g, inside, circle, band), circle, 2.0 * band, terms=True
-        )
-        return circle - bias_features(arc) @ self.bias_coefficients, geometry, var_noise
+        w = self.weights(table, g, inside, circle, band)
+        circle, stat, arc_cov, arc = self.fit(table, w, circle, 2.0 * band, terms=True)
+        return circle - bias_features(arc) @ self.bias_coefficients, stat, arc_cov
 
     def arc_evidence(self, pooled: torch.Tensor, coarse: torch.Tensor):
         """As :meth:`evidence` without the bias correction, plus the arc's weighted centroid ``(B, 2)`` (relative
@@ -290,27 +313,31 @@ class LimbRefiner(nn.Module):
     def forward(self, pooled: torch.Tensor, coarse: torch.Tensor, coarse_log_var: torch.Tensor):
         """Normalised image pooled by ``pool`` ``(B, 1, H / p, W / p)``, coarse circle ``(B, 3)`` px and its
         log-variance ``(B, 3)`` -> (refined circle ``(B, 3)`` px, its covariance ``(B, 3, 3)`` px^2, the fit's own
-        circle ``(B, 3)``)."""
-        circle, geometry, var_noise = self.evidence(pooled, coarse)
-        return self.combine(coarse, coarse_log_var, circle, self.fit_covariance(geometry, var_noise)) + (circle,)
+        circle ``(B, 3)``, the fit's arc covariance ``(B, 3, 3)`` px^2 per px^2, see :meth:`fit`)."""
+        circle, stat, arc_cov = self.evidence(pooled, coarse)
+        mean, cov = self.combine(coarse, coarse_log_var, circle, self.fit_covariance(stat))
+        return mean, cov, circle, self.fit_covariance(arc_cov, calibrated=False)
 
-    def fit_covariance(self, geometry: torch.Tensor, var_noise: torch.Tensor, calibrated: bool = True):
-        """The fit's covariance ``(B, 3, 3)`` px^2: ``k_noise`` times the inverse of its information plus the floor
-        (``calibrated``; else the bare statistical part). A ridge of ``1 / MAX_FIT_VARIANCE_PX2`` keeps a frame
-        without evidence finite."""
-        eye = torch.eye(3, dtype=geometry.dtype, device=geometry.device)
-        stat = inverse3(geometry / var_noise[:, :, None] + eye / MAX_FIT_VARIANCE_PX2)
-        return self.fit_noise_scale * stat + torch.diag(self.fit_floor_px2) if calibrated else stat
+    def fit_covariance(self, stat: torch.Tensor, calibrated: bool = True) -> torch.Tensor:
+        """The fit's covariance ``(B, 3, 3)`` px^2: ``k_noise`` times its statistical covariance plus the floor
+        (``calibrated``; else the statistical part alone), each variance capped at ``MAX_FIT_VARIANCE_PX2`` by a
+        diagonal congruence (which keeps it positive semi-definite): a frame without evidence leaves the coarse circle
+        standing alone."""
+        cov = self.fit_noise_scale * stat + torch.diag(self.fit_floor_px2) if calibrated else stat
+        c = torch.sqrt(torch.clamp(MAX_FIT_VARIANCE_PX2 / torch.diagonal(cov, dim1=1, dim2=2), max=1.0))
+        return cov * c[:, :, None] * c[:, None, :]
 
     @staticmethod
     def combine(coarse, coarse_log_var, fit, fit_cov):
-        """Coarse circle (diagonal covariance ``exp(log_var)``) and fit circle (``fit_cov``) as two Gaussian
-        measurements: (mean ``(B, 3)``, covariance ``(B, 3, 3)``), in the gain form ``G = D (D + S)^-1`` that stays
-        exact when the fit carries no information (``S`` huge: ``G`` -> 0)."""
+        """Coarse circle (diagonal covariance ``D = exp(log_var)``) and fit circle (covariance ``S``) as two Gaussian
+        measurements: (mean ``(B, 3)``, covariance ``(B, 3, 3)``) with the gain ``G = D (D + S)^-1``, which stays
+        exact when the fit carries no information (``S`` huge: ``G`` -> 0), and the covariance in Joseph's form
+        ``(I - G) D (I - G)^T + G S G^T``, positive semi-definite whatever the rounding of ``G``."""
         d = torch.diag_embed(torch.exp(torch.clamp(coarse_log_var, -20.0, 20.0)))
         gain = d @ inverse3(d + fit_cov)
         mean = coarse + (gain @ (fit - coarse)[:, :, None])[:, :, 0]
-        return mean, d - gain @ d
+        rest = torch.eye(3, dtype=d.dtype, device=d.device) - gain
+        return mean, rest @ d @ rest.transpose(1, 2) + gain @ fit_cov @ gain.transpose(1, 2)
 
 
 #: Features of the learned bias correction, see :func:`bias_features`.
@@ -335,7 +362,14 @@ def bias_features(arc):
 
 
 def inverse3(a: torch.Tensor) -> torch.Tensor:
-    """Inverse of symmetric positive definite ``(B, 3, 3)`` matrices by the adjugate (ONNX has no Inverse op)."""
+    """Inverse of symmetric positive definite ``(B, 3, 3)`` matrices by the adjugate (ONNX has no Inverse op), after
+    scaling to a unit diagonal (Jacobi), which keeps float32 accurate for the badly scaled sums met here."""
+    r = torch.rsqrt(torch.clamp(torch.diagonal(a, dim1=1, dim2=2), min=1e-30))  # (B, 3)
+    rr = r[:, :, None] * r[:, None, :]
+    return _adjugate_inverse(a * rr) * rr
+
+
+def _adjugate_inverse(a: torch.Tensor) -> torch.Tensor:
     a00, a01, a02, _, a11, a12, _, _, a22 = a.flatten(1).split(1, dim=1)
     c00 = a11 * a22 - a12 * a12
     c01 = a02 * a12 - a01 * a22

@@ -584,17 +584,24 @@ def calibrate_refinement(model: MarsNet, val_images, val_labels, bias_images, bi
     from .refine import bias_features
 
     t0 = time.perf_counter()
-    _, _, fit_b, _, arc_b = _refine_evidence(model, bias_images)
+    _, _, fit_b, _, _, arc_b = _refine_evidence(model, bias_images)
     bias = fit_bias_correction(bias_labels, fit_b, bias_features(arc_b))
-    coarse, coarse_lv, fit, stat, arc = _refine_evidence(model, val_images)
+    coarse, coarse_lv, fit, stat, arc_cov, arc = _refine_evidence(model, val_images)
+    arc_var = np.diagonal(arc_cov, axis1=1, axis2=2)
     fit = fit - bias_features(arc) @ bias
     truth = np.asarray(val_labels, dtype=np.float64)
-    em = fit_refinement_error_model(truth, coarse, np.exp(coarse_lv), fit, stat)
+    em = fit_refinement_error_model(truth, coarse, np.exp(coarse_lv), fit, stat, arc_var)
     model.set_refine_calibration(
-        em["noise_scale"], em["floor_px2"], em["calibration_log_var"], bias.tolist(), em["output_floor_px2"]
+        em["noise_scale"],
+        em["floor_px2"],
+        em["calibration_log_var"],
+        bias.tolist(),
+        em["output_floor_px2"],
+        em["output_arc_px2"],
     )
     mean, cov = combine_gaussian(coarse, np.exp(coarse_lv), fit, em["noise_scale"] * stat + np.diag(em["floor_px2"]))
     var = np.diagonal(cov, axis1=1, axis2=2) + np.asarray(em["output_floor_px2"])
+    var = var + np.asarray(em["output_arc_px2"]) * arc_var
     lv = np.log(np.clip(var, 1e-8, None)) + np.asarray(em["calibration_log_var"])
     err = mean - truth
     seconds = time.perf_counter() - t0
@@ -623,6 +630,7 @@ def calibrate_refinement(model: MarsNet, val_images, val_labels, bias_images, bi
         "floor_px2": em["floor_px2"],
         "calibration_log_var": em["calibration_log_var"],
         "output_floor_px2": em["output_floor_px2"],
+        "output_arc_px2": em["output_arc_px2"],
         "bias_px": bias.tolist(),
         "bias_frames": int(len(bias_labels)),
         "frames": int(len(truth)),

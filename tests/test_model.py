@@ -325,13 +325,13 @@ def test_the_limb_refinement_finds_the_rendered_limb(limb_frame):
     pooled = torch.nn.functional.avg_pool2d((torch.from_numpy(raw.astype(np.float32)) - 15.0)[None, None] / 240, 2)
     for offset in ([3.0, -2.0, 2.0], [-4.0, 3.0, -3.0]):
         coarse = truth + torch.tensor([offset])
-        mean, cov, fit = ref(pooled, coarse, torch.log(torch.full((1, 3), 16.0)))
+        mean, cov, fit, _ = ref(pooled, coarse, torch.log(torch.full((1, 3), 16.0)))
         err = (fit - truth)[0].numpy()
         assert abs(err[0]) < 0.8 and abs(err[1]) < 0.4 and abs(err[2]) < 0.4, err
         sigma = torch.sqrt(torch.diagonal(cov, dim1=1, dim2=2))[0].numpy()
         assert np.all(sigma < 0.5) and np.all(np.abs((mean - fit)[0].numpy()) < 0.05), (sigma, mean, fit)
     # An empty frame: no evidence, so the refinement adds nothing: the coarse circle and its sigmas come back.
-    mean, cov, fit = ref(torch.zeros_like(pooled), truth, torch.log(torch.full((1, 3), 16.0)))
+    mean, cov, fit, _ = ref(torch.zeros_like(pooled), truth, torch.log(torch.full((1, 3), 16.0)))
     assert torch.isfinite(mean).all() and torch.isfinite(cov).all() and torch.isfinite(fit).all()
     np.testing.assert_allclose(mean.numpy(), truth.numpy(), atol=1e-3)
     np.testing.assert_allclose(torch.diagonal(cov, dim1=1, dim2=2).numpy(), 16.0, rtol=1e-3)
