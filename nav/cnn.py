@@ -67,15 +67,11 @@ def sensor_refusal(predictor, sensor_mode: str, sensor_json: str | None, where: 
     """None when the model takes frames of this sensor (a shard's ``sensor_mode`` and ``sensor`` columns), else
     the learning layer's one-line reason (a model trained on 8-bit Basilisk frames must not read 16-bit DN: its
     input normalisation is fitted to its training sensor; ``Predictor.check_sensor``)."""
-    from marsopnav.model import errors as model_errors
+    from marsopnav.model.errors import SensorMismatchError
 
-    check = getattr(predictor, "check_sensor", None)  # a learning layer that records no sensor takes any frames
-    mismatch = getattr(model_errors, "SensorMismatchError", None)
-    if check is None or mismatch is None:
-        return None
     try:
-        check(sensor_mode, sensor_json, where)
-    except mismatch as exc:
+        predictor.check_sensor(sensor_mode, sensor_json, where)
+    except SensorMismatchError as exc:
         return str(exc)
     return None
 

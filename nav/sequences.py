@@ -145,11 +145,13 @@ def _frame(row: dict, image: np.ndarray) -> Frame:
 
 
 def dataset_sensor(directory: Path) -> tuple[str, str | None]:
-    """The ``sensor_mode`` and ``sensor`` (JSON) columns of the dataset's first sample (one job, one sensor)."""
+    """The ``sensor_mode`` and ``sensor`` (JSON; None when the shards have no such column, as without a sensor)
+    columns of the dataset's first sample (one job, one sensor)."""
     for reader in dataset_shards(Path(directory)).readers():
-        row = reader.read(0, columns=["sensor_mode", "sensor"]).slice(0, 1).to_pylist()
+        columns = [c for c in ("sensor_mode", "sensor") if c in reader.schema().names]
+        row = reader.read(0, columns=columns).slice(0, 1).to_pylist()
         if row:
-            return str(row[0]["sensor_mode"]), row[0]["sensor"]
+            return str(row[0].get("sensor_mode", "none")), row[0].get("sensor")
     raise SequenceError(f"{directory}: no samples")
 
 

@@ -218,3 +218,20 @@ def test_nav_eval_python_call_matches_the_command(sequence, tmp_path):
     from_cli = json.loads((tmp_path / "cli" / "summary.json").read_text())
     assert summary["methods"]["limb"]["position_rms_percent"] == from_cli["methods"]["limb"]["position_rms_percent"]
     assert summary["methods"]["limb"]["images"] == 4
+
+
+def test_cnn_refuses_frames_of_another_sensor_than_its_model(sequence, tmp_path):
+    """The shipped model is trained on 8-bit Basilisk frames; the fixture's frames are the electron image (sensor
+    mode none): --method cnn exits 2 naming both sensors, --method all skips the cnn row and says why."""
+    ok, why = model_available()
+    if not ok:
+        pytest.skip(f"no CNN model available: {why}")
+    predictor = load_cnn(CNNOptions())
+    if predictor.config.sensor_mode in (None, "none"):
+        pytest.skip("the shipped model records no other sensor than the fixture's")
+    res = CliRunner().invoke(app, ["nav-eval", str(sequence), "--method", "cnn", "--report", str(tmp_path / "r")])
+    assert res.exit_code == 2 and "trained on" in res.output
+    from marsopnav.nav.api import nav_eval
+
+    summary = nav_eval(sequence, tmp_path / "all", method="all", limit=3)
+    assert "cnn" not in summary["methods"] and summary["cnn"].startswith("skipped: ")
