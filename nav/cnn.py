@@ -16,7 +16,7 @@ import numpy as np
 
 from marsopnav.scenes.errors import DataError, UserInputError
 
-from .measurement import CameraModel, Measurement, circle_to_position_jacobian
+from .measurement import CameraModel, Measurement, circle_to_position
 
 CIRCLE_KEYS = ("center_x_px", "center_y_px", "radius_px")
 
@@ -104,6 +104,6 @@ def cnn_measurements(
             continue
         sig = np.array([max(_sigma(pred, k, i), options.sigma_floor_px) for k in CIRCLE_KEYS])
         cov_circle = np.diag(sig**2)
-        r_cam, cov, jac = circle_to_position_jacobian(circle, cov_circle, camera)
-        out.append(Measurement("cnn", r_cam, cov, circle, {"sigma_px": sig.tolist()}, jac[:, 2]))
+        r_cam, cov = circle_to_position(circle, cov_circle, camera)
+        out.append(Measurement("cnn", r_cam, cov, circle, {"sigma_px": sig.tolist()}))
     return out

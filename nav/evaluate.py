@@ -59,6 +59,7 @@ from .limb import LimbFailure, LimbOptions, limb_measurement, limb_offsets_px, l
 from .measurement import (
     Measurement,
     basilisk_pixel_line_covariance,
+    circle_to_position,
     circle_to_position_jacobian,
     to_inertial,
 )
@@ -136,13 +137,13 @@ def measure(method: str, frame, options: EvalOptions) -> Measurement | None:
         circle = hough_circle(frame.image, opts, _sun_in_image(frame))
         if circle is None:
             return None
-        r_cam, cov, jac = circle_to_position_jacobian(circle, opts.sigma_px**2 * np.eye(3), frame.camera)
+        r_cam, cov = circle_to_position(circle, opts.sigma_px**2 * np.eye(3), frame.camera)
         if method == "hough-paper":
             votes = hough_votes(frame.image, circle, opts)
             variance = PAPER_HOUGH_NOISE_SF * votes / PAPER_HOUGH_VOTE_THRESH
             cov = basilisk_pixel_line_covariance(circle, variance, frame.camera)
             return Measurement(method, r_cam, cov, circle, {"votes": votes, "circle_variance_px2": variance})
-        return Measurement(method, r_cam, cov, circle, {}, jac[:, 2])
+        return Measurement(method, r_cam, cov, circle)
     if method == "limb":
         try:
             return limb_measurement(

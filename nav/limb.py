@@ -31,8 +31,9 @@ integer coordinates, ``image[row, column]``); Mars' body frame P is the IAU fram
    A limb offset common to all points (photometry near the limb, the PSF, the sensor's encoding), of standard
    deviation ``radius_bias_sigma_px``, adds the rank-one term ``b^2 dr dr^T``, ``dr`` the change of the solution when
    every inlier moves 1 px outwards: with only the lit part of the limb this is a range error and a shift of the
-   centre towards the Sun, as a lit-limb bias does. ``dr`` is returned (``Measurement.bias_direction_cam_km``) so
-   that a filter can estimate the offset as a state instead.
+   centre towards the Sun, as a lit-limb bias does (the fit statistics return it as
+   ``offset_sensitivity_km_per_px``; the filter's error model, :mod:`marsopnav.nav.errormodel`, carries the
+   slowly varying offsets as states).
    ``edge_offset_px`` moves every point inwards by a calibrated amount: the detector's offset for one camera and
    encoding, measured on rendered frames of known truth (:func:`limb_offsets_px`, ``bench/nav.py``), never on the
    sequence being evaluated. The paper's 8-bit Basilisk frames (sRGB-encoded, noise and box blur added after the
@@ -325,6 +326,4 @@ def limb_measurement(
         cov,
         position_to_circle(r_cam, camera),
         stats,
-        np.asarray(stats["offset_sensitivity_km_per_px"]),
-        options.radius_bias_sigma_px,
     )

@@ -61,18 +61,6 @@ class Measurement:
     cov_cam_km2: np.ndarray
     circle_px: np.ndarray
     info: dict = field(default_factory=dict)
-    #: Sensitivity of ``r_cam_km`` to the method's shared pixel offset (a limb offset, a radius bias), km per px,
-    #: frame C; ``cov_cam_km2`` includes ``bias_sigma_px^2 d d^T`` of it.
-    bias_direction_cam_km: np.ndarray | None = None
-    bias_sigma_px: float = 0.0
-
-    @property
-    def white_cov_cam_km2(self) -> np.ndarray:
-        """The covariance without the shared-offset term (for a filter that estimates the offset as a state)."""
-        if self.bias_direction_cam_km is None:
-            return self.cov_cam_km2
-        d = self.bias_direction_cam_km
-        return self.cov_cam_km2 - self.bias_sigma_px**2 * np.outer(d, d)
 
 
 def circle_to_position(
