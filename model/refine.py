@@ -25,7 +25,8 @@ terminator of a crescent and the far side of a cosmic ray point outwards and get
 around the current limb (``d`` is the distance to the limb circle to first order in ``d / r_e``), squared so that
 bright stretches of limb count more than faint ones: near the cusps Basilisk's zeroing of faint values (everything
 at or below 6 g DN) eats the outer half of a dim edge and pulls it inwards. Squaring cut the held-out error at phases
-up to 150 deg from 0.85 / 0.44 / 1.07 px RMSE (x / y / r) to 0.78 / 0.47 / 0.86 px.
+up to 150 deg from 0.85 / 0.44 / 1.07 px RMSE (x / y / r) to 0.78 / 0.47 / 0.86 px (before the bias correction, in
+a trial with 384 rays).
 
 **The fit** (Christian and Robinson 2016, "Noniterative Horizon-Based Optical Navigation by Cholesky
 Factorization", JGCD 39(12); Christian 2021, IEEE Access 9). A sphere's limb seen through a pinhole is the cone of
@@ -54,10 +55,15 @@ spans ``f tan(theta +- rho)`` along the radial line, so its centre is ``a (1 + t
 (the shipped backbone: RMSE 3-5 px, 99th percentile 9-16 px on held-out Table 6 frames): at ``b_0 = 8`` px an edge
 12 px away keeps ``exp(-1.1)`` of its weight, inside the sampled annulus of +-16 px. The last stays at the blurred
 edge's own width (Basilisk's box blur up to 5 px plus the Sobel and pooling support), since a gate narrower than the
-edge profile pulls the estimate towards the previous iterate instead of the profile's centre. On held-out frames
-(8, 2.5) px matched (8, 4, 2.5) px (median errors 0.46 / 0.16 / 0.45 against 0.47 / 0.15 / 0.45 px) at two
-thirds of the cost, and beat (6, 3, 2), (8, 5, 3) and (10, 5, 3, 3) px; a pooling of 2 beat 4 (median errors
-0.4-0.7 against 0.5-1.2 px) at a tenth of the cost of full resolution; 256 rays matched 384.
+edge profile pulls the estimate towards the previous iterate instead of the profile's centre. Compared on the
+held-out frames (RMSE x / y / r of the refined circle, one version of the error model): (8, 2.5) px 2.27 / 1.20 /
+3.10; a third iteration, (8, 4, 2.5) px, 2.13 / 1.16 / 2.96 for half as much again of the refinement's cost (not
+taken: the refined graph is already slower than Hough); wider first gates let more of a thin crescent's
+surroundings in ((10, 5, 2.5) px 2.40 / 1.44 / 3.02, (12, 6, 2.5) px 2.56 / 1.46 / 3.28). Thin crescents (phase
+above 150 deg) are what is left: started from the true circle the fit reaches 2.6 / 2.0 / 2.9 px on them, started
+from the backbone's (10 px or more off on 14 of 47) 4.3 / 2.6 / 6.2 px; a short, faint arc leaves the radius and the
+centre along its axis loosely determined. A pooling of 2 beat 4 (median errors 0.4-0.7 against 0.5-1.2 px) at a
+tenth of the cost of full resolution; 256 rays matched 384.
 
 **A learned bias correction** (:func:`bias_features`, 9 x 3 coefficients fitted by least squares on training
 frames, ``marsopnav.model.calibration.fit_bias_correction``): the fit's systematic error depends on which part of
@@ -67,18 +73,20 @@ crescents thinner than the blur move the edge with the arc's length. On held-out
 phases up to 150 deg (RMSE 0.78 / 0.47 / 0.86 -> 0.54 / 0.25 / 0.56 px).
 
 **Covariance.** With the weights' sum ``S``, ``N_eff = S^2 / sum w^2`` (the effective number of pixels) and the
-fit's weighted residual variance ``sigma_e^2``, the correction ``u`` has the information ``M N_eff / sigma_e^2``
-with ``M`` the weighted normal matrix over ``S``, carried to pixels by the Jacobian of the map to the CAD circle
-(its diagonal: the terms of the order of the off-axis angle change the sigmas by a few percent). The fit's
-covariance is then ``k`` times the inverse of that plus a floor ``f^2`` per output (the error common to an arc that
-does not average down: the limb's blur profile, what the bias correction leaves), ``k`` (neighbouring pixels are
-correlated through the blur, pooling and Sobel) and ``f`` fitted on the validation split
-(``marsopnav.model.calibration.fit_refinement_error_model``), then per-output log-variance offsets on top. So the
-sigmas follow each image's arc (the normal matrix: a short arc leaves the radius and the centre along its axis
-loose), edge width and noise (the residual). Last, the refined circle is combined with the coarse one as two
-Gaussian measurements (gain form ``G = D (D + S)^-1``, 3 x 3 inverses by the adjugate: ONNX has no Inverse op):
-a well-lit limb dominates, and a frame without evidence (``N_eff`` -> 0: an empty frame, a limb outside the
-annulus) returns the coarse circle and its sigmas, never a NaN.
+fit's weighted residual variance ``sigma_e^2``, the correction ``u`` has the covariance ``sigma_e^2 / N_eff`` times
+the inverse of the weighted normal matrix over ``S``, written in the centred form (positive semi-definite by
+construction, no 3 x 3 inversion) and carried to pixels by the Jacobian of the map to the CAD circle (its diagonal:
+the terms of the order of the off-axis angle change the sigmas by a few percent). The fit's covariance is then
+``k`` times that plus a floor ``f^2`` per output (an error common to the arc, what the bias correction leaves), each
+variance capped at ``MAX_FIT_VARIANCE_PX2``. It is combined with the coarse circle as two Gaussian measurements
+(gain ``G = D (D + S)^-1``, covariance in Joseph's form, 3 x 3 inverses by the adjugate after a Jacobi scaling: ONNX
+has no Inverse op): a well-lit limb dominates, and a frame without evidence (``N_eff`` -> 0: an empty frame, a limb
+outside the annulus) returns the coarse circle and its sigmas, never a NaN. ``k`` and ``f`` are chosen on the
+validation split for the combined circle's accuracy, then each output's sigma gets its own calibration there: a
+variance floor, a term proportional to the fit's arc covariance (an edge error common to the arc, amplified by a
+short arc) and a scale, fitted to the 1- and 2-sigma coverages
+(``marsopnav.model.calibration.fit_refinement_error_model``). So the sigmas follow each image's arc (the normal
+matrix), edge width and noise (the residual).
 """
 
 from __future__ import annotations
@@ -266,8 +274,10 @@ class LimbRefiner(nn.Module):
         # Covariance of (u_x, u_y, u_0): (residual variance per effective pixel) times the inverse of the normal
         # matrix, in the centred form [[C^-1, -C^-1 m], [-m^T C^-1, 1 + m^T C^-1 m]] (m the means of xi, eta; C
         # their 2 x 2 covariance with the step's ridge, so that a frame without a limb gets C^-1 = I / RIDGE, not
-        # 0 / 0): positive semi-definite by construction, no 3 x 3 inversion. The factor (N_eff + 1) / N_eff grows
-        # without bound as the evidence vanishes (capped in fit_covariance).
+        # 0 / 0, and every number stays far from float32's range): positive semi-definite by construction, no 3 x 3
+        # inversion. The ridge bounds a short arc's loose direction at 1 / RIDGE; the coarse circle and the
+        # outputs' arc term carry the rest. The factor (N_eff + 1) / N_eff grows without bound as the evidence
+        # vanishes (capped in fit_covariance).
         i_xx, i_xy, i_yy = ryy / det, -cxy / det, rxx / det
         b_x = -(i_xx * xm + i_xy * ym)
         b_y = -(i_xy * xm + i_yy * ym)
