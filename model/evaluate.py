@@ -41,9 +41,8 @@ def predict_dataset(predictor, directory, valid_only: bool = True, batch: int = 
         pred = predictor.predict(np.stack(images))
         ms = (time.perf_counter() - t0) * 1e3 / len(images)
         if predictor.refines:
-            pred.update(
-                {f"coarse_{k}": v for k, v in predictor.predict(np.stack(images), coarse=True).items() if k in pred}
-            )
+            both = predictor.predict(np.stack(images), coarse=True)
+            pred.update({k: v for k, v in both.items() if k.startswith("coarse_")})
         for k, v in pred.items():
             rows.setdefault(k, []).extend(v.tolist())
         rows.setdefault("latency_ms", []).extend([ms] * len(images))

@@ -257,6 +257,8 @@ def test_predict_and_evaluate_commands(run, tiny, tmp_path):
     rep = json.loads((tmp_path / "rep" / "report.json").read_text())
     assert rep["samples"] == 20 and len(rep["calibration"]["within_1_sigma"]) == 3
     assert "drawn.sensor.gaussian" in rep["binned"] and (tmp_path / "rep" / "z_histogram.png").is_file()
+    # The refining model's report also gives the backbone's own circle, which the refinement changed.
+    assert rep["coarse"] and rep["coarse"]["rmse_px"] != rep["rmse_px"]
     assert (tmp_path / "rep" / "summary.md").read_text().startswith("# MarsNet evaluation")
 
 
