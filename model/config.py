@@ -30,6 +30,11 @@ class MarsNetConfig:
     leaky_slope: float = 0.01
     black_offset_dn: float = 0.0
     scale_dn: float = 255.0
+    #: Take the black level from each image (the minimum of its 16 x 16-pixel block means: a block of sky or night
+    #: side, hot pixels and cosmic rays averaged away) instead of ``black_offset_dn``, so a frame with another dark
+    #: pedestal than the training shards' is normalised the same way. On the training shards it equals
+    #: ``black_offset_dn``.
+    estimate_black: bool = False
     calibration_log_var: tuple[float, float, float] = (0.0, 0.0, 0.0)
     #: Limb refinement (:mod:`marsopnav.model.refine`): unrolled iterations (0: the paper's pure regression), the
     #: gate width of each (full-resolution px; the last repeats), the pooling before the gradient, the camera's
@@ -148,7 +153,9 @@ class MarsNetConfig:
 #: on the limb (2 iterations, :mod:`marsopnav.model.refine`); ``marsnet`` stays the paper's pure regression.
 PRESETS = {
     "marsnet": dict(downsample=1, widths=(16, 32, 64, 128, 256), blocks_per_stage=3, dropout=0.5),
-    "marsnet-lite": dict(downsample=4, widths=(8, 16, 32), blocks_per_stage=3, dropout=0.05, refine_iterations=2),
+    "marsnet-lite": dict(
+        downsample=4, widths=(8, 16, 32), blocks_per_stage=3, dropout=0.05, refine_iterations=2, estimate_black=True
+    ),
 }
 
 

@@ -44,6 +44,9 @@ from torch import nn
 
 from .config import MarsNetConfig
 
+#: Block size (px) over which the black level is averaged before its minimum is taken (``estimate_black``).
+BLACK_BLOCK_PX = 16
+
 
 def _conv_unit(c_in: int, c_out: int, stride: int, slope: float, dropout: float) -> list[nn.Module]:
     layers = [nn.Conv2d(c_in, c_out, 3, stride=stride, padding=1), nn.LeakyReLU(slope), nn.BatchNorm2d(c_out)]
@@ -124,8 +127,16 @@ class MarsNet(nn.Module):
         u = self.head(torch.flatten(self.features(x), 1) * self.head_input_scale)
         return self.offset_px + self.scale_px * u[:, :3], u[:, 3:] + self.log_var_offset
 
-    def normalise(self, raw_dn: torch.Tensor) -> torch.Tensor:
-        return (raw_dn - self.black_offset_dn) * self.inv_scale
+    def black_level(self, raw_dn: torch.Tensor) -> torch.Tensor:
+        """The black level DN, fixed or (``estimate_black``) each image's own ``(B, 1, 1, 1)``: the minimum of its
+        means over 16 x 16-pixel blocks (:class:`marsopnav.model.config.MarsNetConfig`)."""
+        if not self.config.estimate_black:
+            return self.black_offset_dn
+        return nn.functional.avg_pool2d(raw_dn, BLACK_BLOCK_PX).amin((2, 3), keepdim=True)
+
+    def normalise(self, raw_dn: torch.Tensor, black=None) -> torch.Tensor:
+        """Raw DN -> (DN - black) / scale (``black``: :meth:`black_level` of ``raw_dn`` unless given)."""
+        return (raw_dn - (self.black_level(raw_dn) if black is None else black)) * self.inv_scale
 
     def forward(self, raw_dn: torch.Tensor):
         if self.refiner is None:
@@ -155,7 +166,8 @@ class MarsNet(nn.Module):
         """Pooling commutes with the affine normalisation, so the image is pooled first, by the refinement's
         factor, then on to the backbone's when it divides it: (pooled image, coarse mean, coarse log-variance)."""
         p, d = self.refiner.pool, self.config.downsample
-        pooled = self.normalise(nn.functional.avg_pool2d(raw_dn, p) if p > 1 else raw_dn)
+        black = self.black_level(raw_dn)
+        pooled = self.normalise(nn.functional.avg_pool2d(raw_dn, p) if p > 1 else raw_dn, black)
         if d % p == 0:
             x = nn.functional.avg_pool2d(pooled, d // p) if d > p else pooled
         else:

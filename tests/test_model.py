@@ -368,3 +368,6 @@ def test_the_shipped_default_model():
     for e in ("opencv", "torch"):
         assert abs(out[e]["center_x_px"][0] - out["onnxruntime"]["center_x_px"][0]) < PARITY_PX
     assert all(np.isfinite(v).all() and v.shape == (1,) for v in out["onnxruntime"].values())
+    # The black level comes from the image itself: another dark pedestal (here +10 DN) changes nothing.
+    lifted = load_predictor().predict(frame + np.uint8(10))
+    assert all(abs(lifted[k][0] - out["onnxruntime"][k][0]) < 1e-4 for k in lifted), (lifted, out["onnxruntime"])
