@@ -401,11 +401,12 @@ def check_twin(out_dir: Path, heldout: Path | None = None, model_path: str | Non
     ]
     for r in realism_table(rec):
         real = "-" if r.real is None else f"{r.real:.4g}"
+        twin = "-" if r.twin is None else f"{r.twin:.4g}"
         checks.append(
             Check(
                 f"twin_{r.name}",
                 f"{r.quantity}: {r.target}",
-                f"real {real}, twin {r.twin:.4g} ({r.error})",
+                f"real {real}, twin {twin} ({r.error})",
                 "reported" if r.passed is None else ("pass" if r.passed else "fail"),
                 details=r.as_dict(),
             )

@@ -14,9 +14,16 @@ def train(data_dirs, out, model: str = "marsnet-lite", progress: bool = False, *
     ``marsopnav train`` does; ``options`` are the :class:`marsopnav.model.train.TrainOptions` fields (``epochs``,
     ``batch``, ``lr``, ``seed``, ``workers``, ``resume``, ``init``, ...). Returns the
     :class:`marsopnav.model.train.TrainResult` (``out_dir``, ``card``, ``metrics``)."""
+    import dataclasses
+
+    from .errors import ModelConfigError
     from .train import TrainOptions
     from .train import train as run
 
+    known = {f.name for f in dataclasses.fields(TrainOptions)} - {"data_dirs", "out_dir", "model", "progress"}
+    unknown = sorted(set(options) - known)
+    if unknown:
+        raise ModelConfigError(f"train: unknown option(s) {', '.join(unknown)}; known: {', '.join(sorted(known))}")
     dirs = [data_dirs] if isinstance(data_dirs, (str, Path)) else list(data_dirs)
     opts = TrainOptions(
         data_dirs=tuple(str(d) for d in dirs), out_dir=str(out), model=model, progress=progress, **options

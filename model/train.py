@@ -331,6 +331,9 @@ def train(opts: TrainOptions, console=None) -> TrainResult:
             diff = [k for k in theirs if theirs[k] != cfg.architecture().get(k)]
             raise ModelConfigError(f"train --init {opts.init}: a model of another architecture ({', '.join(diff)})")
         model.load_state_dict(init["model"])
+        with torch.no_grad():  # the input normalisation is these shards', not the init run's (persistent buffers)
+            model.black_offset_dn.fill_(float(cfg.black_offset_dn))
+            model.inv_scale.fill_(1.0 / float(cfg.scale_dn))
         model.set_calibration(cfg.calibration_log_var)  # the raw head: calibration is fitted again below
         say(f"weights from {opts.init}")
     prepared = prepare_images(model, samples.images)

@@ -301,7 +301,9 @@ def _measurement_in_n(
         return z, r_cov, None
     jac_sun, chol = circle_frame(meas, frame, dcm)
     d_cam = jac_sun @ chol * model.phase_scale(phase_angle_deg(meas.r_cam_km, dcm @ frame.sun_direction_inertial))
-    white = meas.cov_cam_km2 if model.white == "own" else d_cam @ model.white_cov @ d_cam.T
+    # In the model's normalised units the white part is Sigma_w (I for white = "own"), so in km it carries the
+    # phase scale like the bias states: D Sigma_w D^T (nav/errormodel.py, z = r + D L G (c + b + w)).
+    white = d_cam @ model.white_cov @ d_cam.T
     z, r_cov = to_inertial(meas.r_cam_km, white, dcm, sigma_att)
     d_n = -dcm.T @ d_cam
     return z, r_cov, np.hstack([d_n, d_n])  # the constant and the Gauss-Markov parts add

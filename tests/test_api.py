@@ -97,3 +97,5 @@ def test_train_and_predict_are_the_model_stage_calls(tmp_path):
     with pytest.raises(marsopnav.UserInputError, match="no manifest.json") as info:
         marsopnav.train(tmp_path / "empty", tmp_path / "run")
     assert info.value.exit_code == 2
+    with pytest.raises(marsopnav.UserInputError, match="unknown option.*epoch"):
+        marsopnav.train(tmp_path / "empty", tmp_path / "run", epoch=3)  # a typo of epochs

@@ -28,12 +28,21 @@ def _quiet(**kw):
     return s.SensorParams(**{**base, **kw})
 
 
-def test_gamma_one_is_bit_for_bit_the_linear_sensor():
+def test_gamma_one_is_bit_for_bit_the_linear_sensor(monkeypatch):
+    # gamma = 1 must not enter the curve at all (a power of 1 in float arithmetic is not guaranteed to be exact), and
+    # a gamma other than 1 must change the frame.
     rate = np.random.default_rng(0).uniform(0, 12000, (48, 40)).astype(np.float32)
     linear = s.SensorParams(exposure_s=0.5)
+    bent, _ = s.expose(rate, dataclasses.replace(linear, response_gamma=1.2), np.random.default_rng(5))
+
+    def must_not_run(*args, **kwargs):
+        raise AssertionError("response_curve called with gamma = 1")
+
+    monkeypatch.setattr(s, "response_curve", must_not_run)
     a, _ = s.expose(rate, linear, np.random.default_rng(5))
     b, _ = s.expose(rate, dataclasses.replace(linear, response_gamma=1.0), np.random.default_rng(5))
     np.testing.assert_array_equal(a, b)
+    assert not np.array_equal(a, bent)
 
 
 def test_power_law_on_a_flat_ramp():
