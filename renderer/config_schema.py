@@ -147,6 +147,17 @@ class AtmosphereConfig(Strict):
     #: :mod:`marsopnav.scenes.haze_single_scatter`).
     model: Literal["volumetric", "single-scatter"] = "volumetric"
 
+    @model_validator(mode="after")
+    def _estimator_limits(self) -> AtmosphereConfig:
+        from marsopnav.scenes.haze_single_scatter import TOP_MAX_KM
+
+        if self.model == "single-scatter" and self.top_km > TOP_MAX_KM:
+            raise ValueError(
+                f"top_km = {self.top_km:g}: the single-scatter estimator's tables hold shells up to {TOP_MAX_KM:g} km "
+                '(use model = "volumetric" for a higher top)'
+            )
+        return self
+
     def build(self):
         from marsopnav.scenes.atmosphere import DustHaze
 

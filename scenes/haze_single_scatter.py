@@ -41,7 +41,9 @@ with ``rho`` the surface's BRDF (sr^-1) and ``mu0``, ``mu`` its cosines of incid
 The choice of these approximations (delta scaling on every path, isotropic higher orders in the truncated medium)
 was made against Mitsuba's volumetric path tracer (``bench/haze.py``'s geometry: van de Hulst's similarity
 transform for the higher orders instead missed the disk's flux by -4 % at tau 0.3 and -13 % at 0.9; no delta scaling
-missed the disk centre by -10 % at tau 0.3).
+missed the disk centre by -10 % at tau 0.3). Those comparisons were made while :func:`sky_irradiance_table` lacked
+the ``1 - f`` on ``Psi`` (since fixed); with it the chosen form misses the flux by -3.7 % (tau 0.3) and -6.5 % (0.9)
+on one layer (``bench/haze.py``), and the alternatives were not re-measured.
 
 Ellipsoid: the kernel (:mod:`marsopnav.renderer.convex_kernel`) takes the height of a point above the ellipsoid
 along its radius and the cosines against the radial direction, and evaluates these tables built for the sphere
@@ -62,8 +64,12 @@ from .atmosphere import DustHaze, layer_boundaries_km, layer_extinction_per_km
 
 #: The delta scaling's forward fraction is ``g`` to this power (module docstring).
 FORWARD_FRACTION_EXPONENT = 2
-#: Lowest ``mu`` of the transmittance tables: below it every ray from inside a 200 km shell meets the planet.
+#: Lowest ``mu`` of the transmittance tables: below it every ray from inside the shell meets the planet, as long as
+#: the shell's top is under :data:`TOP_MAX_KM` (the grazing cosine at height ``h`` is ``-sqrt(1 - (R / (R + h))^2)``).
 MU_MIN = -0.25
+#: The highest shell top the tables hold: ``R (1 / sqrt(1 - MU_MIN^2) - 1)`` for Mars' polar radius (3376.2 km),
+#: rounded down; a higher top would look up sunlight inside the planet's shadow.
+TOP_MAX_KM = 110.0
 
 
 @dataclass(frozen=True)
@@ -312,7 +318,8 @@ def sky_irradiance_table(
     n_steps: int = 48,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Diffuse irradiance on the ground per unit solar irradiance, ``E_sky(mu0) = int_{2 pi} L_sky(w) mu dw``, with
-    ``L_sky(w) = int omega sigma T(x, y) [T_s(y) P(s . w) / (4 pi) + Psi(y)] dt`` along the upward direction ``w``;
+    ``L_sky(w) = int omega sigma T(x, y) (1 - f) [T_s(y) P'(s . w) / (4 pi) + Psi(y)] dt`` along the upward
+    direction ``w`` (the diffuse light: truncated phase function ``P'``, :func:`truncated_scattering`);
     ``mu0`` in [:data:`MU_MIN`, 1] (below 0: twilight, the Sun under the horizon). Returns ``(mu0, E_sky)``."""
     omega = shell.single_scattering_albedo
     dirs, wdir = _directions(n_dir_mu, n_dir_phi, upper_only=True)
@@ -328,7 +335,7 @@ def sky_irradiance_table(
         sun = np.array([math.sqrt(max(1.0 - mu_s * mu_s, 0.0)), 0.0, mu_s])
         hh, ms = _local(shell, pts, sun)
         phase = kept * henyey_greenstein(dirs @ sun, g_diffuse)[:, None] / (4 * np.pi)
-        source = transmittance(hh, ms) * phase + multiple(hh, ms)
+        source = transmittance(hh, ms) * phase + kept * multiple(hh, ms)
         radiance = np.sum(omega * step_tau * t_xy * source, axis=1)
         out[j] = np.sum(wdir * radiance * dirs[:, 2])
     return mu0s, out
@@ -338,7 +345,9 @@ def sky_irradiance_table(
 def haze_tables(haze: DustHaze, radius_km: float, ground_albedo: float) -> HazeTables:
     """All the tables of ``haze`` over a sphere of ``radius_km`` with a Lambert ground of ``ground_albedo``, delta
     scaled with ``f = g^2`` (delta-Eddington; module docstring); cached: about a second of NumPy."""
-    shell = shell_of(haze, radius_km, float(haze.asymmetry) ** FORWARD_FRACTION_EXPONENT)
+    # A backscattering phase function (g < 0) has no forward peak to take out: f = 0 there (g' = g / (1 + g) would
+    # reach -1 at g = -0.5).
+    shell = shell_of(haze, radius_km, max(float(haze.asymmetry), 0.0) ** FORWARD_FRACTION_EXPONENT)
     trans = transmittance_table(shell)
     ms = multiple_scattering_table(shell, trans, ground_albedo)
     mu0, sky = sky_irradiance_table(shell, trans, ms)
@@ -406,7 +415,8 @@ def haze_disk_reflectance(tables: HazeTables, alpha_deg, n_rho: int = 20, n_psi:
     ray. Cached per tables and phases. Returns ``(A,)``."""
     alpha = tuple(float(x) for x in np.atleast_1d(alpha_deg))
     key = (id(tables), alpha, n_rho, n_psi, n_nodes)
-    if key not in _DISK_TERMS:
+    cached = _DISK_TERMS.get(key)
+    if cached is None or cached[0] is not tables:  # an id can be reused once its tables are freed
         r, top = tables.shell.radius_km, tables.shell.top_km
         x, w = np.polynomial.legendre.leggauss(n_rho)
         rho, w_rho = [], []
@@ -426,5 +436,5 @@ def haze_disk_reflectance(tables: HazeTables, alpha_deg, n_rho: int = 20, n_psi:
             out.append(float(np.sum(haze_radiance(tables, origins, directions, sun, n_nodes=n_nodes) * area) / r**2))
         if len(_DISK_TERMS) > 256:
             _DISK_TERMS.clear()
-        _DISK_TERMS[key] = np.array(out)
-    return _DISK_TERMS[key]
+        _DISK_TERMS[key] = (tables, np.array(out))
+    return _DISK_TERMS[key][1]

@@ -191,6 +191,10 @@ def test_model_key_is_checked_and_the_mitsuba_method_refuses_the_estimator():
         setup_from({"scene": {"atmosphere": {"model": "two-stream"}}})
     with pytest.raises(ConfigError, match="single-scatter"):
         setup_from({"scene": {"atmosphere": {"model": "single-scatter"}}, "render": {"method": "mitsuba"}})
+    # Above hs.TOP_MAX_KM the tables' lowest cosine no longer reaches the planet's shadow: refused, key named.
+    with pytest.raises(Exception, match="top_km"):
+        setup_from({"scene": {"atmosphere": {"model": "single-scatter", "top_km": 200.0}}})
+    setup_from({"scene": {"atmosphere": {"model": "volumetric", "top_km": 200.0}}})  # the path tracer takes it
 
 
 def test_hemispherical_albedo_of_lambert_is_its_albedo():
