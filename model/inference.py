@@ -86,25 +86,28 @@ class Predictor:
         ``sensor_mode`` and ``sensor`` columns) are what the model was trained on."""
         check_sensor(self.config, sensor_mode, sensor_json, where)
 
+    def _outputs(self, x: np.ndarray, batch: int, coarse: bool) -> list[np.ndarray]:
+        """The refined (mean, log-variance), then with ``coarse`` the backbone's, all from one pass; float64."""
+        if coarse and not self.refines:
+            raise ModelConfigError(f"{self.path.name}: a model without the limb refinement has no coarse outputs")
+        parts = [
+            self._run(np.ascontiguousarray(x[k : k + batch], dtype=np.float32), coarse) for k in range(0, len(x), batch)
+        ]
+        return [np.concatenate([np.asarray(p[i], np.float64) for p in parts]) for i in range(len(parts[0]))]
+
     def predict_raw(self, x: np.ndarray, batch: int = 32, coarse: bool = False) -> tuple[np.ndarray, np.ndarray]:
         """``(B, 1, H, W)`` float32 DN -> (mean ``(B, 3)`` px, log-variance ``(B, 3)`` px^2), float64; ``coarse``:
         the backbone's circle before the limb refinement (a model that refines)."""
-        if coarse and not self.refines:
-            raise ModelConfigError(f"{self.path.name}: a model without the limb refinement has no coarse outputs")
-        means, lvs = [], []
-        for k in range(0, len(x), batch):
-            m, lv = self._run(np.ascontiguousarray(x[k : k + batch], dtype=np.float32), coarse)
-            means.append(np.asarray(m, np.float64))
-            lvs.append(np.asarray(lv, np.float64))
-        return np.concatenate(means), np.concatenate(lvs)
+        out = self._outputs(x, batch, coarse)
+        return (out[2], out[3]) if coarse else (out[0], out[1])
 
     def predict(self, images, coarse: bool = False) -> dict[str, np.ndarray]:
         """See the module docstring; ``coarse``: also the backbone's circle and sigmas as ``coarse_*`` keys."""
-        x = self.as_input(images)
-        out = _circle_dict(*self.predict_raw(x))
+        out = self._outputs(self.as_input(images), 32, coarse)
+        result = _circle_dict(out[0], out[1])
         if coarse:
-            out.update({f"coarse_{k}": v for k, v in _circle_dict(*self.predict_raw(x, coarse=True)).items()})
-        return out
+            result.update({f"coarse_{k}": v for k, v in _circle_dict(out[2], out[3]).items()})
+        return result
 
 
 def _circle_dict(mean: np.ndarray, log_var: np.ndarray) -> dict[str, np.ndarray]:
@@ -133,7 +136,7 @@ def _torch_runner(weights: Path, threads):
     def run(x, coarse=False):
         with torch.no_grad():
             out = model(torch.from_numpy(x))
-        return [t.numpy() for t in (out[2:] if coarse else out[:2])]
+        return [t.numpy() for t in (out[:4] if coarse else out[:2])]  # refined, then with coarse the backbone's
 
     return config, run
 
@@ -143,7 +146,7 @@ def load_predictor(path=None, engine: str = "onnxruntime", threads: int | None =
 
     ``threads``: intra-op threads of the engine (None: its default).
     """
-    from .export import COARSE_OUTPUT_NAMES, INPUT_NAME, OUTPUT_NAMES, read_config_json
+    from .export import INPUT_NAME, read_config_json
 
     if engine not in ENGINES:
         raise ModelConfigError(f"--engine {engine!r}: expected one of {', '.join(ENGINES)}")
@@ -167,7 +170,7 @@ def load_predictor(path=None, engine: str = "onnxruntime", threads: int | None =
         sess = ort.InferenceSession(str(p), opts, providers=["CPUExecutionProvider"])
 
         def run(x, coarse=False):
-            return sess.run(list(COARSE_OUTPUT_NAMES if coarse else OUTPUT_NAMES), {INPUT_NAME: x})
+            return sess.run(_output_names(coarse), {INPUT_NAME: x})
     else:
         import cv2
 
@@ -180,6 +183,13 @@ def load_predictor(path=None, engine: str = "onnxruntime", threads: int | None =
 
         def run(x, coarse=False):
             net.setInput(x, INPUT_NAME)
-            return net.forward(list(COARSE_OUTPUT_NAMES if coarse else OUTPUT_NAMES))
+            return net.forward(_output_names(coarse))
 
     return Predictor(p, engine, config, run)
+
+
+def _output_names(coarse: bool) -> list[str]:
+    """The refined outputs' names, then with ``coarse`` the backbone's: one run of the graph gives both."""
+    from .export import COARSE_OUTPUT_NAMES, OUTPUT_NAMES
+
+    return list(OUTPUT_NAMES) + (list(COARSE_OUTPUT_NAMES) if coarse else [])
