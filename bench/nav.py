@@ -107,13 +107,19 @@ def peer_row(name: str, frames: list, peer_python: str) -> dict:
             centre.append(float(np.hypot(dx, dy)))
             radius.append(float(r["circle_px"][2] - f.circle_true_px[2]))
     rms = lambda v: float(np.sqrt(np.mean(np.square(v)))) if v else float("nan")  # noqa: E731
+    from marsopnav.nav.consistency import fraction_inside, normalized_error_squared
+
+    errors = [
+        np.subtract(r["r_est_km"] + r["v_est_km_per_s"], r["r_true_km"] + r["v_true_km_per_s"]) for r in res["rows"]
+    ]
+    nees = normalized_error_squared(np.array(errors), np.array([r["state_covar_km"] for r in res["rows"]]))
     return {
         "dataset": name,
         "method": "basilisk-peer",
         "images": res["images"],
         "pos_rms_pct": res["position_rms_percent"],
         "vel_rms_pct": res["velocity_rms_percent"],
-        "nees_in_95": float("nan"),
+        "nees_in_95": fraction_inside(nees[None], 6)[0],  # relativeODuKF's own covariance (filtDataOutMsg)
         "nis_in_95": float("nan"),
         "cad_center_rmse_px": rms(centre),
         "cad_radius_rmse_px": rms(radius),
@@ -124,13 +130,49 @@ def peer_row(name: str, frames: list, peer_python: str) -> dict:
     }
 
 
+def unmodelled_acceleration(frames: list) -> dict:
+    """The truth's forces our filter leaves out (third bodies: ``scenes.dynamics``, ``job.dynamics = "full"``; the
+    filter has two-body + J2) along the evaluated orbit, every 10th frame: ``|a|`` (km/s^2) min/median/max, its
+    time scale ``tau = median |a| / median |da/dt|`` (s) and the white-noise density of a first-order
+    Gauss-Markov acceleration of that size, ``q = 2 max|a|^2 tau`` (km^2/s^3), against the filter's
+    ``UKFOptions.process_noise_km2_per_s3`` (nav/ukf.py's docstring)."""
+    from marsopnav.nav.ukf import UKFOptions
+    from marsopnav.scenes.dynamics import THIRD_BODY_GM_KM3_PER_S2, body_positions_from_mars_km, third_body_acceleration
+    from marsopnav.scenes.ephemeris import parse_utc
+
+    names = tuple(THIRD_BODY_GM_KM3_PER_S2)
+    sample = frames[::10]
+    acc = []
+    for f in sample:
+        bodies = body_positions_from_mars_km(parse_utc(f.epoch_utc), 0.0, names)
+        acc.append(
+            sum(third_body_acceleration(f.r_true_km, d, THIRD_BODY_GM_KM3_PER_S2[n]) for n, d in zip(names, bodies))
+        )
+    acc = np.array(acc)
+    size = np.linalg.norm(acc, axis=1)
+    dt = np.diff([f.time_s for f in sample])
+    rate = np.linalg.norm(np.diff(acc, axis=0), axis=1) / np.where(dt > 0, dt, np.nan)
+    tau = float(np.median(size) / np.nanmedian(rate)) if np.any(np.isfinite(rate)) else float("nan")
+    return {
+        "third_body_km_per_s2": [float(size.min()), float(np.median(size)), float(size.max())],
+        "tau_s": tau,
+        "q_km2_per_s3": float(2 * size.max() ** 2 * tau),
+        "filter_q_km2_per_s3": UKFOptions().process_noise_km2_per_s3,
+    }
+
+
 def run_dataset(
-    name: str, directory: Path, calibration_dir: Path, runs: int, limit: int | None, peer_python: str | None = None
+    name: str,
+    directory: Path,
+    calibration_dirs: list[Path],
+    runs: int,
+    limit: int | None,
+    peer_python: str | None = None,
 ) -> tuple[list[dict], dict]:
     from marsopnav.nav.cnn import CNNOptions, load_cnn, model_available, sensor_refusal
     from marsopnav.nav.evaluate import EvalOptions, calibrate, evaluate, parse_methods
     from marsopnav.nav.report import write_report
-    from marsopnav.nav.sequences import check_sequences, dataset_sensor, iter_frames
+    from marsopnav.nav.sequences import calibration_frames, check_sequences, dataset_sensor, iter_frames
 
     job = check_sequences(directory)
     cnn_ok, cnn_why = model_available()
@@ -142,17 +184,18 @@ def run_dataset(
     sigma_deg = float(job.get("attitude", {}).get("star_tracker_sigma_deg", 1.0 / 3600.0))
     options = EvalOptions(runs=runs, star_tracker_sigma_deg=sigma_deg)
     t0 = time.perf_counter()
-    if _complete(calibration_dir):
-        calibrated = calibrate(list(iter_frames(calibration_dir)), methods, options, predictor)
+    calibration_dirs = [d for d in calibration_dirs if _complete(d)]
+    if calibration_dirs:
+        calibrated = calibrate(calibration_frames(calibration_dirs), methods, options, predictor)
         options = replace(options, limb=calibrated["limb_options"], error_models=calibrated["models"])
         calibration = {
-            "dataset": str(calibration_dir.relative_to(ROOT)),
+            "dataset": [str(d.relative_to(ROOT)) for d in calibration_dirs],
             "limb": calibrated["limb"],
             "error_models": {m: e.to_dict() for m, e in calibrated["models"].items()},
             "seconds": time.perf_counter() - t0,
         }
     else:
-        calibration = {"note": f"{calibration_dir} not rendered: no calibration (see this file's docstring)"}
+        calibration = {"note": "no calibration dataset rendered: no calibration (see this file's docstring)"}
     t0 = time.perf_counter()
     frames = list(iter_frames(directory, limit))
     evaluation = evaluate(frames, methods, options, predictor)
@@ -174,7 +217,13 @@ def run_dataset(
                 "pos_rms_pct": s["position_rms_percent"],
                 "vel_rms_pct": s["velocity_rms_percent"],
                 "nees_in_95": s["nees_fraction_inside_95"],
+                "nees_below": s["nees_fraction_below_95"],
+                "nees_above": s["nees_fraction_above_95"],
+                "nees_pos_in_95": s["nees_position_fraction_inside_95"],
+                "nees_vel_in_95": s["nees_velocity_fraction_inside_95"],
+                "innovation_autocorrelation": s["innovation_autocorrelation"],
                 "nis_in_95": s["nis_fraction_inside_95"],
+                "nis_in_95_used_only": s["nis_fraction_inside_95_used_only"],
                 "nees_in_95_run_avg": s["nees_fraction_inside_95_run_averaged"],
                 "cad_center_rmse_px": s["cad_center_error_px"]["rmse"],
                 "cad_radius_rmse_px": s["cad_radius_error_px"]["rmse"],
@@ -198,6 +247,7 @@ def run_dataset(
         "best_vel_le_1.0_pct": bool(best["velocity_rms_percent"] <= 1.0),
         "nees_ge_90pct_every_method": {m: bool(s["nees_fraction_inside_95"] >= 0.9) for m, s in ours.items()},
         "cnn": "used" if cnn_ok else f"skipped: {cnn_why}",
+        "unmodelled_acceleration": unmodelled_acceleration(frames),
         "calibration": calibration,
         "seconds": elapsed,
     }
@@ -250,14 +300,15 @@ def main() -> None:
     args = ap.parse_args()
     rows, checks = [], {}
     cases = (
-        ("paper-reference", args.reference, ROOT / "out" / "nav-calib-seq-basilisk"),
-        ("cmos-space", args.cmos, ROOT / "out" / "nav-calib-seq-cmos"),
+        ("paper-reference", args.reference, "basilisk"),
+        ("cmos-space", args.cmos, "cmos"),
     )
-    for name, directory, calibration_dir in cases:
+    for name, directory, sensor in cases:
+        calibration_dirs = [ROOT / "out" / f"nav-calib-seq-{sensor}{part}" for part in ("", "-far")]
         if not (directory / "manifest.json").exists():
             print(f"{name}: {directory} not rendered; skipped (see this file's docstring for the command)")
             continue
-        r, c = run_dataset(name, directory, calibration_dir, args.runs, args.limit, args.peer)
+        r, c = run_dataset(name, directory, calibration_dirs, args.runs, args.limit, args.peer)
         rows += r
         checks[name] = c
     if not rows:
@@ -272,6 +323,8 @@ def main() -> None:
             "pos_rms_pct",
             "vel_rms_pct",
             "nees_in_95",
+            "nees_below",
+            "nees_above",
             "nis_in_95",
             "nees_in_95_run_avg",
             "cad_center_rmse_px",

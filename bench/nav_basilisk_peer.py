@@ -9,7 +9,8 @@ Runs in a separate environment that has Basilisk (never a project dependency)::
 ``SIDECAR.json`` (written by ``bench/nav.py --peer``) lists per image the file name, ``time_s``, the star tracker's
 attitude ``sigma_BN`` (camera frame = body frame), the truth ``r_true_km``/``v_true_km_per_s``, ``valid``, and the
 camera's ``fov_rad`` and ``resolution_px``, and the filter's initial state (the Table 4 error). ``OUT.json`` gets
-per-image estimates (km, km/s), the circles found and the percent-error RMS as REFERENCE section 1 defines it.
+per-image estimates (km, km/s), the filter's state covariance (``filtDataOutMsg.covar``, km and km/s), the circles found
+and the percent-error RMS as REFERENCE section 1 defines it.
 """
 
 from __future__ import annotations
@@ -89,6 +90,7 @@ def main(export_dir: str, sidecar: str, out: str) -> None:
         ukf.UpdateState(t_ns)
         circles = hough.opnavCirclesOutMsg.read()
         nav = ukf.navStateOutMsg.read()
+        covar = np.asarray(ukf.filtDataOutMsg.read().covar, dtype=float)[:36].reshape(6, 6) / 1e6  # m -> km
         rows.append(
             {
                 "file": frame["file"],
@@ -100,6 +102,7 @@ def main(export_dir: str, sidecar: str, out: str) -> None:
                 "covar_N_km2": (np.asarray(pixel.opNavOutMsg.read().covar_N) / 1e6).tolist() if circles.valid else None,
                 "r_est_km": [x / 1e3 for x in nav.r_BN_N],
                 "v_est_km_per_s": [x / 1e3 for x in nav.v_BN_N],
+                "state_covar_km": covar.tolist(),
                 "r_true_km": frame["r_true_km"],
                 "v_true_km_per_s": frame["v_true_km_per_s"],
             }

@@ -26,17 +26,18 @@ def nav_eval(
 
     ``method``: ``hough``, ``hough-paper``, ``hough-tuned``, ``limb``, ``cnn`` (comma-separated) or ``all``
     (``cnn`` only when a model is available); ``model``: an ONNX file for ``cnn`` (default: the shipped one);
-    ``calibration``: a dataset of sequences of other orbits with known truth (same camera and sensor, e.g.
-    ``bench/nav-calib-seq-*.toml``) on which the limb detector's edge offset and every method's error model are
-    measured (:func:`marsopnav.nav.evaluate.calibrate`; without it each method is filtered with its own covariance
-    as white noise); ``limb_offset_px`` sets the limb's edge offset directly. ``progress(stage, total)`` returns a
-    callable advanced once per frame (``None``: silent). Returns the summary written to ``summary.json``; errors
-    are :class:`marsopnav.scenes.errors.MarsOpNavError` subclasses naming the problem.
+    ``calibration``: a dataset (or a list of datasets, pooled) of sequences of other orbits with known truth (same
+    camera and sensor, e.g. ``bench/nav-calib-seq-*.toml``) on which the limb detector's edge offset and every
+    method's error model are measured (:func:`marsopnav.nav.evaluate.calibrate`; without it each method is filtered
+    with its own covariance as white noise); ``limb_offset_px`` sets the limb's edge offset directly.
+    ``progress(stage, total)`` returns a callable advanced once per frame (``None``: silent). Returns the summary
+    written to ``summary.json``; errors are :class:`marsopnav.scenes.errors.MarsOpNavError` subclasses naming the
+    problem.
     """
     from .cnn import CNNOptions, ModelMismatch, load_cnn, model_available, sensor_refusal
     from .evaluate import EvalOptions, calibrate, evaluate, parse_methods
     from .report import write_report
-    from .sequences import check_sequences, count_frames, dataset_job, dataset_sensor, iter_frames
+    from .sequences import calibration_frames, check_sequences, count_frames, dataset_sensor, iter_frames
     from .ukf import UKFOptions
 
     seq_dir = Path(seq_dir)
@@ -57,8 +58,8 @@ def nav_eval(
     ).check()
     calibrated = None
     if calibration is not None:
-        dataset_job(Path(calibration))
-        calibrated = calibrate(list(iter_frames(Path(calibration))), methods, options, predictor)
+        calibration = [calibration] if isinstance(calibration, (str, Path)) else list(calibration)
+        calibrated = calibrate(calibration_frames(calibration), methods, options, predictor)
         options = replace(options, limb=calibrated["limb_options"], error_models=calibrated["models"])
     if limb_offset_px is not None:
         options = replace(options, limb=replace(options.limb, edge_offset_px=float(limb_offset_px)).check())
@@ -80,7 +81,7 @@ def nav_eval(
         "calibration": None
         if calibrated is None
         else {
-            "dataset": str(calibration),
+            "dataset": [str(c) for c in calibration],
             "limb": calibrated["limb"],
             "error_models": {m: e.to_dict() for m, e in calibrated["models"].items()},
         },

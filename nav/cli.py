@@ -25,11 +25,12 @@ def register(app: typer.Typer) -> None:
         limb_offset_px: Optional[float] = typer.Option(
             None, "--limb-offset-px", help="The limb detector's calibrated edge offset (px)."
         ),
-        calibration: Optional[Path] = typer.Option(
+        calibration: Optional[list[Path]] = typer.Option(
             None,
             "--calibration",
             help="Calibrate the limb edge offset and every method's error model on these sequences (other "
-            "orbits, known truth, same camera and sensor; e.g. bench/nav-calib-seq-*.toml).",
+            "orbits, known truth, same camera and sensor; e.g. bench/nav-calib-seq-*.toml); repeat the option "
+            "to pool several datasets.",
         ),
         limit: Optional[int] = typer.Option(None, "--limit", help="Only the first N images (a quick look)."),
         quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
@@ -59,7 +60,7 @@ def register(app: typer.Typer) -> None:
                     model=model,
                     noise_sf=noise_sf,
                     limb_offset_px=limb_offset_px,
-                    calibration=calibration,
+                    calibration=calibration or None,
                     limit=limit,
                     progress=progress,
                 )

@@ -70,6 +70,34 @@ def fraction_inside_run_averaged(
     return float(np.mean((mean >= bounds[0]) & (mean <= bounds[1]))), bounds
 
 
+def fractions_outside(values_by_run: np.ndarray, dof: int, probability: float = 0.95) -> tuple[float, float]:
+    """Fractions of the finite values below and above the single-value chi-square(``dof``) interval: below, the
+    filter is too conservative; above, overconfident."""
+    v = np.asarray(values_by_run, dtype=float)
+    v = v[np.isfinite(v)]
+    lo, hi = chi2_bounds(dof, 1, probability)
+    if not v.size:
+        return float("nan"), float("nan")
+    return float(np.mean(v < lo)), float(np.mean(v > hi))
+
+
+def innovation_autocorrelation(whitened: np.ndarray, lag: int) -> np.ndarray:
+    """Per component, the mean over runs of the lag-``lag`` autocorrelation of whitened innovations ``(runs,
+    steps, m)`` (``S^-1 nu``; NaN rows: no measurement), pairs taken ``lag`` steps apart where both exist: about 0
+    (within ``2 / sqrt(steps)``) for a consistent filter (Bar-Shalom et al. 2001, 5.4.2, the whiteness test). A
+    positive value: errors the model treats as white are correlated; negative: the filter over-corrects."""
+    x = np.asarray(whitened, dtype=float)
+    out = []
+    for run in x:
+        a, b = run[:-lag], run[lag:]
+        ok = np.all(np.isfinite(a), axis=1) & np.all(np.isfinite(b), axis=1)
+        if ok.sum() < 2:
+            continue
+        a, b = a[ok], b[ok]
+        out.append(np.sum(a * b, axis=0) / np.sqrt(np.sum(a * a, axis=0) * np.sum(b * b, axis=0)))
+    return np.mean(out, axis=0) if out else np.full(x.shape[-1], np.nan)
+
+
 def percent_error(est: np.ndarray, true: np.ndarray) -> np.ndarray:
     """``100 |est - true| / |true|`` per row of ``(..., 3)`` arrays."""
     return 100.0 * np.linalg.norm(np.asarray(est) - np.asarray(true), axis=-1) / np.linalg.norm(true, axis=-1)

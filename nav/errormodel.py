@@ -154,23 +154,36 @@ def phase_angle_deg(r_cam_km: np.ndarray, sun_direction_cam: np.ndarray) -> floa
     return float(np.degrees(np.arccos(np.clip(c, -1.0, 1.0))))
 
 
-def phase_scale_table(errors: np.ndarray, phase_deg: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def phase_scale_table(
+    errors: np.ndarray, phase_deg: np.ndarray, degree: int | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     """Bin centres (deg) and the robust per-component RMS ``(bins, 3)`` of ``errors`` ``(N, 3)`` (module
-    docstring); NaN rows are ignored."""
+    docstring); NaN rows are ignored. With ``degree``, the table holds instead a polynomial of that degree in
+    ``phase / 180 deg`` fitted to the bins' ``log`` RMS by least squares weighted by each bin's frame count, at
+    the same centres (fewer bins than ``degree + 1``: the highest degree they allow)."""
     e = np.asarray(errors, dtype=float)
     ph = np.asarray(phase_deg, dtype=float)
     ok = np.all(np.isfinite(e), axis=1) & np.isfinite(ph)
-    centres, scales = [], []
+    centres, scales, counts = [], [], []
     for lo in np.arange(0.0, 180.0, PHASE_BIN_DEG):
         sel = ok & (ph >= lo) & (ph < lo + PHASE_BIN_DEG)
         if sel.sum() >= PHASE_BIN_MIN_FRAMES:
             centres.append(lo + 0.5 * PHASE_BIN_DEG)
             scales.append(np.sqrt(np.median(e[sel] ** 2, axis=0) / chi2.median(1)))
+            counts.append(sel.sum())
     if not centres:
         raise NavOptionsError(
             f"error model: no phase bin holds {PHASE_BIN_MIN_FRAMES} valid calibration frames: render more"
         )
-    return np.array(centres), np.maximum(np.array(scales), 1e-3)
+    centres, scales = np.array(centres), np.maximum(np.array(scales), 1e-3)
+    if degree is not None:
+        x = centres / 180.0
+        deg = min(degree, len(centres) - 1)
+        w = np.sqrt(np.array(counts, dtype=float))
+        design = np.vander(x, deg + 1)
+        coef, *_ = np.linalg.lstsq(design * w[:, None], np.log(scales) * w[:, None], rcond=None)
+        scales = np.exp(design @ coef)
+    return centres, scales
 
 
 def fit_error_model(
@@ -183,6 +196,7 @@ def fit_error_model(
     white: str = "calibrated",
     floor: float = 1e-4,
     gate_probability: float = 0.9999,
+    phase_degree: int | None = None,
 ) -> ErrorModel:
     """The phase scale and the Gauss-Markov + white model of one method's normalized Sun-aligned circle errors
     ``(N, 3)`` with each frame's phase angle ``phase_deg`` (module docstring; ``floor``: the smallest eigenvalue
@@ -192,7 +206,7 @@ def fit_error_model(
     lag (the calibration sequences are too short or hold too few valid frames)."""
     if white not in ("calibrated", "own"):
         raise NavOptionsError(f"ErrorModel.white = {white!r}: expected 'calibrated' or 'own'")
-    centres, scales = phase_scale_table(errors, phase_deg)
+    centres, scales = phase_scale_table(errors, phase_deg, phase_degree)
     g = np.array([[np.interp(p, centres, scales[:, j]) for j in range(3)] for p in np.nan_to_num(phase_deg)])
     e = np.asarray(errors, dtype=float) / g
     norm2 = np.sum(e * e, axis=1)

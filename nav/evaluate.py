@@ -49,6 +49,8 @@ from marsopnav.scenes.frames import dcm_from_mrp
 from .consistency import (
     fraction_inside,
     fraction_inside_run_averaged,
+    fractions_outside,
+    innovation_autocorrelation,
     normalized_error_squared,
     percent_error,
     rms,
@@ -260,7 +262,9 @@ def _cross_check(tracks: dict[str, MethodTrack], frames: list, gate: float) -> d
 
 @dataclass
 class FilterResult:
-    """Arrays ``(runs, frames, ...)`` of one method's filter runs; ``status`` is ``used``/``rejected``/``none``."""
+    """Arrays ``(runs, frames, ...)`` of one method's filter runs; ``status`` is ``used``/``rejected``/``none``;
+    ``nis`` and ``innovation`` (whitened, ``Syy^-1 nu``, ``(runs, frames, 3)``) for every measurement offered to
+    the filter, used or rejected (by the gate or the cross-check), NaN where the image gave none."""
 
     method: str
     r_est_km: np.ndarray
@@ -271,6 +275,7 @@ class FilterResult:
     status: np.ndarray
     reacquisitions: int
     fallbacks: int
+    innovation: np.ndarray | None = None
 
 
 def _attitude_for_run(frame, run: int, rng: np.random.Generator, sigma_deg: float) -> np.ndarray:
@@ -327,6 +332,7 @@ def run_filter(
     cov = np.full((runs, n, 6, 6), np.nan)
     nees = np.full((runs, n), np.nan)
     nis = np.full((runs, n), np.nan)
+    innovation = np.full((runs, n, 3), np.nan)
     status = np.full((runs, n), "none", dtype=object)
     reacq = fallbacks = 0
     episodes: dict[int, list[int]] = {}
@@ -364,11 +370,15 @@ def run_filter(
                 t_prev = f.time_s
                 meas = track.measurements[i]
                 dcm = _attitude_for_run(f, run, rng, options.star_tracker_sigma_deg)
-                if meas is not None and not rejected_by_cross_check[i]:
+                if meas is not None:
                     z, r_cov, d_n = _measurement_in_n(meas, f, dcm, sigma_att, model, paper)
                     take_all = gate is None or streak >= options.reacquire_after
-                    used, value = ukf.update(z, r_cov, gate=None if take_all else gate, bias_jacobian_km=d_n)
+                    if rejected_by_cross_check[i]:
+                        used, value = ukf.update(z, r_cov, bias_jacobian_km=d_n, test_only=True)
+                    else:
+                        used, value = ukf.update(z, r_cov, gate=None if take_all else gate, bias_jacobian_km=d_n)
                     nis[run, i] = value
+                    innovation[run, i] = ukf.last_whitened_innovation
                     if used:
                         reacq += gate is not None and streak >= options.reacquire_after
                         streak = 0
@@ -376,16 +386,14 @@ def run_filter(
                         if paper:
                             ukf.predict(0.0)  # relativeODuKF's second, zero-length time update
                     else:
-                        streak += 1
+                        streak += not rejected_by_cross_check[i]
                         status[run, i] = "rejected"
-                elif meas is not None:
-                    status[run, i] = "rejected"
                 r_est[run, i], v_est[run, i] = ukf.x[:3], ukf.x[3:6]
                 cov[run, i] = ukf.P[:6, :6]
                 err = ukf.x[:6] - np.concatenate([f.r_true_km, f.v_true_km_per_s])
                 nees[run, i] = normalized_error_squared(err, cov[run, i])
             fallbacks += ukf.fallbacks
-    return FilterResult(track.method, r_est, v_est, cov, nees, nis, status, int(reacq), int(fallbacks))
+    return FilterResult(track.method, r_est, v_est, cov, nees, nis, status, int(reacq), int(fallbacks), innovation)
 
 
 def normalized_circle_errors(track: MethodTrack, frames: list) -> np.ndarray:
@@ -400,12 +408,16 @@ def normalized_circle_errors(track: MethodTrack, frames: list) -> np.ndarray:
     return out
 
 
-def calibrate(frames: list, methods: list[str], options: EvalOptions, cnn_predictor=None, max_lag: int = 60) -> dict:
+def calibrate(
+    frames: list, methods: list[str], options: EvalOptions, cnn_predictor=None, max_lag: int | None = None
+) -> dict:
     """Measurement models on calibration sequences (other orbits, same camera and sensor, known truth): the limb
     detector's edge offset and covariance scale (:func:`calibrate_limb`), then, with that limb, every method's
     :class:`marsopnav.nav.errormodel.ErrorModel` (``cnn``: white part its own predicted covariance; the others:
-    calibrated). ``hough-paper`` gets none (the paper's filter). Returns ``{"limb": ..., "limb_options":
-    LimbOptions, "models": {method: ErrorModel}}``."""
+    calibrated). ``hough-paper`` gets none (the paper's filter). ``max_lag`` (images; default two thirds of the
+    shortest episode, so that every arc gives pairs at every lag) bounds the Gauss-Markov time constant the fit can
+    find: the images' slow errors last hours, and a bound of one hour (60 lags) cut them short.
+    Returns ``{"limb": ..., "limb_options": LimbOptions, "models": {method: ErrorModel}}``."""
     limb_cal = calibrate_limb(frames, options.limb)
     limb = replace(options.limb, edge_offset_px=limb_cal["offset_px"], correlation_px=limb_cal["correlation_px"])
     fit_methods = [m for m in methods if m != "hough-paper"]
@@ -416,6 +428,8 @@ def calibrate(frames: list, methods: list[str], options: EvalOptions, cnn_predic
     if not steps.size:
         raise NavOptionsError("calibration: the calibration dataset holds no sequences (episodes of one image)")
     cadence = float(np.median(steps))
+    if max_lag is None:
+        max_lag = max(1, (2 * int(min(np.unique(episodes, return_counts=True)[1]))) // 3)
     models = {}
     for m in fit_methods:
         phase = [
@@ -457,11 +471,24 @@ def summarize(track: MethodTrack, result: FilterResult, frames: list, cross_chec
     v_true = np.array([f.v_true_km_per_s for f in frames])
     pos_pct = percent_error(result.r_est_km, r_true[None])[:, valid]
     vel_pct = percent_error(result.v_est_km_per_s, v_true[None])[:, valid]
+    # NIS over every measurement offered to the filter: one the gate or the cross-check rejected is an innovation
+    # the model failed to predict and counts outside; leaving it out would flatter the model.
     nis_used = np.where(result.status == "used", result.nis, np.nan)
     nees_frac, nees_bounds = fraction_inside(result.nees, 6)
-    nis_frac, nis_bounds = fraction_inside(nis_used, 3)
+    nis_frac, nis_bounds = fraction_inside(result.nis, 3)
+    nis_used_frac, _ = fraction_inside(nis_used, 3)
     nees_avg, nees_avg_bounds = fraction_inside_run_averaged(result.nees, 6)
-    nis_avg, nis_avg_bounds = fraction_inside_run_averaged(nis_used, 3)
+    nis_avg, nis_avg_bounds = fraction_inside_run_averaged(result.nis, 3)
+    nees_below, nees_above = fractions_outside(result.nees, 6)
+    err_r = result.r_est_km - r_true[None]
+    err_v = result.v_est_km_per_s - v_true[None]
+    nees_r = normalized_error_squared(err_r, result.cov[..., :3, :3])
+    nees_v = normalized_error_squared(err_v, result.cov[..., 3:, 3:])
+    whiteness = (
+        {f"lag_{k}": innovation_autocorrelation(result.innovation, k).tolist() for k in (1, 10)}
+        if result.innovation is not None
+        else None
+    )
     centre, radius = cad_errors(track, frames)
     ms = 1e3 * np.asarray(track.seconds)
     return {
@@ -477,16 +504,26 @@ def summarize(track: MethodTrack, result: FilterResult, frames: list, cross_chec
         "velocity_rms_percent_run0": rms(vel_pct[0]),
         "nees_fraction_inside_95": nees_frac,
         "nees_bounds": list(nees_bounds),
+        "nees_fraction_below_95": nees_below,
+        "nees_fraction_above_95": nees_above,
+        "nees_position_fraction_inside_95": fraction_inside(nees_r, 3)[0],
+        "nees_velocity_fraction_inside_95": fraction_inside(nees_v, 3)[0],
+        "innovation_autocorrelation": whiteness,
         "nis_fraction_inside_95": nis_frac,
         "nis_bounds": list(nis_bounds),
+        "nis_fraction_inside_95_used_only": nis_used_frac,
         "nees_fraction_inside_95_run_averaged": nees_avg,
         "nees_bounds_run_averaged": list(nees_avg_bounds),
         "nis_fraction_inside_95_run_averaged": nis_avg,
         "nis_bounds_run_averaged": list(nis_avg_bounds),
         "consistency_note": (
             "nees/nis_fraction_inside_95: fraction of (run, step) values inside the single-run chi-square 95 % "
-            "interval; *_run_averaged: Bar-Shalom's N-run average test, which assumes independent runs (these "
-            "runs share the images)"
+            "interval (NIS over every measurement offered, those rejected by the gate or the cross-check "
+            "included; *_used_only: the used ones); nees_fraction_below/above_95: outside it, too conservative / "
+            "overconfident; nees_position/velocity: the 3 x 3 blocks against chi-square(3); "
+            "innovation_autocorrelation: of the whitened innovations (Syy^-1 nu, per component), lags 1 and 10 "
+            "images, about 0 when the measurement errors the filter treats as white are white; *_run_averaged: "
+            "Bar-Shalom's N-run average test, which assumes independent runs (these runs share the images)"
         ),
         "measurements": {
             "used": int(np.sum(result.status == "used")),

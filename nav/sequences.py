@@ -174,3 +174,18 @@ def iter_frames(directory: Path, limit: int | None = None):
                     return
                 seen += 1
                 yield _frame(row, reader.decode(row))
+
+
+def calibration_frames(directories) -> list[Frame]:
+    """The frames of one or several calibration datasets (sequences of other orbits, known truth), pooled: each
+    dataset's episodes are renumbered after the previous dataset's so that no two arcs share an episode number
+    (the error-model fit pairs frames of one episode only). Each directory is checked as :func:`dataset_job`
+    does."""
+    frames: list[Frame] = []
+    for directory in directories:
+        dataset_job(Path(directory))
+        first = 1 + max((f.episode for f in frames), default=-1)
+        for f in iter_frames(Path(directory)):
+            f.episode += first
+            frames.append(f)
+    return frames

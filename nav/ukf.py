@@ -4,12 +4,19 @@ State ``x = (r_km, v_km_per_s)`` in frame N (ICRF axes, Mars-centred). Process m
 about Mars' IAU pole (:mod:`marsopnav.scenes.dynamics`), integrated with classical RK4 in steps of at most
 ``UKFOptions.max_step_s``, and a white-noise acceleration of spectral density ``q`` (km^2/s^3) giving
 ``Q = q [[dt^3 / 3 I, dt^2 / 2 I], [dt^2 / 2 I, dt I]]`` (Bar-Shalom, Li and Kirubarajan, *Estimation with
-Applications to Tracking and Navigation*, 2001, section 6.2.2); the default ``q = 1e-10`` km^2/s^3 covers the
-unmodelled forces (third bodies: ~4e-10 km/s^2) and little more: the slowly varying part of the image errors is
-better carried as a state (the offset ``b`` below) than absorbed by process noise, which lets the velocity follow
-the fixes' errors (measured on the 600-image physical-sensor reference: 1e-6 gives 4.3 % velocity RMS, 1e-10 with
-the offset state 0.44 %). Measurement: the position in
-frame N with its covariance ``R`` (from any image method), ``h(x) = r``.
+Applications to Tracking and Navigation*, 2001, section 6.2.2). The truth's forces the model leaves out are the
+third bodies (Sun, Earth, Jupiter; ``job.dynamics = "full"``): measured along the reference orbit 1.0e-10 to 5.4e-10
+km/s^2 (median 4.7e-10; 0.8e-10 to 4.3e-10 on the calibration orbits), varying on a time scale ``|a| / |da/dt|`` of
+about 3e4 s. As a first-order Gauss-Markov acceleration that is a white-noise density ``q = 2 sigma_a^2 tau_a`` of
+about 2e-14 km^2/s^3. The default ``q = 1e-10`` km^2/s^3 is 5,000 times that: it is not the dynamics' uncertainty
+but the filter's allowance for the image errors' slow parts that the error model (:mod:`marsopnav.nav.errormodel`)
+does not capture. Measured on the 600-image reference (10 runs, the 8-orbit calibration of
+out/nav-calib-seq-basilisk; ``bench/nav.py`` prints the acceleration and ``q`` for each evaluated orbit): with the
+physical 2e-14 the Hough fixes stay consistent (NEES 0.99 in bounds, 0.29 % position) while the limb's NEES falls to
+0.01 in bounds (0.04 % position) and the tuned Hough's to 0.00: with the dynamics trusted the filter averages slow
+image errors as if they were known. Larger process noise lets the velocity follow the fixes' errors (1e-6 gives 4.3
+% velocity RMS on the physical-sensor reference, 1e-10 with the bias states 0.44 %).
+Measurement: the position in frame N with its covariance ``R`` (from any image method), ``h(x) = r``.
 
 Unscented transform: scaled sigma points (Julier 2002; van der Merwe and Wan, "The square-root unscented Kalman
 filter for state and parameter estimation", ICASSP 2001), ``lambda = alpha^2 (n + kappa) - n``, ``gamma =
@@ -174,6 +181,7 @@ class SquareRootUKF:
         self.wi = 1.0 / (2.0 * (n + lam))
         self.fallbacks = 0
         self.last_nis = float("nan")
+        self.last_whitened_innovation = np.full(3, np.nan)
 
     @property
     def P(self) -> np.ndarray:
@@ -245,17 +253,21 @@ class SquareRootUKF:
         r_km2: np.ndarray,
         gate: float | None = None,
         bias_jacobian_km: np.ndarray | None = None,
+        test_only: bool = False,
     ) -> tuple[bool, float]:
         """Measurement update with a position ``z_km`` (frame N) of covariance ``r_km2`` (and, with bias states,
         the Jacobian ``D`` ``(3, n - 6)`` of the measurement on them, km per px, frame N).
 
         Returns ``(used, nis)``; with ``gate`` set, a measurement whose NIS ``nu^T Pyy^-1 nu`` exceeds it is
-        rejected and the state left unchanged.
+        rejected and the state left unchanged (``test_only``: the innovation and its NIS only, never used).
+        ``last_whitened_innovation`` keeps ``Syy^-1 nu`` (``Pyy = Syy Syy^T``), white unit noise for a consistent
+        filter.
         """
         nu, pyy, pxy, syy = self.innovation(z_km, r_km2, bias_jacobian_km)
         nis = float(nu @ np.linalg.solve(pyy, nu))
         self.last_nis = nis
-        if gate is not None and nis > gate:
+        self.last_whitened_innovation = np.linalg.solve(syy, nu)  # Syy^-1 nu: N(0, I) for a consistent filter
+        if test_only or (gate is not None and nis > gate):
             return False, nis
         gain = np.linalg.solve(syy.T, np.linalg.solve(syy, pxy.T)).T
         self.x = self.x + gain @ nu

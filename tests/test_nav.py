@@ -338,3 +338,22 @@ def test_basilisk_measurement_factor_enters_l_transpose_l():
     quirk = SquareRootUKF(x0, p0, UKFOptions(basilisk_measurement_factor=True), pole).innovation(x0[:3], r)[1]
     low = np.linalg.cholesky(r)
     assert np.allclose(quirk - base, low.T @ low - r, atol=1e-9)
+
+
+def test_whiteness_and_one_sided_nees_fractions():
+    """The whiteness test's autocorrelation is about 0 on white noise (4 sigma of its sampling error 1 / sqrt(N)
+    allowed) and recovers an AR(1) coefficient of 0.8 within 0.05 (its sampling error at N = 4,000 is ~0.01); NaN
+    rows (no measurement) are skipped. chi-square(6) draws fall below and above the 95 % interval 2.5 % of the time
+    each (0.8 % allowed: four binomial sigmas at 6,000 draws)."""
+    from marsopnav.nav.consistency import fractions_outside, innovation_autocorrelation
+
+    rng = np.random.default_rng(3)
+    white = rng.normal(size=(2, 2000, 3))
+    white[0, ::7] = np.nan
+    assert np.all(np.abs(innovation_autocorrelation(white, 1)) < 4 / np.sqrt(2000))
+    ar = np.zeros((1, 4000, 3))
+    for k in range(1, 4000):
+        ar[0, k] = 0.8 * ar[0, k - 1] + rng.normal(size=3)
+    assert np.allclose(innovation_autocorrelation(ar, 1), 0.8, atol=0.05)
+    below, above = fractions_outside(rng.chisquare(6, size=(3, 2000)), 6)
+    assert abs(below - 0.025) < 0.008 and abs(above - 0.025) < 0.008

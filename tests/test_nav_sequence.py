@@ -144,6 +144,41 @@ def test_filter_with_a_circle_error_model_carries_six_bias_states(sequence):
     assert res.cov.shape[-1] == 6 and np.all(np.isfinite(res.nees))
 
 
+def test_nis_fraction_counts_the_measurements_the_gate_rejected(sequence):
+    """A fix 5 % long in range (thousands of sigma) is rejected by the chi-square gate; its NIS is still recorded and
+    counts outside the 95 % interval, so the NIS fraction falls by that measurement's share (it was left out
+    before, flattering the model); the used-only fraction is kept beside it."""
+    from dataclasses import replace as dc_replace
+
+    from marsopnav.nav.consistency import fraction_inside
+    from marsopnav.nav.evaluate import measure_all, run_filter, summarize
+
+    frames = list(iter_frames(sequence))
+    opts = EvalOptions(runs=1, ukf=UKFOptions(process_noise_km2_per_s3=1e-12))
+    track = measure_all(frames, ["limb"], opts)["limb"]
+    bad = track.measurements[6]
+    track.measurements[6] = dc_replace(bad, r_cam_km=1.05 * bad.r_cam_km)
+    res = run_filter(track, frames, opts, np.zeros(len(frames), bool))
+    assert res.status[0, 6] == "rejected" and res.nis[0, 6] > 100.0  # the gate: 21.1 (chi2 3, 0.9999)
+    assert np.all(np.isfinite(res.nis[0])) and np.all(np.isfinite(res.innovation[0]))
+    s = summarize(track, res, frames, 0)
+    inside = fraction_inside(res.nis, 3)[0]
+    used = fraction_inside(np.where(res.status == "used", res.nis, np.nan), 3)[0]
+    assert s["nis_fraction_inside_95"] == pytest.approx(inside)
+    assert s["nis_fraction_inside_95_used_only"] == pytest.approx(used)
+    assert inside == pytest.approx(used * 9 / 10)
+
+
+def test_calibration_datasets_pool_with_distinct_episodes(sequence):
+    """Two calibration datasets pooled (here the same one twice) keep every frame and never share an episode
+    number, so the error-model fit never pairs frames of two arcs."""
+    from marsopnav.nav.sequences import calibration_frames
+
+    frames = calibration_frames([sequence, sequence])
+    assert len(frames) == 20
+    assert [f.episode for f in frames] == [0] * 10 + [1] * 10
+
+
 def test_nav_eval_command_writes_the_report(sequence, tmp_path):
     report = tmp_path / "report"
     res = CliRunner().invoke(
