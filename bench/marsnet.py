@@ -4,16 +4,18 @@ Accuracy and calibration of the model (default: the shipped ``marsnet-lite``) on
 (default ``out/heldout-t6``: ``marsopnav render paper-table6 --set job.seed=1006 ...``, see the README), for the
 fp32 model on onnxruntime and OpenCV DNN and the int8 model beside it; for a model with the limb refinement also
 the backbone's own coarse circle (what the network learned) beside the refined one (what the fit adds), and both
-split by phase angle (thin crescents above 150 deg apart); latency per 512 x 512 frame, batch 1, one
-thread, of onnxruntime, OpenCV DNN and the int8 model against OpenCV's HoughCircles with Basilisk's settings
+split by phase angle (thin crescents above 150 deg apart, and RMSE in phase bins); latency per 512 x 512 frame, batch
+1, one thread, of onnxruntime, OpenCV DNN and the int8 model against OpenCV's HoughCircles with Basilisk's settings
 (:func:`marsopnav.nav.hough.hough_circle`) on the same frames in the same run, interleaved so that a change of the
-machine's load hits all alike; Hough's own accuracy on those frames for context; the training time and rate from the
-model card.
+machine's load hits all alike, as wall time and as the calling thread's CPU time (both engines run single-threaded on
+the calling thread, so its CPU time is what the call cost, free of the other processes' share of a loaded machine);
+Hough's own accuracy on those frames for context; the training time and rate from the model card; with ``--also DIR``
+the fp32 model's accuracy and calibration on further datasets (e.g. nav's ``out/paper-reference``).
 
 Targets: centre and radius RMSE <= 0.5 px each; 1-sigma coverage within 5 points of 68.27 %, 2-sigma within 3
 points of 95.45 %; onnxruntime no slower than HoughCircles.
 
-    .venv/bin/python bench/marsnet.py [--data out/heldout-t6] [--model MODEL.onnx] [--repeats 3]
+    .venv/bin/python bench/marsnet.py [--data out/heldout-t6] [--model MODEL.onnx] [--repeats 3] [--also DIR ...]
 """
 
 from __future__ import annotations
@@ -41,6 +43,8 @@ COVERAGE_SLACK = (0.05, 0.03)
 
 
 CRESCENT_DEG = 150.0
+#: Phase bins (deg) of the RMSE table.
+PHASE_BINS_DEG = (0.0, 60.0, 120.0, 150.0, 160.0, 180.0)
 
 
 def accuracy(predictor, images: np.ndarray, truth: np.ndarray, phase_deg: np.ndarray, coarse: bool = False) -> dict:
@@ -53,6 +57,8 @@ def accuracy(predictor, images: np.ndarray, truth: np.ndarray, phase_deg: np.nda
     err = mean - truth
 
     def stats(sel):
+        if not sel.any():
+            return {"frames": 0}
         e = err[sel]
         return {
             "frames": int(sel.sum()),
@@ -63,20 +69,58 @@ def accuracy(predictor, images: np.ndarray, truth: np.ndarray, phase_deg: np.nda
         }
 
     low = phase_deg <= CRESCENT_DEG
-    return {**stats(np.ones(len(err), bool)), "phase_le_150": stats(low), "phase_gt_150": stats(~low)}
+    bins = {}
+    for lo, hi in zip(PHASE_BINS_DEG[:-1], PHASE_BINS_DEG[1:]):
+        sel = (phase_deg > lo) & (phase_deg <= hi)
+        if sel.any():
+            bins[f"{lo:g}-{hi:g}"] = {
+                "frames": int(sel.sum()),
+                "rmse_px": np.sqrt(np.mean(err[sel] ** 2, axis=0)).tolist(),
+            }
+    return {
+        **stats(np.ones(len(err), bool)),
+        "phase_le_150": stats(low),
+        "phase_gt_150": stats(~low),
+        "phase_bins_deg": bins,
+    }
+
+
+def accuracy_row(method: str, acc: dict) -> dict:
+    """One table row (x / y / r joined) of :func:`accuracy`'s result, which it keeps under ``detail``."""
+    row = {"method": method}
+    for i, k in enumerate(("x", "y", "r")):
+        row[f"rmse_{k}_px"] = acc["rmse_px"][i]
+    row["median_px"] = " / ".join(f"{v:.2f}" for v in acc["median_abs_px"])
+    row["p95_px"] = " / ".join(f"{v:.2f}" for v in acc["p95_abs_px"])
+    for n in (1, 2):
+        row[f"in{n}sig_%"] = " / ".join(f"{100 * c:.1f}" for c in acc[f"within_{n}_sigma"])
+    row["nll"] = " / ".join(f"{v:.2f}" for v in acc["nll"])
+    row["rmse_phase<=150"] = " / ".join(f"{v:.2f}" for v in acc["phase_le_150"]["rmse_px"])
+    if acc["phase_gt_150"]["frames"]:
+        row["rmse_phase>150"] = " / ".join(f"{v:.2f}" for v in acc["phase_gt_150"]["rmse_px"])
+    row["detail"] = acc
+    return row
 
 
 def latencies(runners: dict, images: np.ndarray, repeats: int) -> dict:
-    """Median and 90th percentile ms per frame of each runner, frames interleaved across runners."""
+    """Median and 90th percentile wall ms per frame of each runner and the median CPU ms of the calling thread,
+    frames interleaved across runners."""
     times = {k: [] for k in runners}
+    cpu = {k: [] for k in runners}
     for _ in range(repeats):
         for im in images:
             for name, fn in runners.items():
-                t0 = time.perf_counter()
+                t0, c0 = time.perf_counter(), time.thread_time()
                 fn(im)
+                cpu[name].append((time.thread_time() - c0) * 1e3)
                 times[name].append((time.perf_counter() - t0) * 1e3)
     return {
-        k: {"median_ms": float(np.median(v)), "p90_ms": float(np.percentile(v, 90)), "calls": len(v)}
+        k: {
+            "median_ms": float(np.median(v)),
+            "p90_ms": float(np.percentile(v, 90)),
+            "cpu_median_ms": float(np.median(cpu[k])),
+            "calls": len(v),
+        }
         for k, v in times.items()
     }
 
@@ -87,6 +131,7 @@ def main() -> None:
     ap.add_argument("--model", default=None, help="ONNX model (default: the shipped marsnet-lite)")
     ap.add_argument("--repeats", type=int, default=3, help="latency passes over the frames")
     ap.add_argument("--latency-frames", type=int, default=64)
+    ap.add_argument("--also", nargs="*", default=[], help="further datasets for the fp32 model's accuracy")
     args = ap.parse_args()
 
     import cv2
@@ -111,18 +156,7 @@ def main() -> None:
         predictors[name] = load_predictor(path, engine=engine, threads=1)
         for coarse in (False, True) if predictors[name].refines and engine == "onnxruntime" else (False,):
             acc = accuracy(predictors[name], images, truth, phase, coarse=coarse)
-            row = {"method": name + (" coarse (backbone only)" if coarse else "")}
-            for i, k in enumerate(("x", "y", "r")):
-                row[f"rmse_{k}_px"] = acc["rmse_px"][i]
-            row["median_px"] = " / ".join(f"{v:.2f}" for v in acc["median_abs_px"])
-            row["p95_px"] = " / ".join(f"{v:.2f}" for v in acc["p95_abs_px"])
-            for n in (1, 2):
-                row[f"in{n}sig_%"] = " / ".join(f"{100 * c:.1f}" for c in acc[f"within_{n}_sigma"])
-            row["nll"] = " / ".join(f"{v:.2f}" for v in acc["nll"])
-            row["rmse_phase<=150"] = " / ".join(f"{v:.2f}" for v in acc["phase_le_150"]["rmse_px"])
-            row["rmse_phase>150"] = " / ".join(f"{v:.2f}" for v in acc["phase_gt_150"]["rmse_px"])
-            row["detail"] = acc
-            rows.append(row)
+            rows.append(accuracy_row(name + (" coarse (backbone only)" if coarse else ""), acc))
 
     hough = []
     for im in images:
@@ -138,6 +172,12 @@ def main() -> None:
             "detail": {"found_fraction": float(found.mean())},
         }
     )
+
+    ort_fp32 = predictors["onnxruntime fp32"]
+    for directory in args.also:
+        other = load_samples([directory])
+        acc = accuracy(ort_fp32, np.stack(other.images), other.labels, other.meta["phase_deg"])
+        rows.append(accuracy_row(f"onnxruntime fp32 on {Path(directory).name} ({len(other.labels)} frames)", acc))
 
     cv2.setNumThreads(1)
     lat_frames = images[: args.latency_frames]
@@ -168,6 +208,8 @@ def main() -> None:
         },
         "onnxruntime_not_slower_than_hough": lat["onnxruntime fp32"]["median_ms"]
         <= lat["HoughCircles (basilisk)"]["median_ms"],
+        "onnxruntime_not_slower_than_hough_cpu_time": lat["onnxruntime fp32"]["cpu_median_ms"]
+        <= lat["HoughCircles (basilisk)"]["cpu_median_ms"],
     }
     columns = [
         "method",
@@ -183,10 +225,11 @@ def main() -> None:
         "rmse_phase>150",
         "median_ms",
         "p90_ms",
+        "cpu_median_ms",
     ]
     report(
         "marsnet",
-        "MarsNet, held-out Table 6 episodes (coverage x / y / r; ms per frame, batch 1, 1 thread)",
+        "MarsNet, held-out Table 6 episodes (coverage x / y / r; ms per frame, batch 1, 1 thread: wall, thread CPU)",
         columns,
         rows,
         {
@@ -201,6 +244,15 @@ def main() -> None:
             "refinement": card.get("refinement"),
         },
     )
+    for r in rows:
+        bins = r.get("detail", {}).get("phase_bins_deg")
+        if bins:
+            print(
+                f"RMSE x / y / r px by phase, {r['method']}: "
+                + "; ".join(
+                    f"{k} deg ({v['frames']}) " + " / ".join(f"{e:.2f}" for e in v["rmse_px"]) for k, v in bins.items()
+                )
+            )
     print("targets:", json.dumps(targets))
     if training.get("seconds") is not None and training.get("images_per_s") is not None:
         print(

@@ -170,3 +170,36 @@ def fit_refinement_error_model(
         "calibration_log_var": [2.0 * math.log(sc) for sc in scales],
         "search": table,
     }
+
+
+def refined_outputs(error_model: dict, coarse, coarse_var, fit, fit_stat_cov, fit_arc_var):
+    """The refined circle ``(N, 3)`` px and its calibrated log-variance ``(N, 3)`` px^2 under ``error_model`` (the
+    dict of :func:`fit_refinement_error_model`), as the exported graph computes them
+    (:meth:`marsopnav.model.network.MarsNet.forward`)."""
+    em = error_model
+    mean, cov = combine_gaussian(coarse, coarse_var, fit, em["noise_scale"] * fit_stat_cov + np.diag(em["floor_px2"]))
+    var = np.diagonal(cov, axis1=1, axis2=2) + np.asarray(em["output_floor_px2"])
+    var = var + np.asarray(em["output_arc_px2"]) * np.asarray(fit_arc_var)
+    return mean, np.log(np.clip(var, 1e-8, None)) + np.asarray(em["calibration_log_var"])
+
+
+def episode_halves(episode_keys: np.ndarray) -> np.ndarray:
+    """Half 0 or 1 ``(N,)`` for each sample of ``episode_keys`` ``(N, ...)`` (one key per sample, e.g. (dataset,
+    episode) rows): the distinct episodes in sorted order alternate between the halves, so both halves span the
+    same draws and no episode straddles them."""
+    keys = np.asarray(episode_keys).reshape(len(episode_keys), -1)
+    _, inverse = np.unique(keys, axis=0, return_inverse=True)
+    return (inverse.ravel() % 2).astype(np.int64)
+
+
+def cross_fitted_outputs(truth, coarse, coarse_var, fit, fit_stat_cov, fit_arc_var, halves):
+    """Out-of-sample refined outputs of every sample: each half's (mean, log-variance) ``(N, 3)`` from the error
+    model fitted on the other half (:func:`fit_refinement_error_model`, :func:`episode_halves`), so the metrics of
+    the validation split do not grade a calibration on the frames it was fitted to."""
+    mean, lv = np.zeros_like(np.asarray(fit, np.float64)), np.zeros_like(np.asarray(fit, np.float64))
+    args = [np.asarray(a) for a in (truth, coarse, coarse_var, fit, fit_stat_cov, fit_arc_var)]
+    for h in (0, 1):
+        train, test = halves != h, halves == h
+        em = fit_refinement_error_model(*(a[train] for a in args))
+        mean[test], lv[test] = refined_outputs(em, *(a[test] for a in args[1:]))
+    return mean, lv

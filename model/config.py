@@ -42,7 +42,7 @@ class MarsNetConfig:
     #: variance floor px^2 per output), and the refined outputs' calibration (a variance floor px^2 and a
     #: log-variance offset per output), fitted on the validation split.
     refine_iterations: int = 0
-    refine_bands_px: tuple[float, ...] = (8.0, 2.5)
+    refine_bands_px: tuple[float, ...] = (8.0, 4.0, 2.5)
     refine_pool: int = 2
     intrinsics_px: tuple[float, float, float, float] | None = None
     refine_noise_scale: float = 1.0
@@ -150,11 +150,11 @@ class MarsNetConfig:
 #: few thousand images train on a 2-core CPU in minutes, and one 512 x 512 frame runs in about a millisecond; its
 #: dropout is 0.05, since 1/2 in every block held the centre error far above a pixel in trials on the factory's
 #: Table 6 shards. The total stride 32 divides 512, and VMC's 640 x 480 too. ``marsnet-lite`` refines its circle
-#: on the limb (2 iterations, :mod:`marsopnav.model.refine`); ``marsnet`` stays the paper's pure regression.
+#: on the limb (3 iterations, :mod:`marsopnav.model.refine`); ``marsnet`` stays the paper's pure regression.
 PRESETS = {
     "marsnet": dict(downsample=1, widths=(16, 32, 64, 128, 256), blocks_per_stage=3, dropout=0.5),
     "marsnet-lite": dict(
-        downsample=4, widths=(8, 16, 32), blocks_per_stage=3, dropout=0.05, refine_iterations=2, estimate_black=True
+        downsample=4, widths=(8, 16, 32), blocks_per_stage=3, dropout=0.05, refine_iterations=3, estimate_black=True
     ),
 }
 

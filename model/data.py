@@ -281,17 +281,33 @@ def load_samples(
 
 
 def episode_split(dataset: np.ndarray, episode: np.ndarray, val_fraction: float, seed: int):
-    """Indices (train, val) with whole episodes on one side: ``round(val_fraction x episodes)`` episodes (at least
-    one) drawn at random with ``seed``; episodes are (dataset, episode) pairs. Also returns the validation episodes."""
+    """Indices (train, val) with whole episodes on one side; episodes are (dataset, episode) pairs. Also returns the
+    validation episodes.
+
+    Each dataset is split on its own: ``round(val_fraction x its episodes)`` of them (at least one, and never all)
+    drawn at random with ``seed`` and the dataset's position. So the first dataset's split is the one a run on it
+    alone gets, and adding a dataset (a fine-tune with ``--init`` on more data) moves none of the earlier run's
+    training episodes into validation, where the initial weights would have seen them. When no dataset has two
+    episodes, the draw is over all episodes together.
+    """
     keys = np.stack([np.asarray(dataset), np.asarray(episode)], axis=1)
     uniq = np.unique(keys, axis=0)
     if len(uniq) < 2:
         raise TrainingDataError(
             f"the data hold {len(uniq)} episode(s) with valid samples: a split by episode needs at least 2"
         )
-    n_val = min(len(uniq) - 1, max(1, int(round(val_fraction * len(uniq)))))
-    rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(0x5,)))
-    val_keys = uniq[np.sort(rng.permutation(len(uniq))[:n_val])]
+    groups = [uniq[uniq[:, 0] == d] for d in np.unique(uniq[:, 0])]
+    if all(len(g) < 2 for g in groups):
+        groups = [uniq]
+    val_keys = []
+    for position, g in enumerate(groups):
+        if len(g) < 2:
+            continue
+        n_val = min(len(g) - 1, max(1, int(round(val_fraction * len(g)))))
+        spawn = (0x5,) if position == 0 else (0x5, position)
+        rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=spawn))
+        val_keys.append(g[np.sort(rng.permutation(len(g))[:n_val])])
+    val_keys = np.concatenate(val_keys)
     is_val = (keys[:, None, :] == val_keys[None, :, :]).all(-1).any(-1)
     return np.flatnonzero(~is_val), np.flatnonzero(is_val), [tuple(int(v) for v in k) for k in val_keys]
 

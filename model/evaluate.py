@@ -38,11 +38,8 @@ def predict_dataset(predictor, directory, valid_only: bool = True, batch: int = 
         if not images:
             return
         t0 = time.perf_counter()
-        pred = predictor.predict(np.stack(images))
+        pred = predictor.predict(np.stack(images), coarse=predictor.refines)  # one pass gives both circles
         ms = (time.perf_counter() - t0) * 1e3 / len(images)
-        if predictor.refines:
-            both = predictor.predict(np.stack(images), coarse=True)
-            pred.update({k: v for k, v in both.items() if k.startswith("coarse_")})
         for k, v in pred.items():
             rows.setdefault(k, []).extend(v.tolist())
         rows.setdefault("latency_ms", []).extend([ms] * len(images))

@@ -12,10 +12,10 @@ log-variance: float32 arithmetic in a different operation order differs by about
 1e-3 is loose enough for any correct graph and far below anything that matters to navigation).
 
 The int8 model is onnxruntime's static quantization (QDQ, per-channel int8 weights of the backbone's convolutions
-and head, uint8 activations), calibrated on training images; the limb refinement stays float32 (its Sobel
-convolution and its moment products need the digits: an 8-bit gradient or moment would cost the fit its
-sub-pixel accuracy). Its accuracy change is measured on the validation images and reported. It runs in onnxruntime
-only (OpenCV DNN does not load every QDQ pattern).
+and head, uint8 activations), calibrated on training images; the limb refinement stays float32 (its Sobel gradient
+and its moment products need the digits: an 8-bit gradient or moment would cost the fit its sub-pixel accuracy; it
+has no Conv or Gemm, the only operators quantized). Its accuracy change is measured on the validation images and
+reported. It runs in onnxruntime only (OpenCV DNN does not load every QDQ pattern).
 """
 
 from __future__ import annotations
@@ -40,7 +40,7 @@ COARSE_OUTPUT_NAMES = ("coarse_mean_px", "coarse_log_var_px2")
 OPSET = 18
 PARITY_TOL = {"mean_px": 1e-3, "log_var_px2": 1e-3}
 #: Operators given int8 weights; BatchNorm follows a LeakyReLU here, so it cannot fold into a convolution and stays
-#: float. (The refinement's MatMuls and its Sobel Conv are left float, see the module docstring.)
+#: float. (The refinement's MatMuls, its Sobel gradient among them, are left float, see the module docstring.)
 QUANTIZED_OPS = ("Conv", "Gemm")
 
 
@@ -127,7 +127,6 @@ class _Calibration:
 
 def quantize_int8(fp32_path: Path, int8_path: Path, calibration_images) -> Path:
     """Static int8 quantization of ``fp32_path`` calibrated on ``calibration_images`` (raw ``(H, W)`` DN)."""
-    import onnx
     from onnxruntime.quantization import CalibrationMethod, QuantFormat, QuantType, quantize_static
     from onnxruntime.quantization.shape_inference import quant_pre_process
 
@@ -137,10 +136,6 @@ def quantize_int8(fp32_path: Path, int8_path: Path, calibration_images) -> Path:
     pre = int8_path.with_name(f".{int8_path.stem}.pre-{os.getpid()}.onnx")
     try:
         quant_pre_process(str(fp32_path), str(pre), skip_symbolic_shape=True)
-        graph = onnx.load(str(pre)).graph
-        shapes = {t.name: tuple(t.dims) for t in graph.initializer}
-        # The refinement's Sobel convolution: 2 output channels of one 3 x 3 input channel.
-        exclude = [n.name for n in graph.node if n.op_type == "Conv" and shapes.get(n.input[1]) == (2, 1, 3, 3)]
         with atomic_path(int8_path) as tmp:
             staged = tmp.with_name(tmp.name + ".onnx")
             try:
@@ -154,7 +149,6 @@ def quantize_int8(fp32_path: Path, int8_path: Path, calibration_images) -> Path:
                     activation_type=QuantType.QUInt8,
                     calibrate_method=CalibrationMethod.MinMax,
                     op_types_to_quantize=list(QUANTIZED_OPS),
-                    nodes_to_exclude=exclude,
                 )
                 staged.rename(tmp)
             finally:

@@ -127,12 +127,13 @@ class MarsNet(nn.Module):
         u = self.head(torch.flatten(self.features(x), 1) * self.head_input_scale)
         return self.offset_px + self.scale_px * u[:, :3], u[:, 3:] + self.log_var_offset
 
-    def black_level(self, raw_dn: torch.Tensor) -> torch.Tensor:
+    def black_level(self, raw_dn: torch.Tensor, pooled_by: int = 1) -> torch.Tensor:
         """The black level DN, fixed or (``estimate_black``) each image's own ``(B, 1, 1, 1)``: the minimum of its
-        means over 16 x 16-pixel blocks (:class:`marsopnav.model.config.MarsNetConfig`)."""
+        means over 16 x 16-pixel blocks (:class:`marsopnav.model.config.MarsNetConfig`); ``raw_dn`` may come
+        average-pooled by ``pooled_by`` (a divisor of 16: the blocks' means are the same)."""
         if not self.config.estimate_black:
             return self.black_offset_dn
-        return nn.functional.avg_pool2d(raw_dn, BLACK_BLOCK_PX).amin((2, 3), keepdim=True)
+        return nn.functional.avg_pool2d(raw_dn, BLACK_BLOCK_PX // pooled_by).amin((2, 3), keepdim=True)
 
     def normalise(self, raw_dn: torch.Tensor, black=None) -> torch.Tensor:
         """Raw DN -> (DN - black) / scale (``black``: :meth:`black_level` of ``raw_dn`` unless given)."""
@@ -154,10 +155,11 @@ class MarsNet(nn.Module):
         return mean, cov, fit, arc_cov, coarse, coarse_lv
 
     def refine_evidence(self, raw_dn: torch.Tensor):
-        """For calibrating the refinement: (coarse mean, coarse log-variance, the fit's circle before the bias
-        correction, its statistical covariance before the error model ``(B, 3, 3)``, its arc covariance, the arc's
-        centroid ``(B, 2)``)."""
+        """For calibrating the refinement: (coarse mean clamped as the refinement takes it, coarse log-variance, the
+        fit's circle before the bias correction, its statistical covariance before the error model ``(B, 3, 3)``, its
+        arc covariance, the arc's centroid ``(B, 2)``)."""
         pooled, coarse, coarse_lv = self._coarse(raw_dn)
+        coarse = self.refiner.plausible(coarse)
         fit, stat, arc_cov, arc = self.refiner.arc_evidence(pooled, coarse)
         cap = self.refiner.fit_covariance
         return coarse, coarse_lv, fit, cap(stat, calibrated=False), cap(arc_cov, calibrated=False), arc
@@ -166,8 +168,9 @@ class MarsNet(nn.Module):
         """Pooling commutes with the affine normalisation, so the image is pooled first, by the refinement's
         factor, then on to the backbone's when it divides it: (pooled image, coarse mean, coarse log-variance)."""
         p, d = self.refiner.pool, self.config.downsample
-        black = self.black_level(raw_dn)
-        pooled = self.normalise(nn.functional.avg_pool2d(raw_dn, p) if p > 1 else raw_dn, black)
+        pooled_dn = nn.functional.avg_pool2d(raw_dn, p) if p > 1 else raw_dn
+        black = self.black_level(pooled_dn, p) if BLACK_BLOCK_PX % p == 0 else self.black_level(raw_dn)
+        pooled = self.normalise(pooled_dn, black)
         if d % p == 0:
             x = nn.functional.avg_pool2d(pooled, d // p) if d > p else pooled
         else:

@@ -7,14 +7,14 @@ with the backbone (Conv, Gather, GatherElements, MatMul and elementwise operator
 runs in onnxruntime and OpenCV DNN alike.
 
 **Edge evidence.** The normalised image, average-pooled by ``pool`` (pooled pixel (i, j) has its centre at full
-resolution x = pool i + (pool - 1) / 2), is differentiated by fixed Sobel kernels (valid convolution: no gradient
-at the frame's border). The fit does not visit every pixel: ``RAYS`` rays from the coarse limb's centre, each
-sampled at one-pooled-pixel steps across +-(2 b_0) of the coarse limb, pick the pooled pixels nearest those points
-(about 4,400 pixels of the 65,000: ORT's cost here is per operator and per element, so the annulus is what makes
-the refinement affordable). The pixels' own coordinates enter the fit, so the rounding costs no accuracy, and the
-rays start from the limb centre and radius rounded to whole pooled pixels, so the picked set does not flicker with
-the last digits in which two engines' coarse circles differ. With the current circle's limb centre ``c_e`` and
-radius ``r_e`` (below), each picked pixel ``p`` gets the weight
+resolution x = pool i + (pool - 1) / 2), is differentiated by fixed Sobel kernels at the picked pixels only (one gather
+of their 3 x 3 neighbourhoods; no gradient at the frame's border). The fit does not visit every pixel: ``RAYS`` rays
+from the coarse limb's centre, each sampled at one-pooled-pixel steps across +-(2 b_0) of the coarse limb, pick the
+pooled pixels nearest those points (about 4,400 pixels of the 65,000: ORT's cost here is per operator and per element,
+so the annulus is what makes the refinement affordable). The pixels' own coordinates enter the fit, so the rounding
+costs no accuracy, and the rays start from the limb centre and radius rounded to whole pooled pixels, so the picked set
+does not flicker with the last digits in which two engines' coarse circles differ. With the current circle's limb centre
+``c_e`` and radius ``r_e`` (below), each picked pixel ``p`` gets the weight
 
     v(p) = relu(-g(p) . (p - c_e)) * exp(-d(p)^2 / (2 b_k^2)),   d(p) = (|p - c_e|^2 - r_e^2) / (2 r_e),
     w(p) = v(p)^2 / max_p v(p)
@@ -35,8 +35,10 @@ and angular radius ``rho``. With ``q = (x', y', 1)`` the normalised image coordi
 ``h = |q|``, the condition is linear in ``n``: ``n . q = h``. Each iteration solves for the correction ``dn`` of the
 current ``n_0`` by weighted least squares on the residuals ``e = h - n_0 . q``, in coordinates centred and scaled
 on the current limb (``xi = (x' - a_x) / tan(rho_0)``, likewise ``eta``): a 2 x 2 system by Cramer's rule on the
-weighted central moments, then the intercept from the means, all in float32 without cancellation (raw moments of
-the image coordinates lost three to four digits: a first version with them differed by 6e-3 px between engines).
+weighted central moments, then the intercept from the means, all in float32 without cancellation: the moments are
+taken about the weighted means (two passes), not about the circle's centre (raw moments of the image coordinates
+lost three to four digits, a first version with them differed by 6e-3 px between engines; moments about the
+centre still lost two to three on a short arc far from it, 1.5e-3 px on a thin crescent, against 1e-4 px now).
 The CAD circle follows exactly, perspective included (the projection of Mars' centre is not the centre of its limb
 ellipse: up to 3 px apart in the paper's camera 2 deg off-axis):
 
@@ -51,19 +53,20 @@ spans ``f tan(theta +- rho)`` along the radial line, so its centre is ``a (1 + t
 ``tan rho (1 + |a|^2) / (1 - |a|^2 tan^2 rho)``; the tangential semi-axis differs by a factor ``~ 1 + theta^2 / 2``
 (< 0.2 % here), far inside any gate.
 
-**Band schedule** ``b_k`` = (8, 2.5) px, two unrolled iterations. The first gate must hold the coarse error's tail
+**Band schedule** ``b_k`` = (8, 4, 2.5) px, three unrolled iterations. The first gate must hold the coarse error's tail
 (the shipped backbone: RMSE 3-5 px, 99th percentile 9-16 px on held-out Table 6 frames): at ``b_0 = 8`` px an edge
 12 px away keeps ``exp(-1.1)`` of its weight, inside the sampled annulus of +-16 px. The last stays at the blurred
 edge's own width (Basilisk's box blur up to 5 px plus the Sobel and pooling support), since a gate narrower than the
-edge profile pulls the estimate towards the previous iterate instead of the profile's centre. Compared on the
-held-out frames (RMSE x / y / r of the refined circle, one version of the error model): (8, 2.5) px 2.27 / 1.20 /
-3.10; a third iteration, (8, 4, 2.5) px, 2.13 / 1.16 / 2.96 for half as much again of the refinement's cost (not
-taken: the refined graph is already slower than Hough); wider first gates let more of a thin crescent's
+edge profile pulls the estimate towards the previous iterate instead of the profile's centre. The third iteration
+(8, 4, 2.5) against two, (8, 2.5), on the validation split (RMSE x / y / r, out of sample): 2.36 / 1.58 / 3.47
+against 2.42 / 1.63 / 3.58 px, for about 0.13 ms of onnxruntime CPU time (127 operators); earlier comparisons on
+held-out frames: wider first gates let more of a thin crescent's
 surroundings in ((10, 5, 2.5) px 2.40 / 1.44 / 3.02, (12, 6, 2.5) px 2.56 / 1.46 / 3.28). Thin crescents (phase
 above 150 deg) are what is left: started from the true circle the fit reaches 2.6 / 2.0 / 2.9 px on them, started
 from the backbone's (10 px or more off on 14 of 47) 4.3 / 2.6 / 6.2 px; a short, faint arc leaves the radius and the
 centre along its axis loosely determined. A pooling of 2 beat 4 (median errors 0.4-0.7 against 0.5-1.2 px) at a
-tenth of the cost of full resolution; 256 rays matched 384.
+tenth of the cost of full resolution; 256 rays matched 384; 128 lost accuracy and 192 saved little (validation
+medians 0.45 / 0.21 / 0.43 and 0.41 / 0.17 / 0.34 px against 0.40 / 0.17 / 0.36 with 256).
 
 **A learned bias correction** (:func:`bias_features`, 9 x 3 coefficients fitted by least squares on training
 frames, ``marsopnav.model.calibration.fit_bias_correction``): the fit's systematic error depends on which part of
@@ -72,7 +75,9 @@ fitted centre towards the Sun by up to ``a - b`` (0.5-0.8 px here) and shrinks t
 crescents thinner than the blur move the edge with the arc's length. On held-out frames it halved the errors at
 phases up to 150 deg (RMSE 0.78 / 0.47 / 0.86 -> 0.54 / 0.25 / 0.56 px).
 
-**Covariance.** With the weights' sum ``S``, ``N_eff = S^2 / sum w^2`` (the effective number of pixels) and the
+**Covariance.** With the weights' sum ``S``, ``N_eff = S^2 / sum w^2`` (the effective number of pixels; times
+``min(1, 2 pi r_e / (pool RAYS))``, since on a limb shorter than ``RAYS`` pooled pixels neighbouring rays pick the
+same pixel, which would count its evidence twice and shrink a small disk's sigmas two- to three-fold) and the
 fit's weighted residual variance ``sigma_e^2``, the correction ``u`` has the covariance ``sigma_e^2 / N_eff`` times
 the inverse of the weighted normal matrix over ``S``, written in the centred form (positive semi-definite by
 construction, no 3 x 3 inversion) and carried to pixels by the Jacobian of the map to the CAD circle (its diagonal:
@@ -111,6 +116,9 @@ RIDGE = 1e-3
 RESID_FLOOR_PX = 0.01
 #: The largest variance a fit can claim, px^2 (a frame with no limb: the coarse circle then stands alone).
 MAX_FIT_VARIANCE_PX2 = 1e6
+#: The largest tan(off-axis angle) tan(angular radius) of a coarse circle the refinement takes (see
+#: :meth:`LimbRefiner.plausible`; 0.7: a disk 35 deg off-axis with a 45 deg angular radius, far beyond these frames).
+MAX_TAN_PRODUCT = 0.7
 
 
 class LimbRefiner(nn.Module):
@@ -123,6 +131,7 @@ class LimbRefiner(nn.Module):
     def __init__(self, input_shape_px, intrinsics_px, bands_px, pool: int = 2):
         super().__init__()
         h, w = (int(v) for v in input_shape_px)
+        self.input_shape_px = (h, w)
         self.pool = p = int(pool)
         self.bands_px = tuple(float(b) for b in bands_px)
         fx, fy, cx, cy = (float(v) for v in intrinsics_px)
@@ -134,21 +143,15 @@ class LimbRefiner(nn.Module):
         buf = {"persistent": False}
         self.register_buffer("intrinsics", torch.tensor([fx, fy, cx, cy], dtype=torch.float32), **buf)
         sobel = torch.tensor([[-1.0, 0.0, 1.0], [-2.0, 0.0, 2.0], [-1.0, 0.0, 1.0]]) / 8.0
-        self.register_buffer("sobel", torch.stack([sobel, sobel.T])[:, None], **buf)
         phi = torch.arange(RAYS, dtype=torch.float64) * (2 * math.pi / RAYS)
         dirs = torch.stack([torch.cos(phi), torch.sin(phi)])[None, :, :, None]  # (1, 2, M, 1)
         self.register_buffer("ray_dirs", dirs.float(), **buf)
         self.register_buffer("ray_offsets", (torch.arange(-half, half + 1, dtype=torch.float32) * p)[None, None], **buf)
-        # Per valid pooled pixel: full-resolution x, y, normalised x', y', and h - 1 = |q| - 1 (in float64 first:
-        # sqrt(1 + s) - 1 loses digits in float32, s / (1 + sqrt(1 + s)) does not).
-        hv, wv = self.valid_shape
-        xs = torch.arange(1, wv + 1, dtype=torch.float64) * p + (p - 1) / 2.0
-        ys = torch.arange(1, hv + 1, dtype=torch.float64) * p + (p - 1) / 2.0
-        yy, xx = torch.meshgrid(ys, xs, indexing="ij")
-        xn, yn = (xx.reshape(-1) - cx) / fx, (yy.reshape(-1) - cy) / fy
-        s2 = xn * xn + yn * yn
-        h1 = s2 / (1.0 + torch.sqrt(1.0 + s2))
-        self.register_buffer("pixel_table", torch.stack([xx.reshape(-1), yy.reshape(-1), xn, yn, h1]).float(), **buf)
+        # The 3 x 3 neighbourhood of a pooled pixel as offsets of its flat index, and the Sobel weights on it.
+        wp = w // p
+        offsets = [dr * wp + dc for dr in (-1, 0, 1) for dc in (-1, 0, 1)]
+        self.register_buffer("patch_offsets", torch.tensor(offsets), **buf)
+        self.register_buffer("sobel", torch.stack([sobel.reshape(-1), sobel.T.reshape(-1)]), **buf)  # (2, 9)
         #: The fit's error model (calibrated on the validation split): a factor on the residual variance per
         #: effective pixel, and the variance (px^2) of an edge error common to the whole arc.
         self.register_buffer("fit_noise_scale", torch.tensor(1.0), **buf)
@@ -157,6 +160,20 @@ class LimbRefiner(nn.Module):
         self.register_buffer("bias_coefficients", torch.zeros(BIAS_FEATURES, 3), **buf)
 
     # -- geometry ------------------------------------------------------------------------------------------------
+
+    def plausible(self, circle: torch.Tensor) -> torch.Tensor:
+        """The coarse circle ``(B, 3)`` px clamped to where the fit's geometry holds: the centre within half a frame
+        outside the image, the radius at least ``2 pool`` px, at most one frame size, and small enough that all of
+        Mars lies in front of the camera (``tan(theta) tan(rho) <= MAX_TAN_PRODUCT``; at 1 the limb ellipse becomes
+        a parabola and its centre, :meth:`limb_circle`, goes to infinity). A garbage backbone output (a blank or
+        saturated frame) so cannot carry the refinement to a NaN."""
+        h, w = self.input_shape_px
+        lo = torch.tensor([-0.5 * w, -0.5 * h], dtype=circle.dtype, device=circle.device)
+        centre = torch.minimum(torch.maximum(circle[:, :2], lo), lo + 2.0 * torch.tensor([w, h]).to(lo))
+        a = (centre - self.intrinsics[2:]) / self.intrinsics[:2]
+        r_max = MAX_TAN_PRODUCT * self.intrinsics[0] / torch.sqrt((a * a).sum(1, keepdim=True) + 1e-12)
+        radius = torch.minimum(torch.clamp(circle[:, 2:], 2.0 * self.pool, float(max(h, w))), r_max)
+        return torch.cat([centre, radius], 1)
 
     def normalised(self, circle: torch.Tensor):
         """CAD circle ``(B, 3)`` -> the normalised centre ``a = (a_x, a_y)`` ``(B, 2)`` and ``t = tan(rho)``
@@ -191,18 +208,16 @@ class LimbRefiner(nn.Module):
 
     # -- evidence -------------------------------------------------------------------------------------------------
 
-    def gradient(self, pooled: torch.Tensor) -> torch.Tensor:
-        """Normalised image pooled by ``pool`` ``(B, 1, H / p, W / p)`` -> Sobel gradient ``(B, 2, N)`` over the
-        valid pooled pixels."""
-        return nn.functional.conv2d(pooled, self.sobel).flatten(2)
-
-    def sample(self, grad: torch.Tensor, circle: torch.Tensor):
-        """The annulus around the limb of ``circle``: per picked pixel the planes (x, y, x', y', h - 1), each
-        ``(B, K)``, its gradient (g_x, g_y) and a mask ``(B, K)`` of the samples that fell inside the frame. (Planes
-        rather than ``(B, K, 5)``: onnxruntime reduces and broadcasts a short last axis slowly.)
+    def sample(self, pooled: torch.Tensor, circle: torch.Tensor):
+        """The annulus around the limb of ``circle`` in the normalised image pooled by ``pool`` ``(B, 1, H / p, W /
+        p)``: per picked pixel the planes (x, y, x', y', h - 1), each ``(B, K)``, its Sobel gradient (g_x, g_y) and a
+        mask ``(B, K)`` of the samples that fell inside the frame. (Planes rather than ``(B, K, 5)``: onnxruntime
+        reduces and broadcasts a short last axis slowly.)
 
         The rays start from the limb centre and radius rounded to whole pooled pixels, so the picked pixels do not
-        flicker with the last digits of the coarse circle (engines differ there by ~1e-4 px).
+        flicker with the last digits of the coarse circle (engines differ there by ~1e-4 px). The gradient is taken
+        at the picked pixels only, from one gather of their 3 x 3 neighbourhoods (a convolution over the whole image
+        cost onnxruntime ten times as much); the pixels' coordinates are computed, not looked up.
         """
         p = self.pool
         centre, re = self.limb_circle(circle)
@@ -210,13 +225,20 @@ class LimbRefiner(nn.Module):
         rad = torch.clamp(torch.round(re / p) * p, min=float(p))[:, :, None] + self.ray_offsets  # (B, 1, L)
         pos = centre[:, :, None, None] + rad[:, None] * self.ray_dirs  # (B, 2, M, L)
         hv, wv = self.valid_shape
-        ij = torch.round((pos - (p - 1) / 2.0) / p) - 1.0  # column, row in the valid grid
-        lim = torch.tensor([wv - 1.0, hv - 1.0], dtype=pos.dtype, device=pos.device)[None, :, None, None]
-        ijc = torch.minimum(torch.clamp(ij, min=0.0), lim)
-        inside = (ijc == ij).all(1).to(grad.dtype).flatten(1)
-        idx = (ijc[:, 1] * wv + ijc[:, 0]).flatten(1).to(torch.int64)  # (B, K)
-        g = torch.gather(grad, 2, idx[:, None, :].expand(-1, 2, -1))
-        return self.pixel_table[:, idx].unbind(0), g.unbind(1), inside
+        ij = torch.round((pos - (p - 1) / 2.0) / p)  # pooled column, row
+        lim = torch.tensor([wv * 1.0, hv * 1.0], dtype=pos.dtype, device=pos.device)[None, :, None, None]
+        ijc = torch.minimum(torch.clamp(ij, min=1.0), lim)  # one pixel in from the border: a whole 3 x 3 patch
+        inside = (ijc == ij).all(1).to(pooled.dtype).flatten(1)
+        col, row = ijc[:, 0].flatten(1), ijc[:, 1].flatten(1)  # (B, K)
+        centre_idx = (row * (wv + 2) + col).to(torch.int64)
+        idx = (centre_idx[:, None, :] + self.patch_offsets[None, :, None]).flatten(1)  # (B, 9 K)
+        patch = torch.gather(pooled.flatten(1), 1, idx).reshape(idx.shape[0], 9, -1)
+        g = self.sobel @ patch  # (B, 2, K)
+        x, y = col * p + (p - 1) / 2.0, row * p + (p - 1) / 2.0
+        xn, yn = (x - self.intrinsics[2]) / self.intrinsics[0], (y - self.intrinsics[3]) / self.intrinsics[1]
+        s2 = xn * xn + yn * yn
+        # h - 1 = |q| - 1 as s / (1 + sqrt(1 + s)): sqrt(1 + s) - 1 loses digits in float32.
+        return (x, y, xn, yn, s2 / (1.0 + torch.sqrt(1.0 + s2))), g.unbind(1), inside
 
     def weights(self, table, g, inside, circle, band_px: float) -> torch.Tensor:
         """Edge weights ``(B, K)`` around the limb of ``circle`` with a gate of ``band_px``."""
@@ -240,21 +262,25 @@ class LimbRefiner(nn.Module):
         ``(B, 2)``.
         """
         n_xy, mz, a, t0 = self.cone(circle)
-        # Design (1, xi, eta) and residual e = h - n0 . q per pixel; all raw moments in one product.
+        # Design (xi, eta) and residual e = h - n0 . q per pixel, their weighted means, then the central moments
+        # about those means (two passes: a short arc lies far from the circle's centre, where the moments about the
+        # centre cancel to the arc's small spread and lose three digits of float32).
         inv_t = 1.0 / t0
         xi = (table[2] - a[:, 0:1]) * inv_t
         eta = (table[3] - a[:, 1:2]) * inv_t
         e = table[4] - table[2] * n_xy[:, 0:1] - table[3] * n_xy[:, 1:2] - mz
-        f = torch.stack([torch.ones_like(e), xi, eta, e], 1)  # (B, 4, K)
-        mom = (f * w[:, None, :]) @ f.transpose(1, 2)  # (B, 4, 4)
-        # The ten distinct moments as (B, 1) columns (one Split in the graph rather than a Gather per element).
-        m = mom.flatten(1).split(1, dim=1)
-        sw = m[0]
+        f = torch.stack([xi, eta, e], 1)  # (B, 3, K)
+        sw = w.sum(1, keepdim=True)
         s = torch.clamp(sw, min=EPS_WEIGHT)
-        xm, ym, em = m[1] / s, m[2] / s, m[3] / s
+        wn = (w / s)[:, :, None]  # (B, K, 1)
+        mu = f @ wn  # (B, 3, 1)
+        fc = f - mu
+        mom = (fc * wn.transpose(1, 2)) @ fc.transpose(1, 2)  # (B, 3, 3) weighted central moments
+        # The means and the six distinct moments as (B, 1) columns (one Split each rather than a Gather per element).
+        xm, ym, em = mu.flatten(1).split(1, dim=1)
+        m = mom.flatten(1).split(1, dim=1)
         mean = torch.cat([xm, ym], 1)
-        cxx, cxy, cxe = m[5] / s - xm * xm, m[6] / s - xm * ym, m[7] / s - xm * em
-        cyy, cye, cee = m[10] / s - ym * ym, m[11] / s - ym * em, m[15] / s - em * em
+        cxx, cxy, cxe, cyy, cye, cee = m[0], m[1], m[2], m[4], m[5], m[8]
         # The step solves the 2 x 2 system with a small ridge (Levenberg-Marquardt): along a direction a short arc
         # leaves loose (variance of xi or eta below ~RIDGE, arcs under ~70 deg) the step shrinks instead of
         # amplifying float32 rounding into pixels; the information below keeps the unridged moments.
@@ -270,7 +296,12 @@ class LimbRefiner(nn.Module):
         fx = self.intrinsics[0]
         resid = torch.clamp(cee - (u * torch.cat([cxe, cye], 1)).sum(1, keepdim=True), min=0.0)
         resid = resid + (RESID_FLOOR_PX / fx) ** 2 * tan2
+        # Effective pixel count, divided by how often one pooled pixel is picked: on a limb shorter than RAYS
+        # pooled pixels (radius below pool RAYS / 2 pi, 81 px here) neighbouring rays pick the same pixels, which
+        # the weights would count as independent evidence.
+        _, re = self.limb_circle(circle)
         n_eff = sw * sw / ((w * w).sum(1, keepdim=True) + EPS_WEIGHT**2)
+        n_eff = n_eff * torch.clamp(re * (2.0 * math.pi / (self.pool * RAYS)), max=1.0)
         # Covariance of (u_x, u_y, u_0): (residual variance per effective pixel) times the inverse of the normal
         # matrix, in the centred form [[C^-1, -C^-1 m], [-m^T C^-1, 1 + m^T C^-1 m]] (m the means of xi, eta; C
         # their 2 x 2 covariance with the step's ridge, so that a frame without a limb gets C^-1 = I / RIDGE, not
@@ -299,21 +330,15 @@ class LimbRefiner(nn.Module):
         return new, stat, arc_cov, mean
 
     def evidence(self, pooled: torch.Tensor, coarse: torch.Tensor):
-        """The unrolled fits from ``coarse``: (the fit's circle ``(B, 3)``, its statistical and arc covariances
-        ``(B, 3, 3)``), see :meth:`fit`."""
-        table, g, inside = self.sample(self.gradient(pooled), coarse)
-        circle = coarse
-        for band in self.bands_px[:-1]:
-            circle = self.fit(table, self.weights(table, g, inside, circle, band), circle, 2.0 * band)
-        band = self.bands_px[-1]
-        w = self.weights(table, g, inside, circle, band)
-        circle, stat, arc_cov, arc = self.fit(table, w, circle, 2.0 * band, terms=True)
+        """The unrolled fits from ``coarse`` (a circle :meth:`plausible` has clamped): (the fit's circle ``(B, 3)``
+        after the bias correction, its statistical and arc covariances ``(B, 3, 3)``, see :meth:`fit`)."""
+        circle, stat, arc_cov, arc = self.arc_evidence(pooled, coarse)
         return circle - bias_features(arc) @ self.bias_coefficients, stat, arc_cov
 
     def arc_evidence(self, pooled: torch.Tensor, coarse: torch.Tensor):
-        """As :meth:`evidence` without the bias correction, plus the arc's weighted centroid ``(B, 2)`` (relative
-        to the circle's centre, in radii) from which the correction is fitted."""
-        table, g, inside = self.sample(self.gradient(pooled), coarse)
+        """As :meth:`evidence` without the bias correction, plus the arc's weighted centroid ``(B, 2)``
+        (relative to the circle's centre, in radii) from which the correction is fitted."""
+        table, g, inside = self.sample(pooled, coarse)
         circle = coarse
         for band in self.bands_px[:-1]:
             circle = self.fit(table, self.weights(table, g, inside, circle, band), circle, 2.0 * band)
@@ -324,6 +349,7 @@ class LimbRefiner(nn.Module):
         """Normalised image pooled by ``pool`` ``(B, 1, H / p, W / p)``, coarse circle ``(B, 3)`` px and its
         log-variance ``(B, 3)`` -> (refined circle ``(B, 3)`` px, its covariance ``(B, 3, 3)`` px^2, the fit's own
         circle ``(B, 3)``, the fit's arc covariance ``(B, 3, 3)`` px^2 per px^2, see :meth:`fit`)."""
+        coarse = self.plausible(coarse)
         circle, stat, arc_cov = self.evidence(pooled, coarse)
         mean, cov = self.combine(coarse, coarse_log_var, circle, self.fit_covariance(stat))
         return mean, cov, circle, self.fit_covariance(arc_cov, calibrated=False)

@@ -54,6 +54,15 @@ BIAS_FRAMES = 2000
 BEST = "checkpoints/best.pt"
 
 
+def bias_frames(train_idx: np.ndarray, count: int = BIAS_FRAMES) -> np.ndarray:
+    """``count`` training indices evenly spaced over the whole training list (all of it when shorter), on which the
+    limb refinement's bias correction is fitted."""
+    train_idx = np.asarray(train_idx)
+    if len(train_idx) <= count:
+        return train_idx
+    return train_idx[np.unique(np.round(np.linspace(0, len(train_idx) - 1, count)).astype(np.int64))]
+
+
 @dataclass(frozen=True)
 class TrainOptions:
     """Options of one training run (the ``marsopnav train`` flags); :meth:`validate` names the first bad one."""
@@ -337,15 +346,13 @@ def train(opts: TrainOptions, console=None) -> TrainResult:
         model.set_calibration(cfg.calibration_log_var)  # the raw head: calibration is fitted again below
         say(f"weights from {opts.init}")
     prepared = prepare_images(model, samples.images)
+    bias_idx = bias_frames(train_idx)
     keep_raw = {
         "val": [samples.images[i] for i in val_idx[: opts.parity_images]],
         "train": [samples.images[i] for i in train_idx[:64]],
         "val_all": [samples.images[i] for i in val_idx] if model.refiner is not None else [],
-        "bias": [samples.images[i] for i in train_idx[:: max(1, len(train_idx) // BIAS_FRAMES)][:BIAS_FRAMES]]
-        if model.refiner is not None
-        else [],
+        "bias": [samples.images[i] for i in bias_idx] if model.refiner is not None else [],
     }
-    bias_idx = train_idx[:: max(1, len(train_idx) // BIAS_FRAMES)][:BIAS_FRAMES]
     samples.images = []  # the prepared copy is what training reads; free the raw frames
     model = model.to(device)
     labels = samples.labels
@@ -484,8 +491,9 @@ def train(opts: TrainOptions, console=None) -> TrainResult:
     model = model.cpu().eval()
     refinement = None
     if model.refiner is not None:
+        episodes = np.stack([samples.meta["dataset"][val_idx], samples.meta["episode"][val_idx]], 1)
         refinement = calibrate_refinement(
-            model, keep_raw["val_all"], labels[val_idx], keep_raw["bias"], labels[bias_idx], say
+            model, keep_raw["val_all"], labels[val_idx], keep_raw["bias"], labels[bias_idx], say, episodes
         )
         cfg = model.config
     torch.save({"config": cfg.to_json(), "model": model.state_dict()}, out / "model.pt")
@@ -548,6 +556,7 @@ def train(opts: TrainOptions, console=None) -> TrainResult:
             "sigma_scale": dict(zip(LABELS, scales)),
             "before": before,
             "after": after,
+            "after_grading": "in sample: the scales were fitted on these validation frames",
         },
         "refinement": refinement and {k: v for k, v in refinement.items() if k != "metrics"},
         "notes": samples.notes,
@@ -578,12 +587,27 @@ def _refine_evidence(model: MarsNet, images, batch: int = 32):
     return [np.concatenate(p) for p in zip(*parts)]
 
 
-def calibrate_refinement(model: MarsNet, val_images, val_labels, bias_images, bias_labels, say=print) -> dict:
+def calibrate_refinement(
+    model: MarsNet, val_images, val_labels, bias_images, bias_labels, say=print, val_episodes=None
+) -> dict:
     """Fit the limb refinement's bias correction on training frames (``bias_images``, raw ``(H, W)`` DN, and their
     labels ``(N, 3)``; :func:`marsopnav.model.calibration.fit_bias_correction`), then its error model and output
     offsets on the validation frames (:func:`marsopnav.model.calibration.fit_refinement_error_model`); set them on
-    ``model`` and return the model card's ``refinement`` section with the validation metrics."""
-    from .calibration import calibration_summary, combine_gaussian, fit_bias_correction, fit_refinement_error_model
+    ``model`` and return the model card's ``refinement`` section.
+
+    Its ``metrics`` are out of sample (``val_episodes``, one (dataset, episode) row per validation frame: the
+    episodes split into two halves, each half graded with the error model fitted on the other,
+    :func:`marsopnav.model.calibration.cross_fitted_outputs`); ``metrics_in_sample`` grade the shipped error model,
+    fitted on all validation frames, on those same frames. Without ``val_episodes`` every frame is its own episode.
+    """
+    from .calibration import (
+        calibration_summary,
+        cross_fitted_outputs,
+        episode_halves,
+        fit_bias_correction,
+        fit_refinement_error_model,
+        refined_outputs,
+    )
     from .refine import bias_features
 
     t0 = time.perf_counter()
@@ -593,7 +617,8 @@ def calibrate_refinement(model: MarsNet, val_images, val_labels, bias_images, bi
     arc_var = np.diagonal(arc_cov, axis1=1, axis2=2)
     fit = fit - bias_features(arc) @ bias
     truth = np.asarray(val_labels, dtype=np.float64)
-    em = fit_refinement_error_model(truth, coarse, np.exp(coarse_lv), fit, stat, arc_var)
+    evidence = (coarse, np.exp(coarse_lv), fit, stat, arc_var)
+    em = fit_refinement_error_model(truth, *evidence)
     model.set_refine_calibration(
         em["noise_scale"],
         em["floor_px2"],
@@ -602,26 +627,41 @@ def calibrate_refinement(model: MarsNet, val_images, val_labels, bias_images, bi
         em["output_floor_px2"],
         em["output_arc_px2"],
     )
-    mean, cov = combine_gaussian(coarse, np.exp(coarse_lv), fit, em["noise_scale"] * stat + np.diag(em["floor_px2"]))
-    var = np.diagonal(cov, axis1=1, axis2=2) + np.asarray(em["output_floor_px2"])
-    var = var + np.asarray(em["output_arc_px2"]) * arc_var
-    lv = np.log(np.clip(var, 1e-8, None)) + np.asarray(em["calibration_log_var"])
-    err = mean - truth
-    seconds = time.perf_counter() - t0
+    halves = episode_halves(np.arange(len(truth)) if val_episodes is None else val_episodes)
+
+    def graded(mean, lv):
+        err = mean - truth
+        return {
+            "val_rmse_px": dict(zip(LABELS, rmse_px(err))),
+            "val_median_abs_error_px": dict(zip(LABELS, np.median(np.abs(err), axis=0).tolist())),
+            "val_calibration": calibration_summary(err, lv),
+        }
+
+    in_sample = {"grading": "in sample: the shipped error model on the frames it was fitted to"}
+    in_sample.update(graded(*refined_outputs(em, *evidence)))
+    if np.all(np.bincount(halves, minlength=2) > 0):
+        out_of_sample = {
+            "grading": "out of sample: each half of the validation episodes with the error model fitted on the other",
+            **graded(*cross_fitted_outputs(truth, *evidence, halves)),
+        }
+    else:  # one validation episode: nothing to grade out of sample
+        out_of_sample = {**in_sample, "grading": "in sample: a single validation episode"}
     metrics = {
-        "val_rmse_px": dict(zip(LABELS, rmse_px(err))),
-        "val_median_abs_error_px": dict(zip(LABELS, np.median(np.abs(err), axis=0).tolist())),
+        **out_of_sample,
         "val_fit_only_rmse_px": dict(zip(LABELS, rmse_px(fit - truth))),
         "val_fit_only_median_abs_error_px": dict(zip(LABELS, np.median(np.abs(fit - truth), axis=0).tolist())),
-        "val_calibration": calibration_summary(err, lv),
     }
+    seconds = time.perf_counter() - t0
     say(
         f"limb refinement on {len(truth)} validation frames ({seconds:.0f} s): RMSE x, y, r "
         f"{', '.join(f'{v:.2f}' for v in metrics['val_rmse_px'].values())} px (coarse "
         f"{', '.join(f'{v:.2f}' for v in rmse_px(coarse - truth))}), error model: statistical x "
         f"{em['noise_scale']:.3g}, floor {math.sqrt(em['floor_px2'][0]):.2f} px, bias correction fitted on "
-        f"{len(bias_labels)} training frames; within 1 sigma "
-        f"{', '.join(f'{100 * c:.0f} %' for c in metrics['val_calibration']['within_1_sigma'])}"
+        f"{len(bias_labels)} training frames; within 1 / 2 sigma out of sample "
+        f"{', '.join(f'{100 * c:.0f}' for c in metrics['val_calibration']['within_1_sigma'])} / "
+        f"{', '.join(f'{100 * c:.0f}' for c in metrics['val_calibration']['within_2_sigma'])} %, in sample "
+        f"{', '.join(f'{100 * c:.0f}' for c in in_sample['val_calibration']['within_1_sigma'])} / "
+        f"{', '.join(f'{100 * c:.0f}' for c in in_sample['val_calibration']['within_2_sigma'])} %"
     )
     return {
         "method": "gradient-weighted horizon fit on the limb (model/refine.py), combined with the coarse circle",
@@ -637,8 +677,10 @@ def calibrate_refinement(model: MarsNet, val_images, val_labels, bias_images, bi
         "bias_px": bias.tolist(),
         "bias_frames": int(len(bias_labels)),
         "frames": int(len(truth)),
+        "cross_fit_halves_frames": [int((halves == h).sum()) for h in (0, 1)],
         "seconds": seconds,
         "metrics": metrics,
+        "metrics_in_sample": in_sample,
     }
 
 
