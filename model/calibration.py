@@ -102,8 +102,12 @@ def fit_bias_correction(truth: np.ndarray, fit: np.ndarray, features: np.ndarray
     return coef
 
 
-#: Grid of the outputs' arc term: the variance (px^2) of an edge error common to the arc.
-ARC_VARIANCES_PX2 = (0.0, 0.01, 0.03, 0.1, 0.3, 1.0, 3.0)
+#: Grids of the outputs' arc term ``c v_arc^p``: the coefficient ``c`` (for ``p = 1`` the variance, px^2, of an edge
+#: error common to the arc) and the power ``p``. ``p = 2`` lets the sigma grow with the square of the arc's geometric
+#: amplification: on the validation split the thin crescents' errors grow faster with it than linearly (heavier tails
+#: than ``p = 1`` can follow: within 2 sigma 93 % there against 92 %).
+ARC_VARIANCES_PX2 = (0.0, 1e-4, 3e-4, 1e-3, 3e-3, 0.01, 0.03, 0.1, 0.3, 1.0, 3.0)
+ARC_POWERS = (1.0, 2.0)
 
 
 def fit_refinement_error_model(
@@ -120,15 +124,16 @@ def fit_refinement_error_model(
     1. The weights of fit and coarse circle: for each pair of a factor ``k`` on the fit's statistical covariance and
        a floor ``f`` (the same variance added to each output), the fit is combined with the coarse circle; the pair
        whose combined circle has the smallest median error (summed over x, y, r; ties to the smaller RMSE) wins.
-    2. The sigmas of the combined circle, per output: a variance floor ``f_out^2``, an arc term ``c`` times the fit's
-       arc variance ``fit_arc_var`` (``(N, 3)``: what an edge error of 1 px common to the arc does to this frame's
-       circle, large for short arcs) and a scale ``s`` (``sigma' = s sqrt(sigma^2 + f_out^2 + c v_arc)``,
+    2. The sigmas of the combined circle, per output: a variance floor ``f_out^2``, an arc term ``c v_arc^p`` of the
+       fit's arc variance ``v_arc`` (``fit_arc_var``, ``(N, 3)``: what an edge error of 1 px common to the arc does to
+       this frame's circle, large for short arcs) and a scale ``s`` (``sigma' = s sqrt(sigma^2 + f_out^2 + c
+       v_arc^p)``,
        :func:`fit_sigma_scale`) whose z-scores come closest to the Gaussian 1- and 2-sigma coverages (ties to the
        smaller NLL). A scale alone cannot match both coverages: the errors of thin crescents are systematic, not the
        noise the fit's residual measures, and grow with the arc's shortness.
 
-    Returns ``noise_scale``, ``floor_px2`` (3), ``output_floor_px2`` (3), ``output_arc_px2`` (3),
-    ``calibration_log_var`` (3: 2 ln s) and the search table of step 1.
+    Returns ``noise_scale``, ``floor_px2`` (3), ``output_floor_px2`` (3), ``output_arc_px2`` (3: ``c``),
+    ``output_arc_power`` (3: ``p``), ``calibration_log_var`` (3: 2 ln s) and the search table of step 1.
     """
     truth = np.asarray(truth, dtype=np.float64)
     best, table = None, []
@@ -145,28 +150,32 @@ def fit_refinement_error_model(
     mean, cov = combine_gaussian(coarse, coarse_var, fit, k * fit_stat_cov + np.eye(3)[None] * f * f)
     err = mean - truth
     var = np.clip(np.diagonal(cov, axis1=1, axis2=2), 1e-12, None)
-    floors, arcs, scales = [], [], []
+    floors, arcs, powers, scales = [], [], [], []
+    arc_var = np.asarray(fit_arc_var, dtype=np.float64)
     for i in range(3):
         choice = None
-        for fo in (0.0, *FLOOR_SIGMAS_PX):
-            for c in ARC_VARIANCES_PX2:
-                v = var[:, i] + fo * fo + c * fit_arc_var[:, i]
-                z = err[:, i] / np.sqrt(v)
-                sc = fit_sigma_scale(z)
-                zs = z / sc
-                cost = (coverage(zs, 1.0) - COVERAGE_1SIGMA) ** 2 + (coverage(zs, 2.0) - COVERAGE_2SIGMA) ** 2
-                nll = float(gaussian_nll(err[:, i], np.log(v * sc * sc)))
-                key = (round(float(cost), 4), nll)
-                if choice is None or key < choice[0]:
-                    choice = (key, fo, c, sc)
+        for pw in ARC_POWERS:
+            for fo in (0.0, *FLOOR_SIGMAS_PX):
+                for c in ARC_VARIANCES_PX2:
+                    v = var[:, i] + fo * fo + c * arc_var[:, i] ** pw
+                    z = err[:, i] / np.sqrt(v)
+                    sc = fit_sigma_scale(z)
+                    zs = z / sc
+                    cost = (coverage(zs, 1.0) - COVERAGE_1SIGMA) ** 2 + (coverage(zs, 2.0) - COVERAGE_2SIGMA) ** 2
+                    nll = float(gaussian_nll(err[:, i], np.log(v * sc * sc)))
+                    key = (round(float(cost), 4), nll)
+                    if choice is None or key < choice[0]:
+                        choice = (key, fo, c, pw, sc)
         floors.append(choice[1] ** 2)
         arcs.append(choice[2])
-        scales.append(choice[3])
+        powers.append(choice[3])
+        scales.append(choice[4])
     return {
         "noise_scale": k,
         "floor_px2": [f * f] * 3,
         "output_floor_px2": floors,
         "output_arc_px2": arcs,
+        "output_arc_power": powers,
         "calibration_log_var": [2.0 * math.log(sc) for sc in scales],
         "search": table,
     }
@@ -179,7 +188,7 @@ def refined_outputs(error_model: dict, coarse, coarse_var, fit, fit_stat_cov, fi
     em = error_model
     mean, cov = combine_gaussian(coarse, coarse_var, fit, em["noise_scale"] * fit_stat_cov + np.diag(em["floor_px2"]))
     var = np.diagonal(cov, axis1=1, axis2=2) + np.asarray(em["output_floor_px2"])
-    var = var + np.asarray(em["output_arc_px2"]) * np.asarray(fit_arc_var)
+    var = var + np.asarray(em["output_arc_px2"]) * np.asarray(fit_arc_var) ** np.asarray(em["output_arc_power"])
     return mean, np.log(np.clip(var, 1e-8, None)) + np.asarray(em["calibration_log_var"])
 
 

@@ -49,8 +49,11 @@ class MarsNetConfig:
     refine_floor_px2: tuple[float, float, float] = (0.0, 0.0, 0.0)
     refine_calibration_log_var: tuple[float, float, float] = (0.0, 0.0, 0.0)
     refine_output_floor_px2: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    #: Variance (px^2) of an edge error common to the arc, times the fit's arc covariance, added per output.
+    #: The coefficient of the arc term added to each output's variance, ``c v_arc^p`` with ``v_arc`` the fit's arc
+    #: covariance (:func:`marsopnav.model.calibration.fit_refinement_error_model`; px^2 for ``p = 1``).
     refine_output_arc_px2: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    #: The power of the fit's arc variance in that term (1 or 2, fitted on the validation split).
+    refine_output_arc_power: tuple[float, float, float] = (1.0, 1.0, 1.0)
     #: The learned bias correction of the fit, ``(9, 3)`` px (:func:`marsopnav.model.refine.bias_features`); empty:
     #: none.
     refine_bias_px: tuple = ()
@@ -107,6 +110,7 @@ class MarsNetConfig:
         d["refine_floor_px2"] = list(self.refine_floor_px2)
         d["refine_output_floor_px2"] = list(self.refine_output_floor_px2)
         d["refine_output_arc_px2"] = list(self.refine_output_arc_px2)
+        d["refine_output_arc_power"] = list(self.refine_output_arc_power)
         d["refine_bias_px"] = [list(row) for row in self.refine_bias_px]
         d["intrinsics_px"] = None if self.intrinsics_px is None else list(self.intrinsics_px)
         return d
@@ -129,6 +133,7 @@ class MarsNetConfig:
             "refine_floor_px2",
             "refine_output_floor_px2",
             "refine_output_arc_px2",
+            "refine_output_arc_power",
             "intrinsics_px",
         ):
             if d.get(k) is not None:

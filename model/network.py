@@ -144,7 +144,8 @@ class MarsNet(nn.Module):
             return self.forward_prepared(self.prepare(raw_dn))
         mean, cov, _, arc_cov, coarse, coarse_lv = self.refine_parts(raw_dn)
         var = torch.diagonal(cov, dim1=1, dim2=2) + self.refine_output_floor
-        var = torch.clamp(var + self.refine_output_arc * torch.diagonal(arc_cov, dim1=1, dim2=2), min=1e-8)
+        arc = torch.pow(torch.diagonal(arc_cov, dim1=1, dim2=2), self.refine_output_arc_power)
+        var = torch.clamp(var + self.refine_output_arc * arc, min=1e-8)
         return mean, torch.log(var) + self.refine_log_var_offset, coarse, coarse_lv
 
     def refine_parts(self, raw_dn: torch.Tensor):
@@ -179,16 +180,26 @@ class MarsNet(nn.Module):
         return pooled, coarse, coarse_lv
 
     def set_refine_calibration(
-        self, noise_scale: float, floor_px2, calibration_log_var, bias=None, output_floor_px2=None, output_arc=None
+        self,
+        noise_scale: float,
+        floor_px2,
+        calibration_log_var,
+        bias=None,
+        output_floor_px2=None,
+        output_arc=None,
+        output_arc_power=None,
     ) -> None:
-        """The refinement's error model, its outputs' calibration (log-variance offsets, ``output_floor_px2``) and
-        (``bias``, ``(9, 3)`` px) its learned bias correction (see the config); None keeps the config's."""
+        """The refinement's error model, its outputs' calibration (log-variance offsets, ``output_floor_px2``, the
+        arc term's coefficient and power) and (``bias``, ``(9, 3)`` px) its learned bias correction (see the
+        config); None keeps the config's."""
         cal = tuple(float(v) for v in calibration_log_var)
         floor = tuple(float(v) for v in floor_px2)
         out_floor = tuple(
             float(v) for v in (self.config.refine_output_floor_px2 if output_floor_px2 is None else output_floor_px2)
         )
         out_arc = tuple(float(v) for v in (self.config.refine_output_arc_px2 if output_arc is None else output_arc))
+        power = self.config.refine_output_arc_power if output_arc_power is None else output_arc_power
+        power = tuple(float(v) for v in power)
         bias = self.config.refine_bias_px if bias is None else tuple(tuple(float(v) for v in row) for row in bias)
         self.config = dataclasses.replace(
             self.config,
@@ -198,6 +209,7 @@ class MarsNet(nn.Module):
             refine_bias_px=bias,
             refine_output_floor_px2=out_floor,
             refine_output_arc_px2=out_arc,
+            refine_output_arc_power=power,
         )
         with torch.no_grad():
             if bias:
@@ -208,10 +220,12 @@ class MarsNet(nn.Module):
             self.refine_log_var_offset.copy_(torch.tensor(cal))
             self.refine_output_floor.copy_(torch.tensor(out_floor))
             self.refine_output_arc.copy_(torch.tensor(out_arc))
+            self.refine_output_arc_power.copy_(torch.tensor(power))
         else:
             self.register_buffer("refine_log_var_offset", torch.tensor(cal), persistent=False)
             self.register_buffer("refine_output_floor", torch.tensor(out_floor), persistent=False)
             self.register_buffer("refine_output_arc", torch.tensor(out_arc), persistent=False)
+            self.register_buffer("refine_output_arc_power", torch.tensor(power), persistent=False)
 
     def set_calibration(self, calibration_log_var) -> None:
         """Replace the calibration offsets (natural log of the variance scale per output)."""

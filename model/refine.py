@@ -88,8 +88,9 @@ variance capped at ``MAX_FIT_VARIANCE_PX2``. It is combined with the coarse circ
 has no Inverse op): a well-lit limb dominates, and a frame without evidence (``N_eff`` -> 0: an empty frame, a limb
 outside the annulus) returns the coarse circle and its sigmas, never a NaN. ``k`` and ``f`` are chosen on the
 validation split for the combined circle's accuracy, then each output's sigma gets its own calibration there: a
-variance floor, a term proportional to the fit's arc covariance (an edge error common to the arc, amplified by a
-short arc) and a scale, fitted to the 1- and 2-sigma coverages
+variance floor, a term ``c v_arc^p`` in the fit's arc variance (an edge error common to the arc, amplified by a short
+arc; ``p`` 1 or 2, since the thin crescents' errors grow faster than linearly with it) and a scale, fitted to the
+1- and 2-sigma coverages
 (``marsopnav.model.calibration.fit_refinement_error_model``). So the sigmas follow each image's arc (the normal
 matrix), edge width and noise (the residual).
 """

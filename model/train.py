@@ -626,6 +626,7 @@ def calibrate_refinement(
         bias.tolist(),
         em["output_floor_px2"],
         em["output_arc_px2"],
+        em["output_arc_power"],
     )
     halves = episode_halves(np.arange(len(truth)) if val_episodes is None else val_episodes)
 
@@ -674,6 +675,7 @@ def calibrate_refinement(
         "calibration_log_var": em["calibration_log_var"],
         "output_floor_px2": em["output_floor_px2"],
         "output_arc_px2": em["output_arc_px2"],
+        "output_arc_power": em["output_arc_power"],
         "bias_px": bias.tolist(),
         "bias_frames": int(len(bias_labels)),
         "frames": int(len(truth)),
