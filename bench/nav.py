@@ -6,6 +6,8 @@ Datasets (render them first, under ``nice``, in the background):
     nice -n 10 .venv/bin/marsopnav render bench/nav-cmos-space.toml --out out/paper-reference-cmos  # physical
     nice -n 10 .venv/bin/marsopnav render bench/nav-calib-seq-basilisk.toml --out out/nav-calib-seq-basilisk
     nice -n 10 .venv/bin/marsopnav render bench/nav-calib-seq-cmos.toml --out out/nav-calib-seq-cmos
+    nice -n 10 .venv/bin/marsopnav render bench/nav-calib-seq-basilisk-far.toml --out out/nav-calib-seq-basilisk-far
+    nice -n 10 .venv/bin/marsopnav render bench/nav-calib-seq-cmos-far.toml --out out/nav-calib-seq-cmos-far
 
     .venv/bin/python bench/nav.py [--runs 10] [--reference DIR] [--cmos DIR] [--limit N] [--peer PYTHON]
 
@@ -14,14 +16,17 @@ For each dataset present, on the same frames, the per-image latency of each meas
 ``nav.evaluate.PAPER_UKF``) and, through our filter (two-body + J2, each method's calibrated error model:
 ``nav.errormodel``), ``hough``, ``hough-tuned``, ``limb`` and ``cnn`` (when a model is shipped). The limb's edge
 offset and every error model are calibrated on sequences of other orbits with the same camera and sensor
-(``bench/nav-calib-seq-*.toml``, rendered as above), never on the evaluated one. Checks (the issue's targets):
+(``bench/nav-calib-seq-*.toml``, the 8-orbit and the 16-orbit far set pooled where rendered, as above), never on
+the evaluated one. Checks (the issue's targets):
 ``hough-paper`` within a factor 1.5 of the paper's 1.60 % / 3.8 %; the best of our methods <= 0.3 % position and
 <= 1.0 % velocity RMS; NEES inside its single-run 95 % interval for at least 90 % of the (run, step) pairs for
 each of our methods (``nav.consistency``). Prints a table and writes ``bench/results/nav.json`` and a full
 nav-eval report per dataset under ``out/nav-bench/``. With ``--peer`` (a Python with
 ``pip install bsk bsk-opnav``, never a project dependency) Basilisk's own houghCircles -> pixelLineConverter ->
 relativeODuKF run on 8-bit PNGs of the same frames (``bench/nav_basilisk_peer.py``: Basilisk's ``BSK_OpNavFsw.py``
-settings with the paper's noiseSF 5) and print beside ours, with the ratio of our vote count to Basilisk's.
+settings with the paper's noiseSF 5) and print beside ours, with the ratio of our vote count to Basilisk's and
+the NEES of relativeODuKF's own covariance. Also printed per dataset: the third-body acceleration our filter leaves
+out and the process noise it would imply (``unmodelled_acceleration``).
 """
 
 from __future__ import annotations

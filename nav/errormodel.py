@@ -29,16 +29,31 @@ exp(-dt / tau)``, ``E[u u^T] = (1 - phi^2) Sigma_b`` (the exact discretization o
 Jacobian (km per px).
 
 Calibration (method of moments, :func:`fit_error_model`) of ``e'``, on sequences of one cadence ``dt``: the lag
-moments about zero ``M_j = mean(e'_k e'_(k+j)^T)`` over pairs of valid frames ``j`` steps apart in one episode,
-``j = 0 .. max_lag``. About zero, not about the sample mean: the model's errors have zero mean, so a constant
-offset belongs to ``Sigma_c`` (a bias the filter has to estimate). For a trial ``tau`` the model
-``M_j = Sigma_c + rho_j Sigma_b`` (``rho_j = exp(-j dt / tau)``, ``j >= 1``) is a linear least-squares fit per
-element; ``tau`` (between ``dt`` and ``max_lag dt``, a log grid) minimizes its residual; ``Sigma_w = M_0 - Sigma_c
-- Sigma_b``. Each covariance is symmetrized and projected on the positive semi-definite cone with a floor of
-``floor`` (no direction is taken as error-free). Gross failures (a frame at the edge of an eclipse whose lit limb
-is a sliver can err by 100 px) would dominate second moments: frames with ``|e'|^2 > s^2 chi2.ppf(gate, 3)``,
-``s^2 = median |e'|^2 / median chi2(3)`` (a robust scale), are left out, the same gate the filter applies to its
-innovations.
+moments about zero ``M_j = mean(e'_k e'_(k+j)^T)`` over pairs of valid frames ``j`` steps apart in one episode, ``j
+= 0 .. max_lag``. About zero, not about the sample mean: the model's errors have zero mean, so a constant offset
+belongs to ``Sigma_c`` (a bias the filter has to estimate). For a trial ``tau`` the model ``M_j = Sigma_c + rho_j
+Sigma_b`` (``rho_j = exp(-j dt / tau)``, ``j >= 1``) is a linear least-squares fit per element; ``tau`` (between
+``dt`` and ``max_lag dt``, a log grid) minimizes its residual; the white part comes from neighbouring frames,
+``Sigma_w = M_0 - sym(M_1) - (1 - rho_1) Sigma_b`` (``M_0 - M_1`` is the white variance plus the Gauss-Markov step
+over one cadence), not from the exponential's extrapolation to lag 0 (``M_0 - Sigma_c - Sigma_b``), which credits to
+the bias whatever decorrelates faster than one exponential can follow and so leaves the filter too little white
+noise: its innovations then alternate (lag-1 autocorrelation -0.2 to -0.4 for the limb). Each covariance is
+symmetrized and projected on the positive semi-definite cone with a floor of ``floor`` (no direction is taken as
+error-free). Gross failures (a frame at the edge of an eclipse whose lit limb is a sliver can err by 100 px) would
+dominate second moments: frames with ``|e'|^2 > s^2 chi2.ppf(gate, 3)``, ``s^2 = median |e'|^2 / median chi2(3)`` (a
+robust scale), are left out, the same gate the filter applies to its innovations.
+
+The slow parts are known only roughly: an arc of a few hours holds about one sample of the constant and a few of the
+Gauss-Markov bias, so ``Sigma_c`` and ``Sigma_b`` from ``n`` arcs scatter like a chi-square variance estimate with
+about ``n`` degrees of freedom (``n`` is a lower bound for ``Sigma_b``). Both are scaled to their one-sided upper
+``confidence`` bound, ``n / chi2.ppf(1 - confidence, n)`` (1.73 for 24 arcs at 95 %; 2.9 for 8): a filter that must
+not be overconfident takes the largest slow error the calibration leaves plausible. Chosen by leave-one-arc-out
+cross-validation on the 24 Basilisk-sensor calibration arcs (fit on 23, filter the 24th; never the evaluated
+sequence): fraction of NEES in its 95 % interval 0.46 / 0.68 / 0.71 / 0.59 (limb / hough-tuned / hough / cnn) with
+the moment estimates as they are, 0.59 / 0.69 / 0.70 / 0.65 with the bound; a Gauss-Markov lag bound of 100 images
+instead of 60 (0.43 / 0.54 / 0.72 / 0.61) and a smooth quadratic phase scale (0.45 / 0.68 / 0.68 / 0.65) did not
+help. With the bound, the white part from neighbouring frames (above) instead of the extrapolation gives 0.71 / 0.70
+/ 0.70 / 0.65 (the CNN's white part is its own covariance either way).
 """
 
 from __future__ import annotations
@@ -197,10 +212,12 @@ def fit_error_model(
     floor: float = 1e-4,
     gate_probability: float = 0.9999,
     phase_degree: int | None = None,
+    confidence: float | None = 0.95,
 ) -> ErrorModel:
     """The phase scale and the Gauss-Markov + white model of one method's normalized Sun-aligned circle errors
     ``(N, 3)`` with each frame's phase angle ``phase_deg`` (module docstring; ``floor``: the smallest eigenvalue
-    kept in either covariance).
+    kept in either covariance; ``confidence``: the slow parts' covariances are taken at that one-sided upper
+    confidence bound, module docstring; None: the moment estimates as they are).
 
     Raises :class:`marsopnav.nav.hough.NavOptionsError` when fewer than ``2 max_lag`` pairs exist at the longest
     lag (the calibration sequences are too short or hold too few valid frames)."""
@@ -229,9 +246,16 @@ def fit_error_model(
         if best is None or cost < best[0]:
             best = (cost, tau, sc, sb)
     _, tau, sc, sb = best
+    arcs = len(np.unique(np.asarray(episodes)[np.all(np.isfinite(e), axis=1)]))
+    inflate = 1.0 if confidence is None else arcs / chi2.ppf(1.0 - confidence, arcs)
     sigma_c = _psd(sc, floor)
     sigma_b = _psd(sb, floor)
-    sigma_w = np.eye(3) if white == "own" else _psd(moments[0] - sigma_c - sigma_b, floor)
+    if white == "own":
+        sigma_w = np.eye(3)
+    else:  # from the step between neighbours (module docstring), not from the fit's extrapolation to lag 0
+        rho1 = np.exp(-cadence_s / tau)
+        sigma_w = _psd(moments[0] - 0.5 * (moments[1] + moments[1].T) - (1.0 - rho1) * sigma_b, floor)
+    sigma_c, sigma_b = inflate * sigma_c, inflate * sigma_b
     return ErrorModel(
         method=method,
         bias_cov_flat=tuple(sigma_b.ravel().tolist()),

@@ -408,16 +408,13 @@ def normalized_circle_errors(track: MethodTrack, frames: list) -> np.ndarray:
     return out
 
 
-def calibrate(
-    frames: list, methods: list[str], options: EvalOptions, cnn_predictor=None, max_lag: int | None = None
-) -> dict:
+def calibrate(frames: list, methods: list[str], options: EvalOptions, cnn_predictor=None, max_lag: int = 60) -> dict:
     """Measurement models on calibration sequences (other orbits, same camera and sensor, known truth): the limb
     detector's edge offset and covariance scale (:func:`calibrate_limb`), then, with that limb, every method's
     :class:`marsopnav.nav.errormodel.ErrorModel` (``cnn``: white part its own predicted covariance; the others:
-    calibrated). ``hough-paper`` gets none (the paper's filter). ``max_lag`` (images; default two thirds of the
-    shortest episode, so that every arc gives pairs at every lag) bounds the Gauss-Markov time constant the fit can
-    find: the images' slow errors last hours, and a bound of one hour (60 lags) cut them short.
-    Returns ``{"limb": ..., "limb_options": LimbOptions, "models": {method: ErrorModel}}``."""
+    calibrated). ``hough-paper`` gets none (the paper's filter). ``max_lag`` (images) bounds the Gauss-Markov time
+    constant the fit can find (a longer bound did not help: :mod:`marsopnav.nav.errormodel`). Returns
+    ``{"limb": ..., "limb_options": LimbOptions, "models": {method: ErrorModel}}``."""
     limb_cal = calibrate_limb(frames, options.limb)
     limb = replace(options.limb, edge_offset_px=limb_cal["offset_px"], correlation_px=limb_cal["correlation_px"])
     fit_methods = [m for m in methods if m != "hough-paper"]
@@ -428,8 +425,6 @@ def calibrate(
     if not steps.size:
         raise NavOptionsError("calibration: the calibration dataset holds no sequences (episodes of one image)")
     cadence = float(np.median(steps))
-    if max_lag is None:
-        max_lag = max(1, (2 * int(min(np.unique(episodes, return_counts=True)[1]))) // 3)
     models = {}
     for m in fit_methods:
         phase = [

@@ -86,9 +86,9 @@ def markdown(summary: dict, header: str) -> str:
         f"# nav-eval: {header}",
         "",
         "| method | CAD centre RMSE / p95 px | CAD radius RMSE / p95 px | position RMS % | velocity RMS % | "
-        "paper pos / vel % | NEES in 95 % | NIS in 95 % | NEES in 95 %, run-averaged* | used / rejected / none "
-        "| ms per image |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "paper pos / vel % | NEES in 95 % | NEES below / above | NIS in 95 % | NEES in 95 %, run-averaged* "
+        "| used / rejected / none | ms per image |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for m, s in summary.items():
         paper = PAPER.get(m)
@@ -98,6 +98,7 @@ def markdown(summary: dict, header: str) -> str:
             f"| {_fmt(s['cad_radius_error_px']['rmse'])} / {_fmt(s['cad_radius_error_px']['p95'])} "
             f"| {_fmt(s['position_rms_percent'])} | {_fmt(s['velocity_rms_percent'])} "
             f"| {f'{paper[0]} / {paper[1]}' if paper else '-'} | {_fmt(s['nees_fraction_inside_95'])} "
+            f"| {_fmt(s.get('nees_fraction_below_95'))} / {_fmt(s.get('nees_fraction_above_95'))} "
             f"| {_fmt(s['nis_fraction_inside_95'])} | {_fmt(s.get('nees_fraction_inside_95_run_averaged'))} "
             f"| {meas['used']} / {meas['rejected']} / {meas['none']} "
             f"| {_fmt(s['ms_per_image']['mean'])} |"
@@ -106,7 +107,9 @@ def markdown(summary: dict, header: str) -> str:
         "",
         "Percent errors: 100 |x_est - x_true| / |x_true| per step over the steps with a valid image, RMS "
         "over all runs (REFERENCE section 1). NEES/NIS in 95 %: fraction of (run, step) values inside the "
-        "two-sided 95 % chi-square interval of one run (6 and 3 degrees of freedom). *Run-averaged: Bar-Shalom's "
+        "two-sided 95 % chi-square interval of one run (6 and 3 degrees of freedom); below / above: outside it, "
+        "too conservative / overconfident; NIS over every measurement offered, rejected ones included. "
+        "*Run-averaged: Bar-Shalom's "
         "N-run test (mean over runs against chi2(N n) / N), which assumes independent runs; these runs share the "
         "images, so it rejects even a consistent filter (nav/consistency.py).",
     ]

@@ -302,6 +302,8 @@ def test_error_model_fit_recovers_a_gauss_markov_bias_white_noise_and_the_phase_
     between 150 and 30 deg within 20 % (it is 2: a 15-deg bin holds ~400 frames but only ~10-20 correlation times,
     so each bin's RMS errs by ~10 %), and each component's slow share (Gauss-Markov plus constant) of the variance
     within 0.12 (the sampling error of a variance from ~300 correlation times is ~8 %)."""
+    from scipy.stats import chi2
+
     from marsopnav.nav.errormodel import fit_error_model
 
     rng = np.random.default_rng(11)
@@ -318,12 +320,19 @@ def test_error_model_fit_recovers_a_gauss_markov_bias_white_noise_and_the_phase_
             episodes.append(ep)
             phases.append(alpha)
             b = phi * b + rng.normal(0, sb * np.sqrt(1 - phi**2))
-    model = fit_error_model("synthetic", np.array(errors), np.array(episodes), dt, np.array(phases), max_lag=60)
+    args = ("synthetic", np.array(errors), np.array(episodes), dt, np.array(phases))
+    model = fit_error_model(*args, max_lag=60, confidence=None)
     assert tau_s / 1.5 < model.tau_s < tau_s * 1.5
     ratio = model.phase_scale(150.0) / model.phase_scale(30.0)
     assert np.allclose(ratio, 2.0, rtol=0.2)
     slow = np.diag(model.bias_cov) + np.diag(model.constant_cov)  # the fit may split a slow bias into both
     assert np.allclose(slow / (slow + np.diag(model.white_cov)), sb**2 / (sb**2 + sw**2), atol=0.12)
+    # By default the slow parts are taken at their 95 % upper bound from 20 arcs: 20 / chi2.ppf(0.05, 20) = 1.84.
+    bounded = fit_error_model(*args, max_lag=60)
+    factor = 20 / chi2.ppf(0.05, 20)
+    assert np.allclose(bounded.bias_cov, factor * model.bias_cov) and bounded.tau_s == model.tau_s
+    assert np.allclose(bounded.constant_cov, factor * model.constant_cov)
+    assert np.allclose(bounded.white_cov, model.white_cov)
 
 
 def test_basilisk_measurement_factor_enters_l_transpose_l():
