@@ -78,6 +78,57 @@ def register(app: typer.Typer) -> None:
 
         run_guarded(run)
 
+    @app.command("fit-camera")
+    def fit_camera_cmd(
+        twin_json: Path = typer.Argument(..., help="twin.json written by marsopnav twin (its pose is held)."),
+        camera: str = typer.Option("vmc", "--camera", help="Camera preset whose properties are fitted."),
+        out_file: Path = typer.Option(..., "--out", "-o", help="JSON file for the fit (the valley scan too)."),
+        contrasts: str = typer.Option(
+            "0.35,0.42,0.5", "--contrasts", help="Map contrasts rendered (comma-separated), the best one refined."
+        ),
+        valley_gammas: str = typer.Option(
+            "", "--valley", help="Response-curve exponents to scan with the rest refitted, e.g. 1.0,1.3,1.6,1.9."
+        ),
+        evaluations: int = typer.Option(120, "--evaluations", help="Nelder-Mead evaluations per run."),
+        set_: list[str] = typer.Option([], "--set", help="Override a render key of the preset (repeatable)."),
+    ):
+        """Fit the camera's response curve, PSF core, halo fraction, veiling glare, white balance and the map's
+        contrast jointly to the real frame of a twin (issue 14's targets as the cost), and write them as JSON."""
+        from marsopnav.cli import out, run_guarded
+
+        def run():
+            import json
+
+            from marsopnav.scenes.errors import UserInputError
+
+            from .camera_fit import CameraFitOptions, fit_camera, valley, write_fit
+
+            if not twin_json.is_file():
+                raise UserInputError(f"TWIN_JSON {twin_json}: no such file")
+
+            def floats(text, what):
+                try:
+                    return tuple(float(x) for x in text.split(",") if x.strip())
+                except ValueError:
+                    raise UserInputError(f"{what} {text!r}: expected comma-separated numbers") from None
+
+            options = CameraFitOptions(contrast_grid=floats(contrasts, "--contrasts"), max_evaluations=evaluations)
+            fit = fit_camera(json.loads(twin_json.read_text()), camera, set_, options, log=out.print)
+            if valley_gammas:
+                fit["valley"] = valley(fit, floats(valley_gammas, "--valley"), options)
+                for row in fit["valley"]:
+                    p = row["properties"]
+                    out.print(
+                        f"  gamma {p['response_gamma']:.2f}: cost {row['cost']:.2f}, sigma {p['psf_sigma_px']:.2f} px, "
+                        f"halo {p['halo_fraction']:.3f}, veil {p['veiling_glare']:.4f}"
+                    )
+            out_file.parent.mkdir(parents=True, exist_ok=True)
+            write_fit(out_file, fit)
+            out.print(f"best (cost {fit['cost']:.2f}): " + " ".join(fit["overrides"]))
+            out.print(f"  {out_file}")
+
+        run_guarded(run)
+
     @app.command("validate")
     def validate(
         out_dir: Path = typer.Option(..., "--out", "-o", help="Output directory for report.md and its figures."),

@@ -24,6 +24,12 @@ from .limb import Circle, edge_scans
 HALO_RINGS_PX = ((5, 10), (10, 20), (20, 40), (40, 80), (80, 10_000))
 #: Bin edges of the halo's radial profile (px from the limb; about logarithmic, for the figure).
 HALO_PROFILE_EDGES_PX = (2, 3, 4, 6, 8, 11, 16, 23, 32, 45, 64, 90, 128, 180, 256, 360)
+#: The frame's border left out of the sky statistics, px: the real VMC frame's sky is a flat 6 DN veil that falls
+#: to 0 DN over its first ~22 columns and to 3 DN over its first ~18 rows (measured: column means over rows
+#: 150-330 are 0, 0, 1, 2.8, ... 5.8, 6.0 DN at x = 0, 2, 4, 6, ... 22, 24), a shading of the frame's edge (the
+#: field stop's shadow or the detector's edge pixels) that no PSF makes. Kept in the sky, it drags the dark level
+#: (the median beyond 150 px from the limb, mostly border) from 6 to 3 DN and makes a far halo ring of it.
+FRAME_BORDER_PX = 24
 
 
 def radius_map(shape: tuple[int, int], circle: Circle) -> np.ndarray:
@@ -137,33 +143,53 @@ def colour_ratios(
     return out
 
 
-def dark_sky_mask(shape: tuple[int, int], circle: Circle, rows_ok: np.ndarray | None = None) -> np.ndarray:
-    """Where :func:`background` takes the dark level: sky beyond 150 px from the limb (beyond 40 px when that
-    leaves fewer than 100 pixels), rows flagged by ``rows_ok`` ``(H,)`` excluded; ``(H, W)`` bool."""
+def sky_pixels(shape: tuple[int, int], rows_ok: np.ndarray | None = None, border_px: int = FRAME_BORDER_PX):
+    """``(H, W)`` bool: the pixels the sky statistics use, rows flagged by ``rows_ok`` ``(H,)`` and a border of
+    ``border_px`` (:data:`FRAME_BORDER_PX`) excluded."""
     h, w = shape
-    ok = np.ones((h, w), bool) if rows_ok is None else np.broadcast_to(np.asarray(rows_ok)[:, None], (h, w))
+    ok = np.ones((h, w), bool) if rows_ok is None else np.broadcast_to(np.asarray(rows_ok)[:, None], (h, w)).copy()
+    b = int(border_px)
+    if b > 0:
+        ok[:b], ok[-b:], ok[:, :b], ok[:, -b:] = False, False, False, False
+    return ok
+
+
+def dark_sky_mask(
+    shape: tuple[int, int], circle: Circle, rows_ok: np.ndarray | None = None, border_px: int = FRAME_BORDER_PX
+) -> np.ndarray:
+    """Where :func:`background` takes the dark level: sky beyond 150 px from the limb (beyond 40 px when that
+    leaves fewer than 100 pixels), :func:`sky_pixels` only; ``(H, W)`` bool."""
+    ok = sky_pixels(shape, rows_ok, border_px)
     dist_px = (radius_map(shape, circle) - 1.0) * circle.radius_px
     far = ok & (dist_px > 150)
     return far if far.sum() >= 100 else ok & (dist_px > 40)
 
 
 def background(
-    image: np.ndarray, circle: Circle, rows_ok: np.ndarray | None = None, hot_threshold_dn: float = 10.0
+    image: np.ndarray,
+    circle: Circle,
+    rows_ok: np.ndarray | None = None,
+    hot_threshold_dn: float = 10.0,
+    black_dn: float | None = None,
+    border_px: int = FRAME_BORDER_PX,
 ) -> dict:
-    """Sky statistics of a frame ``(H, W)`` (DN): ``dark_dn`` the median sky beyond 150 px from the limb,
-    ``noise_dn`` the standard deviation of its high-pass (pixel minus its 5 x 5 median, clipped at the hot
-    threshold), ``hot_pixels`` the sky pixels above their 5 x 5 median by more than ``hot_threshold_dn``, and
-    ``halo_dn`` the mean excess over ``dark_dn`` in the rings of :data:`HALO_RINGS_PX`; with ``halo_fraction`` each
-    ring's excess over the disk's 99th-percentile level (above the dark level), and ``halo_profile`` the same
-    fraction in the finer bins of :data:`HALO_PROFILE_EDGES_PX` (``distance_px``: the bins' mean distances)."""
+    """Sky statistics of a frame ``(H, W)`` (DN), over :func:`sky_pixels` (flagged rows and the frame's border
+    left out): ``dark_dn`` the median sky beyond 150 px from the limb, ``noise_dn`` the standard deviation of its
+    high-pass (pixel minus its 5 x 5 median, clipped at the hot threshold), ``hot_pixels`` the sky pixels above
+    their 5 x 5 median by more than ``hot_threshold_dn``, and ``halo_dn`` the mean light in the rings of
+    :data:`HALO_RINGS_PX` above the reference level ``reference_dn``: the camera's black level ``black_dn`` when
+    given (all the stray light, the veil included), else ``dark_dn`` (the excess over the far sky); with
+    ``halo_fraction`` each ring's light over the disk's 99th-percentile level (above the same reference), and
+    ``halo_profile`` the same fraction in the finer bins of :data:`HALO_PROFILE_EDGES_PX` (``distance_px``: the
+    bins' mean distances)."""
     from scipy.ndimage import median_filter
 
     img = np.asarray(image, dtype=np.float64)
-    h, w = img.shape
-    ok = np.ones((h, w), bool) if rows_ok is None else np.broadcast_to(np.asarray(rows_ok)[:, None], (h, w)).copy()
+    ok = sky_pixels(img.shape, rows_ok, border_px)
     dist_px = (radius_map(img.shape, circle) - 1.0) * circle.radius_px
-    far = dark_sky_mask(img.shape, circle, rows_ok)
+    far = dark_sky_mask(img.shape, circle, rows_ok, border_px)
     dark = float(np.median(img[far])) if far.any() else float("nan")
+    ref = dark if black_dn is None else float(black_dn)
     hp = img - median_filter(img, size=5, mode="nearest")
     sky = ok & (dist_px > 20)
     hot = sky & (hp > hot_threshold_dn)
@@ -172,16 +198,18 @@ def background(
     halo = {}
     for lo, hi in HALO_RINGS_PX:
         sel = ok & (dist_px > lo) & (dist_px <= hi)
-        halo[f"{lo}-{hi if hi < 10_000 else 'inf'}"] = float(img[sel].mean() - dark) if sel.any() else None
-    level = disk - dark if np.isfinite(disk) else float("nan")
+        halo[f"{lo}-{hi if hi < 10_000 else 'inf'}"] = float(img[sel].mean() - ref) if sel.any() else None
+    level = disk - ref if np.isfinite(disk) else float("nan")
     dist, frac = [], []
     for lo, hi in zip(HALO_PROFILE_EDGES_PX[:-1], HALO_PROFILE_EDGES_PX[1:]):
         sel = ok & (dist_px > lo) & (dist_px <= hi)
         if sel.sum() >= 20:
             dist.append(float(dist_px[sel].mean()))
-            frac.append(float((img[sel].mean() - dark) / level))
+            frac.append(float((img[sel].mean() - ref) / level))
     return {
         "dark_dn": dark,
+        "reference_dn": ref,
+        "reference_is": "dark_dn (the far sky)" if black_dn is None else "the camera's black level",
         "noise_dn": float(quiet.std()) if quiet.size else float("nan"),
         "hot_pixels": int(hot.sum()),
         "sky_pixels": int(sky.sum()),

@@ -37,7 +37,7 @@ from .forward import Surface, radial_vignetting
 from .presets import camera_preset
 from .realframe import Frame, demosaic, load_frame
 from .realism import methods_table, realism_table
-from .twin import TwinOptions, TwinPsf, fit_geometry, nav_camera, psf_for_edge_width, refine_camera, twin_psf
+from .twin import TwinOptions, chain_signal, fit_geometry, nav_camera, psf_for_edge_width, refine_camera, twin_psf
 
 
 def twin_tables(
@@ -193,15 +193,6 @@ def _cnn_on_frame(image: np.ndarray, cam, model_path: str | None) -> dict:
     }
 
 
-def chain_image(
-    electrons_rgb: np.ndarray, intr, gain: float, sky_dn: float, psf: TwinPsf, sigma_px: float, vignetting: float
-) -> np.ndarray:
-    """The noiseless camera chain on a rendered ``(H, W, 3)`` electron rate: ``(3, H, W)`` DN
-    (``gain x vignetting x psf(e) + sky`` per channel, ``psf`` at core sigma ``sigma_px``)."""
-    v = radial_vignetting(intr, vignetting)
-    return np.stack([gain * psf.blur(electrons_rgb[:, :, k], sigma_px) * v + sky_dn for k in range(3)])
-
-
 def make_twin(
     image: Path,
     camera: str,
@@ -245,27 +236,22 @@ def make_twin(
     clean = np.where(rows_ok[:, None], grey, np.median(grey))
     real_width = measure.edge_spread(clean, fit.circle, angles)["width_10_90_px_median"]
     psf = twin_psf(cfg.optics, setup.optics.psf_kernel)
-    sigma_px = psf_for_edge_width(e.mean(axis=2), fit.circle, angles, real_width, psf)
-    dark_mask = measure.dark_sky_mask(grey.shape, fit.circle, rows_ok)
-    chain, chain_sd, chain_rms = refine_camera(
-        e.mean(axis=2), grey, intr, weight, dark_dn, dark_mask, psf, sigma_px, fit.camera
-    )
-
-    # The twin through the sensor: exposure from the fitted gain (DN per e-/s) times the sensor's e-/DN; the PSF the
-    # preset's with the fitted core.
+    # The camera's black level and response curve are the preset's (camera properties); the frame's sky, which the
+    # halo and the veil light, is not its black level.
     sensor = setup.sensor
+    black_dn = float(getattr(sensor, "black_offset_dn", 0))
+    gamma = float(getattr(sensor, "response_gamma", 1.0))
+    sigma_px = psf_for_edge_width(e, fit.circle, angles, real_width, psf, gamma=gamma)
+    chain = refine_camera(e, grey, intr, weight, black_dn, psf, sigma_px, fit.camera.vignetting, gamma)
+
+    # The twin through the sensor: the exposure that gives the fitted amplitude through the sensor's response; the
+    # PSF the preset's with the fitted core.
+    vmap = radial_vignetting(intr, chain.vignetting)
     optics = OpticsSetup(
-        setup.optics.distortion,
-        psf.kernel(chain.psf_sigma_px),
-        radial_vignetting(intr, chain.vignetting),
-        setup.optics.psf_name,
+        setup.optics.distortion, psf.kernel(chain.psf_sigma_px), vmap, setup.optics.psf_name, psf.veiling_glare
     )
     if sensor is not None and hasattr(sensor, "gain_e_per_dn"):
-        sensor = dataclasses.replace(
-            sensor,
-            exposure_s=float(chain.gain_dn * sensor.gain_e_per_dn),
-            black_offset_dn=max(0, int(round(chain.sky_dn))),
-        )
+        sensor = dataclasses.replace(sensor, exposure_s=chain.exposure_s(sensor.full_well_e, sensor.gain_e_per_dn))
     rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(10,)))
     shot = capture(result.electrons_per_s, result.labels, intr, optics, sensor, (0.0, 0.0, 0.0), rng)
     mosaic = np.asarray(shot.image, dtype=np.float32)
@@ -274,18 +260,20 @@ def make_twin(
     twin_rgb = demosaic(mosaic) if mosaic.ndim == 2 else np.moveaxis(mosaic, 2, 0)
     twin_grey = twin_rgb.mean(axis=0)
 
-    # A Lambert twin at the same pose, through the same (noiseless) chain: the law's shape on the Sun line.
+    # A Lambert twin at the same pose and disk flux, through the same (noiseless) chain: the law's shape on the Sun
+    # line.
     lam_cfg = RenderImageConfig.model_validate(
         apply_overrides(cfg.model_dump(mode="json"), ["scene.photometry=lambert", "render.spp=8"])
     )
     lam = build_setup(lam_cfg).render()
     le = np.asarray(lam.electrons_per_s, dtype=np.float64)
     le = le * wb if le.ndim == 3 else np.repeat(le[:, :, None], 3, axis=2)
-    lam_gain = chain.gain_dn * float(np.sum(e) / max(np.sum(le), 1e-30))
-    lambert_grey = chain_image(le, intr, lam_gain, chain.sky_dn, psf, chain.psf_sigma_px, chain.vignetting).mean(axis=0)
+    le *= float(np.sum(e) / max(np.sum(le), 1e-30))
+    lam_signal = chain_signal(le, psf, chain.psf_sigma_px, chain.gamma, chain.scale, vmap)
+    lambert_grey = chain.amplitude_dn * lam_signal.mean(axis=0) + chain.black_dn
 
     record = measurements(
-        frame, grey, twin_rgb, twin_grey, mosaic if mosaic.ndim == 2 else None, lambert_grey, fit, rows_ok
+        frame, grey, twin_rgb, twin_grey, mosaic if mosaic.ndim == 2 else None, lambert_grey, fit, rows_ok, black_dn
     )
     # The best estimate of the real frame's truth: the CAD circle of the fitted pose (the twin's own label), with the
     # horizon fit's covariance carried to pixels (centre: f sigma_xy / z; radius: its range term).
@@ -294,12 +282,13 @@ def make_twin(
         record["colour"]["white_balance_fit"] = {
             "current": [float(g) for g in wb],
             "fitted": [
-                float(wb[0] * cr["r_over_g_sites"] / ct["r_over_g_sites"]),
+                float(wb[0] * (cr["r_over_g_sites"] / ct["r_over_g_sites"]) ** (1.0 / chain.gamma)),
                 float(wb[1]),
-                float(wb[2] * cr["b_over_g_sites"] / ct["b_over_g_sites"]),
+                float(wb[2] * (cr["b_over_g_sites"] / ct["b_over_g_sites"]) ** (1.0 / chain.gamma)),
             ],
-            "how": "one fixed-point step: each gain times the real / twin ratio of its sites to G's (the ratios "
-            "are linear in the gains; quantisation and noise move them by under 1 %)",
+            "how": "one fixed-point step: each gain times the real / twin ratio of its sites to G's, to the power "
+            "1 / response_gamma (the ratios go as the gains to that power; quantisation and noise move them by "
+            "under 1 %)",
         }
     lab = result.labels
     r_cam = np.asarray(fit.geometry.r_cam_km)
@@ -375,25 +364,29 @@ def make_twin(
                 "seconds": t_fit,
             },
             "camera_fitted": {
-                "exposure_gain_dn_per_e_per_s": chain.gain_dn,
-                "sky_dn": chain.sky_dn,
-                "sky_dn_is": "the black level under the halo: the twin's dark-sky median equals the frame's",
+                "exposure_s": getattr(sensor, "exposure_s", None),
+                "amplitude_dn": chain.amplitude_dn,
+                "amplitude_scale_e_per_s": chain.scale,
+                "response_gamma": chain.gamma,
+                "black_dn": chain.black_dn,
+                "black_from": "the camera preset (held: the frame's sky is lit by the halo and the veil)",
                 "dark_dn_real": dark_dn,
                 "psf_sigma_px": chain.psf_sigma_px,
                 "psf_from": "core sigma: the real lit limb's 10-90 % width; the rest of the kernel: the preset",
                 "psf": psf.describe(chain.psf_sigma_px),
                 "vignetting_at_corner": chain.vignetting,
-                "sigma": chain_sd,
-                "exposure_s": getattr(sensor, "exposure_s", None),
+                "sigma": chain.sigma,
                 "twin_saturated_fraction": saturated,
             },
             "residuals": {
-                "noiseless_chain_rms_dn": chain_rms,
+                "noiseless_chain_rms_dn": chain.rms_dn,
                 "twin_minus_real_rms_dn": float(np.sqrt(np.mean(diff[rows_ok] ** 2))),
                 "twin_minus_real_rms_dn_lit": float(np.sqrt(np.mean(diff[lit] ** 2))),
                 "twin_minus_real_mean_dn_lit": float(np.mean(diff[lit])),
             },
             "limb_circle_px": fit.circle.as_dict(),
+            "limb_angles_rad": angles.tolist(),
+            "frame_shape_px": list(grey.shape),
             "methods": real_methods,
             "truth_estimate": truth,
             "method_errors": {"real": method_errors(real_methods, truth), "twin": method_errors(twin_methods, truth)},
@@ -455,8 +448,10 @@ def measurements(
     lambert_grey: np.ndarray,
     fit,
     rows_ok: np.ndarray,
+    black_dn: float = 0.0,
 ) -> dict:
-    """The real-versus-twin numbers of :mod:`marsopnav.fidelity.measure` (part of ``twin.json``)."""
+    """The real-versus-twin numbers of :mod:`marsopnav.fidelity.measure` (part of ``twin.json``); the halo rings
+    are measured above the camera's black level ``black_dn`` (the same camera: real and twin)."""
     circle = fit.circle
     angles = limb_angles(fit)
     clean = np.where(rows_ok[:, None], grey, np.median(grey))
@@ -474,8 +469,8 @@ def measurements(
     sun["shape_rms_twin_minus_real"] = float(np.sqrt(np.mean((tp[on_disk] - rp[on_disk]) ** 2)))
     lit_real = measure.lit_mask(clean) & rows_ok[:, None]
     interior = measure.disk_interior(grey.shape, circle, lit_real)
-    bg_real = measure.background(grey, circle, rows_ok)
-    bg_twin = measure.background(twin_grey, circle, rows_ok)
+    bg_real = measure.background(grey, circle, rows_ok, black_dn=black_dn)
+    bg_twin = measure.background(twin_grey, circle, rows_ok, black_dn=black_dn)
     sky_r = tuple(float(np.median(frame.rgb_dn[k][measure.radius_map(grey.shape, circle) > 1.5])) for k in range(3))
     sky_t = tuple(float(np.median(twin_rgb[k][measure.radius_map(grey.shape, circle) > 1.5])) for k in range(3))
     colour = {

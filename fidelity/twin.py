@@ -360,6 +360,8 @@ class TwinPsf:
     fixed_kernel: np.ndarray | None = None
     #: ``(halo_scale_px, halo_power, halo_profile, halo_radius_px)`` of the preset's halo.
     halo_shape: tuple = ()
+    #: The preset's veiling glare (:func:`marsopnav.renderer.optics.veiling_glare`), after the kernel.
+    veiling_glare: float = 0.0
 
     def kernel(self, sigma_px: float) -> np.ndarray:
         """The full kernel at core sigma ``sigma_px`` (odd square, sum 1), as the capture applies it."""
@@ -383,21 +385,29 @@ class TwinPsf:
 
     def blur(self, image: np.ndarray, sigma_px: float, halo_part: np.ndarray | None = None) -> np.ndarray:
         """``image`` ``(H, W)`` through the PSF at core sigma ``sigma_px``: ``(1 - f) core * image + f halo *
-        image`` (``halo_part``: the second convolution, precomputed by :meth:`halo_part`)."""
+        image`` (``halo_part``: the second convolution, precomputed by :meth:`halo_part`), then the veiling glare
+        (``(1 - v) x + v mean(x)``), as the capture applies them."""
         from marsopnav.renderer.optics import apply_psf, gaussian_psf
 
         img = np.asarray(image, dtype=np.float64)
         if self.kind == "fixed":
-            return apply_psf(img, self.fixed_kernel).astype(np.float64)
-        core = apply_psf(img, gaussian_psf(max(float(sigma_px), 0.0))).astype(np.float64)
-        if self.kind == "gaussian":
-            return core
-        h = self.halo_part(img) if halo_part is None else halo_part
-        return (1.0 - self.halo_fraction) * core + self.halo_fraction * h
+            out = apply_psf(img, self.fixed_kernel).astype(np.float64)
+        else:
+            out = apply_psf(img, gaussian_psf(max(float(sigma_px), 0.0))).astype(np.float64)
+            if self.kind == "core-halo":
+                h = self.halo_part(img) if halo_part is None else halo_part
+                out = (1.0 - self.halo_fraction) * out + self.halo_fraction * h
+        v = self.veiling_glare
+        return out if v == 0 else (1.0 - v) * out + v * float(out.mean())
 
     def describe(self, sigma_px: float) -> dict:
         """The PSF as ``twin.json`` records it."""
-        out = {"kind": self.kind, "core_sigma_px": float(sigma_px), "preset_core_sigma_px": self.preset_sigma_px}
+        out = {
+            "kind": self.kind,
+            "core_sigma_px": float(sigma_px),
+            "preset_core_sigma_px": self.preset_sigma_px,
+            "veiling_glare": self.veiling_glare,
+        }
         if self.kind == "core-halo":
             scale, power, profile, radius = self.halo_shape
             out.update(
@@ -416,6 +426,7 @@ def twin_psf(optics_cfg, preset_kernel: np.ndarray | None) -> TwinPsf:
     whose kernel the renderer built as ``preset_kernel`` (None: no PSF)."""
     from marsopnav.renderer.optics import halo_psf
 
+    veil = float(optics_cfg.veiling_glare)
     if optics_cfg.psf == "core-halo" and optics_cfg.psf_core == "gaussian":
         shape = (
             float(optics_cfg.halo_scale_px),
@@ -424,10 +435,48 @@ def twin_psf(optics_cfg, preset_kernel: np.ndarray | None) -> TwinPsf:
             int(optics_cfg.halo_radius_px),
         )
         sigma, f = float(optics_cfg.psf_sigma_px), float(optics_cfg.halo_fraction)
-        return TwinPsf("core-halo", sigma, f, halo_psf(*shape), halo_shape=shape)
+        return TwinPsf("core-halo", sigma, f, halo_psf(*shape), halo_shape=shape, veiling_glare=veil)
     if optics_cfg.psf in ("gaussian", "none") or preset_kernel is None:
-        return TwinPsf("gaussian", float(optics_cfg.psf_sigma_px) if optics_cfg.psf == "gaussian" else 0.0)
-    return TwinPsf("fixed", float("nan"), fixed_kernel=np.asarray(preset_kernel, dtype=np.float64))
+        sigma = float(optics_cfg.psf_sigma_px) if optics_cfg.psf == "gaussian" else 0.0
+        return TwinPsf("gaussian", sigma, veiling_glare=veil)
+    return TwinPsf("fixed", float("nan"), fixed_kernel=np.asarray(preset_kernel, dtype=np.float64), veiling_glare=veil)
+
+
+def chain_signal(
+    electrons_rgb: np.ndarray,
+    psf: TwinPsf,
+    sigma_px: float,
+    gamma: float,
+    scale: float,
+    vignetting_map: np.ndarray | None = None,
+    halo_parts: list | None = None,
+) -> np.ndarray:
+    """The noiseless camera chain's signal before its amplitude and black level, ``(C, H, W)``: per channel ``k`` of
+    the rendered electron rate ``electrons_rgb`` ``(H, W, C)`` (e-/s, white balance applied),
+    ``s_k = (V psf(e_k) / scale)^gamma`` with ``V`` the extra vignetting ``vignetting_map`` ``(H, W)`` (none when
+    None; :func:`radial_vignetting`), ``psf`` at core sigma ``sigma_px`` (``halo_parts``: each channel's
+    :meth:`TwinPsf.halo_part`, precomputed) and ``gamma`` the sensor's response curve
+    (:func:`marsopnav.renderer.sensor.response_curve`). A frame in DN is then ``amplitude_dn s_k + black_dn``
+    (:func:`exposure_for_amplitude` gives the exposure of an amplitude)."""
+    e = np.asarray(electrons_rgb, dtype=np.float64)
+    e = e[:, :, None] if e.ndim == 2 else e
+    out = []
+    for k in range(e.shape[2]):
+        x = psf.blur(e[:, :, k], sigma_px, None if halo_parts is None else halo_parts[k]) / float(scale)
+        x = np.maximum(x if vignetting_map is None else x * vignetting_map, 0.0)
+        out.append(x if gamma == 1.0 else np.power(x, gamma))
+    return np.stack(out)
+
+
+def exposure_for_amplitude(
+    amplitude_dn: float, scale: float, gamma: float, full_well_e: float, gain_e_per_dn: float
+) -> float:
+    """The exposure (s) at which the sensor's chain gives ``amplitude_dn (x / scale)^gamma`` DN above black for an
+    electron rate ``x`` (e-/s, after the gains): the response curve ``FW (t x / FW)^gamma`` over ``gain_e_per_dn``
+    (:mod:`marsopnav.renderer.sensor`, steps 8-10) equals it for ``t = (FW / scale) (amplitude g / FW)^(1 /
+    gamma)``; ``gamma = 1`` is the linear ``t = amplitude g / scale``."""
+    fw = float(full_well_e)
+    return fw / float(scale) * (float(amplitude_dn) * float(gain_e_per_dn) / fw) ** (1.0 / float(gamma))
 
 
 def psf_for_edge_width(
@@ -438,12 +487,14 @@ def psf_for_edge_width(
     psf: TwinPsf,
     lo_px: float = 0.05,
     hi_px: float = 12.0,
+    gamma: float = 1.0,
 ) -> float:
-    """The PSF core sigma (px) that gives a rendered electron image ``(H, W)`` the lit-limb 10-90 % width
+    """The PSF core sigma (px) that gives a rendered electron image ``(H, W)`` or ``(H, W, C)`` (the channels'
+    mean after the response curve ``gamma``, as the demosaiced grey sees it) the lit-limb 10-90 % width
     ``target_width_px`` measured on the real frame (same scans: ``circle``, ``angles_rad``; the width is independent
-    of gain and sky), the rest of ``psf`` (its halo) held. Brent's root of ``width(sigma) - target``; the bracket's
-    end when the render's own edge is already wider (``lo_px``) or the target is out of reach (``hi_px``); the
-    preset's sigma (NaN) for a ``"fixed"`` PSF."""
+    of gain and black level), the rest of ``psf`` (its halo) held. Brent's root of ``width(sigma) - target``; the
+    bracket's end when the render's own edge is already wider (``lo_px``) or the target is out of reach
+    (``hi_px``); the preset's sigma (NaN) for a ``"fixed"`` PSF."""
     from scipy.optimize import brentq
 
     from .measure import edge_spread
@@ -451,10 +502,13 @@ def psf_for_edge_width(
     if psf.kind == "fixed":
         return psf.preset_sigma_px
     e = np.asarray(electrons, dtype=np.float64)
-    halo = psf.halo_part(e)
+    e = e[:, :, None] if e.ndim == 2 else e
+    scale = float(np.percentile(e.mean(axis=2), 99.5)) or 1.0
+    halos = [psf.halo_part(e[:, :, k]) for k in range(e.shape[2])]
 
     def gap(sigma):
-        w = edge_spread(psf.blur(e, sigma, halo), circle, angles_rad)["width_10_90_px_median"]
+        grey = chain_signal(e, psf, sigma, gamma, scale, halo_parts=halos).mean(axis=0)
+        w = edge_spread(grey, circle, angles_rad)["width_10_90_px_median"]
         return (w if np.isfinite(w) else 0.0) - target_width_px
 
     g_lo, g_hi = gap(lo_px), gap(hi_px)
@@ -465,52 +519,93 @@ def psf_for_edge_width(
     return float(brentq(gap, lo_px, hi_px, xtol=0.02))
 
 
+@dataclass(frozen=True)
+class CameraRefit:
+    """What :func:`refine_camera` found: the chain's ``amplitude_dn`` at ``scale`` (e-/s) with response ``gamma``
+    (:func:`chain_signal`), the black level (DN, held), the corner vignetting, standard deviations of the free
+    parameters and the pixel residual's rms (DN)."""
+
+    amplitude_dn: float
+    scale: float
+    gamma: float
+    black_dn: float
+    psf_sigma_px: float
+    vignetting: float
+    sigma: dict
+    rms_dn: float
+
+    def exposure_s(self, full_well_e: float, gain_e_per_dn: float) -> float:
+        """The sensor's exposure for this amplitude (:func:`exposure_for_amplitude`)."""
+        return exposure_for_amplitude(self.amplitude_dn, self.scale, self.gamma, full_well_e, gain_e_per_dn)
+
+
 def refine_camera(
-    electrons: np.ndarray,
+    electrons_rgb: np.ndarray,
     image_dn: np.ndarray,
     intr: Intrinsics,
     weight: np.ndarray,
-    dark_dn: float,
-    dark_mask: np.ndarray,
+    black_dn: float,
     psf: TwinPsf,
     psf_sigma_px: float,
-    start: ChainModel,
-) -> tuple[ChainModel, dict, float]:
-    """Gain and vignetting of ``image_dn ~ gain x vignetting x psf(electrons) + sky`` for a rendered electron image
-    ``(H, W)`` (e-/s, the mean over colour channels), by least squares on the ``weight``-ed pixels, with the PSF
-    (``psf`` at core sigma ``psf_sigma_px``, from the edge width: :func:`psf_for_edge_width`) given and the sky
-    tied to the frame's measured dark level: ``sky = dark_dn - median(model over dark_mask)`` (the dark level is
-    the median over ``dark_mask``, :func:`marsopnav.fidelity.measure.dark_sky_mask`; a wide halo lights even
-    that sky, so the black level is what is left below it). Light the model lacks (a halo beyond the preset's,
-    the map's contrast) then shows as a residual instead of blurring the twin or raising its sky. Returns the
-    chain (its ``sky_dn`` the black level), standard deviations and the residual rms (DN)."""
+    start_vignetting: float = VIGNETTING_START,
+    gamma: float = 1.0,
+    fit_gamma: bool = False,
+) -> CameraRefit:
+    """Exposure and vignetting (and, with ``fit_gamma``, the response curve's exponent) of ``image_dn ~ amplitude
+    mean_k chain_signal_k + black_dn`` (:func:`chain_signal`) for a rendered electron rate ``electrons_rgb``
+    ``(H, W, C)`` (e-/s, white balance applied; ``(H, W)`` for a monochrome camera) against the frame ``image_dn``
+    ``(H, W)`` (the demosaiced grey, DN), by least squares on the ``weight``-ed pixels. The PSF (``psf`` at core
+    sigma ``psf_sigma_px``: :func:`psf_for_edge_width`) and the black level ``black_dn`` (the camera's, from its
+    preset: a camera property, not the sky's level, which the halo and veil light) are held. The amplitude is
+    solved linearly at each step (variable projection), so the iteration runs over the vignetting (and gamma)
+    only. A non-linear response (``gamma != 1``) makes the frame a power of the exposure: the fit is in DN, and the
+    exposure follows from the amplitude by :meth:`CameraRefit.exposure_s`."""
     from scipy.optimize import least_squares
 
-    e = np.asarray(electrons, dtype=np.float64)
-    scale = float(np.percentile(e, 99.5)) or 1.0
-    blurred = psf.blur(e / scale, psf_sigma_px)
-    data = np.asarray(image_dn, dtype=np.float64)
+    e = np.asarray(electrons_rgb, dtype=np.float64)
+    e = e[:, :, None] if e.ndim == 2 else e
+    if not np.isfinite(black_dn):
+        raise UserInputError(f"refine_camera: the black level must be a finite number of DN, got {black_dn!r}")
+    scale = float(np.percentile(e.mean(axis=2), 99.5)) or 1.0
+    blurred = np.stack([psf.blur(e[:, :, k] / scale, psf_sigma_px) for k in range(e.shape[2])])
+    data = np.asarray(image_dn, dtype=np.float64) - float(black_dn)
     w = np.asarray(weight, dtype=np.float64)
-    far = np.asarray(dark_mask, dtype=bool)
-    g0, _, _ = _linear_gain_sky(blurred, data - dark_dn, w)
+    if not np.sum(w > 0):
+        raise UserInputError("refine_camera: no pixel has weight (every row of the frame was rejected)")
+    r2 = radial_vignetting(intr, 1.0).astype(np.float64)
+    r2 = 1.0 - r2  # (rho / rho_corner)^2
 
-    def model(p):
-        m = p[0] * blurred * radial_vignetting(intr, p[1])
-        return m, dark_dn - float(np.median(m[far]))
+    def signal(q):
+        v = 1.0 - q[0] * r2
+        g = q[1] if fit_gamma else gamma
+        return np.mean(np.power(np.maximum(blurred * v, 0.0), g), axis=0)
 
-    def residual(p):
-        m, sky = model(p)
-        return ((m + sky - data) * w).ravel()
+    def amplitude(sig):
+        den = float(np.sum(w * w * sig * sig))
+        return float(np.sum(w * w * sig * data)) / den if den > 0 else 0.0
 
+    def residual(q):
+        sig = signal(q)
+        return ((amplitude(sig) * sig - data) * w).ravel()
+
+    q0 = [max(start_vignetting, VIGNETTING_START)] + ([gamma] if fit_gamma else [])
+    lower, upper = [0.0] + ([0.2] if fit_gamma else []), [0.95] + ([5.0] if fit_gamma else [])
     sol = least_squares(
-        residual,
-        [g0, max(start.vignetting, VIGNETTING_START)],
-        bounds=([0, 0.0], [np.inf, 0.95]),
-        x_scale=[max(g0, 1e-6) * 0.05, 0.05],
-        diff_step=1e-4,
+        residual, q0, bounds=(lower, upper), x_scale=[0.05] + ([0.05] if fit_gamma else []), diff_step=1e-4
     )
     rms = float(np.sqrt(2 * sol.cost / float(np.sum(w > 0))))
     sd = np.sqrt(np.clip(np.diag(np.linalg.pinv(sol.jac.T @ sol.jac)), 0, None)) * rms
-    sky = model(sol.x)[1]
-    cam = ChainModel(float(sol.x[0] / scale), float(sky), float(psf_sigma_px), float(sol.x[1]))
-    return cam, {"gain_dn_per_e_per_s": float(sd[0] / scale), "vignetting": float(sd[1])}, rms
+    amp = amplitude(signal(sol.x))
+    sigma = {"vignetting": float(sd[0])}
+    if fit_gamma:
+        sigma["response_gamma"] = float(sd[1])
+    return CameraRefit(
+        amp,
+        scale,
+        float(sol.x[1]) if fit_gamma else float(gamma),
+        float(black_dn),
+        float(psf_sigma_px),
+        float(sol.x[0]),
+        sigma,
+        rms,
+    )

@@ -29,6 +29,7 @@ checks and where their targets come from:
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -197,6 +198,10 @@ def check_emva(preset: str, quick: bool) -> Check:
     from marsopnav.renderer.sensor import load_preset, sensor_params_from_dict
 
     params = sensor_params_from_dict(load_preset(preset))
+    # EMVA 1288 Release 4 "Linear" characterises a linear camera: a preset with a response curve (vmc's fitted
+    # response_gamma) is characterised before that curve, its linear detector.
+    bent = params.response_gamma != 1.0
+    params = dataclasses.replace(params, response_gamma=1.0)
     size = 48 if quick else 96
     r = characterize(
         params,
@@ -222,7 +227,7 @@ def check_emva(preset: str, quick: bool) -> Check:
         f"emva_{preset}",
         f"gain and read noise within {100 * tol:.0f} % "
         f"({'quick: 48 px, 20 exposures' if quick else '96 px, 89 exposures'})",
-        f"gain {100 * eg:+.2f} %, {noise}",
+        f"gain {100 * eg:+.2f} %, {noise}" + (" (the linear detector before its response curve)" if bent else ""),
         "pass" if ok else "fail",
         details={"gain_e_per_dn": float(r.gain_e_per_dn), "read_noise_e": float(r.read_noise_e)},
     )
@@ -361,9 +366,9 @@ REAL_FRAME_EPOCH_UTC = "2015-04-12T03:53:54"
 
 
 #: The scene of the real frame's twin: the default scene plus issue 14's fitted values, the Viking mosaic's contrast
-#: stretch undone (``scene.albedo_map_contrast`` 0.46, fitted on the real frame's band-pass detail after the
-#: ``vmc`` preset's blur); the ``vmc`` camera preset carries the fitted PSF and white balance.
-REAL_FRAME_SCENE = ("scene.albedo_map_contrast=0.46",)
+#: stretch undone (``scene.albedo_map_contrast`` 0.35, fitted on the real frame jointly with the ``vmc`` preset's
+#: response curve, PSF, veil and white balance by ``marsopnav fit-camera``); the preset carries the camera's values.
+REAL_FRAME_SCENE = ("scene.albedo_map_contrast=0.35",)
 
 
 def check_twin(out_dir: Path, heldout: Path | None = None, model_path: str | None = None) -> list[Check]:

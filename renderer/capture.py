@@ -36,6 +36,7 @@ from .optics import (
     image_rate_px_per_s,
     motion_smear_kernel,
     roll_smear_px,
+    veiling_glare,
 )
 from .sensor import SensorParams, auto_exposure, bayer_mosaic, expose
 
@@ -44,12 +45,14 @@ LIMB_POINTS = 72
 
 @dataclass(frozen=True)
 class OpticsSetup:
-    """Optics applied to the render: distortion, a PSF kernel (or None) and a transmission map (or None)."""
+    """Optics applied to the render: distortion, a PSF kernel (or None), a transmission map (or None) and the
+    veiling glare's fraction (after the PSF, per channel: :func:`marsopnav.renderer.optics.veiling_glare`)."""
 
     distortion: BrownConrady = BrownConrady()
     psf_kernel: np.ndarray | None = None
     vignetting_map: np.ndarray | None = None
     psf_name: str = "none"
+    veiling_glare: float = 0.0
 
 
 @dataclass
@@ -120,6 +123,8 @@ def capture(
             cols["limb_distorted_px"] = None  # no ellipse in the image (behind the camera, or a hyperbola near Mars)
     if optics.psf_kernel is not None:
         img = _per_channel(lambda x: apply_psf(x, optics.psf_kernel), img)
+    if optics.veiling_glare > 0:
+        img = _per_channel(lambda x: veiling_glare(x, optics.veiling_glare), img)
     if optics.vignetting_map is not None:
         img = img * (optics.vignetting_map if img.ndim == 2 else optics.vignetting_map[:, :, None])
     image, recorded = detector(sensor).record(img, intr, np.asarray(attitude_rate_deg_per_s, dtype=float), rng)

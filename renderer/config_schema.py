@@ -382,6 +382,9 @@ class OpticsConfig(Strict):
     #: Far-wing slope of the ``power`` halo, brightness ~ r^-halo_power (> 2 for a finite energy).
     halo_power: float = Field(default=3.0, gt=2.0)
     halo_radius_px: int = Field(default=128, ge=1, le=4096)
+    #: Fraction of the light spread as a uniform veil over the detector after the PSF (the camera's veiling glare
+    #: index, ISO 9358: :func:`marsopnav.renderer.optics.veiling_glare`); 0 adds nothing.
+    veiling_glare: float = Field(default=0.0, ge=0.0, lt=1.0)
     vignetting: str = "natural"
     distortion: dict[str, float] = Field(default_factory=dict)
 
@@ -397,6 +400,7 @@ class OpticsConfig(Strict):
                 self.halo_scale_px,
                 self.halo_power,
                 self.halo_radius_px,
+                self.veiling_glare,
                 self.vignetting,
                 tuple(sorted(self.distortion.items())),
             )

@@ -1,4 +1,5 @@
-"""The optics between the scene and the detector: PSF, vignetting, Brown-Conrady distortion and motion smear.
+"""The optics between the scene and the detector: PSF, veiling glare, vignetting, Brown-Conrady distortion and motion
+smear.
 
 Pure functions on NumPy arrays (the only file reading is :func:`psf_from_file` / :func:`map_from_file`).
 They act on the photo-electron *rate* image of :mod:`marsopnav.renderer.render` (e-/s per pixel), before the
@@ -194,6 +195,25 @@ def core_halo_psf(
     halo = halo_psf(halo_scale_px, halo_power, halo_profile, halo_radius_px)
     r = max(core.shape[0], halo.shape[0]) // 2
     return _normalized((1.0 - f) * _padded(np.asarray(core, np.float64), r) + f * _padded(halo, r))
+
+
+def veiling_glare(image: np.ndarray, fraction: float) -> np.ndarray:
+    """A uniform veil of stray light: ``(1 - f) image + f mean(image)``, ``(H, W)`` float32.
+
+    The fraction ``f`` of the light reaching the detector that is spread evenly over it (light scattered by the
+    camera's internal surfaces, baffles and the detector's window, with no memory of where it entered: Peterson
+    2004, "Stray light calculation methods", in *Handbook of Optics*). Energy-normalised: the frame's total is
+    conserved. ``f`` is the camera's veiling glare index of ISO 9358 (the veil's level in the image of a small black
+    spot over that of a uniform bright field filling the sensor: ``f mean / ((1 - f) mean + f mean) = f``), here
+    as a fraction of the light that fell within the frame (light from outside the field of view is not rendered).
+    """
+    f = float(fraction)
+    if not (math.isfinite(f) and 0.0 <= f < 1.0):
+        raise OpticsError(f"optics.veiling_glare = {fraction!r}: must be a fraction in [0, 1)")
+    img = np.asarray(image, dtype=np.float32)
+    if f == 0.0:
+        return img
+    return ((1.0 - f) * img + f * float(np.mean(img, dtype=np.float64))).astype(np.float32)
 
 
 def map_from_file(path) -> np.ndarray:

@@ -199,7 +199,7 @@ def _optics_setup(
         vmap = None
         if oc.vignetting != "natural":
             vmap = op.vignetting_factor(op.map_from_file(_resolve(oc.vignetting, base_dir)), intr)
-        return OpticsSetup(op.BrownConrady.from_mapping(oc.distortion), kernel, vmap, oc.psf)
+        return OpticsSetup(op.BrownConrady.from_mapping(oc.distortion), kernel, vmap, oc.psf, oc.veiling_glare)
     except op.OpticsError as exc:
         raise ConfigError(str(exc)) from None
 

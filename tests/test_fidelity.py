@@ -131,8 +131,8 @@ def test_synthetic_twin_recovers_the_pose(tmp_path):
         assert (out / name).is_file(), name
     # The twin keeps the preset's core-halo PSF and fits its core: the frame was rendered with the preset's own
     # (sigma 3.0 px), so the fitted core lands near it (the edge width's scatter at half size: ~0.3 px), and the
-    # twin reproduces the frame's halo. Measured as the light above the black level (the frame's: the preset's;
-    # the twin's: its fitted one) in each ring, since at half size the 400 px halo lights the whole sky (a few
+    # twin reproduces the frame's halo. Measured as the light above the black level (the preset's, which the twin
+    # holds) in each ring, since at half size the 400 px halo lights the whole sky (a few
     # DN) and the rings' excess over the sky is a fraction of a DN: within 10 % (measured 0-4 %; a twin without
     # the halo has a tenth of it).
     psf = rec["camera_fitted"]["psf"]
@@ -143,9 +143,11 @@ def test_synthetic_twin_recovers_the_pose(tmp_path):
     bg = rec["background"]
     from marsopnav.renderer.sensor import load_preset
 
-    black = {"real": load_preset("vmc")["black_offset_dn"], "twin": max(0, round(rec["camera_fitted"]["sky_dn"]))}
+    # The twin holds the preset's black level (a camera property) and measures the rings above it.
+    assert rec["camera_fitted"]["black_dn"] == load_preset("vmc")["black_offset_dn"]
     for ring in ("5-10", "10-20", "20-40", "40-80"):
-        real, twin = (bg[k]["halo_dn"][ring] + bg[k]["dark_dn"] - black[k] for k in ("real", "twin"))
+        real, twin = (bg[k]["halo_dn"][ring] for k in ("real", "twin"))
+        assert bg["real"]["reference_dn"] == rec["camera_fitted"]["black_dn"]
         assert real > 1.0 and twin == pytest.approx(real, rel=0.1), (ring, real, twin)
     rows = {r["name"]: r for r in rec["realism"]}
     assert rows["r_over_g"]["passed"] and rows["b_over_g"]["passed"] and rows["edge_width"]["passed"]
@@ -185,7 +187,7 @@ def test_twin_psf_keeps_the_presets_halo_and_fits_its_core():
     from marsopnav.fidelity.presets import camera_preset
     from marsopnav.fidelity.twin import psf_for_edge_width, twin_psf
     from marsopnav.renderer.config_schema import OpticsConfig
-    from marsopnav.renderer.optics import apply_psf, core_halo_psf, gaussian_psf
+    from marsopnav.renderer.optics import apply_psf, core_halo_psf, gaussian_psf, veiling_glare
 
     oc = OpticsConfig.model_validate(camera_preset("vmc")["optics"])
     psf = twin_psf(oc, None)
@@ -200,8 +202,11 @@ def test_twin_psf_keeps_the_presets_halo_and_fits_its_core():
     )
     np.testing.assert_array_equal(psf.kernel(oc.psf_sigma_px), ref)
     img, circle = _disk()
-    # float32 FFTs of a 0..1 image: round-off of order 1e-6.
-    np.testing.assert_allclose(psf.blur(img, 2.5), apply_psf(img, psf.kernel(2.5)), atol=2e-5)
+    # float32 FFTs of a 0..1 image: round-off of order 1e-6. The capture applies the preset's veil after the kernel.
+    assert psf.veiling_glare == oc.veiling_glare
+    np.testing.assert_allclose(
+        psf.blur(img, 2.5), veiling_glare(apply_psf(img, psf.kernel(2.5)), oc.veiling_glare), atol=2e-5
+    )
     angles = np.radians(np.arange(0, 360, 10.0))
     target = measure.edge_spread(psf.blur(img, 2.5), circle, angles)["width_10_90_px_median"]
     # Brent's xtol is 0.02 px.
@@ -211,7 +216,7 @@ def test_twin_psf_keeps_the_presets_halo_and_fits_its_core():
     # of the energy over a 400 px disk) lights the ring 20-40 px out to about 1 % of the disk (the frame's own
     # sky is as bright, so the light is compared, not its excess over the sky).
     light = [
-        {k: v + bg["dark_dn"] for k, v in bg["halo_dn"].items()}
+        {k: v + bg["dark_dn"] for k, v in bg["halo_dn"].items() if v is not None}
         for bg in (measure.background(psf.blur(img, s), circle) for s in (2.0, 3.0))
     ]
     assert light[0]["20-40"] > 0.005 and light[1]["20-40"] == pytest.approx(light[0]["20-40"], rel=0.01)
@@ -314,12 +319,14 @@ def test_sim2real_job_uses_the_vmc_camera():
 def test_emva_of_the_8_bit_vmc_sensor_measures_its_gain():
     """VMC's dark signal (~2 e-/s, 0.03 DN per 1 s) is below its 8-bit ADC's step: the EMVA characterisation
     still recovers the gain and reports the dark doubling as NaN instead of failing on log2(0)."""
+    import dataclasses
     import math
 
     from marsopnav.renderer import emva
     from marsopnav.renderer.sensor import load_preset, sensor_params_from_dict
 
-    params = sensor_params_from_dict(load_preset("vmc"))
+    # EMVA 1288 "Linear" characterises the detector before vmc's fitted response curve (as validate does).
+    params = dataclasses.replace(sensor_params_from_dict(load_preset("vmc")), response_gamma=1.0)
     r = emva.characterize(params, np.random.default_rng(0), shape=(48, 48), n_exposures=20, n_fine=0, n_stack=8)
     assert r.gain_e_per_dn == pytest.approx(params.gain_e_per_dn, rel=0.06)
     assert math.isnan(emva.dark_doubling_c(0.0, 0.0, 5.0, 10.0))
@@ -353,6 +360,8 @@ def test_methods_on_held_out_renders(tmp_path):
     s = rec["summary"]
     assert set(s) >= {"hough_basilisk", "hough_tuned", "limb", "cnn"}
     assert s["limb"]["n"] == rec["frames_used"]
-    # 160 px wide, PSF sigma 2.5 px, 4 spp, 8-bit: the horizon fit finds the CAD centre to about half a pixel.
+    # 160 px wide, PSF sigma 2.5 px, 4 spp, 8-bit: the horizon fit finds the CAD centre to about half a pixel; the
+    # radius to about a pixel with vmc's fitted response curve and veil (measured 1.04 px; 0.5-0.9 px with the
+    # earlier linear preset).
     assert s["limb"]["center_error_px_median"] < 1.0
-    assert s["limb"]["radius_error_px_median_abs"] < 1.0
+    assert s["limb"]["radius_error_px_median_abs"] < 1.5

@@ -1,0 +1,365 @@
+"""The camera's fitted properties on a real frame, jointly, through the twin's own chain (issue 14).
+
+:func:`fit_camera` takes a twin's pose (``twin.json`` of :func:`marsopnav.fidelity.report.make_twin`) and fits the
+few camera and map properties that the frame constrains, all at once, by rendering the twin (Mitsuba, the camera
+preset) and passing it through the noiseless chain of :func:`marsopnav.fidelity.twin.chain_signal`:
+
+* ``response_gamma``: the sensor's response curve (:func:`marsopnav.renderer.sensor.response_curve`);
+* ``psf_sigma_px``: the PSF's Gaussian core; ``halo_fraction``: its power-law halo's share of the energy (the halo's
+  shape, scale, slope and cut, is the preset's, held); ``veiling_glare``: the uniform veil
+  (:func:`marsopnav.renderer.optics.veiling_glare`, the camera's veiling glare index);
+* ``albedo_map_contrast``: the map's contrast exponent (a property of the map, not the camera: the Viking mosaic is
+  contrast-stretched), rendered per value;
+* ``white_balance_rgb``: solved at each step so that the disk's R/G and B/G equal the frame's (the ratios go as the
+  gains to the power gamma).
+
+The cost is the sum of the squared normalised misses of issue 14's targets (:mod:`marsopnav.fidelity.realism`),
+each divided by its tolerance: the halo rings (log ratio over log 1.2), the lit-limb width (log over log 1.2), the
+Sun-line shape rms (over 0.03), the band-pass detail (log over log 1.3) and the lit-region IoU (1 - IoU over 0.02,
+at :data:`marsopnav.fidelity.realism.IOU_THRESHOLD`).
+Measurements are :mod:`marsopnav.fidelity.measure`'s on the real frame and on the model with the same masks and
+scans. The exposure does not enter: every one of these numbers is a ratio, unchanged by the chain's amplitude.
+The minimiser is Nelder-Mead over (gamma, core sigma, halo fraction, veil) at each map contrast of a grid (the map's
+contrast needs a render; the rest is array arithmetic on cached convolutions), then the white balance is re-solved
+and the best contrast refined. :func:`valley` scans the cost along gamma with the rest refitted, the degeneracy that
+one frame leaves between the response curve and the halo.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from marsopnav.scenes.errors import UserInputError
+
+from . import measure
+from .limb import Circle
+from .realism import DETAIL_FACTOR, EDGE_HALO_TOLERANCE, IOU_MIN, IOU_THRESHOLD, SUN_LINE_RMS_MAX
+
+#: Every this many of the twin's limb scans measure the edge width in the fit (the median of ~45 scans moves by
+#: under 0.1 px against all ~180 on the real frame; the scans' least squares are 80 % of an evaluation's time).
+EDGE_SCAN_STRIDE = 4
+
+
+@dataclass(frozen=True)
+class CameraFitOptions:
+    """Options of :func:`fit_camera`: ``contrast_grid`` (map contrasts rendered), ``start`` (gamma, core sigma px,
+    halo fraction, veil), ``bounds`` for each, ``max_evaluations`` per Nelder-Mead run, ``spp`` of the renders."""
+
+    contrast_grid: tuple = (0.3, 0.35, 0.4, 0.45, 0.5)
+    start: tuple = (1.2, 2.9, 0.25, 0.06)
+    bounds: tuple = ((0.5, 3.0), (0.5, 8.0), (0.0, 0.95), (0.0, 0.5))
+    max_evaluations: int = 160
+    spp: int = 16
+
+    def __post_init__(self):
+        if not self.contrast_grid or any(not 0 <= c <= 4 for c in self.contrast_grid):
+            raise UserInputError(f"CameraFitOptions.contrast_grid: contrasts in [0, 4] ({self.contrast_grid})")
+        if len(self.start) != 4 or len(self.bounds) != 4 or self.max_evaluations < 10 or self.spp < 1:
+            raise UserInputError(f"CameraFitOptions: 4 start values and bounds, max_evaluations >= 10 ({self})")
+
+
+@dataclass(frozen=True)
+class CameraProperties:
+    """One set of the fitted properties (module docstring)."""
+
+    response_gamma: float
+    psf_sigma_px: float
+    halo_fraction: float
+    veiling_glare: float
+    albedo_map_contrast: float
+    white_balance_rgb: tuple = (1.0, 1.0, 1.0)
+
+    def overrides(self) -> list[str]:
+        """The ``--set`` strings that put these values into a render configuration."""
+        wb = ", ".join(f"{g:.4g}" for g in self.white_balance_rgb)
+        return [
+            f"sensor.response_gamma={self.response_gamma:.4g}",
+            f"sensor.white_balance_rgb=[{wb}]",
+            f"optics.psf_sigma_px={self.psf_sigma_px:.4g}",
+            f"optics.halo_fraction={self.halo_fraction:.4g}",
+            f"optics.veiling_glare={self.veiling_glare:.4g}",
+            f"scene.albedo_map_contrast={self.albedo_map_contrast:.4g}",
+        ]
+
+
+@dataclass
+class FrameTargets:
+    """The real frame's measured numbers the fit aims at, and the masks and scans they were measured with."""
+
+    grey: np.ndarray
+    rgb: np.ndarray
+    rows_ok: np.ndarray
+    circle: Circle
+    angles_rad: np.ndarray
+    sun_angle_deg: float
+    black_dn: float
+    interior: np.ndarray
+    detail_mask: np.ndarray
+    lit: np.ndarray
+    numbers: dict = field(default_factory=dict)
+
+
+def _numbers(t: FrameTargets, grey: np.ndarray, rgb: np.ndarray, black_dn: float) -> dict:
+    """The fitted numbers of a frame ``grey`` ``(H, W)`` with channels ``rgb`` ``(3, H, W)`` (DN), with the real
+    frame's masks and scans."""
+    clean = np.where(t.rows_ok[:, None], grey, np.median(grey))
+    sun = measure.sun_line_profile(clean, t.circle, t.sun_angle_deg)
+    bg = measure.background(grey, t.circle, t.rows_ok, black_dn=black_dn)
+    bp = measure.band_pass(clean, t.interior)
+    sky = measure.radius_map(grey.shape, t.circle) > 1.5
+    colour = measure.colour_ratios(rgb, t.interior, tuple(float(np.median(c[sky])) for c in rgb))
+    lit = measure.lit_mask(clean, float(IOU_THRESHOLD)) & t.rows_ok[:, None]
+    return {
+        "edge_width_px": measure.edge_spread(clean, t.circle, t.angles_rad[::EDGE_SCAN_STRIDE])[
+            "width_10_90_px_median"
+        ],
+        "sun_profile": np.array(sun["profile"], dtype=float),
+        "sun_ratio_0p9": sun["ratio_0p9_to_centre"],
+        "sun_m0p7": sun["past_terminator_m0p7"],
+        "rings": bg["halo_fraction"],
+        "detail_rms": float(bp[t.detail_mask].std()),
+        "r_over_g": colour["r_over_g"],
+        "b_over_g": colour["b_over_g"],
+        "lit": lit,
+    }
+
+
+def frame_targets(record: dict, black_dn: float) -> FrameTargets:
+    """The real frame of a twin record (its ``image``, pose and limb circle) and its numbers."""
+    from scipy.ndimage import binary_erosion
+
+    from .realframe import load_frame
+
+    c = record["limb_circle_px"]
+    circle = Circle(c["center_x_px"], c["center_y_px"], c["radius_px"], c["rms_px"])
+    path = Path(record["image"])
+    if not path.is_file():
+        raise UserInputError(f"{path}: the real frame named in the twin record is not here")
+    h, w = record["frame_shape_px"]
+    frame = load_frame(path, w, h, 8)
+    grey = frame.grey_dn.astype(np.float64)
+    rows_ok = measure.good_rows(grey)
+    clean = np.where(rows_ok[:, None], grey, np.median(grey))
+    lit = measure.lit_mask(clean) & rows_ok[:, None]
+    interior = measure.disk_interior(grey.shape, circle, lit)
+    sun = np.asarray(record["sun_direction_cam"], dtype=float)
+    t = FrameTargets(
+        grey,
+        frame.rgb_dn.astype(np.float64),
+        rows_ok,
+        circle,
+        np.asarray(record["limb_angles_rad"], dtype=float),
+        float(np.degrees(np.arctan2(sun[1], sun[0]))),
+        float(black_dn),
+        interior,
+        binary_erosion(interior, iterations=14),
+        lit,
+    )
+    t.numbers = _numbers(t, grey, t.rgb, black_dn)
+    return t
+
+
+def cost_terms(real: dict, model: dict) -> dict:
+    """Each target's normalised miss (module docstring): squared, they sum to the cost."""
+    rp, mp = real["sun_profile"], model["sun_profile"]
+    pos = np.linspace(-1.2, 1.2, len(rp))
+    on = (np.abs(pos) <= 0.95) & np.isfinite(rp) & np.isfinite(mp)
+    shape = float(np.sqrt(np.mean((mp[on] - rp[on]) ** 2)))
+    lit_r, lit_m = real["lit"], model["lit"]
+    iou = float(np.sum(lit_r & lit_m) / max(np.sum(lit_r | lit_m), 1))
+    ring = np.log(1.0 + EDGE_HALO_TOLERANCE)
+    terms = {f"halo_{k}": float(np.log(max(model["rings"][k], 1e-6) / real["rings"][k]) / ring) for k in real["rings"]}
+    terms["edge_width"] = float(np.log(model["edge_width_px"] / real["edge_width_px"]) / ring)
+    terms["sun_line_shape"] = shape / SUN_LINE_RMS_MAX
+    terms["detail"] = float(np.log(model["detail_rms"] / real["detail_rms"]) / np.log(DETAIL_FACTOR))
+    terms["lit_iou"] = (1.0 - iou) / (1.0 - IOU_MIN)
+    return {k: (v if np.isfinite(v) else 1e3) for k, v in terms.items()}
+
+
+class _Renders:
+    """The twin's render per map contrast (e-/s, ``(H, W, 3)``), its halo convolutions, cached."""
+
+    def __init__(self, record: dict, camera: str, overrides: list[str], spp: int, psf):
+        self.record, self.camera, self.overrides, self.spp, self.psf = record, camera, overrides, spp, psf
+        self.cache: dict = {}
+
+    def get(self, contrast: float):
+        key = round(float(contrast), 4)
+        if key not in self.cache:
+            from marsopnav.renderer.camera import Pose
+            from marsopnav.renderer.config_schema import RenderImageConfig
+            from marsopnav.renderer.setup import build_setup
+
+            from .report import twin_tables
+
+            pose = Pose(np.array(self.record["pose"]["position_km"]), np.array(self.record["pose"]["dcm_cn"]))
+            sets = [*self.overrides, f"scene.albedo_map_contrast={key}"]
+            cfg = RenderImageConfig.model_validate(
+                twin_tables(self.camera, self.record["epoch_utc"], sets, pose, spp=self.spp)
+            )
+            e = np.asarray(build_setup(cfg).render().electrons_per_s, dtype=np.float64)
+            e = np.repeat(e[:, :, None], 3, axis=2) if e.ndim == 2 else e
+            scale = float(np.percentile(e.mean(axis=2), 99.5)) or 1.0
+            e = e / scale
+            self.cache[key] = (e, [self.psf.halo_part(e[:, :, k]) for k in range(3)])
+        return self.cache[key]
+
+
+def model_frame(e: np.ndarray, halos: list, psf, props: CameraProperties, black_dn: float):
+    """The noiseless twin ``(grey (H, W), rgb (3, H, W))`` of a render ``e`` ``(H, W, 3)`` (e-/s, before the white
+    balance; any scale) for ``props``: :func:`marsopnav.fidelity.twin.chain_signal` at unit amplitude (the fit's
+    numbers are ratios), the white balance applied to the channels and their halo convolutions."""
+    from .twin import chain_signal
+
+    p = dataclasses.replace(psf, halo_fraction=props.halo_fraction, veiling_glare=props.veiling_glare)
+    wb = np.asarray(props.white_balance_rgb, dtype=np.float64)
+    rgb = chain_signal(
+        e * wb, p, props.psf_sigma_px, props.response_gamma, 1.0, None, [h * g for h, g in zip(halos, wb)]
+    )
+    rgb = 100.0 * rgb + black_dn
+    return rgb.mean(axis=0), rgb
+
+
+def _solve_white_balance(t: FrameTargets, e, halos, psf, props: CameraProperties) -> CameraProperties:
+    """Two fixed-point steps of the gains (G held) on the disk's R/G and B/G."""
+    for _ in range(2):
+        _, rgb = model_frame(e, halos, psf, props, t.black_dn)
+        sky = measure.radius_map(rgb.shape[1:], t.circle) > 1.5
+        c = measure.colour_ratios(rgb, t.interior, tuple(float(np.median(x[sky])) for x in rgb))
+        wb = props.white_balance_rgb
+        g = 1.0 / props.response_gamma
+        props = dataclasses.replace(
+            props,
+            white_balance_rgb=(
+                wb[0] * (t.numbers["r_over_g"] / c["r_over_g"]) ** g,
+                wb[1],
+                wb[2] * (t.numbers["b_over_g"] / c["b_over_g"]) ** g,
+            ),
+        )
+    return props
+
+
+def evaluate(t: FrameTargets, renders: _Renders, props: CameraProperties) -> tuple[float, dict, dict]:
+    """``(cost, terms, numbers)`` of ``props`` against the frame."""
+    e, halos = renders.get(props.albedo_map_contrast)
+    grey, rgb = model_frame(e, halos, renders.psf, props, t.black_dn)
+    num = _numbers(t, grey, rgb, t.black_dn)
+    terms = cost_terms(t.numbers, num)
+    return float(sum(v * v for v in terms.values())), terms, num
+
+
+def _minimise(t, renders, props: CameraProperties, options: CameraFitOptions, fixed_gamma: float | None = None):
+    """Nelder-Mead over (gamma, sigma, halo fraction, veil) at ``props``'s contrast and gains (gamma held at
+    ``fixed_gamma`` when given); values outside the bounds cost 1e6."""
+    from scipy.optimize import minimize
+
+    names = ("response_gamma", "psf_sigma_px", "halo_fraction", "veiling_glare")
+    free = [k for k in range(4) if not (fixed_gamma is not None and k == 0)]
+    x0 = np.array([getattr(props, names[k]) for k in free])
+    if fixed_gamma is not None:
+        props = dataclasses.replace(props, response_gamma=float(fixed_gamma))
+
+    def of(x):
+        return dataclasses.replace(props, **{names[k]: float(v) for k, v in zip(free, x)})
+
+    def cost(x):
+        if any(not lo <= v <= hi for v, (lo, hi) in zip(x, (options.bounds[k] for k in free))):
+            return 1e6
+        return evaluate(t, renders, of(x))[0]
+
+    step = np.array([0.15, 0.4, 0.08, 0.01])[free]
+    simplex = np.vstack([x0, x0 + np.diag(step)])
+    sol = minimize(
+        cost,
+        x0,
+        method="Nelder-Mead",
+        options={"initial_simplex": simplex, "maxfev": options.max_evaluations, "xatol": 1e-3, "fatol": 1e-3},
+    )
+    return of(sol.x), float(sol.fun)
+
+
+def fit_camera(
+    record: dict,
+    camera: str = "vmc",
+    overrides: list[str] | None = None,
+    options: CameraFitOptions = CameraFitOptions(),
+    log=None,
+) -> dict:
+    """Fit the properties of the module docstring to the real frame of a twin ``record`` (its pose held), through the
+    camera preset ``camera`` (``overrides``: further ``--set`` strings, applied before the fitted values). Returns
+    the best :class:`CameraProperties` (``best``), its cost and terms, the per-contrast results and the real and
+    fitted numbers."""
+    from marsopnav.renderer.config_schema import RenderImageConfig
+    from marsopnav.renderer.setup import build_setup
+
+    from .report import twin_tables
+    from .twin import twin_psf
+
+    overrides = list(overrides or [])
+    cfg = RenderImageConfig.model_validate(twin_tables(camera, record["epoch_utc"], overrides))
+    setup = build_setup(cfg)
+    psf = twin_psf(cfg.optics, setup.optics.psf_kernel)
+    if psf.kind != "core-halo":
+        raise UserInputError(f"fit_camera: the {camera!r} preset's PSF is {psf.kind!r}; the fit needs a core-halo PSF")
+    sensor = setup.sensor
+    black = float(getattr(sensor, "black_offset_dn", 0))
+    t = frame_targets(record, black)
+    renders = _Renders(record, camera, overrides, options.spp, psf)
+    g0, s0, f0, v0 = options.start
+    wb0 = tuple(getattr(sensor, "white_balance_rgb", (1.0, 1.0, 1.0)))
+    say = log or (lambda *_: None)
+    per_contrast = []
+    best = None
+    for c in options.contrast_grid:
+        props = CameraProperties(g0, s0, f0, v0, float(c), wb0)
+        props = _solve_white_balance(t, *renders.get(c), psf, props)
+        props, _ = _minimise(t, renders, props, options)
+        props = _solve_white_balance(t, *renders.get(c), psf, props)
+        cost, terms, _ = evaluate(t, renders, props)
+        per_contrast.append({"properties": dataclasses.asdict(props), "cost": cost, "terms": terms})
+        say(f"contrast {c}: cost {cost:.3f} {props}")
+        if best is None or cost < best[0]:
+            best = (cost, props)
+    props, _ = _minimise(t, renders, best[1], options)
+    props = _solve_white_balance(t, *renders.get(props.albedo_map_contrast), psf, props)
+    cost, terms, num = evaluate(t, renders, props)
+    return {
+        "best": dataclasses.asdict(props),
+        "overrides": props.overrides(),
+        "cost": cost,
+        "terms": terms,
+        "per_contrast": per_contrast,
+        "numbers": {"real": _public(t.numbers), "fitted": _public(num)},
+        "halo_shape": psf.describe(props.psf_sigma_px),
+        "black_dn": black,
+        "_state": (t, renders, psf),
+    }
+
+
+def valley(fit: dict, gammas, options: CameraFitOptions = CameraFitOptions()) -> list[dict]:
+    """The cost along the response curve's exponent: for each of ``gammas``, the rest (core, halo, veil; contrast
+    and gains of the best fit) refitted with gamma held."""
+    t, renders, psf = fit["_state"]
+    best = CameraProperties(**{**fit["best"], "white_balance_rgb": tuple(fit["best"]["white_balance_rgb"])})
+    out = []
+    for g in gammas:
+        props, _ = _minimise(t, renders, dataclasses.replace(best, response_gamma=float(g)), options, fixed_gamma=g)
+        props = _solve_white_balance(t, *renders.get(props.albedo_map_contrast), psf, props)
+        cost, terms, num = evaluate(t, renders, props)
+        out.append({"properties": dataclasses.asdict(props), "cost": cost, "terms": terms, "numbers": _public(num)})
+    return out
+
+
+def _public(numbers: dict) -> dict:
+    """The numbers as JSON (the lit mask left out, the Sun-line profile as a list)."""
+    return {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in numbers.items() if k != "lit"}
+
+
+def write_fit(path: Path, fit: dict) -> None:
+    """``fit`` as JSON (its internal state left out)."""
+    Path(path).write_text(json.dumps({k: v for k, v in fit.items() if not k.startswith("_")}, indent=1, default=float))

@@ -1,0 +1,48 @@
+"""The joint camera fit's pieces (fidelity/camera_fit.py): its cost is issue 14's targets, each normalised by its
+tolerance, and its fitted values are valid render keys of the camera preset."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from marsopnav.fidelity.camera_fit import CameraFitOptions, CameraProperties, cost_terms
+from marsopnav.fidelity.report import twin_tables
+from marsopnav.renderer.config_schema import RenderImageConfig
+from marsopnav.scenes.errors import UserInputError
+
+
+def _numbers(scale_rings=1.0, edge=7.7, shift=0.0, lit_rows=200):
+    prof = np.linspace(0.0, 1.0, 201) + shift
+    lit = np.zeros((300, 10), bool)
+    lit[:lit_rows] = True
+    return {
+        "edge_width_px": edge,
+        "sun_profile": prof,
+        "rings": {k: v * scale_rings for k, v in (("5-10", 0.05), ("80-inf", 0.033))},
+        "detail_rms": 0.025,
+        "lit": lit,
+    }
+
+
+def test_cost_terms_are_the_targets_misses_over_their_tolerances():
+    real = _numbers()
+    assert all(v == pytest.approx(0.0, abs=1e-12) for v in cost_terms(real, _numbers()).values())
+    # A ring 20 % bright, a limb 20 % wide, a Sun line 0.03 off everywhere, an IoU of 0.98: each term is 1.
+    t = cost_terms(real, _numbers(scale_rings=1.2, edge=7.7 * 1.2, shift=0.03, lit_rows=196))
+    assert t["halo_5-10"] == pytest.approx(1.0) and t["halo_80-inf"] == pytest.approx(1.0)
+    assert t["edge_width"] == pytest.approx(1.0)
+    assert t["sun_line_shape"] == pytest.approx(1.0)
+    assert t["lit_iou"] == pytest.approx(1.0)
+    assert t["detail"] == pytest.approx(0.0, abs=1e-12)
+
+
+def test_fitted_properties_are_render_keys_of_the_preset():
+    props = CameraProperties(1.2, 2.9, 0.26, 0.07, 0.35, (0.49, 1.0, 2.26))
+    cfg = RenderImageConfig.model_validate(twin_tables("vmc", "2015-04-12T03:53:54", props.overrides()))
+    assert cfg.optics.veiling_glare == pytest.approx(0.07) and cfg.optics.halo_fraction == pytest.approx(0.26)
+    assert cfg.scene.albedo_map_contrast == pytest.approx(0.35)
+    sensor = cfg.sensor.build(pixel_pitch_um=None)
+    assert sensor.response_gamma == pytest.approx(1.2) and sensor.white_balance_rgb[2] == pytest.approx(2.26)
+    with pytest.raises(UserInputError, match="contrast_grid"):
+        CameraFitOptions(contrast_grid=(5.0,))
