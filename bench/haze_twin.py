@@ -27,6 +27,9 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import report  # noqa: E402
 
+#: The map contrast of the twin's scene when this bench was measured (the README's numbers); the refitted scene
+#: (fidelity/validate.py REAL_FRAME_SCENE) has 0.35, and the refitted vmc preset a response curve and a veil that
+#: this bench's linear chain (kernel only) does not apply.
 CONTRAST = 0.458
 
 
