@@ -135,6 +135,15 @@ def frame_targets(record: dict, black_dn: float) -> FrameTargets:
 
     from .realframe import load_frame
 
+    missing = [
+        k
+        for k in ("frame_shape_px", "limb_angles_rad", "limb_circle_px", "pose", "epoch_utc", "image")
+        if k not in record
+    ]
+    if missing:
+        raise UserInputError(
+            f"the twin record lacks {', '.join(missing)} (written by an earlier marsopnav twin): rerun marsopnav twin"
+        )
     c = record["limb_circle_px"]
     circle = Circle(c["center_x_px"], c["center_y_px"], c["radius_px"], c["rms_px"])
     path = Path(record["image"])

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from marsopnav.fidelity.camera_fit import CameraFitOptions, CameraProperties, cost_terms
+from marsopnav.fidelity.camera_fit import CameraFitOptions, CameraProperties, cost_terms, frame_targets
 from marsopnav.fidelity.report import twin_tables
 from marsopnav.renderer.config_schema import RenderImageConfig
 from marsopnav.scenes.errors import UserInputError
@@ -46,3 +46,5 @@ def test_fitted_properties_are_render_keys_of_the_preset():
     assert sensor.response_gamma == pytest.approx(1.2) and sensor.white_balance_rgb[2] == pytest.approx(2.26)
     with pytest.raises(UserInputError, match="contrast_grid"):
         CameraFitOptions(contrast_grid=(5.0,))
+    with pytest.raises(UserInputError, match="rerun marsopnav twin"):
+        frame_targets({"image": __file__, "limb_circle_px": {}}, 0.0)
