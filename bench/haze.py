@@ -8,16 +8,16 @@ same medium), the default Hapke law without a map, the Johnson V response, seen 
 * view B, zoomed on the sunward limb (64 x 64 px, about 5 km per pixel): the limb profile, the radiance averaged
   in 1-pixel bins of distance to the limb (the label conic), from 100 km inside to 60 km outside.
 
-The reference is ``model = "volumetric"`` with ``max_depth`` 32 (every order that matters) at many samples; its
-Monte-Carlo error is estimated from two renders of different seeds (flux) and from the spread within each bin
-(limb). Two shells (:data:`SHELLS`): a homogeneous 30 km layer, where the path tracer's rays cross one boundary,
-and the default eight layers, where Mitsuba's ray offsets at Mars scale (about 0.25 km, restarted along the
-normal at each of up to 16 boundary crossings) lower a grazing ray by up to a few kilometres and so brighten the
-path tracer's limb: there the reference itself is biased near the limb (measured with an optically thin haze,
-tau 0.005, where single scattering is exact: the path tracer 9 % above it beyond the limb, 3 % with one layer).
+Two references: ``model = "volumetric"`` (Mitsuba's path tracer) with ``max_depth`` 32 (every order that matters)
+at many samples, its Monte-Carlo error estimated from two renders of different seeds (flux) and from the spread
+within each bin (limb); and the NumPy Monte-Carlo solution of :mod:`marsopnav.scenes.haze_monte_carlo` (double
+precision, no ray offsets; ``--mc-rays`` paths per view, its error from the paths' spread), which checks the path
+tracer itself. Two shells (:data:`SHELLS`): a homogeneous 30 km layer, where the path tracer's rays cross one
+boundary, and the default eight layers, where Mitsuba's ray offsets at Mars scale (about 0.25 km, restarted along
+the normal at each of up to 16 boundary crossings) lower a grazing ray and so brighten the path tracer's limb.
 Timing rows: the default 512 x 512 scene, clear and with the estimator, 16 spp.
 
-    .venv/bin/python bench/haze.py [--quick] [--tau 0.3 0.9]
+    .venv/bin/python bench/haze.py [--quick] [--tau 0.3 0.9] [--mc-rays N]
 """
 
 from __future__ import annotations
@@ -111,7 +111,79 @@ def _profile(frame, edges_km: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return np.array(means), np.array(errs)
 
 
-def compare(tau: float, shell_name: str, ref_spp_disk: int, ref_spp_limb: int, spp: int) -> dict:
+def _mc_setup(tau: float, shell: dict, n: int, rng):
+    """The Monte-Carlo reference's medium, law, per-ray albedos (one wavelength each, drawn from the V band's
+    solar-weighted response) and Sun (:mod:`marsopnav.scenes.haze_monte_carlo`)."""
+    import dataclasses
+
+    from marsopnav.scenes import haze_single_scatter as hs
+    from marsopnav.scenes.atmosphere import DustHaze
+    from marsopnav.scenes.photometry import Hapke
+    from marsopnav.scenes.reflectance import albedo_shape, mars_albedo_v
+    from marsopnav.scenes.spectra import solar_irradiance_1au, spectral_response
+
+    law = Hapke()
+    weight = spectral_response("johnson:V") * solar_irradiance_1au()
+    bins = rng.choice(len(weight), size=n, p=weight / weight.sum())
+    albedo = mars_albedo_v(law) * albedo_shape(law, "mars")[bins]
+    medium = hs.shell_of(DustHaze(optical_depth=tau, **shell), R_KM)
+    airless = dataclasses.replace(medium, extinction_per_km=0.0 * medium.extinction_per_km)
+    a = np.radians(PHASE_DEG)
+    return medium, airless, law, albedo, np.array([np.cos(a), np.sin(a), 0.0]), float(np.sum(weight))
+
+
+def mc_reference(tau: float, shell_name: str, n_disk: int, n_limb: int, edges_km: np.ndarray, seed: int = 11) -> dict:
+    """The NumPy Monte-Carlo reference (double precision, no ray offsets): the haze's flux ratio to the airless
+    sphere over the same rays and wavelengths (view A: directions uniform in the cone of the shell), and the limb
+    profile of view B (pixel centres uniform over the image, each ray jittered within its pixel, binned by its
+    centre's angular distance to the limb, as the renders' pixels are binned), W m^-2 sr^-1 like the renders."""
+    from marsopnav.scenes import haze_monte_carlo as mc
+
+    rng = np.random.default_rng(seed)
+    medium, airless, law, albedo, sun, e_band = _mc_setup(tau, SHELLS[shell_name], n_disk, rng)
+    half = np.arcsin((R_KM + medium.top_km) / RANGE_KM)
+    o, d, _ = mc.cone_rays([RANGE_KM, 0.0, 0.0], half, n_disk, rng)
+    clear = mc.trace(airless, law, albedo, o, d, sun, rng, max_events=1).radiance
+    hazy = mc.trace(medium, law, albedo, o, d, sun, rng)
+    ratio = hazy.radiance.mean() / clear.mean()
+    ratio_se = (hazy.radiance - ratio * clear).std() / np.sqrt(n_disk) / clear.mean()
+    # View B: the camera of _config's limb view (64 px over 1.52 deg about the limb point).
+    _, _, law, albedo, _, _ = _mc_setup(tau, SHELLS[shell_name], n_limb, rng)
+    cam = np.array([RANGE_KM, 0.0, 0.0])
+    limb = np.array([R_KM**2 / RANGE_KM, R_KM * np.sqrt(1 - (R_KM / RANGE_KM) ** 2), 0.0])
+    fwd = (limb - cam) / np.linalg.norm(limb - cam)
+    right = np.cross(fwd, [0.0, 0.0, 1.0])
+    right /= np.linalg.norm(right)
+    down = np.cross(fwd, right)
+    tan_px = np.tan(np.radians(1.52) / 2) / 32.0
+    centre = rng.uniform(-32.0, 32.0, (n_limb, 2))
+
+    def ray(xy):
+        v = fwd + (xy[:, :1] * tan_px) * right + (xy[:, 1:] * tan_px) * down
+        return v / np.linalg.norm(v, axis=1, keepdims=True)
+
+    d = ray(centre + rng.uniform(-0.5, 0.5, (n_limb, 2)))
+    angle = np.arccos(np.clip(ray(centre) @ (-cam / RANGE_KM), -1.0, 1.0))
+    dist_km = (angle - np.arcsin(R_KM / RANGE_KM)) * np.sqrt(RANGE_KM**2 - R_KM**2)
+    radiance = mc.trace(medium, law, albedo, np.tile(cam, (n_limb, 1)), d, sun, rng).radiance * e_band
+    k = np.digitize(dist_km, edges_km) - 1
+    inside = (k >= 0) & (k < len(edges_km) - 1)
+    count = np.bincount(k[inside], minlength=len(edges_km) - 1)
+    total = np.bincount(k[inside], radiance[inside], minlength=len(edges_km) - 1)
+    square = np.bincount(k[inside], radiance[inside] ** 2, minlength=len(edges_km) - 1)
+    mean = total / np.maximum(count, 1)
+    se = np.sqrt(np.maximum(square / np.maximum(count, 1) - mean**2, 0.0) / np.maximum(count, 1))
+    return {"flux_ratio": float(ratio), "flux_ratio_se": float(ratio_se), "limb": mean, "limb_se": se}
+
+
+def _limb_errors(p_est: np.ndarray, p_ref: np.ndarray) -> tuple[float, float]:
+    """Largest and rms relative error (%) of a profile over the bins above 10 % of the reference's peak."""
+    strong = p_ref > 0.1 * np.max(p_ref)
+    rel = (p_est[strong] - p_ref[strong]) / p_ref[strong]
+    return float(100 * np.max(np.abs(rel))), float(100 * np.sqrt(np.mean(rel**2)))
+
+
+def compare(tau: float, shell_name: str, ref_spp_disk: int, ref_spp_limb: int, spp: int, n_mc: int = 1_000_000) -> dict:
     edges = np.arange(-100.0, 61.0, 5.0)
     shell = SHELLS[shell_name]
     out = {"shell": shell_name, "optical_depth": tau}
@@ -157,6 +229,18 @@ def compare(tau: float, shell_name: str, ref_spp_disk: int, ref_spp_limb: int, s
             "volpath_limb_s": t_ref_limb,
         }
     )
+    t0 = time.process_time()
+    ref_mc = mc_reference(tau, shell_name, n_mc, n_mc, edges)
+    out["mc_s"] = time.process_time() - t0
+    out["flux_mc"] = out["flux_clear"] * ref_mc["flux_ratio"]
+    out["flux_mc_error_pct"] = 100 * ref_mc["flux_ratio_se"] / ref_mc["flux_ratio"]
+    out["flux_error_vs_mc_pct"] = 100 * (out["flux_estimator"] / out["flux_mc"] - 1)
+    out["volpath_vs_mc_flux_pct"] = 100 * (out["flux_volpath"] / out["flux_mc"] - 1)
+    out["limb_mc"] = ref_mc["limb"].tolist()
+    out["limb_mc_se"] = ref_mc["limb_se"].tolist()
+    out["limb_max_rel_error_vs_mc_pct"], out["limb_rms_rel_error_vs_mc_pct"] = _limb_errors(p_est, ref_mc["limb"])
+    out["volpath_vs_mc_limb_max_pct"], out["volpath_vs_mc_limb_rms_pct"] = _limb_errors(p_ref, ref_mc["limb"])
+    out["limb_mc_se_of_peak_pct"] = float(100 * np.max(ref_mc["limb_se"]) / np.max(ref_mc["limb"]))
     print({k: v for k, v in out.items() if not isinstance(v, list)}, flush=True)
     return out
 
@@ -189,10 +273,11 @@ def main(argv=None) -> None:
     ap.add_argument("--tau", type=float, nargs="+", default=[0.3, 0.9])
     ap.add_argument("--shell", nargs="+", default=list(SHELLS), choices=list(SHELLS))
     ap.add_argument("--skip-cost", action="store_true")
+    ap.add_argument("--mc-rays", type=int, default=1_000_000, help="rays of the Monte-Carlo reference per view")
     args = ap.parse_args(argv)
     ref_disk, ref_limb = (128, 256) if args.quick else (1024, 2048)
     load = os.getloadavg()
-    rows = [compare(tau, shell, ref_disk, ref_limb, 64) for shell in args.shell for tau in args.tau]
+    rows = [compare(tau, shell, ref_disk, ref_limb, 64, args.mc_rays) for shell in args.shell for tau in args.tau]
     extra = {"reference_spp_disk": ref_disk, "reference_spp_limb": ref_limb, "load_average_start": load}
     if not args.skip_cost:
         extra["cost"] = cost_rows(3 if args.quick else 6)
@@ -216,6 +301,14 @@ def main(argv=None) -> None:
             "limb_rms_rel_error_pct",
             "limb_max_error_of_peak_pct",
             "limb_volpath_mc_se_of_peak_pct",
+            "flux_error_vs_mc_pct",
+            "flux_mc_error_pct",
+            "volpath_vs_mc_flux_pct",
+            "limb_max_rel_error_vs_mc_pct",
+            "limb_rms_rel_error_vs_mc_pct",
+            "volpath_vs_mc_limb_max_pct",
+            "volpath_vs_mc_limb_rms_pct",
+            "limb_mc_se_of_peak_pct",
         ],
         rows,
         extra,

@@ -36,7 +36,8 @@ Each camera sample adds, to the surface's BSDF term times the two slant transmit
 sky's light on the surface (the sky irradiance ``E_sky(mu0)`` times one cosine-weighted BSDF sample, times
 ``T(0, mu)``) and the haze along its ray: :data:`HAZE_NODES` nodes evenly spaced over the ray's segment in the shell,
 offset together by one variate stratified over the pixel's samples (as the wavelengths are), each adding
-``omega sigma T_c [T_s P / (4 pi) + (1 - f) Psi] dt`` from the tables (bilinear in height and cosine; ``f`` the
+``omega sigma T_c [T_s P / (4 pi) + (1 - f) Psi] dt`` from the tables (``T`` bilinear in height and cosine, ``Psi``
+multilinear in height, the Sun's cosine, the cosine towards the camera and its azimuth from the Sun; ``f`` the
 delta scaling's forward fraction). Heights are along the
 radius above the ellipsoid and cosines against the radial direction (the tables are for the sphere of the
 ellipsoid's mean radius); the surface terms take the ellipsoid's normal.
@@ -60,6 +61,12 @@ TINY_DISK_PX = 2.0
 
 
 ONE_MINUS_ULP = float(np.nextafter(np.float32(1.0), np.float32(0.0)))  #: largest float32 below 1
+
+
+def _height_km(position_km, radii_km) -> float:
+    """Height (km) of a point above the ellipsoid along its radius (the kernel's heights)."""
+    p = np.asarray(position_km, dtype=float)
+    return float(np.linalg.norm(p) * (1.0 - 1.0 / np.linalg.norm(p / np.asarray(radii_km, dtype=float))))
 
 
 def sobol_02_points(n: int) -> np.ndarray:
@@ -237,9 +244,18 @@ class ConvexDiskKernel:
                 "mu_scale": (t.values.shape[1] - 1) / float(t.mu[-1] - t.mu[0]),
             }
 
+        ms = tables.multiple
         return {
             "T": grid(tables.transmittance),
-            "Psi": grid(tables.multiple),
+            "Psi": {
+                "values": mi.Float(np.ascontiguousarray(ms.values, dtype=np.float32).ravel()),
+                "shape": ms.values.shape,
+                "h_scale": (ms.values.shape[0] - 1) / float(ms.h_km[-1] - ms.h_km[0]),
+                "mu0": float(ms.mu_s[0]),
+                "mu_scale": (ms.values.shape[1] - 1) / float(ms.mu_s[-1] - ms.mu_s[0]),
+                "v_scale": (ms.values.shape[2] - 1) / float(ms.mu_v[-1] - ms.mu_v[0]),
+                "phi_scale": (ms.values.shape[3] - 1) / math.pi,
+            },
             "sky": mi.Float(np.asarray(tables.sky_irradiance, dtype=np.float32)),
             "sky_mu0": float(tables.sky_mu[0]),
             "sky_scale": (len(tables.sky_mu) - 1) / float(tables.sky_mu[-1] - tables.sky_mu[0]),
@@ -249,6 +265,7 @@ class ConvexDiskKernel:
             "omega": shell.single_scattering_albedo,
             "kept": 1.0 - shell.forward_fraction,
             "g": shell.asymmetry,
+            "radius_km": shell.radius_km,
             "shell_radii_km": tuple(r + shell.top_km for r in self.radii_km),
         }
 
@@ -267,6 +284,8 @@ class ConvexDiskKernel:
             "sun": [op(float(v)) for v in s],
             "k": [op(1.0 / intr.fx_px), op(1.0 / intr.fy_px), op(float(intr.cx_px)), op(float(intr.cy_px))],
             "seed": op(int(seed) & 0xFFFFFFFF, mi.UInt32),
+            "inside_shell": self._haze is not None
+            and _height_km(camera_position_b_km, self.radii_km) < self._haze["top_km"],
         }
 
     def _ray(self, f, x_px, y_px):
@@ -417,6 +436,62 @@ class ConvexDiskKernel:
         v10, v11 = dr.gather(mi.Float, v, idx + nm), dr.gather(mi.Float, v, idx + nm + 1)
         return (1.0 - a) * (v00 + b * (v01 - v00)) + a * (v10 + b * (v11 - v10))
 
+    def _lookup_diffuse(self, tab: dict, h_km, mu_s, mu_v, cos_phi):
+        """Multilinear look-up of the diffuse source ``Psi(h, mu_s, mu_v, phi)``
+        (:class:`marsopnav.scenes.haze_single_scatter.DiffuseTable`, the same scheme)."""
+        dr, mi = self.dr, self.mi
+        shape = tab["shape"]
+        coords = (
+            h_km * tab["h_scale"],
+            (mu_s - tab["mu0"]) * tab["mu_scale"],
+            (mu_v + 1.0) * tab["v_scale"],
+            dr.acos(dr.clip(cos_phi, -1.0, 1.0)) * tab["phi_scale"],
+        )
+        base, fracs, strides = mi.UInt32(0), [], []
+        stride = 1
+        for axis in (3, 2, 1, 0):
+            strides.insert(0, stride)
+            stride *= shape[axis]
+        for axis, x in enumerate(coords):
+            fx = dr.clip(x, 0.0, shape[axis] - 1.0)
+            i0 = dr.minimum(mi.UInt32(fx), shape[axis] - 2)
+            fracs.append(fx - mi.Float(i0))
+            base = base + i0 * strides[axis]
+        total = mi.Float(0.0)
+        for corner in range(16):
+            w, off = mi.Float(1.0), 0
+            for axis in range(4):
+                if (corner >> axis) & 1:
+                    w, off = w * fracs[axis], off + strides[axis]
+                else:
+                    w = w * (1.0 - fracs[axis])
+            total += w * dr.gather(mi.Float, tab["values"], base + off)
+        return total
+
+    def _camera_path(self, f, o, dh, inv_r):
+        """The transmittance from a point of the ray (height, cosine of the direction back to the camera) to the
+        camera: ``T(y, -d)`` to space for a camera above the shell; for a camera inside it, the part of that path
+        between the two, ``T(y, -d) / T(c, -d)``, or, where the path behind the camera meets the planet (a camera
+        looking up), ``T(c, d) / T(y, d)`` along the ray's other sense (a line cannot meet the planet on both sides
+        of a camera outside it)."""
+        dr, hz = self.dr, self._haze
+        tab = hz["T"]
+        if not f["inside_shell"]:
+            return lambda h, mu_c: self._lookup(tab, h, mu_c)
+        r_o = dr.norm(o)
+        h_o = r_o * (1.0 - 1.0 / dr.norm(o * inv_r))
+        mu_back = -dr.dot(o, dh) / r_o
+        back_open = (mu_back >= 0.0) | (r_o * r_o * (1.0 - mu_back * mu_back) >= hz["radius_km"] ** 2)
+        t_back = dr.maximum(self._lookup(tab, h_o, mu_back), 1e-30)
+        t_ahead = self._lookup(tab, h_o, -mu_back)
+
+        def path(h, mu_c):
+            behind = self._lookup(tab, h, mu_c) / t_back
+            ahead = t_ahead / dr.maximum(self._lookup(tab, h, -mu_c), 1e-30)
+            return dr.minimum(dr.select(back_open, behind, ahead), 1.0)
+
+        return path
+
     def _hazy(self, f, o, d, t, hit, n_b, si, value, rng, u):
         """The haze of the module docstring for one sample per lane: the surface's value (``f mu0``, Spectrum)
         attenuated and sky-lit, plus the haze along the ray (``u``: the nodes' offset variate). Returns the lane's
@@ -437,17 +512,17 @@ class ConvexDiskKernel:
         k0 = dr.minimum(mi.UInt32(fs), dr.width(hz["sky"]) - 2)
         e0, e1 = dr.gather(mi.Float, hz["sky"], k0), dr.gather(mi.Float, hz["sky"], k0 + 1)
         e_sky = e0 + (fs - mi.Float(k0)) * (e1 - e0)
-        surface = (value * self._lookup(tab_t, 0.0, mu0) + weight * (e_sky * (1.0 / math.pi))) * self._lookup(
-            tab_t, 0.0, mu
-        )
+        inv_r = mi.Vector3f(*[1.0 / r for r in self.radii_km])
+        camera_path = self._camera_path(f, o, dh, inv_r)
+        surface = (value * self._lookup(tab_t, 0.0, mu0) + weight * (e_sky * (1.0 / math.pi))) * camera_path(0.0, mu)
         t_in, t_out, meets = self._intersect(o, d, hz["shell_radii_km"])
         t_in = dr.maximum(t_in, 0.0)
         length_km = dr.maximum(dr.select(hit, t, t_out) - t_in, 0.0) * d_len
         meets = meets & (length_km > 0)
         g = hz["g"]
-        den = 1.0 + g * g - 2.0 * g * dr.dot(dh, sun)
+        cos_sv = -dr.dot(dh, sun)
+        den = 1.0 + g * g + 2.0 * g * cos_sv
         phase = (1.0 - g * g) / (4.0 * math.pi) / (den * dr.sqrt(den))
-        inv_r = mi.Vector3f(*[1.0 / r for r in self.radii_km])
         step_km = length_km * (1.0 / HAZE_NODES)
         start_km = t_in * d_len
         layers, top = hz["layers"], hz["top_km"]
@@ -459,8 +534,12 @@ class ConvexDiskKernel:
             mu_s, mu_c = dr.dot(p, sun) / r, -dr.dot(p, dh) / r
             layer = dr.minimum(mi.UInt32(dr.maximum(h, 0.0) * (layers / top)), layers - 1)
             sigma = dr.select(h < top, dr.gather(mi.Float, hz["sigma"], layer), 0.0)
-            source = self._lookup(tab_t, h, mu_s) * phase + self._lookup(hz["Psi"], h, mu_s) * hz["kept"]
-            total += sigma * source * self._lookup(tab_t, h, mu_c)
+            # The azimuth between the Sun and the direction towards the camera about the local vertical.
+            horiz = dr.sqrt(dr.maximum((1.0 - mu_s * mu_s) * (1.0 - mu_c * mu_c), 1e-12))
+            cos_phi = dr.select(horiz > 1e-6, (cos_sv - mu_s * mu_c) / horiz, 1.0)
+            psi = self._lookup_diffuse(hz["Psi"], h, mu_s, mu_c, cos_phi)
+            source = self._lookup(tab_t, h, mu_s) * phase + psi * hz["kept"]
+            total += sigma * source * camera_path(h, mu_c)
         haze = dr.select(meets, total * (hz["omega"] * step_km), 0.0)
         return dr.select(hit, surface, 0.0) + haze, hit | meets
 

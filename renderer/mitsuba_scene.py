@@ -26,7 +26,8 @@ BSDF and the layer's medium inside.
 ``SceneSpec.method = "convex"`` (:func:`resolve_method`; the default for the bare ellipsoid in llvm_ad_spectral)
 builds no Mitsuba scene at all: :mod:`marsopnav.renderer.convex_kernel` renders the same film channels with the
 same surface BSDF, analytically and over the disk's pixels only, and renders haze of model ``"single-scatter"``
-with the estimator of :mod:`marsopnav.scenes.haze_single_scatter` (its ground the law's Bond albedo at V).
+with the estimator of :mod:`marsopnav.scenes.haze_single_scatter` (its ground the law's Bond albedo averaged over
+the camera's band, :func:`~marsopnav.scenes.haze_single_scatter.band_ground_albedo`).
 """
 
 from __future__ import annotations
@@ -38,8 +39,7 @@ import numpy as np
 
 from marsopnav.scenes.atmosphere import DustHaze, layer_boundaries_km, layer_extinction_per_km
 from marsopnav.scenes.constants import PLANCK_J_S, SPEED_OF_LIGHT_M_PER_S
-from marsopnav.scenes.haze_single_scatter import haze_tables
-from marsopnav.scenes.phase_curve import bond_albedo
+from marsopnav.scenes.haze_single_scatter import band_ground_albedo, haze_tables
 from marsopnav.scenes.photometry import PhotometricLaw
 from marsopnav.scenes.shape import ellipsoid_mesh
 from marsopnav.scenes.spectra import GRID_NM, solar_irradiance_1au
@@ -263,7 +263,8 @@ class MarsScene:
             tables = None
             if spec.haze is not None:
                 mean_radius_km = float(np.prod(spec.radii_km)) ** (1.0 / 3.0)
-                tables = haze_tables(spec.haze, mean_radius_km, bond_albedo(spec.law, spec.albedo_v))
+                ground = band_ground_albedo(spec.law, spec.albedo_v, reflectance_shape, response)
+                tables = haze_tables(spec.haze, mean_radius_km, ground)
             self.kernel = ConvexDiskKernel(
                 mi,
                 bsdf,

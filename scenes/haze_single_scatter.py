@@ -26,24 +26,29 @@ with ``rho`` the surface's BRDF (sr^-1) and ``mu0``, ``mu`` its cosines of incid
   :func:`transmittance_table`; a spherical Chapman-type column, not the plane-parallel ``tau / mu``); towards the
   camera, ``T(y, -d)`` is the path back along the ray.
 * ``P`` the Henyey-Greenstein phase function (:func:`henyey_greenstein`) of the scattering angle, ``cos = s . d``.
-* ``Psi(h, mu_s)``, sr^-1: the radiance scattered a second time and more per unit (diffuse) scattering coefficient,
-  after Hillaire (2020, "A Scalable and Production Ready Sky and Atmosphere Rendering Technique", Computer
-  Graphics Forum 39(4), 13-22): at each point the second-order radiance ``L_2`` is integrated over the sphere of
-  directions (the first scattering with the truncated phase function, the ground a Lambert surface of the
-  tables' ``ground_albedo`` lit by the attenuated Sun), and the higher orders are summed as a geometric series
-  ``L_2 / (1 - f_ms)``, with ``f_ms`` the fraction of isotropically scattered light scattered again on its way out
-  (:func:`multiple_scattering_table`). The orders past the second are isotropic there.
+* ``Psi(h, mu_s, mu_v, phi)``, sr^-1: the radiance scattered a second time and more per unit (diffuse) scattering
+  coefficient towards the camera (``mu_v`` the cosine of the direction towards it, ``phi`` its azimuth from the Sun
+  about the local vertical), after Hillaire (2020, "A Scalable and Production Ready Sky and Atmosphere Rendering
+  Technique", Computer Graphics Forum 39(4), 13-22), with the second order resolved in direction: at each point the
+  once-scattered light ``L_1`` (the Sun's light with the truncated phase function, and the ground, a Lambert surface
+  of the tables' ``ground_albedo`` lit by the attenuated Sun and by the sky) is scattered towards the camera with
+  the truncated phase function, and the higher orders are summed as Hillaire's geometric series of isotropic
+  scatterings ``L_2 f_ms / (1 - f_ms)``, with ``f_ms`` the fraction of isotropically scattered light scattered
+  again on its way out (:func:`diffuse_source_table`). The ground's light and the sky's are coupled by one step of
+  their fixed point and the geometric series of its ratio (:func:`haze_tables`).
 * ``E_sky(mu0)`` the diffuse sky irradiance on the ground (the truncated single scattering and ``Psi`` integrated
   over the upper hemisphere, :func:`sky_irradiance_table`), which lights the surface as an isotropic sky; ``A_h(mu)``
   is the surface's directional-hemispherical albedo towards the camera (for the renderer: one cosine-weighted BSDF
   sample per camera sample).
 
-The choice of these approximations (delta scaling on every path, isotropic higher orders in the truncated medium)
-was made against Mitsuba's volumetric path tracer (``bench/haze.py``'s geometry: van de Hulst's similarity
-transform for the higher orders instead missed the disk's flux by -4 % at tau 0.3 and -13 % at 0.9; no delta scaling
-missed the disk centre by -10 % at tau 0.3). Those comparisons were made while :func:`sky_irradiance_table` lacked
-the ``1 - f`` on ``Psi`` (since fixed); with it the chosen form misses the flux by -3.7 % (tau 0.3) and -6.5 % (0.9)
-on one layer (``bench/haze.py``), and the alternatives were not re-measured.
+The approximations are checked against the Monte-Carlo solution of the same problem
+(:mod:`marsopnav.scenes.haze_monte_carlo`; ``bench/haze.py`` and the tests). Hillaire's isotropic second order
+made the haze over a dark ground 8-10 % too bright and the light the ground sends through it 7-26 % too dark
+(phase 60 deg, tau 0.3 / 0.9); resolving its direction, lighting the ground of ``Psi`` by the sky too and giving it
+the band's albedo (:func:`band_ground_albedo`) brought ``bench/haze.py``'s disk flux within 2.1 % of the
+Monte-Carlo reference. What is left: the isotropic higher orders, the delta scaling of the camera's slant path
+at the limb (the forward peak leaves a grazing ray rather than staying in it), the isotropic sky on the surface;
+``bench/haze.py`` and the README give the numbers.
 
 Ellipsoid: the kernel (:mod:`marsopnav.renderer.convex_kernel`) takes the height of a point above the ellipsoid
 along its radius and the cosines against the radial direction, and evaluates these tables built for the sphere
@@ -202,14 +207,16 @@ def transmittance_table(shell: Shell, n_h: int = 241, n_mu: int = 1201) -> Table
     return Table2D(h, mu, np.exp(-optical_depth_to_space(shell, h[:, None], mu[None, :])))
 
 
-def _directions(n_mu: int, n_phi: int, upper_only: bool = False):
+def _directions(n_mu: int, n_phi: int, upper_only: bool = False, full_circle: bool = False):
     """Quadrature over directions: Gauss-Legendre in the cosine to the vertical (the whole sphere, or the upper
-    hemisphere), midpoints in azimuth over [0, pi] (the fields here are symmetric about the Sun's vertical plane);
-    returns the unit vectors ``(M, 3)`` (vertical +z, Sun in the x-z plane) and weights summing to 4 pi (2 pi)."""
+    hemisphere), midpoints in azimuth over [0, pi] (fields symmetric about the Sun's vertical plane) or, with
+    ``full_circle``, over [0, 2 pi]; returns the unit vectors ``(M, 3)`` (vertical +z, Sun in the x-z plane) and
+    weights summing to 4 pi (2 pi)."""
     x, w = np.polynomial.legendre.leggauss(n_mu)
     if upper_only:
         x, w = 0.5 * (x + 1.0), 0.5 * w
-    phi = (np.arange(n_phi) + 0.5) * np.pi / n_phi
+    span = 2.0 * np.pi if full_circle else np.pi
+    phi = (np.arange(n_phi) + 0.5) * span / n_phi
     c = np.repeat(x, n_phi)
     sn = np.sqrt(np.maximum(1.0 - c * c, 0.0))
     p = np.tile(phi, n_mu)
@@ -251,7 +258,7 @@ class HazeTables:
 
     shell: Shell
     transmittance: Table2D
-    multiple: Table2D
+    multiple: DiffuseTable
     sky_mu: np.ndarray
     sky_irradiance: np.ndarray
     ground_albedo: float
@@ -261,57 +268,131 @@ class HazeTables:
         return np.interp(np.asarray(mu0, float), self.sky_mu, self.sky_irradiance)
 
 
-def multiple_scattering_table(
+@dataclass(frozen=True)
+class DiffuseTable:
+    """The diffuse source ``Psi(h, mu_s, mu_v, phi)`` (sr^-1) on a regular grid: height (km, ``(n_h,)``), the Sun's
+    cosine to the vertical (``(n_s,)``), the cosine of the direction the scattered light leaves in (towards the
+    camera, ``(n_v,)`` on [-1, 1]) and the azimuth between that direction and the Sun about the vertical
+    (``(n_phi,)`` on [0, pi]); ``values`` ``(n_h, n_s, n_v, n_phi)``, read multilinearly (:meth:`__call__`,
+    clamped at the edges; the kernel repeats the scheme)."""
+
+    h_km: np.ndarray
+    mu_s: np.ndarray
+    mu_v: np.ndarray
+    phi_rad: np.ndarray
+    values: np.ndarray
+
+    def __call__(self, h_km, mu_s, mu_v, cos_phi):
+        axes = (self.h_km, self.mu_s, self.mu_v, self.phi_rad)
+        coords = (h_km, mu_s, mu_v, np.arccos(np.clip(cos_phi, -1.0, 1.0)))
+        idx, frac = [], []
+        for grid, x in zip(axes, coords):
+            n = len(grid)
+            f = np.clip((np.asarray(x, float) - grid[0]) / (grid[-1] - grid[0]) * (n - 1), 0, n - 1)
+            i = np.minimum(np.floor(f).astype(int), n - 2)
+            idx.append(i)
+            frac.append(f - i)
+        out = 0.0
+        for corner in range(16):
+            bits = [(corner >> k) & 1 for k in range(4)]
+            w = 1.0
+            for b, a in zip(bits, frac):
+                w = w * (a if b else 1.0 - a)
+            out = out + w * self.values[tuple(i + b for i, b in zip(idx, bits))]
+        return out
+
+
+def view_azimuth_cosine(mu_s, mu_v, cos_sv):
+    """Cosine of the azimuth between the Sun and the view direction about the local vertical, from their cosines to
+    the vertical and to each other (1 where either is vertical)."""
+    den = np.sqrt(np.maximum((1.0 - np.square(mu_s)) * (1.0 - np.square(mu_v)), 0.0))
+    return np.where(den > 1e-6, np.clip((cos_sv - mu_s * mu_v) / np.maximum(den, 1e-6), -1.0, 1.0), 1.0)
+
+
+def diffuse_source_table(
     shell: Shell,
     transmittance: Table2D,
     ground_albedo: float,
     n_h: int = 13,
     n_mu: int = 41,
+    n_v: int = 17,
+    n_phi: int = 7,
     n_dir_mu: int = 16,
-    n_dir_phi: int = 12,
+    n_dir_phi: int = 24,
     n_steps: int = 40,
-) -> Table2D:
-    """``Psi(h, mu_s)`` (sr^-1) of the module docstring (Hillaire 2020, eqs. 6-10, with the delta-scaled medium),
-    on ``h`` in [0, top], ``mu_s`` in [:data:`MU_MIN`, 1]: ``Psi = L_2 / (1 - f_ms)`` with, per unit solar
-    irradiance and ``T`` the delta-scaled transmittance,
+    sky_irradiance=None,
+) -> DiffuseTable:
+    """``Psi(h, mu_s, mu_v, phi)`` (sr^-1) of the module docstring, with the delta-scaled medium, on ``h`` in
+    [0, top], ``mu_s`` in [:data:`MU_MIN`, 1], ``mu_v`` in [-1, 1], ``phi`` in [0, pi]. Per unit solar irradiance,
+    with ``T`` the delta-scaled transmittance and ``L_1(x, w)`` the once-scattered light reaching ``x`` from the
+    direction ``w`` (the Sun's light scattered by the truncated phase function ``P'`` along that path, and the
+    Lambert ground of ``ground_albedo`` lit by the attenuated Sun where the path meets it),
 
-    ``L_2 = (1 / 4 pi) int dw [int omega' sigma T(x, y) T(y, s) P'(s . w) / (4 pi) dt``
-    ``+ T(x, g) (A / pi) mu0_g T(g, s)]``,
-    ``f_ms = (1 / 4 pi) int dw int omega' sigma T(x, y) dt``, ``omega' = omega (1 - f)``, ``P'`` HG with ``g'``.
-    Directions: Gauss-Legendre in the cosine times midpoints in azimuth; ``n_steps`` midpoints along each.
+    ``L_1(x, w) = int omega' sigma T(x, y) T(y, s) P'(s . w) / (4 pi) dt + T(x, g) (A / pi) mu0_g T(g, s)``,
+
+    the second order is scattered towards the view direction ``v`` with the truncated phase function itself, and the
+    orders past it as a geometric series of isotropic scatterings (Hillaire 2020, Computer Graphics Forum 39(4),
+    13-22, eqs. 6-10):
+
+    ``Psi(x, v) = (1 / 4 pi) int P'(-w . v) L_1(x, w) dw + L_2 f_ms / (1 - f_ms)``,
+    ``L_2 = (1 / 4 pi) int L_1 dw``, ``f_ms = (1 / 4 pi) int dw int omega' sigma T(x, y) dt``,
+
+    ``omega' = omega (1 - f)``, ``P'`` HG with ``g'`` (:func:`truncated_scattering`). The second order is where the
+    diffuse light's direction matters most (the dust's forward peak sends the downwelling sky light on down and the
+    ground's light on up); treating it as isotropic (as Hillaire does) made the haze over a dark ground 8-10 %
+    too bright and the light reflected by the ground through it 7-26 % too dark against a Monte-Carlo reference
+    (:mod:`marsopnav.scenes.haze_monte_carlo`). Directions ``w``: Gauss-Legendre in the cosine times midpoints in
+    azimuth over the whole circle; ``n_steps`` midpoints along each.
     """
     omega = shell.single_scattering_albedo
     scaled = 1.0 - omega * shell.forward_fraction
     kept, g_diffuse = truncated_scattering(shell)
-    dirs, wdir = _directions(n_dir_mu, n_dir_phi)
+    dirs, wdir = _directions(n_dir_mu, n_dir_phi, full_circle=True)
     hs = np.linspace(0.0, shell.top_km, n_h)
     mus = np.linspace(MU_MIN, 1.0, n_mu)
-    out = np.zeros((n_h, n_mu))
+    mu_v = np.linspace(-1.0, 1.0, n_v)
+    phi = np.linspace(0.0, np.pi, n_phi)
+    sv = np.sqrt(1.0 - mu_v**2)
+    views = np.stack(
+        [(sv[:, None] * np.cos(phi)).ravel(), (sv[:, None] * np.sin(phi)).ravel(), np.repeat(mu_v, n_phi)], axis=1
+    )
+    # Scattering from the light arriving along -w into v, the 4 pi-normalised truncated phase function, with the
+    # quadrature weights: (V, M).
+    to_view = henyey_greenstein(-(views @ dirs.T), g_diffuse) * wdir[None, :] / (4 * np.pi)
+    suns = np.stack([np.sqrt(np.maximum(1.0 - mus**2, 0.0)), np.zeros(n_mu), mus], axis=1)
+    l_1 = np.zeros((n_h, n_mu, len(dirs)))
+    f_ms = np.zeros(n_h)
     for i, h in enumerate(hs):
         pts, dt, ground, gpt = _march(shell, h, dirs, n_steps)
         hy = np.linalg.norm(pts, axis=-1) - shell.radius_km
         step_tau = extinction_at_height(shell, hy) * dt[:, None]
         tau_mid = np.cumsum(step_tau, axis=1) - 0.5 * step_tau
-        t_xy = np.exp(-scaled * tau_mid)
+        weight = omega * kept * step_tau * np.exp(-scaled * tau_mid)  # omega' sigma T(x, y) dt
         t_xg = np.exp(-scaled * np.sum(step_tau, axis=1))
-        f_ms = np.sum(wdir * np.sum(omega * kept * step_tau * t_xy, axis=1)) / (4 * np.pi)
+        f_ms[i] = np.sum(wdir * np.sum(weight, axis=1)) / (4 * np.pi)
         gr = np.linalg.norm(gpt, axis=-1)
-        for j, mu_s in enumerate(mus):
-            sun = np.array([math.sqrt(max(1.0 - mu_s * mu_s, 0.0)), 0.0, mu_s])
+        for j, sun in enumerate(suns):
             hh, ms = _local(shell, pts, sun)
-            phase = kept * henyey_greenstein(dirs @ sun, g_diffuse)[:, None] / (4 * np.pi)
-            single = np.sum(omega * step_tau * t_xy * transmittance(hh, ms) * phase, axis=1)
+            phase = henyey_greenstein(dirs @ sun, g_diffuse)[:, None] / (4 * np.pi)
+            single = np.sum(weight * transmittance(hh, ms) * phase, axis=1)
             mu0g = (gpt @ sun) / gr
-            lit_ground = np.where(ground, t_xg * ground_albedo / np.pi * np.maximum(mu0g, 0.0), 0.0)
-            lit_ground = lit_ground * transmittance(0.0, mu0g)
-            out[i, j] = np.sum(wdir * (single + lit_ground)) / (4 * np.pi) / (1.0 - f_ms)
-    return Table2D(hs, mus, out)
+            e_ground = np.maximum(mu0g, 0.0) * transmittance(0.0, mu0g)
+            if sky_irradiance is not None:
+                e_ground = e_ground + sky_irradiance(mu0g)
+            l_1[i, j] = single + np.where(ground, t_xg * ground_albedo / np.pi * e_ground, 0.0)
+    # The orders past the second: a geometric series of isotropic scatterings on the second order's mean. (An
+    # explicit third order, the second-order source carried along every path, moved the disk's flux by under 0.1 %
+    # and the limb by 1-5 % the wrong way against the Monte-Carlo reference, at three times the cost.)
+    l_2 = np.sum(l_1 * wdir, axis=-1) / (4 * np.pi)
+    out = (l_1 @ to_view.T).reshape(n_h, n_mu, n_v, n_phi)
+    out += (l_2 * (f_ms / (1.0 - f_ms))[:, None])[:, :, None, None]
+    return DiffuseTable(hs, mus, mu_v, phi, out)
 
 
 def sky_irradiance_table(
     shell: Shell,
     transmittance: Table2D,
-    multiple: Table2D,
+    multiple: DiffuseTable,
     n_mu0: int = 61,
     n_dir_mu: int = 20,
     n_dir_phi: int = 36,
@@ -335,10 +416,32 @@ def sky_irradiance_table(
         sun = np.array([math.sqrt(max(1.0 - mu_s * mu_s, 0.0)), 0.0, mu_s])
         hh, ms = _local(shell, pts, sun)
         phase = kept * henyey_greenstein(dirs @ sun, g_diffuse)[:, None] / (4 * np.pi)
-        source = transmittance(hh, ms) * phase + kept * multiple(hh, ms)
+        # The light scattered at y towards the ground leaves along -w.
+        mv = -np.sum(pts * dirs[:, None, :], axis=-1) / (hh + shell.radius_km)
+        cos_phi = view_azimuth_cosine(ms, mv, -(dirs @ sun)[:, None])
+        source = transmittance(hh, ms) * phase + kept * multiple(hh, ms, mv, cos_phi)
         radiance = np.sum(omega * step_tau * t_xy * source, axis=1)
         out[j] = np.sum(wdir * radiance * dirs[:, 2])
     return mu0s, out
+
+
+def band_ground_albedo(law, albedo_v: float, shape_on_grid, response_on_grid, n_nodes: int = 9) -> float:
+    """The Lambert albedo the diffuse terms give the ground: the law's Bond albedo
+    (:func:`marsopnav.scenes.phase_curve.bond_albedo`) averaged over the band, weighted by the solar spectrum times
+    the camera's summed responses (``(N,)`` or ``(K, N)`` on :data:`marsopnav.scenes.spectra.GRID_NM`), at the albedo
+    parameter ``albedo_v`` times its spectral shape. The ground's light in the sky and the haze is linear in this
+    albedo, so the band mean is the right single value; Mars' V band holds a 10 % brighter ground than its 545 nm
+    node (its red slope), which the node's albedo missed (about 1 % of the flux at tau 0.9). The Bond albedo is
+    interpolated between ``n_nodes`` albedos spanning the band's."""
+    from .phase_curve import bond_albedo
+    from .spectra import solar_irradiance_1au
+
+    weight = np.atleast_2d(np.asarray(response_on_grid, dtype=float)).sum(axis=0) * solar_irradiance_1au()
+    albedo = np.clip(float(albedo_v) * np.asarray(shape_on_grid, dtype=float), 0.0, 1.0)
+    used = weight > 0
+    nodes = np.linspace(albedo[used].min(), albedo[used].max(), n_nodes)
+    bonds = np.array([bond_albedo(law, float(a)) for a in nodes])
+    return round(float(np.sum(weight * np.interp(albedo, nodes, bonds)) / np.sum(weight)), 6)
 
 
 @functools.lru_cache(maxsize=8)
@@ -349,8 +452,20 @@ def haze_tables(haze: DustHaze, radius_km: float, ground_albedo: float) -> HazeT
     # reach -1 at g = -0.5).
     shell = shell_of(haze, radius_km, max(float(haze.asymmetry), 0.0) ** FORWARD_FRACTION_EXPONENT)
     trans = transmittance_table(shell)
-    ms = multiple_scattering_table(shell, trans, ground_albedo)
-    mu0, sky = sky_irradiance_table(shell, trans, ms)
+    # The ground in the diffuse source is lit by the Sun and by the sky, whose light depends on that source. Both are
+    # linear in the ground's irradiance: a step of the fixed point gives the sky's return of the ground's light,
+    # Delta E = A s E (A the ground's albedo, s the sky's spherical albedo from below), and the bounces after it
+    # sum as the geometric series of ratio q = A s (the plane-parallel coupling 1 / (1 - A s); Chandrasekhar 1960,
+    # section 72).
+    ms0 = diffuse_source_table(shell, trans, ground_albedo)
+    mu0, sky0 = sky_irradiance_table(shell, trans, ms0)
+    ms1 = diffuse_source_table(shell, trans, ground_albedo, sky_irradiance=lambda m: np.interp(m, mu0, sky0))
+    _, sky1 = sky_irradiance_table(shell, trans, ms1)
+    up = mu0 >= 0.0
+    q = min(float(np.sum((sky1 - sky0)[up]) / max(float(np.sum(sky0[up])), 1e-30)), 0.9)
+    rest = q / (1.0 - q)
+    sky = sky1 + (sky1 - sky0) * rest
+    ms = DiffuseTable(ms1.h_km, ms1.mu_s, ms1.mu_v, ms1.phi_rad, ms1.values + (ms1.values - ms0.values) * rest)
     return HazeTables(shell, trans, ms, mu0, sky, float(ground_albedo))
 
 
@@ -390,14 +505,28 @@ def haze_radiance(
     h = r - shell.radius_km
     mu_s = (p @ sun) / r
     mu_c = -np.sum(p * d[:, None, :], axis=-1) / r
-    if exact:
-        t_s = np.exp(-optical_depth_to_space(shell, h, mu_s))
-        t_c = np.exp(-optical_depth_to_space(shell, h, mu_c))
-    else:
-        t_s, t_c = tables.transmittance(h, mu_s), tables.transmittance(h, mu_c)
+
+    def trans(h_km, mu):
+        return np.exp(-optical_depth_to_space(shell, h_km, mu)) if exact else tables.transmittance(h_km, mu)
+
+    t_s, t_c = trans(h, mu_s), trans(h, mu_c)
+    # A camera inside the shell: only the path between the point and the camera (the kernel's _camera_path).
+    r_o = np.linalg.norm(o, axis=1)
+    inside = r_o - shell.radius_km < shell.top_km
+    if np.any(inside):
+        h_o, mu_back = (r_o - shell.radius_km)[:, None], (-np.sum(o * d, axis=1) / r_o)[:, None]
+        back_open = ~hits_ground(shell, h_o, mu_back)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            behind = t_c / np.maximum(trans(h_o, mu_back), 1e-30)
+            ahead = trans(h_o, -mu_back) / np.maximum(trans(h, -mu_c), 1e-30)
+        t_c = np.where(inside[:, None], np.minimum(np.where(back_open, behind, ahead), 1.0), t_c)
     phase = henyey_greenstein(d @ sun, shell.asymmetry)[:, None] / (4 * np.pi)
     kept, _ = truncated_scattering(shell)
-    source = t_s * phase + (kept * tables.multiple(h, mu_s) if multiple else 0.0)
+    if multiple:
+        cos_phi = view_azimuth_cosine(mu_s, mu_c, -(d @ sun)[:, None])
+        source = t_s * phase + kept * tables.multiple(h, mu_s, mu_c, cos_phi)
+    else:
+        source = t_s * phase
     sig = extinction_at_height(shell, h)
     return np.sum(shell.single_scattering_albedo * sig * t_c * source, axis=1) * dt
 

@@ -105,7 +105,8 @@ def test_multiple_scattering_and_sky_light_are_physical(tables):
     assert 0.0 < tables.sky(1.0) < removed
     assert np.all(np.diff(tables.sky(np.linspace(0.0, 1.0, 11))) > 0)
     assert np.all(tables.multiple.values >= 0.0)
-    assert tables.multiple(0.0, hs.MU_MIN) < 1e-3 * tables.multiple(0.0, 1.0)
+    up = (1.0, 1.0)  # the diffuse source towards the zenith
+    assert tables.multiple(0.0, hs.MU_MIN, *up) < 1e-3 * tables.multiple(0.0, 1.0, *up)
 
 
 def _render(variant, haze: dict, res: int, fov: float, spp: int, look_at=None, sun=(1.0, 0.0, 0.0), law="lambert"):
@@ -281,3 +282,50 @@ def test_auto_method_picks_the_kernel_for_the_estimator_only():
     for variant, dem in (("scalar_spectral", False), ("llvm_ad_spectral", True)):
         with pytest.raises(MethodUnavailable, match="single-scatter"):
             resolve_method("auto", variant, True, dem, "single-scatter")
+
+
+def test_a_camera_inside_the_shell_sees_only_the_path_to_it(fast_variant):
+    # Kernel, camera 10 km above the sub-solar point looking down through an absorbing homogeneous 30 km layer
+    # (omega 0: no haze light, no sky): the ground is dimmed by the Sun's whole column and the camera's 10 km of it,
+    # exp(-tau) exp(-tau / 3), not by the column to space twice. 0.5 %: the pixels' paths lean by under 1 deg.
+    variant = _llvm(fast_variant)
+    tau = 0.3
+    base = {
+        "albedo_map": "none",
+        "reflectance_spectrum": "flat",
+        "albedo": 0.3,
+        "photometry": "lambert",
+        "radii_km": [R_KM, R_KM, R_KM],
+        "sun_direction": [1.0, 0.0, 0.0],
+        "sun_distance_au": 1.0,
+    }
+    camera = {
+        "orbit": None,
+        "position_km": [R_KM + 10.0, 0.0, 0.0],
+        "look_at_km": [0.0, 0.0, 0.0],
+        "up": [0.0, 0.0, 1.0],
+        "resolution_px": [16, 16],
+        "fov_deg": 2.0,
+        "spectral_response": "flat:500:600",
+    }
+    render = {"variant": variant, "spp": 16}
+    haze = {"optical_depth": tau, "single_scattering_albedo": 0.0, "layers": 1, "top_km": 30.0}
+    frames = []
+    for atmosphere in (None, {**haze, "model": "single-scatter"}):
+        scene = dict(base) if atmosphere is None else {**base, "atmosphere": atmosphere}
+        _, setup = setup_from({"scene": scene, "camera": camera, "render": render})
+        frames.append(setup.render().radiance_w_per_m2_sr.astype(np.float64))
+    ratio = frames[1].mean() / frames[0].mean()
+    assert ratio == pytest.approx(math.exp(-tau - tau / 3.0), rel=0.005)
+
+
+def test_looking_up_from_inside_the_shell_integrates_from_the_camera():
+    # NumPy, camera 10 km up in a homogeneous 30 km layer, looking at the zenith Sun (g = 0: no delta scaling;
+    # single scattering): L = omega / (4 pi) sigma s exp(-sigma s) over the s = 20 km above the camera (every point
+    # sees the Sun through the rest of the layer and the camera through the part below it). 0.5 %: the midpoint rule.
+    haze = DustHaze(optical_depth=0.9, single_scattering_albedo=0.8, asymmetry=0.0, layers=1, top_km=30.0)
+    tables = hs.HazeTables(hs.shell_of(haze, R_KM), None, None, None, None, 0.0)
+    o, d = np.array([[0.0, 0.0, R_KM + 10.0]]), np.array([[0.0, 0.0, 1.0]])
+    got = hs.haze_radiance(tables, o, d, np.array([0.0, 0.0, 1.0]), n_nodes=400, exact=True, multiple=False)
+    sigma_s = 0.9 / 30.0 * 20.0
+    assert float(got[0]) == pytest.approx(0.8 / (4 * math.pi) * sigma_s * math.exp(-sigma_s), rel=0.005)
