@@ -156,6 +156,11 @@ class AtmosphereConfig(Strict):
                 f"top_km = {self.top_km:g}: the single-scatter estimator's tables hold shells up to {TOP_MAX_KM:g} km "
                 '(use model = "volumetric" for a higher top)'
             )
+        if self.model == "single-scatter" and "max_depth" in self.model_fields_set:
+            raise ValueError(
+                f"max_depth = {self.max_depth}: the path tracer's bounce limit; the single-scatter estimator sums "
+                'every order in closed form and has none (remove it, or use model = "volumetric")'
+            )
         return self
 
     def build(self):

@@ -196,6 +196,10 @@ def test_model_key_is_checked_and_the_mitsuba_method_refuses_the_estimator():
     with pytest.raises(Exception, match="top_km"):
         setup_from({"scene": {"atmosphere": {"model": "single-scatter", "top_km": 200.0}}})
     setup_from({"scene": {"atmosphere": {"model": "volumetric", "top_km": 200.0}}})  # the path tracer takes it
+    # The path tracer's bounce limit means nothing to the estimator: refused rather than ignored, key named.
+    with pytest.raises(Exception, match="max_depth"):
+        setup_from({"scene": {"atmosphere": {"model": "single-scatter", "max_depth": 4}}})
+    setup_from({"scene": {"atmosphere": {"model": "volumetric", "max_depth": 4}}})
 
 
 def test_hemispherical_albedo_of_lambert_is_its_albedo():
