@@ -239,6 +239,9 @@ def main() -> None:
             "load_average": os.getloadavg(),
             "targets": targets,
             "training": {k: training.get(k) for k in ("seconds", "images_per_s", "device", "threads", "epochs_run")},
+            "training_init_run": {
+                k: (training.get("init_run") or {}).get(k) for k in ("epochs_run", "seconds", "images_per_s", "best")
+            },
             "training_samples": card.get("split", {}).get("train_samples"),
             "frames_phase_le_150": int((phase <= CRESCENT_DEG).sum()),
             "refinement": card.get("refinement"),
@@ -254,6 +257,12 @@ def main() -> None:
                 )
             )
     print("targets:", json.dumps(targets))
+    init_run = training.get("init_run") or {}
+    if init_run.get("seconds") is not None:
+        print(
+            f"the weights' training (--init run): {init_run['epochs_run']} epochs in {init_run['seconds']:.0f} s, "
+            f"{init_run['images_per_s']:.0f} images/s, best epoch {(init_run.get('best') or {}).get('epoch')}"
+        )
     if training.get("seconds") is not None and training.get("images_per_s") is not None:
         print(
             f"training: {training.get('seconds', float('nan')):.0f} s on {training.get('device')} "

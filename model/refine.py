@@ -299,10 +299,10 @@ class LimbRefiner(nn.Module):
         resid = resid + (RESID_FLOOR_PX / fx) ** 2 * tan2
         # Effective pixel count, divided by how often one pooled pixel is picked: on a limb shorter than RAYS
         # pooled pixels (radius below pool RAYS / 2 pi, 81 px here) neighbouring rays pick the same pixels, which
-        # the weights would count as independent evidence.
-        _, re = self.limb_circle(circle)
+        # the weights would count as independent evidence. (The CAD radius stands in for the limb's: they differ by
+        # under 0.2 % here.)
         n_eff = sw * sw / ((w * w).sum(1, keepdim=True) + EPS_WEIGHT**2)
-        n_eff = n_eff * torch.clamp(re * (2.0 * math.pi / (self.pool * RAYS)), max=1.0)
+        n_eff = n_eff * torch.clamp(circle[:, 2:] * (2.0 * math.pi / (self.pool * RAYS)), max=1.0)
         # Covariance of (u_x, u_y, u_0): (residual variance per effective pixel) times the inverse of the normal
         # matrix, in the centred form [[C^-1, -C^-1 m], [-m^T C^-1, 1 + m^T C^-1 m]] (m the means of xi, eta; C
         # their 2 x 2 covariance with the step's ridge, so that a frame without a limb gets C^-1 = I / RIDGE, not

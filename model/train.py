@@ -333,6 +333,7 @@ def train(opts: TrainOptions, console=None) -> TrainResult:
 
     torch.manual_seed(opts.seed)
     model = MarsNet(cfg)
+    init_run = None
     if opts.init:
         init = load_checkpoint(Path(opts.init))
         theirs = MarsNetConfig.from_json(init["config"]).architecture()
@@ -345,6 +346,7 @@ def train(opts: TrainOptions, console=None) -> TrainResult:
             model.inv_scale.fill_(1.0 / float(cfg.scale_dn))
         model.set_calibration(cfg.calibration_log_var)  # the raw head: calibration is fitted again below
         say(f"weights from {opts.init}")
+        init_run = _init_history(init)
     prepared = prepare_images(model, samples.images)
     bias_idx = bias_frames(train_idx)
     keep_raw = {
@@ -533,6 +535,7 @@ def train(opts: TrainOptions, console=None) -> TrainResult:
             "options": _options_json(opts),
             "epochs_run": len(metrics),
             "init": opts.init and _portable_path(opts.init),
+            "init_run": init_run,
             "seconds": train_s,
             "images_per_s": float(np.mean([m["images_per_s"] for m in metrics])) if metrics else None,
             "device": str(device),
@@ -683,6 +686,22 @@ def calibrate_refinement(
         "seconds": seconds,
         "metrics": metrics,
         "metrics_in_sample": in_sample,
+    }
+
+
+def _init_history(state: dict) -> dict | None:
+    """What a checkpoint given to ``--init`` says of the run that trained it (its options, epochs, time, best epoch),
+    so a card of a fine-tune or a recalibration names its weights' training; None for a bare ``model.pt``."""
+    metrics = state.get("metrics")
+    if not metrics:
+        return None
+    return {
+        "options": state.get("options"),
+        "epochs_run": len(metrics),
+        "seconds": float(sum(m["seconds"] for m in metrics)),
+        "images_per_s": float(np.mean([m["images_per_s"] for m in metrics])),
+        "best": state.get("best"),
+        "final_epoch": metrics[-1],
     }
 
 
