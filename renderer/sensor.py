@@ -90,6 +90,10 @@ class SensorParams:
     auto_exposure_percentile: float = 99.9
     #: Longest exposure auto-exposure may choose, s (also its choice for an image with no lit pixel).
     auto_exposure_max_s: float = 1.0
+    #: What ``auto_exposure_fill`` is a fraction of: ``"well"``, the raw sites' full well (a detector's view), or
+    #: ``"output"``, the ADC's range above the black offset after the white-balance gains and the response curve (a
+    #: camera's own auto-exposure, which meters its output). :func:`auto_exposure` gives both.
+    auto_exposure_reference: str = "well"
     gain_e_per_dn: float = 3.5
     read_noise_e: float = 13.0
     full_well_e: float = 13500.0
@@ -175,6 +179,12 @@ def _validate(p: SensorParams) -> None:
     if not 0 < v <= 100:
         raise _bad("auto_exposure_percentile", p.auto_exposure_percentile, "must be a percentile in (0, 100]")
     positive("auto_exposure_max_s")
+    if p.auto_exposure_reference not in AUTO_EXPOSURE_REFERENCES:
+        raise _bad(
+            "auto_exposure_reference",
+            p.auto_exposure_reference,
+            f"expected one of {', '.join(AUTO_EXPOSURE_REFERENCES)}",
+        )
     positive("gain_e_per_dn")
     non_negative("read_noise_e")
     positive("full_well_e")
@@ -356,21 +366,51 @@ def dark_current_at(params: SensorParams, temperature_c: float | None = None) ->
     return float(params.dark_current_e_per_s * 2.0 ** ((t_c - params.dark_ref_temperature_c) / params.dark_doubling_c))
 
 
-def auto_exposure(rate_e_per_s: np.ndarray, params: SensorParams) -> float:
-    """Exposure, s, that brings the brightest lit pixels to ``auto_exposure_fill`` of full well.
+#: The values of ``sensor.auto_exposure_reference``.
+AUTO_EXPOSURE_REFERENCES = ("well", "output")
 
-    "Brightest" is the ``auto_exposure_percentile`` of the non-zero rates (the disk, not the black sky), so a few hot
-    spots do not rule. The dark current counts towards the fill: ``t = fill FW / (r_p + mu_I(T))``. The result is
-    capped at ``auto_exposure_max_s``, which is also the choice when no pixel is lit; :func:`expose` records the cap in
-    its ``info`` (``auto_exposure_capped``).
+
+def auto_exposure(rate_e_per_s: np.ndarray, params: SensorParams, cfa: str | None = None) -> float:
+    """Exposure, s, that brings the brightest lit pixels to ``auto_exposure_fill`` of the reference level.
+
+    ``rate_e_per_s`` is ``(H, W)`` (monochrome, or an RGGB mosaic when ``cfa = "rggb"``) or ``(H, W, 3)`` (R, G, B
+    before the mosaic, which samples G twice: G counts twice). "Brightest" is the ``auto_exposure_percentile`` of the
+    lit (non-zero) sites, so a few hot spots do not rule. The dark current counts towards the fill. With
+    ``auto_exposure_reference = "well"`` the level is ``fill FW`` in raw charge: ``t = fill FW / (r_p + mu_I(T))``.
+    With ``"output"`` it is ``fill`` of the ADC's range above the black offset, ``D = fill (2^bits - 1 - black)`` DN,
+    carried back through the chain of :func:`expose` (steps 8-10, noise-free): the response curve's inverse gives the
+    signal ``s = FW (D K^-1 / FW)^(1 / gamma)`` (``K^-1 = gain_e_per_dn``), a site of channel gain ``g`` needs the
+    charge ``q = s / g``, at most its well (a channel whose gain cannot reach ``D`` counts as metered once its well is
+    full), so each site reaches the level at ``t_i = min(q, FW) / (r_i + mu_I)``, and the percentile ``p`` of the
+    output sits at ``D`` for ``t`` = the ``100 - p`` percentile of the ``t_i``. The result is capped at
+    ``auto_exposure_max_s``, which is also the choice when no pixel is lit; :func:`expose` records the cap in its
+    ``info`` (``auto_exposure_capped``).
     """
     rate = np.asarray(rate_e_per_s)
-    lit = rate[rate > 0]
-    if lit.size == 0:
-        return float(params.auto_exposure_max_s)
-    r_p = float(np.percentile(lit, params.auto_exposure_percentile))
-    t = params.auto_exposure_fill * params.full_well_e / (r_p + dark_current_at(params))
-    return float(min(t, params.auto_exposure_max_s))
+    dark = dark_current_at(params)
+    p = params
+    if p.auto_exposure_reference == "well":
+        lit = rate[rate > 0]
+        if lit.size == 0:
+            return float(p.auto_exposure_max_s)
+        r_p = float(np.percentile(lit, p.auto_exposure_percentile))
+        return float(min(p.auto_exposure_fill * p.full_well_e / (r_p + dark), p.auto_exposure_max_s))
+    gains = np.asarray(p.white_balance_rgb, np.float64)
+    if rate.ndim == 3:
+        sites = np.concatenate([rate[..., c].ravel() for c in (0, 1, 1, 2)])
+        site_gain = np.repeat(gains[[0, 1, 1, 2]], rate.shape[0] * rate.shape[1])
+    elif cfa == "rggb":
+        sites, site_gain = rate.ravel(), _site_gains(tuple(p.white_balance_rgb), rate.shape).ravel()
+    else:
+        sites, site_gain = rate.ravel(), np.ones(rate.size)
+    lit = sites > 0
+    if not np.any(lit):
+        return float(p.auto_exposure_max_s)
+    level_e = p.auto_exposure_fill * (p.max_dn - p.black_offset_dn) * p.gain_e_per_dn
+    signal_e = p.full_well_e * (level_e / p.full_well_e) ** (1.0 / p.response_gamma)
+    charge_e = np.minimum(signal_e / site_gain[lit], p.full_well_e)
+    t_i = charge_e / (sites[lit].astype(np.float64) + dark)
+    return float(min(np.percentile(t_i, 100.0 - p.auto_exposure_percentile), p.auto_exposure_max_s))
 
 
 @dataclass(frozen=True)
@@ -622,7 +662,7 @@ def expose(
     t = params.exposure_s if exposure_s is None else exposure_s
     auto = t is None
     if auto:
-        t = auto_exposure(rate, params)
+        t = auto_exposure(rate, params, cfa)
     elif not (math.isfinite(t) and t >= 0):
         raise _bad("exposure_s", t, "must be a non-negative number of seconds")
     t = float(t)

@@ -151,7 +151,13 @@ def test_synthetic_twin_recovers_the_pose(tmp_path):
         assert real > 1.0 and twin == pytest.approx(real, rel=0.1), (ring, real, twin)
     rows = {r["name"]: r for r in rec["realism"]}
     assert rows["r_over_g"]["passed"] and rows["b_over_g"]["passed"] and rows["edge_width"]["passed"]
-    assert rec["residuals"]["twin_minus_real_rms_dn_lit"] < 3.0
+    # The twin's residual over the lit disk, against the frame's own lit level (the residual scales with the
+    # exposure: shot noise, the spp noise of both renders and the fitted pose's small offsets all do): measured 5.0 %
+    # of the lit mean, 4.6 DN of 92 DN with auto-exposure metering the output (2.9 DN when it metered the raw R wells
+    # and the frame was 1.6x darker); 7 % leaves room for the noise of the 8 spp twin.
+    frame = np.fromfile(raw, np.uint8).astype(float)
+    lit_mean_dn = frame[frame > 20].mean()
+    assert rec["residuals"]["twin_minus_real_rms_dn_lit"] < 0.07 * lit_mean_dn, lit_mean_dn
     p = rec["pose"]
     # Tolerances: the limb gives the range to about 0.5 % at this size (a 0.3 px radius error of ~120 px); the
     # terminator gives the phase to about a degree; the map places the sub-spacecraft point to a few degrees

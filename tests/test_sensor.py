@@ -277,6 +277,51 @@ def test_auto_exposure_fills_the_brightest_lit_pixels():
     assert info["exposure_s"] == p.auto_exposure_max_s and info["auto_exposure_capped"]
 
 
+def _quiet_colour_camera(**change) -> s.SensorParams:
+    """An 8-bit colour camera with every noise source off, so its output is the chain's mean exactly (+- 1/2 DN)."""
+    base = dict(
+        bit_depth=8, black_offset_dn=10, gain_e_per_dn=40.0, full_well_e=20000.0, read_noise_e=0.0, dsnu_e=0.0,
+        prnu_fraction=0.0, dark_current_e_per_s=0.0, hot_pixel_fraction=0.0, dead_pixel_fraction=0.0,
+        cosmic_ray_flux_per_cm2_s=0.0, white_balance_rgb=(0.5, 1.0, 2.3), response_gamma=1.45,
+        auto_exposure_reference="output", auto_exposure_fill=0.78, auto_exposure_percentile=99.0,
+    )  # fmt: skip
+    return s.SensorParams(**(base | change))
+
+
+def test_output_referred_auto_exposure_meters_the_dn_after_gains_and_response_curve():
+    """The percentile of the output DN (over all lit sites, G twice) lands on fill x the ADC range above black.
+
+    A ramp of rates in each channel; with no noise the chain is deterministic, so the only slack is the 1/2 DN of the
+    rounding and the percentile's interpolation between neighbouring sites of the ramp (0.5 DN apart here): 1 DN."""
+    p = _quiet_colour_camera()
+    ramp = np.linspace(1e4, 4e4, 64 * 64, dtype=np.float32).reshape(64, 64)
+    rgb = np.stack([ramp * 2.0, ramp, ramp * 0.3], axis=-1)  # the R dye sees twice the G light, B a third
+    mosaic = s.bayer_mosaic(np.moveaxis(rgb, 2, 0)).astype(np.float32)
+    t = s.auto_exposure(rgb, p)
+    assert t == pytest.approx(s.auto_exposure(mosaic, p, "rggb"), rel=0.02)  # the mosaic samples the same sites
+    dn, info = s.expose(mosaic, p, np.random.default_rng(0), cfa="rggb")
+    target_dn = 0.78 * (255 - 10)
+    assert abs(np.percentile(dn.astype(float) - 10, 99.0) - target_dn) <= 1.0
+    # The raw-well reference puts the R sites' percentile at 78 % of the well instead: through R's gain 0.5 and the
+    # curve that is far below the output target (the under-exposure it avoids).
+    dn_well, _ = s.expose(
+        mosaic, dataclasses.replace(p, auto_exposure_reference="well"), np.random.default_rng(0), cfa="rggb"
+    )
+    assert np.percentile(dn_well.astype(float) - 10, 99.0) < 0.8 * target_dn
+
+
+def test_output_referred_auto_exposure_counts_a_channel_that_cannot_reach_the_level_at_its_full_well():
+    """All light in R, whose gain 0.4 tops out below the level (0.95 x 245 DN x 40 e-/DN = 9,310 e- needs 23,275 e- in
+    a 20,000 e- well): auto-exposure fills R's wells, not the longest exposure."""
+    p = _quiet_colour_camera(response_gamma=1.0, auto_exposure_fill=0.95, white_balance_rgb=(0.4, 1.0, 2.3))
+    rgb = np.zeros((32, 32, 3), np.float32)
+    rgb[..., 0] = 1e5
+    t = s.auto_exposure(rgb, p)
+    assert t == pytest.approx(p.full_well_e / 1e5)
+    with pytest.raises(s.SensorError, match=r"sensor\.auto_exposure_reference = 'sky'"):
+        dataclasses.replace(p, auto_exposure_reference="sky").validate()
+
+
 @pytest.mark.parametrize(
     "change, key",
     [
