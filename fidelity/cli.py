@@ -72,7 +72,13 @@ def register(app: typer.Typer) -> None:
             out.print(
                 f"  residual twin - real: {r['twin_minus_real_rms_dn']:.1f} DN rms "
                 f"({r['twin_minus_real_rms_dn_lit']:.1f} "
-                f"on the lit disk); lit-region IoU {rec['lit_region_iou']:.3f}; {rec['seconds_total']:.0f} s"
+                f"on the lit disk); lit-region IoU {rec['lit_region_iou_by_threshold']['0.10']:.3f} at 10 % "
+                f"({rec['lit_region_iou']:.3f} at 25 %); {rec['seconds_total']:.0f} s"
+            )
+            cam = rec["camera_fitted"]
+            out.print(
+                f"  twin sites at the ADC's top code {cam['twin_saturated_fraction']:.2%}, "
+                f"with a full well {cam['twin_well_full_sites']}"
             )
             out.print(f"  {out_dir / 'twin.json'}")
 

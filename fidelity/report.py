@@ -257,6 +257,9 @@ def make_twin(
     mosaic = np.asarray(shot.image, dtype=np.float32)
     full_scale = float(2 ** getattr(sensor, "bit_depth", 8) - 1)
     saturated = float(np.mean(mosaic >= full_scale))
+    # Sites whose well filled (the sensor's own count, before the gains and the curve): such a site reads a flat DN
+    # below the ADC's top code when its gain is under 1, which the top-code count above does not see.
+    well_full = int(shot.columns.get("sensor_saturated_pixels", 0))
     twin_rgb = demosaic(mosaic) if mosaic.ndim == 2 else np.moveaxis(mosaic, 2, 0)
     twin_grey = twin_rgb.mean(axis=0)
 
@@ -377,6 +380,7 @@ def make_twin(
                 "vignetting_at_corner": chain.vignetting,
                 "sigma": chain.sigma,
                 "twin_saturated_fraction": saturated,
+                "twin_well_full_sites": well_full,
             },
             "residuals": {
                 "noiseless_chain_rms_dn": chain.rms_dn,

@@ -151,6 +151,10 @@ def test_synthetic_twin_recovers_the_pose(tmp_path):
         assert real > 1.0 and twin == pytest.approx(real, rel=0.1), (ring, real, twin)
     rows = {r["name"]: r for r in rec["realism"]}
     assert rows["r_over_g"]["passed"] and rows["b_over_g"]["passed"] and rows["edge_width"]["passed"]
+    # The frame was captured by the preset's own sensor without a clipped site, so its twin has none either: no site
+    # at the ADC's top code and none with a full well (at 20,000 e- the R sites' wells filled below the top code).
+    assert rec["camera_fitted"]["twin_saturated_fraction"] == 0.0
+    assert rec["camera_fitted"]["twin_well_full_sites"] == 0
     # The twin's residual over the lit disk, against the frame's own lit level (the residual scales with the
     # exposure: shot noise, the spp noise of both renders and the fitted pose's small offsets all do): measured 5.0 %
     # of the lit mean, 4.6 DN of 92 DN with auto-exposure metering the output (2.9 DN when it metered the raw R wells
