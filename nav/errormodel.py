@@ -48,12 +48,14 @@ Gauss-Markov bias, so ``Sigma_c`` and ``Sigma_b`` from ``n`` arcs scatter like a
 about ``n`` degrees of freedom (``n`` is a lower bound for ``Sigma_b``). Both are scaled to their one-sided upper
 ``confidence`` bound, ``n / chi2.ppf(1 - confidence, n)`` (1.73 for 24 arcs at 95 %; 2.9 for 8): a filter that must
 not be overconfident takes the largest slow error the calibration leaves plausible. Chosen by leave-one-arc-out
-cross-validation on the 24 Basilisk-sensor calibration arcs (fit on 23, filter the 24th; never the evaluated
-sequence): fraction of NEES in its 95 % interval 0.46 / 0.68 / 0.71 / 0.59 (limb / hough-tuned / hough / cnn) with
-the moment estimates as they are, 0.59 / 0.69 / 0.70 / 0.65 with the bound; a Gauss-Markov lag bound of 100 images
-instead of 60 (0.43 / 0.54 / 0.72 / 0.61) and a smooth quadratic phase scale (0.45 / 0.68 / 0.68 / 0.65) did not
-help. With the bound, the white part from neighbouring frames (above) instead of the extrapolation gives 0.71 / 0.70
-/ 0.70 / 0.65 (the CNN's white part is its own covariance either way).
+cross-validation on the 24 Basilisk-sensor calibration arcs, never on the evaluated sequence
+(`bench/nav_calibration_cv.py`: fit on 23 arcs, filter the 24th from the Table 4 error; fraction of NEES in its 95 %
+interval, limb / hough-tuned / hough / cnn): 0.74 / 0.70 / 0.70 / 0.77 as shipped, 0.68 / 0.66 / 0.69 / 0.71 without
+the bound (`--confidence none`; the CNN default of 5be4c6f). Measured with the script's prototype (the limb's edge
+offset from the first 8 orbits, the previous CNN default): 0.46 / 0.68 / 0.71 / 0.59 with neither the bound nor the
+white part from neighbouring frames, 0.59 / 0.69 / 0.70 / 0.65 with the bound only, 0.71 / 0.70 / 0.70 / 0.65 with
+both; a Gauss-Markov lag bound of 100 images instead of 60 (0.43 / 0.54 / 0.72 / 0.61) and a smooth quadratic phase
+scale (0.45 / 0.68 / 0.68 / 0.65) did not help.
 """
 
 from __future__ import annotations

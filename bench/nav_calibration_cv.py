@@ -1,0 +1,138 @@
+"""Leave-one-arc-out cross-validation of the navigation error models on the calibration sequences alone.
+
+    nice -n 10 .venv/bin/python bench/nav_calibration_cv.py [--sensor basilisk|cmos] [--methods limb,hough,...]
+
+For each arc (episode) of the pooled calibration sets (``out/nav-calib-seq-SENSOR`` and ``-far``, rendered as
+``bench/nav.py``'s docstring says), the error model of each method is fitted on the other arcs
+(``nav.errormodel.fit_error_model``, the options below), and the held-out arc is filtered from the Table 4 initial
+error (``nav.evaluate.run_filter``, one run); the table gives the fraction of NEES values inside the single-run
+95 % interval over all held-out arcs, and the fractions below and above it. The evaluated reference sequences are
+never read: this is how nav/errormodel.py's fitting choices were compared. Variants: ``--confidence`` (the slow
+parts' upper bound; ``none``: the moment estimates), ``--max-lag``, ``--phase-degree``. Writes
+``bench/results/nav_calibration_cv_SENSOR[_VARIANT].json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+import numpy as np  # noqa: E402
+from common import report  # noqa: E402
+
+
+def main() -> None:
+    from marsopnav.nav.cnn import CNNOptions, load_cnn, model_available, sensor_refusal
+    from marsopnav.nav.consistency import fraction_inside, fractions_outside
+    from marsopnav.nav.errormodel import fit_error_model, phase_angle_deg
+    from marsopnav.nav.evaluate import (
+        EvalOptions,
+        MethodTrack,
+        calibrate_limb,
+        measure_all,
+        normalized_circle_errors,
+        run_filter,
+    )
+    from marsopnav.nav.sequences import calibration_frames, dataset_sensor
+
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--sensor", default="basilisk", choices=("basilisk", "cmos"))
+    ap.add_argument("--methods", default="limb,hough-tuned,hough,cnn")
+    ap.add_argument("--confidence", default="0.95", help="upper-bound confidence of the slow parts, or none")
+    ap.add_argument("--max-lag", type=int, default=60)
+    ap.add_argument("--phase-degree", type=int, default=None)
+    ap.add_argument("--limit-arcs", type=int, default=None, help="hold out only the first N arcs (a quick look)")
+    args = ap.parse_args()
+    dirs = [ROOT / "out" / f"nav-calib-seq-{args.sensor}{part}" for part in ("", "-far")]
+    dirs = [d for d in dirs if (d / "manifest.json").exists()]
+    if not dirs:
+        sys.exit(f"no calibration set for {args.sensor} rendered (see bench/nav.py's docstring)")
+    frames = calibration_frames(dirs)
+    methods = args.methods.split(",")
+    predictor = None
+    if "cnn" in methods:
+        ok, _ = model_available()
+        predictor = load_cnn(CNNOptions()) if ok else None
+        if predictor is None or sensor_refusal(predictor, *dataset_sensor(dirs[0]), str(dirs[0])):
+            methods, predictor = [m for m in methods if m != "cnn"], None
+    options = EvalOptions(runs=1, star_tracker_sigma_deg=1.0 / 3600.0)
+    limb_cal = calibrate_limb(frames, options.limb)
+    options = replace(
+        options,
+        limb=replace(options.limb, edge_offset_px=limb_cal["offset_px"], correlation_px=limb_cal["correlation_px"]),
+    )
+    tracks = measure_all(frames, methods, options, predictor)
+    episodes = np.array([f.episode for f in frames])
+    arcs = np.unique(episodes)[: args.limit_arcs]
+    confidence = None if args.confidence == "none" else float(args.confidence)
+    rows = []
+    for m in methods:
+        errors = normalized_circle_errors(tracks[m], frames)
+        phase = np.array(
+            [
+                phase_angle_deg(x.r_cam_km, f.dcm_cn_estimated @ f.sun_direction_inertial) if x else np.nan
+                for x, f in zip(tracks[m].measurements, frames)
+            ]
+        )
+        nees = []
+        for arc in arcs:
+            train = episodes != arc
+            model = fit_error_model(
+                m,
+                np.where(train[:, None], errors, np.nan),
+                episodes,
+                60.0,
+                np.where(train, phase, np.nan),
+                args.max_lag,
+                white="own" if m == "cnn" else "calibrated",
+                phase_degree=args.phase_degree,
+                confidence=confidence,
+            )
+            idx = np.where(~train)[0]
+            track = MethodTrack(m, [tracks[m].measurements[i] for i in idx], [0.0] * len(idx))
+            held = [frames[i] for i in idx]
+            res = run_filter(track, held, replace(options, error_models={m: model}), np.zeros(len(idx), bool))
+            nees.append(res.nees[0])
+        values = np.concatenate(nees)[None]
+        below, above = fractions_outside(values, 6)
+        rows.append(
+            {
+                "sensor": args.sensor,
+                "method": m,
+                "arcs": len(arcs),
+                "nees_in_95": fraction_inside(values, 6)[0],
+                "nees_below": below,
+                "nees_above": above,
+                "per_arc_in_95": [fraction_inside(v[None], 6)[0] for v in nees],
+            }
+        )
+    variant = [
+        f"{k}-{v}"
+        for k, v, d in (
+            ("confidence", args.confidence, "0.95"),
+            ("max-lag", args.max_lag, 60),
+            ("phase-degree", args.phase_degree, None),
+        )
+        if v != d
+    ]
+    report(
+        "_".join(["nav_calibration_cv", args.sensor, *variant]),
+        f"Leave-one-arc-out NEES on the {args.sensor} calibration arcs",
+        ["sensor", "method", "arcs", "nees_in_95", "nees_below", "nees_above"],
+        rows,
+        {
+            "confidence": args.confidence,
+            "max_lag": args.max_lag,
+            "phase_degree": args.phase_degree,
+            "datasets": [str(d.relative_to(ROOT)) for d in dirs],
+        },
+    )
+
+
+if __name__ == "__main__":
+    main()
