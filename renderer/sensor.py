@@ -370,25 +370,43 @@ def dark_current_at(params: SensorParams, temperature_c: float | None = None) ->
 AUTO_EXPOSURE_REFERENCES = ("well", "output")
 
 
+#: Sites below this fraction of the frame's brightest (its 99.99th percentile) are not metered by the
+#: ``"output"`` auto-exposure: a stray-light veil or a halo's far wings light every site a little (the vmc preset's
+#: veil spreads 12 % of the light over the whole frame), and metering them would make the exposure depend on how
+#: much of the frame the disk fills.
+AUTO_EXPOSURE_LIT_FLOOR = 0.05
+
+
 def auto_exposure(rate_e_per_s: np.ndarray, params: SensorParams, cfa: str | None = None) -> float:
     """Exposure, s, that brings the brightest lit pixels to ``auto_exposure_fill`` of the reference level.
 
     ``rate_e_per_s`` is ``(H, W)`` (monochrome, or an RGGB mosaic when ``cfa = "rggb"``) or ``(H, W, 3)`` (R, G, B
-    before the mosaic, which samples G twice: G counts twice). "Brightest" is the ``auto_exposure_percentile`` of the
-    lit (non-zero) sites, so a few hot spots do not rule. The dark current counts towards the fill. With
-    ``auto_exposure_reference = "well"`` the level is ``fill FW`` in raw charge: ``t = fill FW / (r_p + mu_I(T))``.
-    With ``"output"`` it is ``fill`` of the ADC's range above the black offset, ``D = fill (2^bits - 1 - black)`` DN,
-    carried back through the chain of :func:`expose` (steps 8-10, noise-free): the response curve's inverse gives the
-    signal ``s = FW (D K^-1 / FW)^(1 / gamma)`` (``K^-1 = gain_e_per_dn``), a site of channel gain ``g`` needs the
-    charge ``q = s / g``, at most its well (a channel whose gain cannot reach ``D`` counts as metered once its well is
-    full), so each site reaches the level at ``t_i = min(q, FW) / (r_i + mu_I)``, and the percentile ``p`` of the
-    output sits at ``D`` for ``t`` = the ``100 - p`` percentile of the ``t_i``. The result is capped at
-    ``auto_exposure_max_s``, which is also the choice when no pixel is lit; :func:`expose` records the cap in its
-    ``info`` (``auto_exposure_capped``).
+    before the mosaic). "Brightest" is the ``auto_exposure_percentile`` of the lit sites, so a few hot spots do not
+    rule. The dark current counts towards the fill.
+
+    ``auto_exposure_reference = "well"``: the level is ``fill FW`` in raw charge, ``t = fill FW / (r_p + mu_I(T))``,
+    ``r_p`` the percentile of the non-zero rates (of an ``(H, W, 3)`` input's values, each channel once).
+
+    ``"output"``: the level is ``fill`` of the ADC's range above the black offset, ``D = fill (2^bits - 1 - black)``
+    DN, carried back through the chain of :func:`expose` (steps 8-10, noise-free). The response curve's inverse gives
+    the signal ``s = FW (D K^-1 / FW)^(1 / gamma)`` (``K^-1 = gain_e_per_dn``); a site of channel gain ``g`` needs the
+    charge ``q = s / g`` and reaches the level at ``t_i = q / (r_i + mu_I)``; the percentile ``p`` of the output sits
+    at ``D`` for ``t`` = the ``100 - p`` percentile of the ``t_i``. Metered are the sites (an ``(H, W, 3)`` input as
+    the mosaic samples it: G twice) above :data:`AUTO_EXPOSURE_LIT_FLOOR` of the brightest, and of those the ones
+    that can reach ``D`` (``q <= FW``): a channel whose gain cannot reach it plateaus below ``D`` at a full well, as
+    a camera metering its output sees it, while the others are metered. When no site can reach it, the sites' wells
+    are filled to ``fill FW``.
+
+    The result is capped at ``auto_exposure_max_s``, which is also the choice when no pixel is lit; :func:`expose`
+    records the cap in its ``info`` (``auto_exposure_capped``).
     """
     rate = np.asarray(rate_e_per_s)
-    dark = dark_current_at(params)
     p = params
+    if rate.ndim == 3 and rate.shape[-1] != 3:
+        raise SensorError(f"a colour electron-rate image must be (H, W, 3), got shape {rate.shape}")
+    if rate.ndim == 2 and cfa is None and tuple(p.white_balance_rgb) != (1.0, 1.0, 1.0):
+        raise _bad("white_balance_rgb", p.white_balance_rgb, "a monochrome image has no channels to balance")
+    dark = dark_current_at(p)
     if p.auto_exposure_reference == "well":
         lit = rate[rate > 0]
         if lit.size == 0:
@@ -403,13 +421,18 @@ def auto_exposure(rate_e_per_s: np.ndarray, params: SensorParams, cfa: str | Non
         sites, site_gain = rate.ravel(), _site_gains(tuple(p.white_balance_rgb), rate.shape).ravel()
     else:
         sites, site_gain = rate.ravel(), np.ones(rate.size)
-    lit = sites > 0
-    if not np.any(lit):
+    if not np.any(sites > 0):
         return float(p.auto_exposure_max_s)
+    lit = sites > AUTO_EXPOSURE_LIT_FLOOR * float(np.percentile(sites, 99.99))
     level_e = p.auto_exposure_fill * (p.max_dn - p.black_offset_dn) * p.gain_e_per_dn
     signal_e = p.full_well_e * (level_e / p.full_well_e) ** (1.0 / p.response_gamma)
-    charge_e = np.minimum(signal_e / site_gain[lit], p.full_well_e)
-    t_i = charge_e / (sites[lit].astype(np.float64) + dark)
+    charge_e = signal_e / site_gain[lit]
+    reachable = charge_e <= p.full_well_e
+    rates = sites[lit].astype(np.float64) + dark
+    if np.any(reachable):
+        t_i = charge_e[reachable] / rates[reachable]
+    else:
+        t_i = p.auto_exposure_fill * p.full_well_e / rates
     return float(min(np.percentile(t_i, 100.0 - p.auto_exposure_percentile), p.auto_exposure_max_s))
 
 

@@ -280,7 +280,7 @@ def test_auto_exposure_fills_the_brightest_lit_pixels():
 def _quiet_colour_camera(**change) -> s.SensorParams:
     """An 8-bit colour camera with every noise source off, so its output is the chain's mean exactly (+- 1/2 DN)."""
     base = dict(
-        bit_depth=8, black_offset_dn=10, gain_e_per_dn=40.0, full_well_e=20000.0, read_noise_e=0.0, dsnu_e=0.0,
+        bit_depth=8, black_offset_dn=10, gain_e_per_dn=40.0, full_well_e=40000.0, read_noise_e=0.0, dsnu_e=0.0,
         prnu_fraction=0.0, dark_current_e_per_s=0.0, hot_pixel_fraction=0.0, dead_pixel_fraction=0.0,
         cosmic_ray_flux_per_cm2_s=0.0, white_balance_rgb=(0.5, 1.0, 2.3), response_gamma=1.45,
         auto_exposure_reference="output", auto_exposure_fill=0.78, auto_exposure_percentile=99.0,
@@ -302,24 +302,46 @@ def test_output_referred_auto_exposure_meters_the_dn_after_gains_and_response_cu
     dn, info = s.expose(mosaic, p, np.random.default_rng(0), cfa="rggb")
     target_dn = 0.78 * (255 - 10)
     assert abs(np.percentile(dn.astype(float) - 10, 99.0) - target_dn) <= 1.0
-    # The raw-well reference puts the R sites' percentile at 78 % of the well instead: through R's gain 0.5 and the
-    # curve that is far below the output target (the under-exposure it avoids).
+    # The raw-well reference puts the brightest sites' rates at 78 % of the well instead, which through the gains,
+    # the curve and this ADC range (255 DN is 10,200 e- of a 40,000 e- well) lands nowhere near the output target:
+    # here it saturates the ADC.
     dn_well, _ = s.expose(
         mosaic, dataclasses.replace(p, auto_exposure_reference="well"), np.random.default_rng(0), cfa="rggb"
     )
-    assert np.percentile(dn_well.astype(float) - 10, 99.0) < 0.8 * target_dn
+    assert abs(np.percentile(dn_well.astype(float) - 10, 99.0) - target_dn) > 0.2 * target_dn
 
 
-def test_output_referred_auto_exposure_counts_a_channel_that_cannot_reach_the_level_at_its_full_well():
-    """All light in R, whose gain 0.4 tops out below the level (0.95 x 245 DN x 40 e-/DN = 9,310 e- needs 23,275 e- in
-    a 20,000 e- well): auto-exposure fills R's wells, not the longest exposure."""
-    p = _quiet_colour_camera(response_gamma=1.0, auto_exposure_fill=0.95, white_balance_rgb=(0.4, 1.0, 2.3))
+def test_output_referred_auto_exposure_meters_the_channels_that_can_reach_the_level():
+    """R's gain 0.4 tops out below the level (0.95 x 245 DN x 40 e-/DN = 9,310 e- needs 23,275 e- in a 20,000 e-
+    well): with G lit as well, G is metered (R plateaus at its well, as a camera metering its output sees it); with
+    light in R alone, R's wells are filled to the fill fraction."""
+    p = _quiet_colour_camera(
+        response_gamma=1.0, auto_exposure_fill=0.95, white_balance_rgb=(0.4, 1.0, 2.3), full_well_e=20000.0
+    )
     rgb = np.zeros((32, 32, 3), np.float32)
     rgb[..., 0] = 1e5
-    t = s.auto_exposure(rgb, p)
-    assert t == pytest.approx(p.full_well_e / 1e5)
+    assert s.auto_exposure(rgb, p) == pytest.approx(0.95 * p.full_well_e / 1e5)
+    rgb[..., 1] = 5e4
+    assert s.auto_exposure(rgb, p) == pytest.approx(0.95 * 245 * 40.0 / 5e4)
     with pytest.raises(s.SensorError, match=r"sensor\.auto_exposure_reference = 'sky'"):
         dataclasses.replace(p, auto_exposure_reference="sky").validate()
+    with pytest.raises(s.SensorError, match=r"\(H, W, 3\)"):
+        s.auto_exposure(np.moveaxis(rgb, 2, 0), p)
+
+
+def test_output_referred_auto_exposure_ignores_a_stray_light_veil():
+    """A veil of 1 % of the disk's level over the whole frame: the exposure is the same whether the disk fills a
+    quarter of the frame or a hundredth of it (without the lit floor the small disk's would be metered at a lower
+    percentile of its own sites and come out longer)."""
+    p = _quiet_colour_camera(response_gamma=1.0, white_balance_rgb=(1.0, 1.0, 1.0))
+    times = []
+    for half in (32, 6):
+        rate = np.full((128, 128), 1e3, np.float32)
+        rate[64 - half : 64 + half, 64 - half : 64 + half] = np.linspace(5e4, 1e5, 4 * half * half).reshape(
+            2 * half, 2 * half
+        )
+        times.append(s.auto_exposure(rate, p))
+    assert times[0] == pytest.approx(times[1], rel=0.01)
 
 
 @pytest.mark.parametrize(
