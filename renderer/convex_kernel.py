@@ -466,7 +466,17 @@ class ConvexDiskKernel:
                 else:
                     w = w * (1.0 - fracs[axis])
             total += w * dr.gather(mi.Float, tab["values"], base + off)
-        return total
+        # No diffuse source deeper in the night than the table's first Sun cosine (MU_MIN), as in NumPy.
+        return dr.select(mu_s >= tab["mu0"], total, 0.0)
+
+    def _lookup_sky(self, mu0):
+        """The sky irradiance ``E_sky(mu0)``, linear in ``mu0``, 0 below the table's first cosine
+        (:meth:`marsopnav.scenes.haze_single_scatter.HazeTables.sky`)."""
+        dr, mi, hz = self.dr, self.mi, self._haze
+        fs = dr.clip((mu0 - hz["sky_mu0"]) * hz["sky_scale"], 0.0, dr.width(hz["sky"]) - 1.0)
+        k0 = dr.minimum(mi.UInt32(fs), dr.width(hz["sky"]) - 2)
+        e0, e1 = dr.gather(mi.Float, hz["sky"], k0), dr.gather(mi.Float, hz["sky"], k0 + 1)
+        return dr.select(mu0 >= hz["sky_mu0"], e0 + (fs - mi.Float(k0)) * (e1 - e0), 0.0)
 
     def _camera_path(self, f, o, dh, inv_r):
         """The transmittance from a point of the ray (height, cosine of the direction back to the camera) to the
@@ -508,10 +518,7 @@ class ConvexDiskKernel:
         _, weight = self.bsdf.sample(
             mi.BSDFContext(), si, rng.next_float32(), mi.Point2f(rng.next_float32(), rng.next_float32()), hit
         )
-        fs = dr.clip((mu0 - hz["sky_mu0"]) * hz["sky_scale"], 0.0, dr.width(hz["sky"]) - 1.0)
-        k0 = dr.minimum(mi.UInt32(fs), dr.width(hz["sky"]) - 2)
-        e0, e1 = dr.gather(mi.Float, hz["sky"], k0), dr.gather(mi.Float, hz["sky"], k0 + 1)
-        e_sky = e0 + (fs - mi.Float(k0)) * (e1 - e0)
+        e_sky = self._lookup_sky(mu0)
         inv_r = mi.Vector3f(*[1.0 / r for r in self.radii_km])
         camera_path = self._camera_path(f, o, dh, inv_r)
         surface = (value * self._lookup(tab_t, 0.0, mu0) + weight * (e_sky * (1.0 / math.pi))) * camera_path(0.0, mu)

@@ -253,8 +253,9 @@ def _local(shell: Shell, pts: np.ndarray, sun: np.ndarray):
 @dataclass(frozen=True)
 class HazeTables:
     """What the estimator evaluates: the shell, its transmittance ``T(h, mu)``, the multiple-scattering term
-    ``Psi(h, mu_s)`` (sr^-1) and the sky irradiance on the ground ``E_sky(mu0)`` (per unit solar irradiance) on
-    ``sky_mu``; ``ground_albedo`` is the Lambert albedo the multiple-scattering term assumed for the ground."""
+    ``Psi(h, mu_s, mu_v, phi)`` (sr^-1, :class:`DiffuseTable`) and the sky irradiance on the ground ``E_sky(mu0)``
+    (per unit solar irradiance) on ``sky_mu``, both 0 for a Sun cosine below :data:`MU_MIN` (the night side);
+    ``ground_albedo`` is the Lambert albedo the multiple-scattering term assumed for the ground."""
 
     shell: Shell
     transmittance: Table2D
@@ -264,8 +265,15 @@ class HazeTables:
     ground_albedo: float
 
     def sky(self, mu0):
-        """``E_sky(mu0)`` by linear interpolation (clamped)."""
-        return np.interp(np.asarray(mu0, float), self.sky_mu, self.sky_irradiance)
+        """``E_sky(mu0)`` by linear interpolation (clamped above, 0 below :data:`MU_MIN`)."""
+        return _sky_at(self.sky_mu, self.sky_irradiance, mu0)
+
+
+def _sky_at(mu0_grid: np.ndarray, e_sky: np.ndarray, mu0):
+    """Linear interpolation of ``E_sky`` on ``mu0_grid``, 0 below its first cosine: deeper in the night than
+    :data:`MU_MIN` no twilight light is kept (clamping would light the whole night side with its value there)."""
+    mu0 = np.asarray(mu0, float)
+    return np.where(mu0 >= mu0_grid[0], np.interp(mu0, mu0_grid, e_sky), 0.0)
 
 
 @dataclass(frozen=True)
@@ -274,7 +282,7 @@ class DiffuseTable:
     cosine to the vertical (``(n_s,)``), the cosine of the direction the scattered light leaves in (towards the
     camera, ``(n_v,)`` on [-1, 1]) and the azimuth between that direction and the Sun about the vertical
     (``(n_phi,)`` on [0, pi]); ``values`` ``(n_h, n_s, n_v, n_phi)``, read multilinearly (:meth:`__call__`,
-    clamped at the edges; the kernel repeats the scheme)."""
+    clamped at the edges, but 0 for a Sun cosine below the first, :data:`MU_MIN`; the kernel repeats the scheme)."""
 
     h_km: np.ndarray
     mu_s: np.ndarray
@@ -299,7 +307,8 @@ class DiffuseTable:
             for b, a in zip(bits, frac):
                 w = w * (a if b else 1.0 - a)
             out = out + w * self.values[tuple(i + b for i, b in zip(idx, bits))]
-        return out
+        # Deeper in the night than the grid's first Sun cosine (MU_MIN): no diffuse source, not its edge value.
+        return np.where(np.asarray(mu_s, float) >= self.mu_s[0], out, 0.0)
 
 
 def view_azimuth_cosine(mu_s, mu_v, cos_sv):
@@ -459,7 +468,7 @@ def haze_tables(haze: DustHaze, radius_km: float, ground_albedo: float) -> HazeT
     # section 72).
     ms0 = diffuse_source_table(shell, trans, ground_albedo)
     mu0, sky0 = sky_irradiance_table(shell, trans, ms0)
-    ms1 = diffuse_source_table(shell, trans, ground_albedo, sky_irradiance=lambda m: np.interp(m, mu0, sky0))
+    ms1 = diffuse_source_table(shell, trans, ground_albedo, sky_irradiance=lambda m: _sky_at(mu0, sky0, m))
     _, sky1 = sky_irradiance_table(shell, trans, ms1)
     up = mu0 >= 0.0
     q = min(float(np.sum((sky1 - sky0)[up]) / max(float(np.sum(sky0[up])), 1e-30)), 0.9)

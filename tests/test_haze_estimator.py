@@ -333,3 +333,30 @@ def test_looking_up_from_inside_the_shell_integrates_from_the_camera():
     got = hs.haze_radiance(tables, o, d, np.array([0.0, 0.0, 1.0]), n_nodes=400, exact=True, multiple=False)
     sigma_s = 0.9 / 30.0 * 20.0
     assert float(got[0]) == pytest.approx(0.8 / (4 * math.pi) * sigma_s * math.exp(-sigma_s), rel=0.005)
+
+
+def test_the_night_side_gets_no_sky_light_and_no_diffuse_source(tables, fast_variant):
+    # Deeper in the night than the tables' first Sun cosine (MU_MIN = -0.25) both the sky irradiance and the diffuse
+    # source are 0 in NumPy and in the kernel, not the edge values a clamped look-up would spread over the whole
+    # night side (3.7e-5 of noon for the sky, up to 0.6 % of the source's maximum high up). Sun cosine -0.6.
+    variant = _llvm(fast_variant)
+    h = np.array([0.0, 20.0, 55.0])
+    mu_s, mu_v, cos_phi = np.full(3, -0.6), np.array([1.0, 0.3, -0.2]), np.array([1.0, 0.5, -0.7])
+    assert tables.sky(-0.6) == 0.0 and tables.sky(hs.MU_MIN) > 0.0
+    np.testing.assert_array_equal(tables.multiple(h, mu_s, mu_v, cos_phi), 0.0)
+    assert np.all(tables.multiple(h, np.full(3, hs.MU_MIN), mu_v, cos_phi) > 0.0)
+    from marsopnav.renderer.render import get_scene
+
+    scene = {"radii_km": [R_KM] * 3, "atmosphere": {"optical_depth": 0.6, "model": "single-scatter"}}
+    camera = {"resolution_px": [8, 8]}
+    _, setup = setup_from({"scene": scene, "camera": camera, "render": {"variant": variant, "spp": 1}})
+    kernel = get_scene(setup.inputs, 40.0).kernel
+    mi = kernel.mi
+    psi = kernel._lookup_diffuse(kernel._haze["Psi"], mi.Float(h), mi.Float(mu_s), mi.Float(mu_v), mi.Float(cos_phi))
+    np.testing.assert_array_equal(np.asarray(psi), 0.0)
+    edge = kernel._lookup_diffuse(
+        kernel._haze["Psi"], mi.Float(h), mi.Float(np.full(3, hs.MU_MIN)), mi.Float(mu_v), mi.Float(cos_phi)
+    )
+    assert np.all(np.asarray(edge) > 0.0)
+    np.testing.assert_array_equal(np.asarray(kernel._lookup_sky(mi.Float([-0.6, -0.3]))), 0.0)
+    assert float(np.asarray(kernel._lookup_sky(mi.Float([hs.MU_MIN + 1e-4])))[0]) > 0.0
