@@ -62,11 +62,12 @@ def test_monte_carlo_single_scattering_is_the_exact_integral():
 
 def test_monte_carlo_conserves_energy_over_a_white_ground():
     # A non-absorbing slab over a white Lambert ground reflects all the light: upward flux = mu0 (Sun overhead).
-    # 1 %: three standard errors of 30,000 paths (0.3 % each) and the sphere's curvature (0.1 % at this radius).
+    # 1 %: three standard errors of 120,000 paths (measured 0.29 %; 0.58 % at 30,000) and the sphere's curvature
+    # (0.1 % at this radius). Measured 99.93 % (0.44 CPU s).
     haze = DustHaze(optical_depth=0.9, single_scattering_albedo=1.0, **SLAB)
     shell = hs.shell_of(haze, FLAT_R_KM)
     rng = np.random.default_rng(4)
-    o, d = _down_from_top(shell, 30000, rng)
+    o, d = _down_from_top(shell, 120000, rng)
     tally = mc.trace(shell, Lambert(), np.ones(len(o)), o, d, np.array([0.0, 0.0, 1.0]), rng, max_events=200)
     assert math.pi * tally.total() == pytest.approx(1.0, abs=0.01)
 
@@ -77,7 +78,8 @@ def test_the_estimator_reflects_all_the_light_of_a_conservative_haze_over_a_whit
     # sends up all the light that comes in, mu0 per unit irradiance. The estimator's upward flux at the top, the
     # surface term [mu0 T(mu0) + E_sky(mu0)] T(mu) / pi plus the haze's own light, integrated over the downward
     # view directions (Gauss-Legendre in mu, 24 azimuths). 2 %: the estimator measured 1.4 % low at tau 0.9, the
-    # Monte-Carlo reference 0.2 % high (0.3 % noise): its isotropic higher orders and the isotropic sky on the ground.
+    # Monte-Carlo reference 99.9 % (0.3 % noise, the test above): its isotropic higher orders and the isotropic sky
+    # on the ground.
     haze = DustHaze(optical_depth=0.9, single_scattering_albedo=1.0, **SLAB)
     tables = hs.haze_tables(haze, FLAT_R_KM, 1.0)
     x, w = np.polynomial.legendre.leggauss(16)
