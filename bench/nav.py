@@ -191,7 +191,7 @@ def run_dataset(
     t0 = time.perf_counter()
     calibration_dirs = [d for d in calibration_dirs if _complete(d)]
     if calibration_dirs:
-        calibrated = calibrate(calibration_frames(calibration_dirs), methods, options, predictor)
+        calibrated = calibrate(calibration_frames(calibration_dirs, directory), methods, options, predictor)
         options = replace(options, limb=calibrated["limb_options"], error_models=calibrated["models"])
         calibration = {
             "dataset": [str(d.relative_to(ROOT)) for d in calibration_dirs],

@@ -59,7 +59,7 @@ def nav_eval(
     calibrated = None
     if calibration is not None:
         calibration = [calibration] if isinstance(calibration, (str, Path)) else list(calibration)
-        calibrated = calibrate(calibration_frames(calibration), methods, options, predictor)
+        calibrated = calibrate(calibration_frames(calibration, seq_dir), methods, options, predictor)
         options = replace(options, limb=calibrated["limb_options"], error_models=calibrated["models"])
     if limb_offset_px is not None:
         options = replace(options, limb=replace(options.limb, edge_offset_px=float(limb_offset_px)).check())

@@ -176,14 +176,73 @@ def iter_frames(directory: Path, limit: int | None = None):
                 yield _frame(row, reader.decode(row))
 
 
-def calibration_frames(directories) -> list[Frame]:
+#: Camera intrinsics that a calibration set must share with the evaluated sequence (px).
+SETUP_INTRINSICS = ("fx_px", "fy_px", "cx_px", "cy_px", "width_px", "height_px")
+
+
+def dataset_setup(directory: Path) -> dict:
+    """What a calibration set must share with the sequence it calibrates: the sensor (``sensor_mode``, the
+    sensor's ``bit_depth`` when it records one, the stored ``image_dtype``), the camera intrinsics of the first
+    sample (:data:`SETUP_INTRINSICS`, px) and the cadence (s: the job's ``cadence_s``; a trajectory job has none,
+    so the median step between consecutive images of one episode)."""
+    d = Path(directory)
+    job = dataset_job(d)
+    mode, sensor = dataset_sensor(d)
+    sensor = json.loads(sensor) if isinstance(sensor, str) else (sensor or {})
+    setup = {"sensor_mode": mode, "bit_depth": sensor.get("bit_depth")}
+    episodes, times = [], []
+    for reader in dataset_shards(d).readers():  # each reader is open only inside the loop
+        if "image_dtype" not in setup:
+            setup.update(reader.read(0, columns=["image_dtype", *SETUP_INTRINSICS]).slice(0, 1).to_pylist()[0])
+        if job.get("cadence_s") is not None:
+            return {**setup, "cadence_s": float(job["cadence_s"])}
+        for group in range(reader.num_row_groups):
+            cols = reader.read(group, columns=["episode", "time_s"])
+            episodes += cols.column("episode").to_pylist()
+            times += cols.column("time_s").to_pylist()
+    steps = np.diff(times)[np.diff(episodes) == 0]
+    return {**setup, "cadence_s": float(np.median(steps)) if steps.size else None}
+
+
+def setup_difference(a: dict, b: dict) -> str | None:
+    """The first key of :func:`dataset_setup` on which two datasets differ, ``"key: a vs b"`` (numbers compared to
+    a relative 1e-9: the same camera written twice may differ in the last bit), or None."""
+    for key in [*a, *(k for k in b if k not in a)]:
+        va, vb = a.get(key), b.get(key)
+        if isinstance(va, (int, float)) and isinstance(vb, (int, float)):
+            if np.isclose(float(va), float(vb), rtol=1e-9, atol=0.0):
+                continue
+        elif va == vb:
+            continue
+        return f"{key}: {va!r} vs {vb!r}"
+    return None
+
+
+def check_calibration_setup(directories, evaluated: Path | None = None) -> None:
+    """Refuse calibration sets that do not share one sensor, camera and cadence with each other and with the
+    ``evaluated`` sequence (:func:`dataset_setup`): an error model fitted on a CMOS set says nothing about a
+    Basilisk 8-bit sequence. :class:`SequenceError` (exit 2) names both directories and the differing key."""
+    dirs = ([Path(evaluated)] if evaluated is not None else []) + [Path(d) for d in directories]
+    setups = [dataset_setup(d) for d in dirs]
+    for d, s in zip(dirs[1:], setups[1:]):
+        diff = setup_difference(setups[0], s)
+        if diff:
+            role = "the evaluated sequence" if evaluated is not None else "calibration set"
+            raise SequenceError(
+                f"calibration set {d} and {role} {dirs[0]} differ in {diff}; a calibration set must share the "
+                "sensor, the camera intrinsics and the cadence of the sequence it calibrates"
+            )
+
+
+def calibration_frames(directories, evaluated: Path | None = None) -> list[Frame]:
     """The frames of one or several calibration datasets (sequences of other orbits, known truth), pooled: each
     dataset's episodes are renumbered after the previous dataset's so that no two arcs share an episode number
-    (the error-model fit pairs frames of one episode only). Each directory is checked as :func:`dataset_job`
-    does."""
+    (the error-model fit pairs frames of one episode only). The sets are checked against each other and against
+    the ``evaluated`` sequence first (:func:`check_calibration_setup`)."""
+    directories = [Path(d) for d in directories]
+    check_calibration_setup(directories, evaluated)
     frames: list[Frame] = []
     for directory in directories:
-        dataset_job(Path(directory))
         first = 1 + max((f.episode for f in frames), default=-1)
         for f in iter_frames(Path(directory)):
             f.episode += first

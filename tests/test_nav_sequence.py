@@ -179,6 +179,34 @@ def test_calibration_datasets_pool_with_distinct_episodes(sequence):
     assert [f.episode for f in frames] == [0] * 10 + [1] * 10
 
 
+def test_calibration_sets_of_another_cadence_camera_or_sensor_are_refused(sequence, tmp_path):
+    """A calibration set must share the evaluated sequence's sensor, intrinsics and cadence: a copy of the fixture
+    whose job says 60 s instead of 600 s is refused, pooled with the fixture and as the only calibration set of
+    nav-eval (exit 2, both directories and the key named); differing intrinsics or bit depth are named too."""
+    import shutil
+
+    from marsopnav.nav.sequences import SequenceError, calibration_frames, dataset_setup, setup_difference
+
+    other = tmp_path / "other-cadence"
+    shutil.copytree(sequence, other)
+    manifest = json.loads((other / "manifest.json").read_text())
+    job = manifest["job"]["job"] if "job" in manifest["job"] else manifest["job"]
+    job["cadence_s"] = 60.0
+    (other / "manifest.json").write_text(json.dumps(manifest))
+    with pytest.raises(SequenceError, match=r"other-cadence.*seq.*cadence_s: 600.0 vs 60.0"):
+        calibration_frames([sequence, other])
+    res = CliRunner().invoke(
+        app,
+        ["nav-eval", str(sequence), "--method", "hough", "--calibration", str(other), "--report", str(tmp_path / "r")],
+    )
+    assert res.exit_code == 2 and "cadence_s" in res.output and "other-cadence" in res.output, res.output
+    setup = dataset_setup(sequence)
+    assert setup["sensor_mode"] == "none" and setup["cadence_s"] == 600.0 and setup["width_px"] == 256
+    assert setup_difference(setup, dict(setup, fx_px=setup["fx_px"] * (1 + 1e-12))) is None
+    assert setup_difference(setup, dict(setup, fx_px=setup["fx_px"] + 1.0)).startswith("fx_px")
+    assert setup_difference(setup, dict(setup, bit_depth=12)) == "bit_depth: None vs 12"
+
+
 def test_nav_eval_command_writes_the_report(sequence, tmp_path):
     report = tmp_path / "report"
     res = CliRunner().invoke(
