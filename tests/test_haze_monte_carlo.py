@@ -114,8 +114,10 @@ def test_the_estimators_disk_flux_matches_the_monte_carlo_reference(tau):
     # Phase 60 deg (bench/haze.py's geometry, seen from infinity), the default Hapke law at its V albedo: the
     # estimator's NumPy disk integral (phase_curve.disk_integrated_reflectance with the haze, which the kernel
     # renders to 0.4 %) against the Monte-Carlo reference, over a black ground (the haze alone: Psi's direction-resolved
-    # second order) and over the surface. 2 %: issue 14's flux tolerance (measured: haze alone -0.04 / +0.8 %, with the
-    # surface -0.4 / -0.8 %; the reference's noise 0.3-0.6 %).
+    # second order) and over the surface. Issue 14's flux tolerance, 2 %, plus two standard errors of the reference's
+    # 640,000 paths per case (the noise is in the paths, not the disk positions: 60,000 paths gave 1.8 / 1.4 % black,
+    # 0.7 / 1.0 % with the surface), so the bound is 2.4-3.1 %. Measured (tau 0.3 / 0.9): black ground +0.16 / +0.53 %
+    # (se 0.55 / 0.42 %), with the surface +0.02 / -0.83 % (se 0.21 / 0.31 %); the reference costs 9.4 CPU s.
     from marsopnav.scenes.phase_curve import bond_albedo, disk_integrated_reflectance
     from marsopnav.scenes.reflectance import mars_albedo_v
 
@@ -123,10 +125,10 @@ def test_the_estimators_disk_flux_matches_the_monte_carlo_reference(tau):
     w = mars_albedo_v(law)
     haze = DustHaze(optical_depth=tau, **SLAB)
     shell = hs.shell_of(haze, R_KM)
-    dark, dark_se = _disk_reflectance_mc(shell, Lambert(), 0.0, 60.0, 60000, 1)
+    dark, dark_se = _disk_reflectance_mc(shell, Lambert(), 0.0, 60.0, 640000, 1)
     est_dark = float(hs.haze_disk_reflectance(hs.haze_tables(haze, R_KM, 0.0), 60.0)[0])
     assert est_dark == pytest.approx(dark, rel=0.02 + 2 * dark_se / dark)
-    full, full_se = _disk_reflectance_mc(shell, law, w, 60.0, 60000, 2)
+    full, full_se = _disk_reflectance_mc(shell, law, w, 60.0, 640000, 2)
     est = float(disk_integrated_reflectance(law, 60.0, w, 48, hs.haze_tables(haze, R_KM, bond_albedo(law, w))))
     assert est == pytest.approx(full, rel=0.02 + 2 * full_se / full)
     # The airless sphere, through the same tracer: the law's own disk integral (the Monte Carlo's geometry and BRDF).
