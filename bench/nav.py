@@ -229,6 +229,8 @@ def run_dataset(
                 "innovation_autocorrelation": s["innovation_autocorrelation"],
                 "nis_in_95": s["nis_fraction_inside_95"],
                 "nis_in_95_used_only": s["nis_fraction_inside_95_used_only"],
+                "nis_below": s["nis_fraction_below_95"],
+                "nis_above": s["nis_fraction_above_95"],
                 "nees_in_95_run_avg": s["nees_fraction_inside_95_run_averaged"],
                 "cad_center_rmse_px": s["cad_center_error_px"]["rmse"],
                 "cad_radius_rmse_px": s["cad_radius_error_px"]["rmse"],

@@ -81,16 +81,24 @@ def fractions_outside(values_by_run: np.ndarray, dof: int, probability: float = 
     return float(np.mean(v < lo)), float(np.mean(v > hi))
 
 
-def innovation_autocorrelation(whitened: np.ndarray, lag: int) -> np.ndarray:
+def innovation_autocorrelation(whitened: np.ndarray, lag: int, episodes: np.ndarray | None = None) -> np.ndarray:
     """Per component, the mean over runs of the lag-``lag`` autocorrelation of whitened innovations ``(runs,
-    steps, m)`` (``S^-1 nu``; NaN rows: no measurement), pairs taken ``lag`` steps apart where both exist: about 0
-    (within ``2 / sqrt(steps)``) for a consistent filter (Bar-Shalom et al. 2001, 5.4.2, the whiteness test). A
-    positive value: errors the model treats as white are correlated; negative: the filter over-corrects."""
+    steps, m)`` (``S^-1 nu``; NaN rows: no measurement, or one the filter did not use), pairs taken ``lag`` steps
+    apart where both exist and, given ``episodes`` ``(steps,)``, both belong to one episode (two arcs' innovations
+    are independent by construction): about 0 (within ``2 / sqrt(pairs)``) for a consistent filter (Bar-Shalom et
+    al. 2001, 5.4.2, the whiteness test). A positive value: errors the model treats as white are correlated;
+    negative: the filter over-corrects."""
     x = np.asarray(whitened, dtype=float)
+    if x.shape[1] <= lag:
+        return np.full(x.shape[-1], np.nan)
+    same = np.ones(x.shape[1] - lag, bool)
+    if episodes is not None:
+        ep = np.asarray(episodes)
+        same = ep[:-lag] == ep[lag:]
     out = []
     for run in x:
         a, b = run[:-lag], run[lag:]
-        ok = np.all(np.isfinite(a), axis=1) & np.all(np.isfinite(b), axis=1)
+        ok = same & np.all(np.isfinite(a), axis=1) & np.all(np.isfinite(b), axis=1)
         if ok.sum() < 2:
             continue
         a, b = a[ok], b[ok]

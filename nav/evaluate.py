@@ -459,6 +459,17 @@ def _p95(v: np.ndarray) -> float:
     return float(np.percentile(v, 95)) if v.size else float("nan")
 
 
+def innovation_whiteness(result: FilterResult, frames: list, lags: tuple[int, ...] = (1, 10)) -> dict | None:
+    """``{"lag_k": [3 components]}``: the autocorrelation of the whitened innovations of the measurements the
+    filter *used* (a gated outlier's whitened value, ~30, would dominate the sums and is no sample of the model's
+    white part), pairs within one episode only (:func:`marsopnav.nav.consistency.innovation_autocorrelation`)."""
+    if result.innovation is None:
+        return None
+    used = np.where((result.status == "used")[..., None], result.innovation, np.nan)
+    episodes = np.array([f.episode for f in frames])
+    return {f"lag_{k}": innovation_autocorrelation(used, k, episodes).tolist() for k in lags}
+
+
 def summarize(track: MethodTrack, result: FilterResult, frames: list, cross_checked: int) -> dict:
     """The report's numbers for one method (module docstring of :mod:`marsopnav.nav.consistency`)."""
     valid = np.array([f.valid for f in frames])
@@ -475,15 +486,12 @@ def summarize(track: MethodTrack, result: FilterResult, frames: list, cross_chec
     nees_avg, nees_avg_bounds = fraction_inside_run_averaged(result.nees, 6)
     nis_avg, nis_avg_bounds = fraction_inside_run_averaged(result.nis, 3)
     nees_below, nees_above = fractions_outside(result.nees, 6)
+    nis_below, nis_above = fractions_outside(result.nis, 3)
     err_r = result.r_est_km - r_true[None]
     err_v = result.v_est_km_per_s - v_true[None]
     nees_r = normalized_error_squared(err_r, result.cov[..., :3, :3])
     nees_v = normalized_error_squared(err_v, result.cov[..., 3:, 3:])
-    whiteness = (
-        {f"lag_{k}": innovation_autocorrelation(result.innovation, k).tolist() for k in (1, 10)}
-        if result.innovation is not None
-        else None
-    )
+    whiteness = innovation_whiteness(result, frames)
     centre, radius = cad_errors(track, frames)
     ms = 1e3 * np.asarray(track.seconds)
     return {
@@ -506,6 +514,8 @@ def summarize(track: MethodTrack, result: FilterResult, frames: list, cross_chec
         "innovation_autocorrelation": whiteness,
         "nis_fraction_inside_95": nis_frac,
         "nis_bounds": list(nis_bounds),
+        "nis_fraction_below_95": nis_below,
+        "nis_fraction_above_95": nis_above,
         "nis_fraction_inside_95_used_only": nis_used_frac,
         "nees_fraction_inside_95_run_averaged": nees_avg,
         "nees_bounds_run_averaged": list(nees_avg_bounds),
@@ -516,8 +526,11 @@ def summarize(track: MethodTrack, result: FilterResult, frames: list, cross_chec
             "interval (NIS over every measurement offered, those rejected by the gate or the cross-check "
             "included; *_used_only: the used ones); nees_fraction_below/above_95: outside it, too conservative / "
             "overconfident; nees_position/velocity: the 3 x 3 blocks against chi-square(3); "
-            "innovation_autocorrelation: of the whitened innovations (Syy^-1 nu, per component), lags 1 and 10 "
-            "images, about 0 when the measurement errors the filter treats as white are white; *_run_averaged: "
+            "innovation_autocorrelation: of the whitened innovations (Syy^-1 nu, per component) of the used "
+            "measurements, pairs within one episode, lags 1 and 10 images, about 0 when the measurement errors "
+            "the filter treats as white are white; nis_fraction_below/above_95: NIS outside the interval (all "
+            "offered measurements): below, the measurement covariance is too large; above, too small; "
+            "*_run_averaged: "
             "Bar-Shalom's N-run average test, which assumes independent runs (these runs share the images)"
         ),
         "measurements": {

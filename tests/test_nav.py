@@ -366,3 +366,40 @@ def test_whiteness_and_one_sided_nees_fractions():
     assert np.allclose(innovation_autocorrelation(ar, 1), 0.8, atol=0.05)
     below, above = fractions_outside(rng.chisquare(6, size=(3, 2000)), 6)
     assert abs(below - 0.025) < 0.008 and abs(above - 0.025) < 0.008
+
+
+def test_whiteness_uses_the_used_measurements_of_one_episode_only():
+    """The whiteness statistic is computed on the innovations the filter used, pairs within one episode: an AR(1)
+    sequence (coefficient 0.5, 600 steps: sampling error ~0.04) with one gated outlier of whitened value 30 gives
+    ~0.5 when the outlier is marked rejected, but ~0.2 if it were counted (its 900 swamps the sum of squares,
+    ~800); episodes of two identical innovations give exactly 1 at lag 1 once cross-episode pairs are masked
+    (about 0.5 if they were paired)."""
+    from types import SimpleNamespace
+
+    from marsopnav.nav.consistency import innovation_autocorrelation
+    from marsopnav.nav.evaluate import FilterResult, innovation_whiteness
+
+    rng = np.random.default_rng(5)
+    n = 600
+    ar = np.zeros((1, n, 3))
+    for k in range(1, n):
+        ar[0, k] = 0.5 * ar[0, k - 1] + rng.normal(size=3)
+    ar[0, 300] = 30.0
+    status = np.full((1, n), "used", dtype=object)
+    nan = np.full((1, n), np.nan)
+    frames = [SimpleNamespace(episode=0) for _ in range(n)]
+
+    def result(st):
+        return FilterResult("x", nan, nan, nan, nan, nan, st, 0, 0, ar)
+
+    counted = np.array(innovation_whiteness(result(status), frames)["lag_1"])
+    status[0, 300] = "rejected"
+    used_only = np.array(innovation_whiteness(result(status), frames)["lag_1"])
+    assert np.all(counted < 0.3)
+    assert np.allclose(used_only, 0.5, atol=0.12)
+
+    pairs = np.repeat(rng.normal(size=(1, 300, 3)), 2, axis=1)
+    episodes = np.repeat(np.arange(300), 2)
+    assert np.allclose(innovation_autocorrelation(pairs, 1, episodes), 1.0)
+    assert np.all(np.abs(innovation_autocorrelation(pairs, 1) - 0.5) < 0.15)
+    assert np.all(np.isnan(innovation_autocorrelation(pairs, 1, np.arange(600))))

@@ -167,6 +167,8 @@ def test_nis_fraction_counts_the_measurements_the_gate_rejected(sequence):
     assert s["nis_fraction_inside_95"] == pytest.approx(inside)
     assert s["nis_fraction_inside_95_used_only"] == pytest.approx(used)
     assert inside == pytest.approx(used * 9 / 10)
+    assert s["nis_fraction_above_95"] >= 1 / 10  # the rejected fix lies above the interval
+    assert s["nis_fraction_below_95"] + s["nis_fraction_above_95"] == pytest.approx(1 - inside)
 
 
 def test_calibration_datasets_pool_with_distinct_episodes(sequence):
