@@ -12,11 +12,11 @@ Estimator (the standard one of volumetric path tracing; Pharr, Jakob and Humphre
 4th ed., ch. 14): from the camera, each ray's free path is drawn exactly from ``sigma(t) exp(-tau(t))`` (the
 optical depth along the ray through the layered spheres in closed form, :func:`free_flight`); at a scattering
 point the Sun is sampled (next-event estimation: ``omega P(s . d) / (4 pi) T_sun``, ``T_sun`` the exact slant
-transmittance of :func:`marsopnav.scenes.haze_single_scatter.optical_depth_to_space`) and a new direction drawn
-from HG (weight ``omega``); at the ground the Sun is sampled (``f mu0 T_sun``) and a new direction drawn
-cosine-weighted (weight ``pi f``); Russian roulette past :data:`ROULETTE_AFTER` events keeps it unbiased. Each
-contribution is tallied by its path's numbers of volume and surface events (:class:`Tally`), so that the orders
-of scattering can be compared one by one (the path tracer's ``max_depth`` ``k`` keeps ``k - 1`` events).
+transmittance summed over the same layer crossings, :func:`optical_depth_along`, not the estimator's columns) and
+a new direction drawn from HG (weight ``omega``); at the ground the Sun is sampled (``f mu0 T_sun``) and a new
+direction drawn cosine-weighted (weight ``pi f``); Russian roulette past :data:`ROULETTE_AFTER` events keeps it
+unbiased. Each contribution is tallied by its path's numbers of volume and surface events (:class:`Tally`), so
+that the orders of scattering can be compared one by one (the path tracer's ``max_depth`` ``k`` keeps ``k - 1`` events).
 
 Units: km; radiance per unit solar irradiance (sr^-1). Frames: the sphere's centre at the origin.
 """
@@ -28,7 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .haze_single_scatter import Shell, henyey_greenstein, optical_depth_to_space
+from .haze_single_scatter import Shell, henyey_greenstein
 
 #: Events (scatterings and reflections) after which Russian roulette starts.
 ROULETTE_AFTER = 4
@@ -61,11 +61,10 @@ def ground_distance_km(shell: Shell, o: np.ndarray, d: np.ndarray, eps_km: float
     return np.where((disc > 0.0) & (t > eps_km), t, np.inf)
 
 
-def free_flight(shell: Shell, o: np.ndarray, d: np.ndarray, tau_target: np.ndarray):
-    """Distance along unit ``d`` from ``o`` ``(N, 3)`` at which the optical depth (true extinction, no delta
-    scaling) reaches ``tau_target`` ``(N,)``, exactly through the layered spheres: the crossings with every layer
-    boundary in closed form, the layer of each piece from its midpoint. Returns ``(t_km, t_ground_km)``: ``t`` is
-    ``inf`` where the ray reaches the ground (at ``t_ground``, ``inf`` if none) or space first."""
+def _pieces(shell: Shell, o: np.ndarray, d: np.ndarray):
+    """The ray from ``o`` ``(N, 3)`` along unit ``d`` cut at its crossings with every layer boundary (in closed
+    form) and at the ground: the pieces' starts and ends ``(N, P)`` (km, sorted; past the ground of zero length),
+    each piece's extinction from its midpoint's layer (km^-1, true extinction), and the ground distance ``(N,)``."""
     radii = _radii_km(shell)[1:]
     t_ground = ground_distance_km(shell, o, d)
     b = np.sum(o * d, axis=1)[:, None]
@@ -81,6 +80,15 @@ def free_flight(shell: Shell, o: np.ndarray, d: np.ndarray, tau_target: np.ndarr
     h_mid = r_mid - shell.radius_km
     k = np.clip(np.searchsorted(shell.boundaries_km, h_mid, side="right") - 1, 0, len(shell.extinction_per_km) - 1)
     sigma = np.where((h_mid >= 0.0) & (h_mid < shell.top_km), shell.extinction_per_km[k], 0.0)
+    return lo, hi, sigma, t_ground
+
+
+def free_flight(shell: Shell, o: np.ndarray, d: np.ndarray, tau_target: np.ndarray):
+    """Distance along unit ``d`` from ``o`` ``(N, 3)`` at which the optical depth (true extinction, no delta
+    scaling) reaches ``tau_target`` ``(N,)``, exactly through the layered spheres (:func:`_pieces`). Returns
+    ``(t_km, t_ground_km)``: ``t`` is ``inf`` where the ray reaches the ground (at ``t_ground``, ``inf`` if none)
+    or space first."""
+    lo, hi, sigma, t_ground = _pieces(shell, o, d)
     piece_tau = sigma * (hi - lo)
     cum = np.cumsum(piece_tau, axis=1)
     j = np.argmax(cum >= tau_target[:, None], axis=1)
@@ -113,10 +121,18 @@ def _around(axis: np.ndarray, cos_t: np.ndarray, phi: np.ndarray) -> np.ndarray:
     return (sin_t * np.cos(phi))[:, None] * t1 + (sin_t * np.sin(phi))[:, None] * t2 + cos_t[:, None] * axis
 
 
+def optical_depth_along(shell: Shell, o: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """Optical depth (true extinction) from ``o`` ``(N, 3)`` along unit ``d`` to space, the sum of the free-flight
+    pieces (:func:`_pieces`, independent of the estimator's chord differences); ``inf`` where the ray meets the
+    ground (a ray leaving the ground does not)."""
+    lo, hi, sigma, t_ground = _pieces(shell, o, d)
+    return np.where(np.isfinite(t_ground), np.inf, np.sum(sigma * (hi - lo), axis=1))
+
+
 def sun_transmittance(shell: Shell, p: np.ndarray, sun: np.ndarray) -> np.ndarray:
-    """Exact transmittance from points ``p`` ``(N, 3)`` towards the Sun (0 in the planet's shadow)."""
-    r = np.linalg.norm(p, axis=1)
-    return np.exp(-optical_depth_to_space(shell, r - shell.radius_km, (p @ sun) / r))
+    """Exact transmittance from points ``p`` ``(N, 3)`` towards the Sun (0 in the planet's shadow), from the
+    Monte Carlo's own layer crossings (:func:`optical_depth_along`)."""
+    return np.exp(-optical_depth_along(shell, p, np.broadcast_to(sun, p.shape)))
 
 
 def trace(
@@ -132,7 +148,9 @@ def trace(
     """Radiance per unit solar irradiance (sr^-1) along rays ``(N, 3)`` from ``origins_km``, one path each
     (module docstring); ``albedo`` ``(N,)`` the law's albedo parameter per ray (one wavelength each); a shell of
     zero extinction is the airless sphere; ``max_events`` the most events a path keeps (the path tracer's
-    ``max_depth - 1``)."""
+    ``max_depth - 1``). The shell must not be delta scaled (``forward_fraction`` 0): this is the exact medium."""
+    if shell.forward_fraction != 0.0:
+        raise ValueError(f"the Monte Carlo traces the exact medium: forward_fraction {shell.forward_fraction} != 0")
     o = np.array(origins_km, dtype=float)
     d = np.array(directions, dtype=float)
     d /= np.linalg.norm(d, axis=1)[:, None]

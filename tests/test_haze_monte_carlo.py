@@ -35,6 +35,32 @@ def test_free_flight_through_a_homogeneous_shell_is_exact():
     assert np.isinf(t[1]) and t_ground[1] == pytest.approx(100.0, rel=1e-12)
 
 
+def test_the_estimators_slant_column_matches_the_monte_carlos_layer_crossings():
+    # The estimator's optical_depth_to_space (differences of chords through the layers' spheres) against the Monte
+    # Carlo's own column (its free-flight pieces between the layer crossings, each with its midpoint's layer), which
+    # the reference's Sun transmittance uses: random heights (inside the eight-layer default shell and above it) and
+    # cosines, and paths within 1e-7 of the ground's tangent on either side. 1e-9: both are closed forms in double
+    # precision (near the tangent the chords are square roots of small differences).
+    shell = hs.shell_of(DustHaze(optical_depth=0.9), R_KM)
+    rng = np.random.default_rng(7)
+    h = rng.uniform(0.01, shell.top_km + 20.0, 4000)
+    mu = rng.uniform(-1.0, 1.0, 4000)
+    h_t = rng.uniform(0.01, shell.top_km, 400)
+    grazing = -np.sqrt(1.0 - (R_KM / (R_KM + h_t)) ** 2)
+    h = np.concatenate([h, h_t, h_t])
+    mu = np.concatenate([mu, grazing + 1e-7, grazing - 1e-7])
+    o = np.stack([np.zeros_like(h), np.zeros_like(h), R_KM + h], axis=1)
+    d = np.stack([np.sqrt(1.0 - mu**2), np.zeros_like(mu), mu], axis=1)
+    mine = mc.optical_depth_along(shell, o, d)
+    theirs = hs.optical_depth_to_space(shell, h, mu)
+    np.testing.assert_array_equal(np.isinf(mine), np.isinf(theirs))
+    assert np.isinf(mine[-400:]).all() and np.isfinite(mine[-800:-400]).all()
+    ok = np.isfinite(mine)
+    np.testing.assert_allclose(mine[ok], theirs[ok], rtol=1e-9, atol=1e-12)
+    with pytest.raises(ValueError, match="forward_fraction"):
+        mc.trace(hs.shell_of(DustHaze(), R_KM, 0.4), Lambert(), np.zeros(1), o[:1], d[:1], d[0], rng)
+
+
 def _down_from_top(shell, n, rng):
     """Cosine-weighted directions looking down from just above the shell's top at the pole (upward flux = pi mean L)."""
     o = np.tile([0.0, 0.0, shell.radius_km + shell.top_km + 1e-6], (n, 1))
