@@ -7,8 +7,11 @@ For each arc (episode) of the pooled calibration sets (``out/nav-calib-seq-SENSO
 (``nav.errormodel.fit_error_model``, the options below), and the held-out arc is filtered from the Table 4 initial
 error (``nav.evaluate.run_filter``, one run); the table gives the fraction of NEES values inside the single-run
 95 % interval over all held-out arcs, and the fractions below and above it. The evaluated reference sequences are
-never read: this is how nav/errormodel.py's fitting choices were compared. Variants: ``--confidence`` (the slow
-parts' upper bound; ``none``: the moment estimates), ``--max-lag``, ``--phase-degree``. Writes
+never read: this is how nav/errormodel.py's fitting choices were compared. The limb's edge offset and covariance
+scale (``calibrate_limb``) are calibrated once on all arcs before the folds, the held-out arc included, so the
+limb's number is optimistic (refitting them per fold means measuring every frame 24 times). Variants:
+``--confidence`` (the slow parts' upper bound; ``none``: the moment estimates), ``--max-lag``, ``--phase-degree``.
+Writes
 ``bench/results/nav_calibration_cv_SENSOR[_VARIANT].json``.
 """
 

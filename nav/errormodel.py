@@ -44,18 +44,28 @@ dominate second moments: frames with ``|e'|^2 > s^2 chi2.ppf(gate, 3)``, ``s^2 =
 robust scale), are left out, the same gate the filter applies to its innovations.
 
 The slow parts are known only roughly: an arc of a few hours holds about one sample of the constant and a few of the
-Gauss-Markov bias, so ``Sigma_c`` and ``Sigma_b`` from ``n`` arcs scatter like a chi-square variance estimate with
-about ``n`` degrees of freedom (``n`` is a lower bound for ``Sigma_b``). Both are scaled to their one-sided upper
-``confidence`` bound, ``n / chi2.ppf(1 - confidence, n)`` (1.73 for 24 arcs at 95 %; 2.9 for 8): a filter that must
-not be overconfident takes the largest slow error the calibration leaves plausible. Chosen by leave-one-arc-out
-cross-validation on the 24 Basilisk-sensor calibration arcs, never on the evaluated sequence
-(`bench/nav_calibration_cv.py`: fit on 23 arcs, filter the 24th from the Table 4 error; fraction of NEES in its 95 %
-interval, limb / hough-tuned / hough / cnn): 0.74 / 0.70 / 0.70 / 0.77 as shipped, 0.68 / 0.66 / 0.69 / 0.71 without
-the bound (`--confidence none`; the CNN default of 5be4c6f). Measured with the script's prototype (the limb's edge
-offset from the first 8 orbits, the previous CNN default): 0.46 / 0.68 / 0.71 / 0.59 with neither the bound nor the
-white part from neighbouring frames, 0.59 / 0.69 / 0.70 / 0.65 with the bound only, 0.71 / 0.70 / 0.70 / 0.65 with
-both; a Gauss-Markov lag bound of 100 images instead of 60 (0.43 / 0.54 / 0.72 / 0.61) and a smooth quadratic phase
-scale (0.45 / 0.68 / 0.68 / 0.65) did not help.
+Gauss-Markov bias, so ``Sigma_c`` and ``Sigma_b`` from ``n`` arcs scatter like a chi-square variance estimate with about
+``n`` degrees of freedom (``n`` is a lower bound for ``Sigma_b``). Both are scaled to their one-sided upper
+``confidence`` bound, ``n / chi2.ppf(1 - confidence, n)`` (1.73 for 24 arcs at 95 %; 2.9 for 8): a filter that must not
+be overconfident takes the largest slow error the calibration leaves plausible. It is an empirical inflation, not a
+predictive factor: a variance parameter picked by cross-validation, at an upper confidence bound of the moment estimate,
+not a variance the model predicts. Chosen by leave-one-arc-out cross-validation on the 24 Basilisk-sensor calibration
+arcs (run for that sensor only, never on the evaluated sequence; `bench/nav_calibration_cv.py`: fit on 23 arcs, filter
+the 24th from the Table 4 error; fraction of NEES in its 95 % interval, limb / hough-tuned / hough / cnn): 0.74 / 0.70 /
+0.70 / 0.77 as shipped, 0.68 / 0.66 / 0.69 / 0.71 without the bound (`--confidence none`; the CNN default of 5be4c6f;
+per arc, the bound's gain, mean +- standard error over the 24 arcs, is +0.068 +- 0.021 for the limb, 16 arcs better and
+2 worse, +0.045 +- 0.036 / +0.014 +- 0.007 / +0.057 +- 0.032 for the others, from the two runs' ``per_arc_in_95``). The
+limb's number is optimistic: its edge offset and covariance scale (:func:`marsopnav.nav.evaluate.calibrate_limb`) are
+calibrated once on all 24 arcs before the folds, the held-out arc included. The 16 far arcs were designed after the
+evaluated reference's failure was diagnosed and are centred on its orbit (a_km 18,000 +- 1,000 against its 18,000; e
+0.4-0.7 around its 0.6), so the calibration set is not blind to the evaluated orbit either. The fitted ``tau`` sits at
+the grid's upper bound ``max_lag dt`` (3600 s) for hough and hough-tuned on both sensors and for cnn (basilisk; skipped
+on cmos) (the limb: 1,433 s on basilisk, 1,483 s on cmos): the slow error is slower than the grid allows, and the fit
+says only that. One-off measurements with the script's prototype (first recorded in commit 94390b6; no command in the
+tree reproduces them: the limb's edge offset from the first 8 orbits, the previous CNN default): 0.46 / 0.68 / 0.71 /
+0.59 with neither the bound nor the white part from neighbouring frames, 0.59 / 0.69 / 0.70 / 0.65 with the bound only,
+0.71 / 0.70 / 0.70 / 0.65 with both; a Gauss-Markov lag bound of 100 images instead of 60 (0.43 / 0.54 / 0.72 / 0.61)
+and a smooth quadratic phase scale (0.45 / 0.68 / 0.68 / 0.65) did not help.
 """
 
 from __future__ import annotations

@@ -5,17 +5,20 @@ about Mars' IAU pole (:mod:`marsopnav.scenes.dynamics`), integrated with classic
 ``UKFOptions.max_step_s``, and a white-noise acceleration of spectral density ``q`` (km^2/s^3) giving
 ``Q = q [[dt^3 / 3 I, dt^2 / 2 I], [dt^2 / 2 I, dt I]]`` (Bar-Shalom, Li and Kirubarajan, *Estimation with
 Applications to Tracking and Navigation*, 2001, section 6.2.2). The truth's forces the model leaves out are the
-third bodies (Sun, Earth, Jupiter; ``job.dynamics = "full"``): measured along the reference orbit 1.0e-10 to 5.4e-10
-km/s^2 (median 4.7e-10; 0.8e-10 to 4.3e-10 on the calibration orbits), varying on a time scale ``|a| / |da/dt|`` of
-about 3e4 s. As a first-order Gauss-Markov acceleration that is a white-noise density ``q = 2 sigma_a^2 tau_a`` of
-about 2e-14 km^2/s^3. The default ``q = 1e-10`` km^2/s^3 is 5,000 times that: it is not the dynamics' uncertainty
-but the filter's allowance for the image errors' slow parts that the error model (:mod:`marsopnav.nav.errormodel`)
-does not capture. Measured on the 600-image reference (10 runs, the 8-orbit calibration of
-out/nav-calib-seq-basilisk; ``bench/nav.py`` prints the acceleration and ``q`` for each evaluated orbit): with the
-physical 2e-14 the Hough fixes stay consistent (NEES 0.99 in bounds, 0.29 % position) while the limb's NEES falls to
-0.01 in bounds (0.04 % position) and the tuned Hough's to 0.00: with the dynamics trusted the filter averages slow
-image errors as if they were known. Larger process noise lets the velocity follow the fixes' errors (1e-6 gives 4.3
-% velocity RMS on the physical-sensor reference, 1e-10 with the bias states 0.44 %).
+third bodies (Sun, Earth, Jupiter; ``job.dynamics = "full"``): along the reference orbit 1.0e-10 to 5.4e-10
+km/s^2 (median 4.7e-10; ``bench/nav.py`` prints it per evaluated dataset), varying on a time scale ``|a| / |da/dt|``
+of about 3e4 s (0.8e-10 to 4.3e-10 on the calibration orbits: a one-off measurement first recorded in commit c94a7cb,
+no command in the tree prints it). As a first-order Gauss-Markov acceleration that is a white-noise density ``q = 2
+sigma_a^2 tau_a`` of about 2e-14 km^2/s^3. The default ``q = 1e-10`` km^2/s^3 is 5,000 times that: it is not the
+dynamics' uncertainty but the filter's allowance for the image errors' slow parts that the error model
+(:mod:`marsopnav.nav.errormodel`) does not capture. It was chosen on the evaluated sequences themselves
+(out/paper-reference and out/paper-reference-cmos), not on the calibration orbits, so it is tuned on the data it
+is scored on. The comparisons behind it are one-off runs that no command in the tree reproduces (first recorded in
+commits 9b17df4 and c94a7cb): on the 600-image reference (10 runs, the 8-orbit calibration of
+out/nav-calib-seq-basilisk), with the physical 2e-14 the Hough fixes stayed consistent (NEES 0.99 in bounds, 0.29 %
+position) while the limb's NEES fell to 0.01 in bounds (0.04 % position) and the tuned Hough's to 0.00: with the
+dynamics trusted the filter averages slow image errors as if they were known; 1e-6 gave 4.3 % velocity RMS on the
+physical-sensor reference, 1e-10 with the bias states 0.44 %.
 Measurement: the position in frame N with its covariance ``R`` (from any image method), ``h(x) = r``.
 
 Unscented transform: scaled sigma points (Julier 2002; van der Merwe and Wan, "The square-root unscented Kalman
