@@ -439,8 +439,9 @@ def band_ground_albedo(law, albedo_v: float, shape_on_grid, response_on_grid, n_
     (:func:`marsopnav.scenes.phase_curve.bond_albedo`) averaged over the band, weighted by the solar spectrum times
     the camera's summed responses (``(N,)`` or ``(K, N)`` on :data:`marsopnav.scenes.spectra.GRID_NM`), at the albedo
     parameter ``albedo_v`` times its spectral shape. The ground's light in the sky and the haze is linear in this
-    albedo, so the band mean is the right single value; Mars' V band holds a 10 % brighter ground than its 545 nm
-    node (its red slope), which the node's albedo missed (about 1 % of the flux at tau 0.9). The Bond albedo is
+    albedo, so the band mean is the right single value; Mars' V band holds an 11 % brighter ground than its 545 nm
+    node (its red slope: 0.1685 against 0.1517 for the default Hapke law), which the node's albedo missed (about
+    1 % of the flux at tau 0.9). The Bond albedo is
     interpolated between ``n_nodes`` albedos spanning the band's."""
     from .phase_curve import bond_albedo
     from .spectra import solar_irradiance_1au
@@ -456,7 +457,8 @@ def band_ground_albedo(law, albedo_v: float, shape_on_grid, response_on_grid, n_
 @functools.lru_cache(maxsize=8)
 def haze_tables(haze: DustHaze, radius_km: float, ground_albedo: float) -> HazeTables:
     """All the tables of ``haze`` over a sphere of ``radius_km`` with a Lambert ground of ``ground_albedo``, delta
-    scaled with ``f = g^2`` (delta-Eddington; module docstring); cached: about a second of NumPy."""
+    scaled with ``f = g^2`` (delta-Eddington; module docstring); cached: 2.6-2.9 s of NumPy at load 2, 3.4-5.3 s
+    at load 4-6 (``bench/haze.py``)."""
     # A backscattering phase function (g < 0) has no forward peak to take out: f = 0 there (g' = g / (1 + g) would
     # reach -1 at g = -0.5).
     shell = shell_of(haze, radius_km, max(float(haze.asymmetry), 0.0) ** FORWARD_FRACTION_EXPONENT)
