@@ -51,6 +51,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.linalg import solve_triangular
 
 from marsopnav.scenes.constants import MARS_EQUATORIAL_RADIUS_KM, MARS_GM_KM3_PER_S2, MARS_J2
 from marsopnav.scenes.dynamics import point_mass_acceleration, zonal_acceleration
@@ -267,12 +268,15 @@ class SquareRootUKF:
         filter.
         """
         nu, pyy, pxy, syy = self.innovation(z_km, r_km2, bias_jacobian_km)
-        nis = float(nu @ np.linalg.solve(pyy, nu))
+        # Syy is lower triangular (QR and Cholesky factors), so one triangular solve whitens nu: Syy^-1 nu is N(0, I)
+        # for a consistent filter and its squared norm is the NIS nu^T Pyy^-1 nu.
+        whitened = solve_triangular(syy, nu, lower=True)
+        nis = float(whitened @ whitened)
         self.last_nis = nis
-        self.last_whitened_innovation = np.linalg.solve(syy, nu)  # Syy^-1 nu: N(0, I) for a consistent filter
+        self.last_whitened_innovation = whitened
         if test_only or (gate is not None and nis > gate):
             return False, nis
-        gain = np.linalg.solve(syy.T, np.linalg.solve(syy, pxy.T)).T
+        gain = solve_triangular(syy, solve_triangular(syy, pxy.T, lower=True), lower=True, trans="T").T
         self.x = self.x + gain @ nu
         u = gain @ syy
         s = self.S

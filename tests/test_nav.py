@@ -242,7 +242,11 @@ def test_ukf_bias_state_recovers_a_constant_measurement_bias():
         truth = np.concatenate([truth[:3] + dt * truth[3:], truth[3:]])
         d = np.array([np.cos(0.1 * k), np.sin(0.1 * k), 0.5])
         ukf.predict(dt)
-        ukf.update(truth[:3] + 1.5 * d + rng.normal(0, sigma_z, 3), r, bias_jacobian_km=d[:, None])
+        z = truth[:3] + 1.5 * d + rng.normal(0, sigma_z, 3)
+        nu, pyy, _, _ = ukf.innovation(z, r, d[:, None])
+        _, nis = ukf.update(z, r, bias_jacobian_km=d[:, None])
+        # the NIS from one triangular solve is nu^T Pyy^-1 nu (rel 1e-8: the two differ by rounding only)
+        assert nis == pytest.approx(float(nu @ np.linalg.solve(pyy, nu)), rel=1e-8)
     sig = np.sqrt(np.diag(ukf.P))
     assert abs(ukf.x[6] - 1.5) < 3 * sig[6] and sig[6] < 0.2
     assert np.all(np.abs(ukf.x[:3] - truth[:3]) < 3 * sig[:3])
