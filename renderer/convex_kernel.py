@@ -496,9 +496,10 @@ class ConvexDiskKernel:
         t_ahead = self._lookup(tab, h_o, -mu_back)
 
         def path(h, mu_c):
-            behind = self._lookup(tab, h, mu_c) / t_back
-            ahead = t_ahead / dr.maximum(self._lookup(tab, h, -mu_c), 1e-30)
-            return dr.minimum(dr.select(back_open, behind, ahead), 1.0)
+            # One look-up per node: T(y, -d) where the path behind the camera is open, T(y, d) where it is not.
+            t_node = self._lookup(tab, h, dr.select(back_open, mu_c, -mu_c))
+            ahead = t_ahead / dr.maximum(t_node, 1e-30)
+            return dr.minimum(dr.select(back_open, t_node / t_back, ahead), 1.0)
 
         return path
 

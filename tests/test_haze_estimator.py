@@ -360,3 +360,53 @@ def test_the_night_side_gets_no_sky_light_and_no_diffuse_source(tables, fast_var
     assert np.all(np.asarray(edge) > 0.0)
     np.testing.assert_array_equal(np.asarray(kernel._lookup_sky(mi.Float([-0.6, -0.3]))), 0.0)
     assert float(np.asarray(kernel._lookup_sky(mi.Float([hs.MU_MIN + 1e-4])))[0]) > 0.0
+
+
+def test_kernel_looking_up_from_inside_the_shell_matches_the_numpy_integral(fast_variant):
+    # Kernel, camera 10 km up in the default shell looking 30 deg above the horizon (the path behind the camera meets
+    # the ground: the kernel's other branch of the camera path, T(c, d) / T(y, d)), Sun 40 deg high to the side: every
+    # pixel sees sky only. Against haze_radiance's NumPy integral per pixel centre: 3 % per pixel and 1 % in the sum,
+    # as for the limb test above (8 nodes x 64 stratified samples per pixel, the pixel's mean against its centre).
+    variant = _llvm(fast_variant)
+    elev = math.radians(30.0)
+    cam = np.array([R_KM + 10.0, 0.0, 0.0])
+    look = cam + 100.0 * np.array([math.sin(elev), math.cos(elev), 0.0])
+    sun = np.array([math.sin(math.radians(40.0)), 0.0, math.cos(math.radians(40.0))])
+    scene = {
+        "albedo_map": "none",
+        "reflectance_spectrum": "flat",
+        "albedo": 0.3,
+        "photometry": "lambert",
+        "radii_km": [R_KM] * 3,
+        "sun_direction": [float(x) for x in sun],
+        "sun_distance_au": 1.0,
+        "atmosphere": {"optical_depth": 0.6, "model": "single-scatter"},
+    }
+    camera = {
+        "orbit": None,
+        "position_km": [float(x) for x in cam],
+        "look_at_km": [float(x) for x in look],
+        "up": [1.0, 0.0, 0.0],
+        "resolution_px": [16, 16],
+        "fov_deg": 10.0,
+        "spectral_response": "flat:500:600",
+    }
+    _, setup = setup_from({"scene": scene, "camera": camera, "render": {"variant": variant, "spp": 64}})
+    got = setup.render().radiance_w_per_m2_sr.astype(np.float64)
+    e_band = float(np.sum(spectral_response("flat:500:600") * solar_irradiance_1au()))
+    intr = setup.intrinsics
+    dcm_bc = setup.dcm_bn @ setup.pose.dcm_cn.T
+    o_b, sun_b = setup.dcm_bn @ setup.pose.position_km, setup.dcm_bn @ sun
+    tab = hs.haze_tables(DustHaze(optical_depth=0.6, model="single-scatter"), R_KM, 0.3)
+    ys, xs = np.mgrid[0:16, 0:16]
+    dc = np.stack([(xs - intr.cx_px) / intr.fx_px, (ys - intr.cy_px) / intr.fy_px, np.ones_like(xs, float)], -1)
+    d_b = dc.reshape(-1, 3) @ dcm_bc.T
+    d_b /= np.linalg.norm(d_b, axis=1, keepdims=True)
+    o = np.tile(o_b, (len(d_b), 1))
+    _, _, ground = hs.ray_segments(tab.shell, o, d_b)
+    assert not ground.any()
+    r_o = np.linalg.norm(o_b)
+    assert hs.hits_ground(tab.shell, r_o - R_KM, -(d_b @ o_b) / r_o).all()
+    want = hs.haze_radiance(tab, o, d_b, sun_b, n_nodes=1000).reshape(16, 16)
+    np.testing.assert_allclose(got / e_band, want, rtol=0.03)
+    assert (got / e_band).sum() == pytest.approx(want.sum(), rel=0.01)
