@@ -267,6 +267,62 @@ def cost_rows(reps: int) -> list[dict]:
     return rows
 
 
+#: The phases of the diagnostics' disk integrals (deg).
+DIAGNOSTIC_PHASES_DEG = (0.0, 60.0, 100.0, 130.0)
+
+
+def diagnostic_rows(tau: float, shell_name: str, n_rays: int, seed: int = 5) -> list[dict]:
+    """The estimator's NumPy disk integral against the Monte Carlo at other phases (``--diagnostics``): the
+    disk-integrated reflectance ``p Phi(alpha)`` of the sphere seen from infinity (rays parallel over the shell's
+    disk), over a black ground (the haze alone: :func:`haze_disk_reflectance`) and over the default Hapke law at its
+    V albedo (:func:`disk_integrated_reflectance` with the haze; one albedo for both, the tables' ground its Bond
+    albedo), ``n_rays`` Monte-Carlo paths per case (its standard error from their spread)."""
+    import math
+
+    from marsopnav.scenes import haze_monte_carlo as mc
+    from marsopnav.scenes import haze_single_scatter as hs
+    from marsopnav.scenes.atmosphere import DustHaze
+    from marsopnav.scenes.phase_curve import bond_albedo, disk_integrated_reflectance
+    from marsopnav.scenes.photometry import Hapke, Lambert
+    from marsopnav.scenes.reflectance import mars_albedo_v
+
+    law = Hapke()
+    w = mars_albedo_v(law)
+    haze = DustHaze(optical_depth=tau, **SHELLS[shell_name])
+    shell = hs.shell_of(haze, R_KM)
+    outer = shell.radius_km + shell.top_km
+    rng = np.random.default_rng(seed)
+    rows = []
+    for ground, mc_law, albedo in (("black", Lambert(), 0.0), ("hapke", law, w)):
+        tables = hs.haze_tables(haze, R_KM, 0.0 if ground == "black" else bond_albedo(law, w))
+        for alpha in DIAGNOSTIC_PHASES_DEG:
+            rho, psi = outer * np.sqrt(rng.random(n_rays)), 2 * np.pi * rng.random(n_rays)
+            o = np.stack([np.full(n_rays, 10 * R_KM), rho * np.cos(psi), rho * np.sin(psi)], axis=1)
+            d = np.tile([-1.0, 0.0, 0.0], (n_rays, 1))
+            a = math.radians(alpha)
+            tally = mc.trace(shell, mc_law, np.full(n_rays, albedo), o, d, np.array([math.cos(a), math.sin(a), 0]), rng)
+            scale = math.pi * outer**2 / R_KM**2
+            ref, se = scale * tally.total(), scale * tally.radiance.std() / math.sqrt(n_rays)
+            if ground == "black":
+                est = float(hs.haze_disk_reflectance(tables, alpha)[0])
+            else:
+                est = float(disk_integrated_reflectance(law, alpha, w, 48, tables))
+            rows.append(
+                {
+                    "shell": shell_name,
+                    "optical_depth": tau,
+                    "ground": ground,
+                    "phase_deg": alpha,
+                    "p_phi_estimator": est,
+                    "p_phi_mc": ref,
+                    "mc_se_pct": 100 * se / ref,
+                    "error_vs_mc_pct": 100 * (est / ref - 1),
+                }
+            )
+            print(rows[-1], flush=True)
+    return rows
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="fewer reference samples (for a try, not a result)")
@@ -274,7 +330,24 @@ def main(argv=None) -> None:
     ap.add_argument("--shell", nargs="+", default=list(SHELLS), choices=list(SHELLS))
     ap.add_argument("--skip-cost", action="store_true")
     ap.add_argument("--mc-rays", type=int, default=1_000_000, help="rays of the Monte-Carlo reference per view")
+    ap.add_argument(
+        "--diagnostics",
+        action="store_true",
+        help="only the NumPy disk integrals against the Monte Carlo at phases 0/60/100/130 deg "
+        "(bench/results/haze_diagnostics.json; --mc-rays paths per case)",
+    )
     args = ap.parse_args(argv)
+    if args.diagnostics:
+        load = os.getloadavg()
+        rows = [diagnostic_rows(tau, shell, args.mc_rays) for shell in args.shell for tau in args.tau]
+        report(
+            "haze_diagnostics",
+            "estimator's NumPy disk integral vs the Monte Carlo (sphere seen from infinity, Hapke at its V albedo)",
+            ["shell", "optical_depth", "ground", "phase_deg", "error_vs_mc_pct", "mc_se_pct"],
+            [r for block in rows for r in block],
+            {"mc_rays_per_case": args.mc_rays, "load_average_start": load, "load_average_end": os.getloadavg()},
+        )
+        return
     ref_disk, ref_limb = (128, 256) if args.quick else (1024, 2048)
     load = os.getloadavg()
     rows = [compare(tau, shell, ref_disk, ref_limb, 64, args.mc_rays) for shell in args.shell for tau in args.tau]
