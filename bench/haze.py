@@ -15,9 +15,11 @@ precision, no ray offsets; ``--mc-rays`` paths per view, its error from the path
 tracer itself. Two shells (:data:`SHELLS`): a homogeneous 30 km layer, where the path tracer's rays cross one
 boundary, and the default eight layers, where Mitsuba's ray offsets at Mars scale (about 0.25 km, restarted along
 the normal at each of up to 16 boundary crossings) lower a grazing ray and so brighten the path tracer's limb.
-Timing rows: the default 512 x 512 scene, clear and with the estimator, 16 spp.
+Timing rows: the default 512 x 512 scene, clear and with the estimator, 16 spp. ``--diagnostics`` runs instead
+only the estimator's NumPy disk integral against the Monte Carlo at phases 0 / 60 / 100 / 130 deg
+(:func:`diagnostic_rows`, ``bench/results/haze_diagnostics.json``; a few minutes).
 
-    .venv/bin/python bench/haze.py [--quick] [--tau 0.3 0.9] [--mc-rays N]
+    .venv/bin/python bench/haze.py [--quick] [--tau 0.3 0.9] [--mc-rays N] [--diagnostics]
 """
 
 from __future__ import annotations
