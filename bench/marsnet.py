@@ -47,10 +47,9 @@ CRESCENT_DEG = 150.0
 PHASE_BINS_DEG = (0.0, 60.0, 120.0, 150.0, 160.0, 180.0)
 
 
-def accuracy(predictor, images: np.ndarray, truth: np.ndarray, phase_deg: np.ndarray, coarse: bool = False) -> dict:
-    """Errors and calibration of ``predictor`` (its coarse circle with ``coarse``) over all frames, and over the
-    frames below and above :data:`CRESCENT_DEG` of phase."""
-    pred = predictor.predict(images, coarse=coarse)
+def accuracy(pred: dict, truth: np.ndarray, phase_deg: np.ndarray, coarse: bool = False) -> dict:
+    """Errors and calibration of the predictions ``pred`` (a predictor's dict; its coarse circle with ``coarse``) over
+    all frames, and over the frames below and above :data:`CRESCENT_DEG` of phase."""
     pre = "coarse_" if coarse else ""
     mean = np.stack([pred[pre + k] for k in LABELS], axis=1)
     sigma = np.stack([pred[f"{pre}sigma_{k}"] for k in LABELS], axis=1)
@@ -95,7 +94,8 @@ def accuracy_row(method: str, acc: dict) -> dict:
     for n in (1, 2):
         row[f"in{n}sig_%"] = " / ".join(f"{100 * c:.1f}" for c in acc[f"within_{n}_sigma"])
     row["nll"] = " / ".join(f"{v:.2f}" for v in acc["nll"])
-    row["rmse_phase<=150"] = " / ".join(f"{v:.2f}" for v in acc["phase_le_150"]["rmse_px"])
+    if acc["phase_le_150"]["frames"]:
+        row["rmse_phase<=150"] = " / ".join(f"{v:.2f}" for v in acc["phase_le_150"]["rmse_px"])
     if acc["phase_gt_150"]["frames"]:
         row["rmse_phase>150"] = " / ".join(f"{v:.2f}" for v in acc["phase_gt_150"]["rmse_px"])
     row["detail"] = acc
@@ -154,8 +154,10 @@ def main() -> None:
     predictors = {}
     for name, path, engine in variants:
         predictors[name] = load_predictor(path, engine=engine, threads=1)
-        for coarse in (False, True) if predictors[name].refines and engine == "onnxruntime" else (False,):
-            acc = accuracy(predictors[name], images, truth, phase, coarse=coarse)
+        both = predictors[name].refines and engine == "onnxruntime"
+        pred = predictors[name].predict(images, coarse=both)  # one pass: the refined and (both) the coarse circle
+        for coarse in (False, True) if both else (False,):
+            acc = accuracy(pred, truth, phase, coarse=coarse)
             rows.append(accuracy_row(name + (" coarse (backbone only)" if coarse else ""), acc))
 
     hough = []
@@ -176,7 +178,7 @@ def main() -> None:
     ort_fp32 = predictors["onnxruntime fp32"]
     for directory in args.also:
         other = load_samples([directory])
-        acc = accuracy(ort_fp32, np.stack(other.images), other.labels, other.meta["phase_deg"])
+        acc = accuracy(ort_fp32.predict(np.stack(other.images)), other.labels, other.meta["phase_deg"])
         rows.append(accuracy_row(f"onnxruntime fp32 on {Path(directory).name} ({len(other.labels)} frames)", acc))
 
     cv2.setNumThreads(1)

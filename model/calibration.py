@@ -69,15 +69,27 @@ def calibration_summary(error_px: np.ndarray, log_var_px2: np.ndarray) -> dict:
     }
 
 
-def combine_gaussian(coarse: np.ndarray, coarse_var: np.ndarray, fit: np.ndarray, fit_cov: np.ndarray):
+def combine_gaussian(coarse: np.ndarray, coarse_var: np.ndarray, fit: np.ndarray, fit_cov: np.ndarray, honest=None):
     """Two Gaussian measurements of one circle: ``coarse`` ``(N, 3)`` with diagonal variances ``coarse_var`` and
     ``fit`` ``(N, 3)`` with covariances ``fit_cov`` ``(N, 3, 3)`` -> (mean ``(N, 3)``, covariance ``(N, 3, 3)``), in the
-    gain and Joseph forms the exported graph uses (:meth:`marsopnav.model.refine.LimbRefiner.combine`)."""
+    gain and Joseph forms the exported graph uses (:meth:`marsopnav.model.refine.LimbRefiner.combine`; ``honest``:
+    the fit's calibrated covariance in Joseph's form, default ``fit_cov``)."""
     d = np.eye(3)[None] * np.asarray(coarse_var, dtype=np.float64)[:, :, None]
     gain = d @ np.linalg.inv(d + fit_cov)
     mean = coarse + (gain @ (fit - coarse)[:, :, None])[:, :, 0]
     rest = np.eye(3)[None] - gain
-    return mean, rest @ d @ rest.transpose(0, 2, 1) + gain @ fit_cov @ gain.transpose(0, 2, 1)
+    h = fit_cov if honest is None else honest
+    return mean, rest @ d @ rest.transpose(0, 2, 1) + gain @ h @ gain.transpose(0, 2, 1)
+
+
+def calibrated_fit_covariance(fit_cov, fit_arc_var, output_floor_px2, output_arc, output_arc_power, scales):
+    """``s^2 (S + diag(f_out + c v_arc^p))`` ``(N, 3, 3)``, as the exported graph forms it
+    (:meth:`marsopnav.model.network.MarsNet.calibrated_fit_covariance`; ``s`` per output, ``(3,)``)."""
+    extra = np.asarray(output_floor_px2) + np.asarray(output_arc) * np.asarray(fit_arc_var) ** np.asarray(
+        output_arc_power
+    )
+    sc = np.asarray(scales, dtype=np.float64)
+    return (fit_cov + extra[:, :, None] * np.eye(3)[None]) * sc[:, None] * sc[None, :]
 
 
 #: Grids of the refinement's error model: the factor on the fit's statistical covariance, the floor's sigma (px).
@@ -102,12 +114,14 @@ def fit_bias_correction(truth: np.ndarray, fit: np.ndarray, features: np.ndarray
     return coef
 
 
-#: Grids of the outputs' arc term ``c v_arc^p``: the coefficient ``c`` (for ``p = 1`` the variance, px^2, of an edge
-#: error common to the arc) and the power ``p``. ``p = 2`` lets the sigma grow with the square of the arc's geometric
-#: amplification: on the validation split the thin crescents' errors grow faster with it than linearly (heavier tails
-#: than ``p = 1`` can follow: within 2 sigma 93 % there against 92 %).
+#: Grids of the outputs' arc term ``c v_arc^p``: the coefficient ``c`` (px^2; ``v_arc`` is dimensionless, px^2 of the
+#: circle per px^2 of an edge error common to the arc) and the power ``p``. ``p = 2`` lets the sigma grow with the
+#: square of the arc's geometric amplification: on the validation split the thin crescents' errors grow faster with it
+#: than linearly (heavier tails than ``p = 1`` can follow: within 2 sigma 93 % there against 92 %).
 ARC_VARIANCES_PX2 = (0.0, 1e-4, 3e-4, 1e-3, 3e-3, 0.01, 0.03, 0.1, 0.3, 1.0, 3.0)
 ARC_POWERS = (1.0, 2.0)
+#: The outputs' calibration scales ``s`` searched (on the fit's part of the covariance): 1/10 to 10 in 1 % steps.
+SCALE_GRID = np.exp(np.linspace(math.log(0.1), math.log(10.0), 463))
 
 
 def fit_refinement_error_model(
@@ -124,13 +138,15 @@ def fit_refinement_error_model(
     1. The weights of fit and coarse circle: for each pair of a factor ``k`` on the fit's statistical covariance and
        a floor ``f`` (the same variance added to each output), the fit is combined with the coarse circle; the pair
        whose combined circle has the smallest median error (summed over x, y, r; ties to the smaller RMSE) wins.
-    2. The sigmas of the combined circle, per output: a variance floor ``f_out^2``, an arc term ``c v_arc^p`` of the
-       fit's arc variance ``v_arc`` (``fit_arc_var``, ``(N, 3)``: what an edge error of 1 px common to the arc does to
-       this frame's circle, large for short arcs) and a scale ``s`` (``sigma' = s sqrt(sigma^2 + f_out^2 + c
-       v_arc^p)``,
-       :func:`fit_sigma_scale`) whose z-scores come closest to the Gaussian 1- and 2-sigma coverages (ties to the
-       smaller NLL). A scale alone cannot match both coverages: the errors of thin crescents are systematic, not the
-       noise the fit's residual measures, and grow with the arc's shortness.
+    2. The sigmas of the combined circle, through the fit's calibrated covariance ``S' = s^2 (S + diag(f_out^2 + c
+       v_arc^p))`` (:func:`calibrated_fit_covariance`), carried by the gain of step 1 in Joseph's form, so the
+       coarse circle's part of the variance is never rescaled (a fit that carries nothing leaves the coarse sigma
+       exactly). Per output: a variance floor ``f_out^2``, an arc term ``c v_arc^p`` of the fit's arc variance
+       ``v_arc`` (``fit_arc_var``, ``(N, 3)``: what an edge error of 1 px common to the arc does to this frame's
+       circle, large for short arcs) and a scale ``s`` (:data:`SCALE_GRID`) whose z-scores come closest to the
+       Gaussian 1- and 2-sigma coverages (ties to the smaller NLL), the other outputs' terms held (two rounds). A
+       scale alone cannot match both coverages: the errors of thin crescents are systematic, not the noise the
+       fit's residual measures, and grow with the arc's shortness.
 
     Returns ``noise_scale``, ``floor_px2`` (3), ``output_floor_px2`` (3), ``output_arc_px2`` (3: ``c``),
     ``output_arc_power`` (3: ``p``), ``calibration_log_var`` (3: 2 ln s) and the search table of step 1.
@@ -147,29 +163,41 @@ def fit_refinement_error_model(
             if best is None or (round(med, 3), rmse) < best[0]:
                 best = ((round(med, 3), rmse), k, f)
     _, k, f = best
-    mean, cov = combine_gaussian(coarse, coarse_var, fit, k * fit_stat_cov + np.eye(3)[None] * f * f)
+    fit_cov = k * fit_stat_cov + np.eye(3)[None] * f * f
+    mean, _ = combine_gaussian(coarse, coarse_var, fit, fit_cov)
     err = mean - truth
-    var = np.clip(np.diagonal(cov, axis1=1, axis2=2), 1e-12, None)
-    floors, arcs, powers, scales = [], [], [], []
+    # Joseph's form: var_i = [(I - G) D (I - G)^T]_ii + sum_jk G_ij s_j M_jk s_k G_ik, M = S + diag(e), e_j the
+    # outputs' added terms. Searched per output with the others held (two rounds of coordinate descent).
+    d = np.eye(3)[None] * np.asarray(coarse_var, dtype=np.float64)[:, :, None]
+    gain = d @ np.linalg.inv(d + fit_cov)
+    rest = np.eye(3)[None] - gain
+    coarse_part = np.diagonal(rest @ d @ rest.transpose(0, 2, 1), axis1=1, axis2=2)
     arc_var = np.asarray(fit_arc_var, dtype=np.float64)
-    for i in range(3):
-        choice = None
-        for pw in ARC_POWERS:
-            for fo in (0.0, *FLOOR_SIGMAS_PX):
-                for c in ARC_VARIANCES_PX2:
-                    v = var[:, i] + fo * fo + c * arc_var[:, i] ** pw
-                    z = err[:, i] / np.sqrt(v)
-                    sc = fit_sigma_scale(z)
-                    zs = z / sc
-                    cost = (coverage(zs, 1.0) - COVERAGE_1SIGMA) ** 2 + (coverage(zs, 2.0) - COVERAGE_2SIGMA) ** 2
-                    nll = float(gaussian_nll(err[:, i], np.log(v * sc * sc)))
-                    key = (round(float(cost), 4), nll)
-                    if choice is None or key < choice[0]:
-                        choice = (key, fo, c, pw, sc)
-        floors.append(choice[1] ** 2)
-        arcs.append(choice[2])
-        powers.append(choice[3])
-        scales.append(choice[4])
+    floors, arcs, powers, scales = [0.0] * 3, [0.0] * 3, [1.0] * 3, [1.0] * 3
+    grid = SCALE_GRID[None, :]
+    for _ in range(2):
+        for i in range(3):
+            others = [j for j in range(3) if j != i]
+            e = np.stack([floors[j] + arcs[j] * arc_var[:, j] ** powers[j] for j in range(3)], 1)
+            h = gain[:, i, :] * np.asarray(scales)[None, :]  # G_ij s_j (N, 3)
+            cross = 2.0 * gain[:, i, i] * sum(fit_cov[:, i, j] * h[:, j] for j in others)
+            rest_sum = sum(h[:, j] * (fit_cov[:, j, m] + (j == m) * e[:, j]) * h[:, m] for j in others for m in others)
+            choice = None
+            for pw in ARC_POWERS:
+                for fo in (0.0, *FLOOR_SIGMAS_PX):
+                    for c in ARC_VARIANCES_PX2:
+                        quad = gain[:, i, i] ** 2 * (fit_cov[:, i, i] + fo * fo + c * arc_var[:, i] ** pw)
+                        v = coarse_part[:, i, None] + grid * grid * quad[:, None] + grid * cross[:, None]
+                        v = np.clip(v + rest_sum[:, None], 1e-12, None)
+                        az = np.abs(err[:, i, None]) / np.sqrt(v)
+                        cost = ((az <= 1).mean(0) - COVERAGE_1SIGMA) ** 2 + ((az <= 2).mean(0) - COVERAGE_2SIGMA) ** 2
+                        nll = 0.5 * (np.log(v) + err[:, i, None] ** 2 / v).mean(0)
+                        cost = np.round(cost, 4)
+                        best_s = np.lexsort((nll, cost))[0]
+                        key = (float(cost[best_s]), float(nll[best_s]))
+                        if choice is None or key < choice[0]:
+                            choice = (key, fo, c, pw, float(SCALE_GRID[best_s]))
+            floors[i], arcs[i], powers[i], scales[i] = choice[1] ** 2, choice[2], choice[3], choice[4]
     return {
         "noise_scale": k,
         "floor_px2": [f * f] * 3,
@@ -186,10 +214,17 @@ def refined_outputs(error_model: dict, coarse, coarse_var, fit, fit_stat_cov, fi
     dict of :func:`fit_refinement_error_model`), as the exported graph computes them
     (:meth:`marsopnav.model.network.MarsNet.forward`)."""
     em = error_model
-    mean, cov = combine_gaussian(coarse, coarse_var, fit, em["noise_scale"] * fit_stat_cov + np.diag(em["floor_px2"]))
-    var = np.diagonal(cov, axis1=1, axis2=2) + np.asarray(em["output_floor_px2"])
-    var = var + np.asarray(em["output_arc_px2"]) * np.asarray(fit_arc_var) ** np.asarray(em["output_arc_power"])
-    return mean, np.log(np.clip(var, 1e-8, None)) + np.asarray(em["calibration_log_var"])
+    fit_cov = em["noise_scale"] * fit_stat_cov + np.diag(em["floor_px2"])
+    honest = calibrated_fit_covariance(
+        fit_cov,
+        fit_arc_var,
+        em["output_floor_px2"],
+        em["output_arc_px2"],
+        em["output_arc_power"],
+        np.exp(0.5 * np.asarray(em["calibration_log_var"])),
+    )
+    mean, cov = combine_gaussian(coarse, coarse_var, fit, fit_cov, honest)
+    return mean, np.log(np.clip(np.diagonal(cov, axis1=1, axis2=2), 1e-8, None))
 
 
 def episode_halves(episode_keys: np.ndarray) -> np.ndarray:

@@ -64,6 +64,11 @@ def register(app: typer.Typer) -> None:
         init: Optional[Path] = typer.Option(
             None, "--init", help="Start from this checkpoint's weights (with --epochs 0: calibrate and export them)."
         ),
+        fixed_black: bool = typer.Option(
+            False,
+            "--fixed-black",
+            help="Normalise with the shards' fixed black level instead of each image's own (estimate_black = False).",
+        ),
         quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
     ):
         """Train MarsNet on shards (Adam, Huber + variance NLL, split by episode), calibrate its sigmas, export ONNX."""
@@ -87,6 +92,7 @@ def register(app: typer.Typer) -> None:
                 allow_incomplete=allow_incomplete,
                 progress=not quiet,
                 init=None if init is None else str(init),
+                model_overrides={"estimate_black": False} if fixed_black else {},
             )
             result = train(opts)
             m = result.card["final_metrics"]["val_rmse_px"]

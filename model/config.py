@@ -37,7 +37,7 @@ class MarsNetConfig:
     estimate_black: bool = False
     calibration_log_var: tuple[float, float, float] = (0.0, 0.0, 0.0)
     #: Limb refinement (:mod:`marsopnav.model.refine`): unrolled iterations (0: the paper's pure regression), the
-    #: gate width of each (full-resolution px; the last repeats), the pooling before the gradient, the camera's
+    #: gate width of each (full-resolution px; one per iteration), the pooling before the gradient, the camera's
     #: (f_x, f_y, c_x, c_y) px the fit needs, its error model (a factor on the fit's statistical covariance, a
     #: variance floor px^2 per output), and the refined outputs' calibration (a variance floor px^2 and a
     #: log-variance offset per output), fitted on the validation split.
@@ -50,7 +50,8 @@ class MarsNetConfig:
     refine_calibration_log_var: tuple[float, float, float] = (0.0, 0.0, 0.0)
     refine_output_floor_px2: tuple[float, float, float] = (0.0, 0.0, 0.0)
     #: The coefficient of the arc term added to each output's variance, ``c v_arc^p`` with ``v_arc`` the fit's arc
-    #: covariance (:func:`marsopnav.model.calibration.fit_refinement_error_model`; px^2 for ``p = 1``).
+    #: covariance per px^2 of arc error (dimensionless), so ``c v_arc^p`` is px^2 for any ``p``
+    #: (:func:`marsopnav.model.calibration.fit_refinement_error_model`).
     refine_output_arc_px2: tuple[float, float, float] = (0.0, 0.0, 0.0)
     #: The power of the fit's arc variance in that term (1 or 2, fitted on the validation split).
     refine_output_arc_power: tuple[float, float, float] = (1.0, 1.0, 1.0)
@@ -90,6 +91,12 @@ class MarsNetConfig:
                 )
             if not self.refine_bands_px or any(not b > 0 for b in self.refine_bands_px):
                 raise ModelConfigError(f"refine_bands_px = {self.refine_bands_px}: need positive gate widths")
+            if len(self.refine_bands_px) != self.refine_iterations:
+                raise ModelConfigError(
+                    f"refine_bands_px = {tuple(self.refine_bands_px)} gives {len(self.refine_bands_px)} gate widths "
+                    f"but refine_iterations = {self.refine_iterations}: give one width per iteration (the last gate "
+                    "sets the fit's covariance)"
+                )
             if self.refine_pool < 1 or h % self.refine_pool or w % self.refine_pool:
                 raise ModelConfigError(f"refine_pool = {self.refine_pool}: must be >= 1 and divide {h} x {w}")
         s = self.total_stride
@@ -117,9 +124,8 @@ class MarsNetConfig:
 
     @property
     def bands_px(self) -> tuple[float, ...]:
-        """The gate width of each of the ``refine_iterations`` iterations (the last given width repeats)."""
-        b = self.refine_bands_px
-        return tuple(b[min(k, len(b) - 1)] for k in range(self.refine_iterations))
+        """The gate width of each of the ``refine_iterations`` iterations (:meth:`validate` requires one each)."""
+        return tuple(self.refine_bands_px[: self.refine_iterations])
 
     @classmethod
     def from_json(cls, d: dict) -> MarsNetConfig:

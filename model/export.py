@@ -159,10 +159,20 @@ def quantize_int8(fp32_path: Path, int8_path: Path, calibration_images) -> Path:
 
 
 def export_run(
-    model: MarsNet, out_dir: Path, val_images, train_images, val_labels_px, quantize: bool = True, say=print
+    model: MarsNet,
+    out_dir: Path,
+    val_images,
+    train_images,
+    val_labels_px,
+    quantize: bool = True,
+    say=print,
+    grade_images=None,
+    grade_labels_px=None,
 ) -> dict:
     """Export ``model`` into ``out_dir/model.onnx``, check the engines on ``val_images``, and (``quantize``) write
-    ``out_dir/model-int8.onnx`` calibrated on ``train_images``. Returns the model card's ``export`` section."""
+    ``out_dir/model-int8.onnx`` calibrated on ``train_images`` and graded against fp32 on ``grade_images`` with
+    ``grade_labels_px`` (default: ``val_images``, ``val_labels_px``). Returns the model card's ``export``
+    section."""
     from .inference import load_predictor
 
     out_dir = Path(out_dir)
@@ -193,19 +203,25 @@ def export_run(
     )
     if quantize:
         int8 = quantize_int8(onnx_path, out_dir / "model-int8.onnx", train_images)
-        q = load_predictor(int8, engine="onnxruntime").predict_raw(images)
-        truth = np.asarray(val_labels_px, dtype=np.float64)
+        if grade_images is not None and len(grade_images):
+            grade = np.stack([np.asarray(im, np.float32) for im in grade_images])[:, None]
+            truth = np.asarray(grade_labels_px, dtype=np.float64)
+        else:
+            grade, truth = images, np.asarray(val_labels_px, dtype=np.float64)
+        q = load_predictor(int8, engine="onnxruntime").predict_raw(grade)
+        fp32 = load_predictor(onnx_path, engine="onnxruntime").predict_raw(grade)
         rmse = lambda m: np.sqrt(np.mean((m - truth) ** 2, axis=0)).tolist()  # noqa: E731
         info["int8"] = {
             "onnx": int8.name,
             "bytes": int8.stat().st_size,
             "calibration_images": len(train_images),
-            "val_rmse_px_fp32": rmse(preds["onnxruntime"][0]),
+            "graded_images": int(len(grade)),
+            "val_rmse_px_fp32": rmse(fp32[0]),
             "val_rmse_px_int8": rmse(q[0]),
-            "max_abs_diff_mean_px": float(np.abs(q[0] - preds["onnxruntime"][0]).max()),
+            "max_abs_diff_mean_px": float(np.abs(q[0] - fp32[0]).max()),
         }
         say(
-            f"int8 model {int8} ({info['int8']['bytes'] / 1e6:.2f} MB): validation RMSE x, y, r "
+            f"int8 model {int8} ({info['int8']['bytes'] / 1e6:.2f} MB): RMSE x, y, r on {len(grade)} validation frames "
             f"{', '.join(f'{v:.2f}' for v in info['int8']['val_rmse_px_int8'])} px (fp32 "
             f"{', '.join(f'{v:.2f}' for v in info['int8']['val_rmse_px_fp32'])} px)"
         )

@@ -109,9 +109,11 @@ class MarsNet(nn.Module):
         )
         self.refiner = None
         if config.refine_iterations:
-            from .refine import LimbRefiner
+            from .refine import NOISE_FLOOR_DN, LimbRefiner
 
-            self.refiner = LimbRefiner(config.input_shape_px, config.intrinsics_px, config.bands_px, config.refine_pool)
+            p = config.refine_pool
+            floor = NOISE_FLOOR_DN / (p * config.scale_dn)  # 1 DN of white raw noise, pooled by p, normalised
+            self.refiner = LimbRefiner(config.input_shape_px, config.intrinsics_px, config.bands_px, p, floor)
             self.set_refine_calibration(
                 config.refine_noise_scale, config.refine_floor_px2, config.refine_calibration_log_var, None
             )
@@ -142,18 +144,20 @@ class MarsNet(nn.Module):
     def forward(self, raw_dn: torch.Tensor):
         if self.refiner is None:
             return self.forward_prepared(self.prepare(raw_dn))
-        mean, cov, _, arc_cov, coarse, coarse_lv = self.refine_parts(raw_dn)
-        var = torch.diagonal(cov, dim1=1, dim2=2) + self.refine_output_floor
-        arc = torch.pow(torch.diagonal(arc_cov, dim1=1, dim2=2), self.refine_output_arc_power)
-        var = torch.clamp(var + self.refine_output_arc * arc, min=1e-8)
-        return mean, torch.log(var) + self.refine_log_var_offset, coarse, coarse_lv
-
-    def refine_parts(self, raw_dn: torch.Tensor):
-        """(refined mean, its covariance before the outputs' calibration, the fit's circle, its arc covariance,
-        coarse mean, coarse log-variance)."""
         pooled, coarse, coarse_lv = self._coarse(raw_dn)
-        mean, cov, fit, arc_cov = self.refiner(pooled, coarse, coarse_lv)
-        return mean, cov, fit, arc_cov, coarse, coarse_lv
+        mean, cov, _, _ = self.refiner(pooled, coarse, coarse_lv, self.calibrated_fit_covariance)
+        var = torch.clamp(torch.diagonal(cov, dim1=1, dim2=2), min=1e-8)
+        return mean, torch.log(var), coarse, coarse_lv
+
+    def calibrated_fit_covariance(self, fit_cov: torch.Tensor, arc_cov: torch.Tensor) -> torch.Tensor:
+        """The fit's covariance under the outputs' calibration, ``s^2 (S + diag(f_out + c v_arc^p))`` ``(B, 3, 3)``
+        px^2 (``s^2 = exp(refine_calibration_log_var)``, ``v_arc`` the diagonal of the fit's arc covariance): what
+        :meth:`LimbRefiner.combine` carries through the gain, so the calibration scales the fit's part of the
+        refined covariance and never the coarse circle's."""
+        arc = torch.pow(torch.diagonal(arc_cov, dim1=1, dim2=2), self.refine_output_arc_power)
+        extra = torch.diag_embed(self.refine_output_floor + self.refine_output_arc * arc)
+        s2 = torch.exp(self.refine_log_var_offset)
+        return (fit_cov + extra) * torch.sqrt(s2)[:, None] * torch.sqrt(s2)[None, :]
 
     def refine_evidence(self, raw_dn: torch.Tensor):
         """For calibrating the refinement: (coarse mean clamped as the refinement takes it, coarse log-variance, the

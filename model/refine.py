@@ -16,17 +16,20 @@ costs no accuracy, and the rays start from the limb centre and radius rounded to
 does not flicker with the last digits in which two engines' coarse circles differ. With the current circle's limb centre
 ``c_e`` and radius ``r_e`` (below), each picked pixel ``p`` gets the weight
 
-    v(p) = relu(-g(p) . (p - c_e)) * exp(-d(p)^2 / (2 b_k^2)),   d(p) = (|p - c_e|^2 - r_e^2) / (2 r_e),
-    w(p) = v(p)^2 / max_p v(p)
+    v(p) = relu(-g(p) . (p - c_e) - K sigma_g r_e) * exp(-d(p)^2 / (2 b_k^2)),
+    d(p) = (|p - c_e|^2 - r_e^2) / (2 r_e),      w(p) = v(p)^2 / max_p v(p)
 
-the inward radial component of the gradient ``g`` (the lit limb's brightness rises towards the disk; the
-terminator of a crescent and the far side of a cosmic ray point outwards and get no weight), times ``|p - c_e|``
-(which varies by a few percent across the band: a harmless area element), times a Gaussian gate of width ``b_k``
-around the current limb (``d`` is the distance to the limb circle to first order in ``d / r_e``), squared so that
-bright stretches of limb count more than faint ones: near the cusps Basilisk's zeroing of faint values (everything
-at or below 6 g DN) eats the outer half of a dim edge and pulls it inwards. Squaring cut the held-out error at phases
-up to 150 deg from 0.85 / 0.44 / 1.07 px RMSE (x / y / r) to 0.78 / 0.47 / 0.86 px (before the bias correction, in
-a trial with 384 rays).
+the inward radial component of the gradient ``g`` above ``K = 3`` times its noise ``sigma_g`` (the Sobel derivative's
+standard deviation, 0.433 times the pooled image's pixel noise: the smallest standard deviation over its 16 x 16-pixel
+blocks, at least 1 raw DN; :meth:`LimbRefiner.noise_level`), so a noise-only annulus gives no weight (the lit limb's
+brightness rises towards the disk; the terminator of a crescent and the far side of a cosmic ray point outwards and get
+no weight), times ``|p - c_e|`` (which varies by a few percent across the band: a harmless area element), times a
+Gaussian gate of width ``b_k`` around the current limb (``d`` is the distance to the limb circle to first order in ``d /
+r_e``), squared so that bright stretches of limb count more than faint ones (the fit is invariant to the weights' scale,
+so dividing by the largest only keeps float32 in range; the absolute evidence enters the covariance below): near the
+cusps Basilisk's zeroing of faint values (everything at or below 6 g DN) eats the outer half of a dim edge and pulls it
+inwards. Squaring cut the held-out error at phases up to 150 deg from 0.85 / 0.44 / 1.07 px RMSE (x / y / r) to 0.78 /
+0.47 / 0.86 px (before the bias correction, in a trial with 384 rays).
 
 **The fit** (Christian and Robinson 2016, "Noniterative Horizon-Based Optical Navigation by Cholesky
 Factorization", JGCD 39(12); Christian 2021, IEEE Access 9). A sphere's limb seen through a pinhole is the cone of
@@ -75,25 +78,28 @@ fitted centre towards the Sun by up to ``a - b`` (0.5-0.8 px here) and shrinks t
 crescents thinner than the blur move the edge with the arc's length. On held-out frames it halved the errors at
 phases up to 150 deg (RMSE 0.78 / 0.47 / 0.86 -> 0.54 / 0.25 / 0.56 px).
 
-**Covariance.** With the weights' sum ``S``, ``N_eff = S^2 / sum w^2`` (the effective number of pixels; times
-``min(1, 2 pi r_e / (pool RAYS))``, since on a limb shorter than ``RAYS`` pooled pixels neighbouring rays pick the
-same pixel, which would count its evidence twice and shrink a small disk's sigmas two- to three-fold) and the
-fit's weighted residual variance ``sigma_e^2``, the correction ``u`` has the covariance ``sigma_e^2 / N_eff`` times
-the inverse of the weighted normal matrix over ``S``, written in the centred form (positive semi-definite by
-construction, no 3 x 3 inversion) and carried to pixels by the Jacobian of the map to the CAD circle (its diagonal:
-the terms of the order of the off-axis angle change the sigmas by a few percent). The fit's covariance is then
-``k`` times that plus a floor ``f^2`` per output (an error common to the arc, what the bias correction leaves), each
-variance capped at ``MAX_FIT_VARIANCE_PX2``. It is combined with the coarse circle as two Gaussian measurements
-(gain ``G = D (D + S)^-1``, covariance in Joseph's form, 3 x 3 inverses by the adjugate after a Jacobi scaling: ONNX
-has no Inverse op): a well-lit limb dominates, and a frame without evidence (``N_eff`` -> 0: an empty frame, a limb
-outside the annulus) returns the coarse circle and its sigmas, never a NaN. ``k`` and ``f`` are chosen on the
-validation split for the combined circle's accuracy, then each output's sigma gets its own calibration there: a
-variance floor, a term ``c v_arc^p`` in the fit's arc variance (an edge error common to the arc, amplified by a short
-arc; ``p`` 1 or 2, since the thin crescents' errors grow faster than linearly with it) and a scale, fitted to the
-1- and 2-sigma coverages
-(``marsopnav.model.calibration.fit_refinement_error_model``). So the sigmas follow each image's arc (the normal
-matrix), edge width and noise (the residual).
-"""
+**Covariance.** With the weights' sum ``S``, ``N_eff = S^2 / sum w^2`` (the effective number of pixels; times ``min(1, 2
+pi r / (pool RAYS))`` with ``r`` the CAD radius (within 0.2 % of ``r_e`` here), since on a limb shorter than ``RAYS``
+pooled pixels neighbouring rays pick the same pixel, which would count its evidence twice and shrink a small disk's
+sigmas two- to three-fold) and the fit's weighted residual variance ``sigma_e^2``, the correction ``u`` has the
+covariance ``sigma_e^2 / N_eff`` times the inverse of the weighted normal matrix over ``S``, plus an isotropic ``(E_0 /
+E)^24`` px^2 with the absolute edge evidence ``E``, the number of rays whose inward gradient above the noise adds up to
+a visible edge (:data:`EVIDENCE_RAYS` ``E_0 = 20``, :data:`RAY_CONTRAST`): a noise-only frame, or an in-shadow frame
+whose annulus holds only hot pixels or a cosmic ray, gets a variance far above the coarse one, written in the centred
+form (positive semi-definite by construction, no 3 x 3 inversion) and carried to pixels by the Jacobian of the map to
+the CAD circle (its diagonal: the terms of the order of the off-axis angle change the sigmas by a few percent). The
+fit's covariance is then ``k`` times that plus a floor ``f^2`` per output (an error common to the arc, what the bias
+correction leaves), each variance capped at ``MAX_FIT_VARIANCE_PX2``. It is combined with the coarse circle as two
+Gaussian measurements (gain ``G = D (D + S)^-1``, covariance in Joseph's form ``(I - G) D (I - G)^T + G S' G^T`` with
+``S'`` the fit's covariance under the outputs' calibration below, 3 x 3 inverses by the adjugate after a Jacobi scaling:
+ONNX has no Inverse op): a well-lit limb dominates, and a frame without evidence (``N_eff`` -> 0: an empty frame, a limb
+outside the annulus) returns the coarse circle and its sigmas, never a NaN. ``k`` and ``f`` are chosen on the validation
+split for the combined circle's accuracy, then each output's sigma gets its own calibration there: a variance floor, a
+term ``c v_arc^p`` in the fit's arc variance (an edge error common to the arc, amplified by a short arc; ``p`` 1 or 2,
+since the thin crescents' errors grow faster than linearly with it) and a scale, all on the fit's part (``S' = s^2 (S +
+f_out + c v_arc^p)``, so a fit that carries nothing leaves the coarse sigma untouched), fitted to the 1- and 2-sigma
+coverages (``marsopnav.model.calibration.fit_refinement_error_model``). So the sigmas follow each image's arc (the
+normal matrix), edge width and noise (the residual)."""
 
 from __future__ import annotations
 
@@ -115,8 +121,31 @@ RIDGE = 1e-3
 #: Smallest residual standard deviation of the fit, px (a noise-free synthetic edge would otherwise claim infinite
 #: precision).
 RESID_FLOOR_PX = 0.01
-#: The largest variance a fit can claim, px^2 (a frame with no limb: the coarse circle then stands alone).
-MAX_FIT_VARIANCE_PX2 = 1e6
+#: The largest variance a fit can claim, px^2 (a frame with no limb: the coarse circle then stands alone; at 1e8
+#: against a coarse variance of ~500 px^2 the gain is 5e-6 and the coarse sigma comes back to 1e-5 relative).
+MAX_FIT_VARIANCE_PX2 = 1e8
+#: Absolute edge evidence (module docstring, "Edge evidence"): an inward gradient counts only above this many
+#: standard deviations of its noise; 0.433 is the standard deviation of the Sobel derivative (kernel / 8: sum of
+#: squared weights 12 / 64) of white noise of unit standard deviation.
+NOISE_SIGMAS = 3.0
+SOBEL_NOISE_GAIN = math.sqrt(12.0) / 8.0
+#: The smallest pixel noise assumed, in raw DN (an 8-bit frame's step: a sky zeroed to the black level, as Basilisk
+#: does, has no measurable noise but its quantisation still hides edges below a DN).
+NOISE_FLOOR_DN = 1.0
+#: Edge evidence ``E`` (module docstring, "Covariance"): the rays that see an edge, each ray's inward gradient above
+#: the noise summed along it (over r_e: the edge's contrast, normalised units) and counted up to 1 at
+#: ``RAY_CONTRAST`` (4.8 DN of 240), times the rays' duplication factor. The fit's covariance gets an isotropic
+#: ``(EVIDENCE_RAYS / E)^EVIDENCE_POWER NO_EVIDENCE_VARIANCE_PX2`` added, a nearly hard gate at 20 rays (28 deg of a
+#: limb of 81 px or more): on
+#: the held-out Table 6 frames lit limbs give 23 or more rays (1st percentile; median 104), the 37 in-shadow frames
+#: (hot pixels and cosmic rays in the annulus) at most 9 (2e8 px^2); two hot pixels on the limb of a 40 px disk give
+#: 11 (2e6 px^2: a fit through two points claims ~0.07 px^2, which must end far above a coarse variance of ~25-500).
+RAY_CONTRAST = 0.02
+#: The isotropic variance (px^2) added to the fit's covariance at ``E = E_0`` (times ``(E_0 / E)^24``: 0.01 px^2 at
+#: 24 rays, 2e6 px^2 for two hot pixels on a 40 px limb, 1e8 px^2, the cap, with no evidence).
+NO_EVIDENCE_VARIANCE_PX2 = 1.0
+EVIDENCE_RAYS = 20.0
+EVIDENCE_POWER = 24
 #: The largest tan(off-axis angle) tan(angular radius) of a coarse circle the refinement takes (see
 #: :meth:`LimbRefiner.plausible`; 0.7: a disk 35 deg off-axis with a 45 deg angular radius, far beyond these frames).
 MAX_TAN_PRODUCT = 0.7
@@ -126,10 +155,11 @@ class LimbRefiner(nn.Module):
     """Normalised image ``(B, 1, H, W)`` and coarse circle -> refined circle and covariance (see the module docstring).
 
     ``intrinsics_px``: (f_x, f_y, c_x, c_y) of the camera the model is for; ``bands_px``: the gate width of each
-    unrolled iteration (full-resolution px); ``pool``: the average pooling before the gradient.
+    unrolled iteration (full-resolution px); ``pool``: the average pooling before the gradient; ``noise_floor``:
+    the smallest pixel noise of the pooled normalised image (:meth:`noise_level`).
     """
 
-    def __init__(self, input_shape_px, intrinsics_px, bands_px, pool: int = 2):
+    def __init__(self, input_shape_px, intrinsics_px, bands_px, pool: int = 2, noise_floor: float = 0.0):
         super().__init__()
         h, w = (int(v) for v in input_shape_px)
         self.input_shape_px = (h, w)
@@ -143,6 +173,7 @@ class LimbRefiner(nn.Module):
         self.valid_shape = (h // p - 2, w // p - 2)
         buf = {"persistent": False}
         self.register_buffer("intrinsics", torch.tensor([fx, fy, cx, cy], dtype=torch.float32), **buf)
+        self.register_buffer("noise_floor", torch.tensor(float(noise_floor)), **buf)
         sobel = torch.tensor([[-1.0, 0.0, 1.0], [-2.0, 0.0, 2.0], [-1.0, 0.0, 1.0]]) / 8.0
         phi = torch.arange(RAYS, dtype=torch.float64) * (2 * math.pi / RAYS)
         dirs = torch.stack([torch.cos(phi), torch.sin(phi)])[None, :, :, None]  # (1, 2, M, 1)
@@ -241,24 +272,42 @@ class LimbRefiner(nn.Module):
         # h - 1 = |q| - 1 as s / (1 + sqrt(1 + s)): sqrt(1 + s) - 1 loses digits in float32.
         return (x, y, xn, yn, s2 / (1.0 + torch.sqrt(1.0 + s2))), g.unbind(1), inside
 
-    def weights(self, table, g, inside, circle, band_px: float) -> torch.Tensor:
-        """Edge weights ``(B, K)`` around the limb of ``circle`` with a gate of ``band_px``."""
+    def noise_level(self, pooled: torch.Tensor) -> torch.Tensor:
+        """The pooled image's pixel noise ``(B, 1)`` (normalised units): the smallest standard deviation over blocks
+        of ``16 / pool`` pooled pixels (a block of sky or night side; the limb's and the surface's structure only
+        raise a block's), at least ``noise_floor`` (:data:`NOISE_FLOOR_DN` pooled)."""
+        k = max(1, 16 // self.pool)
+        mean = nn.functional.avg_pool2d(pooled, k)
+        var = nn.functional.avg_pool2d(pooled * pooled, k) - mean * mean
+        return torch.sqrt(torch.clamp(var.amin((2, 3)), min=0.0) + self.noise_floor * self.noise_floor)
+
+    def weights(self, table, g, inside, circle, band_px: float, noise: torch.Tensor):
+        """Edge weights ``(B, K)`` around the limb of ``circle`` with a gate of ``band_px``, and the edge evidence
+        ``(B, 1)`` (:data:`EVIDENCE_RAYS`), given the pooled image's pixel noise ``(B, 1)``
+        (:meth:`noise_level`)."""
         centre, re = self.limb_circle(circle)
         dx = table[0] - centre[:, 0:1]
         dy = table[1] - centre[:, 1:2]
-        inward = torch.relu(-(g[0] * dx + g[1] * dy))
+        # The inward component above NOISE_SIGMAS times its noise (the projection on p - c_e carries |p - c_e| ~ r_e).
+        inward = torch.relu(-(g[0] * dx + g[1] * dy) - (NOISE_SIGMAS * SOBEL_NOISE_GAIN) * noise * re)
         dist = (dx * dx + dy * dy - re * re) * (0.5 / re)
         w = inward * torch.exp(dist * dist * (-0.5 / band_px**2)) * inside
+        rays = self.ray_dirs.shape[2]
+        dup = torch.clamp(re * (2.0 * math.pi / (self.pool * rays)), max=1.0)
+        per_ray = (w / re).reshape(w.shape[0], rays, -1).sum(2)
+        evidence = torch.clamp(per_ray * (1.0 / RAY_CONTRAST), max=1.0).sum(1, keepdim=True) * dup
         # Squared, relative to the frame's strongest edge: a dim stretch of limb (towards the cusps, where Basilisk's
         # zeroing of faint values eats the edge's outer half) counts less than a bright one.
-        return w * w / (w.amax(1, keepdim=True) + EPS_WEIGHT)
+        return w * w / (w.amax(1, keepdim=True) + EPS_WEIGHT), evidence
 
     # -- the fit --------------------------------------------------------------------------------------------------
 
-    def fit(self, table, w, circle, step_limit_px: float, terms: bool = False):
+    def fit(self, table, w, circle, step_limit_px: float, terms: bool = False, evidence=None):
         """One horizon fit about ``circle`` ``(B, 3)`` with weights ``w`` ``(B, K)`` -> the new circle ``(B, 3)``.
 
-        With ``terms``, also its statistical covariance ``(B, 3, 3)`` px^2 (before the error model), its arc
+        With ``terms``, also its statistical covariance ``(B, 3, 3)`` px^2 (before the error model; plus
+        ``(EVIDENCE_RAYS / evidence)^EVIDENCE_POWER NO_EVIDENCE_VARIANCE_PX2`` on the diagonal, ``evidence``
+        ``(B, 1)`` from :meth:`weights`), its arc
         covariance ``(B, 3, 3)`` px^2 per px^2 of an edge error common to the arc, and the arc's weighted centroid
         ``(B, 2)``.
         """
@@ -315,6 +364,9 @@ class LimbRefiner(nn.Module):
         b_y = -(i_xy * xm + i_yy * ym)
         c_00 = 1.0 - (xm * b_x + ym * b_y)
         scale = resid * (n_eff + 1.0) / torch.clamp(n_eff * n_eff, min=1e-12)
+        # At most 4^24 ~ 3e14: float32 keeps its range whatever the other factors.
+        ratio = EVIDENCE_RAYS / torch.clamp(evidence, min=EVIDENCE_RAYS / 4)
+        excess = torch.pow(ratio, float(EVIDENCE_POWER))
         cov_u = torch.cat([i_xx, i_xy, b_x, i_xy, i_yy, b_y, b_x, b_y, c_00], 1).reshape(-1, 3, 3)
         # Carried to (center_x, center_y, radius) by d(circle) / d(u) ~ diag(f_x / (t0 n_z), f_y / (t0 n_z),
         # f_x n_z / t0): the terms of order theta (the centre's angle off the axis, < 0.06 rad in the paper's
@@ -323,6 +375,10 @@ class LimbRefiner(nn.Module):
         nz = 1.0 + mz
         jd = torch.cat([self.intrinsics[:2] / nz, self.intrinsics[:1] * nz], 1) * inv_t  # (B, 3)
         stat = cov_u * (scale * jd)[:, :, None] * jd[:, None, :]
+        # Weak evidence: an isotropic variance (E_0 / E)^24 NO_EVIDENCE_VARIANCE_PX2 added (isotropic, since without
+        # evidence no direction is known: scaling the fit's own covariance kept one direction of a few hot pixels'
+        # or a noise frame's near-degenerate covariance, correlations 0.97 and more, tight).
+        stat = stat + torch.diag_embed((excess * NO_EVIDENCE_VARIANCE_PX2).expand(-1, 3))
         # The same geometry for an edge error of 1 px common to the whole arc (N_eff = 1, no residual): how much a
         # systematic error of the limb (a crescent thinner than the blur, a faint cusp) moves this circle; short arcs
         # amplify it. Its diagonal enters the outputs' calibration.
@@ -340,20 +396,29 @@ class LimbRefiner(nn.Module):
         """As :meth:`evidence` without the bias correction, plus the arc's weighted centroid ``(B, 2)``
         (relative to the circle's centre, in radii) from which the correction is fitted."""
         table, g, inside = self.sample(pooled, coarse)
+        noise = self.noise_level(pooled)
         circle = coarse
         for band in self.bands_px[:-1]:
-            circle = self.fit(table, self.weights(table, g, inside, circle, band), circle, 2.0 * band)
+            circle = self.fit(table, self.weights(table, g, inside, circle, band, noise)[0], circle, 2.0 * band)
         band = self.bands_px[-1]
-        return self.fit(table, self.weights(table, g, inside, circle, band), circle, 2.0 * band, terms=True)
+        w, evidence = self.weights(table, g, inside, circle, band, noise)
+        return self.fit(table, w, circle, 2.0 * band, terms=True, evidence=evidence)
 
-    def forward(self, pooled: torch.Tensor, coarse: torch.Tensor, coarse_log_var: torch.Tensor):
+    def forward(self, pooled: torch.Tensor, coarse: torch.Tensor, coarse_log_var: torch.Tensor, output_terms=None):
         """Normalised image pooled by ``pool`` ``(B, 1, H / p, W / p)``, coarse circle ``(B, 3)`` px and its
         log-variance ``(B, 3)`` -> (refined circle ``(B, 3)`` px, its covariance ``(B, 3, 3)`` px^2, the fit's own
-        circle ``(B, 3)``, the fit's arc covariance ``(B, 3, 3)`` px^2 per px^2, see :meth:`fit`)."""
+        circle ``(B, 3)``, the fit's arc covariance ``(B, 3, 3)`` px^2 per px^2, see :meth:`fit`).
+
+        ``output_terms(fit_cov, arc_cov)`` -> the fit's calibrated covariance (the outputs' calibration,
+        :meth:`marsopnav.model.network.MarsNet.calibrated_fit_covariance`) enters :meth:`combine`'s covariance; None:
+        the fit's covariance as it is."""
         coarse = self.plausible(coarse)
         circle, stat, arc_cov = self.evidence(pooled, coarse)
-        mean, cov = self.combine(coarse, coarse_log_var, circle, self.fit_covariance(stat))
-        return mean, cov, circle, self.fit_covariance(arc_cov, calibrated=False)
+        fit_cov = self.fit_covariance(stat)
+        arc_cov = self.fit_covariance(arc_cov, calibrated=False)
+        honest = fit_cov if output_terms is None else output_terms(fit_cov, arc_cov)
+        mean, cov = self.combine(coarse, coarse_log_var, circle, fit_cov, honest)
+        return mean, cov, circle, arc_cov
 
     def fit_covariance(self, stat: torch.Tensor, calibrated: bool = True) -> torch.Tensor:
         """The fit's covariance ``(B, 3, 3)`` px^2: ``k_noise`` times its statistical covariance plus the floor
@@ -365,16 +430,19 @@ class LimbRefiner(nn.Module):
         return cov * c[:, :, None] * c[:, None, :]
 
     @staticmethod
-    def combine(coarse, coarse_log_var, fit, fit_cov):
+    def combine(coarse, coarse_log_var, fit, fit_cov, honest_cov=None):
         """Coarse circle (diagonal covariance ``D = exp(log_var)``) and fit circle (covariance ``S``) as two Gaussian
         measurements: (mean ``(B, 3)``, covariance ``(B, 3, 3)``) with the gain ``G = D (D + S)^-1``, which stays
         exact when the fit carries no information (``S`` huge: ``G`` -> 0), and the covariance in Joseph's form
-        ``(I - G) D (I - G)^T + G S G^T``, positive semi-definite whatever the rounding of ``G``."""
+        ``(I - G) D (I - G)^T + G S' G^T`` with ``S'`` the fit's calibrated covariance ``honest_cov`` (default
+        ``S``): Joseph's form is the covariance of the combined circle for any gain, so the calibration of the fit
+        (``S'``) never touches the coarse part, and a frame whose fit carries nothing returns the coarse sigmas."""
         d = torch.diag_embed(torch.exp(torch.clamp(coarse_log_var, -20.0, 20.0)))
         gain = d @ inverse3(d + fit_cov)
         mean = coarse + (gain @ (fit - coarse)[:, :, None])[:, :, 0]
         rest = torch.eye(3, dtype=d.dtype, device=d.device) - gain
-        return mean, rest @ d @ rest.transpose(1, 2) + gain @ fit_cov @ gain.transpose(1, 2)
+        honest = fit_cov if honest_cov is None else honest_cov
+        return mean, rest @ d @ rest.transpose(1, 2) + gain @ honest @ gain.transpose(1, 2)
 
 
 #: Features of the learned bias correction, see :func:`bias_features`.

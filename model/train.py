@@ -51,12 +51,14 @@ from .network import MarsNet, count_parameters
 CHECKPOINT = "checkpoints/last.pt"
 #: Training frames (evenly spread) on which the limb refinement's bias correction is fitted.
 BIAS_FRAMES = 2000
+#: Training frames (evenly spread) on which the int8 model's activation ranges are calibrated.
+INT8_CALIBRATION_FRAMES = 64
 BEST = "checkpoints/best.pt"
 
 
 def bias_frames(train_idx: np.ndarray, count: int = BIAS_FRAMES) -> np.ndarray:
-    """``count`` training indices evenly spaced over the whole training list (all of it when shorter), on which the
-    limb refinement's bias correction is fitted."""
+    """``count`` indices evenly spaced over the whole list ``train_idx`` (all of it when shorter): the frames of the
+    limb refinement's bias correction, the int8 calibration and the parity check, spread over all episodes."""
     train_idx = np.asarray(train_idx)
     if len(train_idx) <= count:
         return train_idx
@@ -208,6 +210,7 @@ def _run_identity(opts: TrainOptions, cfg: MarsNetConfig, samples: SampleSet) ->
     return {
         "architecture": cfg.architecture(),
         "input_shape_px": list(cfg.input_shape_px),
+        "estimate_black": cfg.estimate_black,
         "manifests_sha256": samples.manifests_sha256,
         "seed": opts.seed,
         "batch": opts.batch,
@@ -347,12 +350,22 @@ def train(opts: TrainOptions, console=None) -> TrainResult:
         model.set_calibration(cfg.calibration_log_var)  # the raw head: calibration is fitted again below
         say(f"weights from {opts.init}")
         init_run = _init_history(init)
+        init_black = MarsNetConfig.from_json(init["config"]).estimate_black
+        if init_black != cfg.estimate_black:
+            say(
+                f"note: {opts.init} was trained with estimate_black = {init_black}, this run uses "
+                f"{cfg.estimate_black} (another input normalisation; recorded in the card)"
+            )
+        init_run = dict(init_run or {}, estimate_black=init_black)
     prepared = prepare_images(model, samples.images)
     bias_idx = bias_frames(train_idx)
+    # The parity and int8 calibration frames are spread over all episodes (the first ones come from 2-4 episodes);
+    # the int8 model is graded on every validation frame.
+    parity_idx = bias_frames(val_idx, opts.parity_images)
     keep_raw = {
-        "val": [samples.images[i] for i in val_idx[: opts.parity_images]],
-        "train": [samples.images[i] for i in train_idx[:64]],
-        "val_all": [samples.images[i] for i in val_idx] if model.refiner is not None else [],
+        "val": [samples.images[i] for i in parity_idx],
+        "train": [samples.images[i] for i in bias_frames(train_idx, INT8_CALIBRATION_FRAMES)],
+        "val_all": [samples.images[i] for i in val_idx] if model.refiner is not None or opts.quantize else [],
         "bias": [samples.images[i] for i in bias_idx] if model.refiner is not None else [],
     }
     samples.images = []  # the prepared copy is what training reads; free the raw frames
@@ -572,9 +585,11 @@ def train(opts: TrainOptions, console=None) -> TrainResult:
             out,
             keep_raw["val"],
             keep_raw["train"],
-            labels[val_idx][: len(keep_raw["val"])],
+            labels[parity_idx],
             quantize=opts.quantize,
             say=say,
+            grade_images=keep_raw["val_all"],
+            grade_labels_px=labels[val_idx],
         )
     write_json(out / "model_card.json", card)
     say(f"wrote {out / 'model_card.json'}")

@@ -204,6 +204,8 @@ def test_run_directory_and_three_engines_agree(run, tiny):
     card = json.loads((run / "model_card.json").read_text())
     assert card["datasets"][0]["manifest_sha256"] and card["split"]["val_episodes"]
     assert card["export"]["opset"] >= 17 and card["export"]["parity"]["ok"]
+    # The int8 model is graded on every validation frame, not the parity subset.
+    assert card["export"]["int8"]["graded_images"] == card["split"]["val_samples"]
     assert len((run / "metrics.jsonl").read_text().splitlines()) == 4
 
     from marsopnav.model.inference import load_predictor
@@ -269,6 +271,8 @@ def test_bad_inputs_exit_2_with_a_message(run, tiny, tmp_path):
         (("train", empty, "--out", tmp_path / "r1"), "no manifest.json"),
         (("train", tiny, "--out", tmp_path / "r2", "--model", "resnet"), "--model 'resnet'"),
         (("train", tiny, "--out", run, "--resume", "--model", "marsnet"), "another configuration"),
+        # The input normalisation is part of the run: a resume with the fixed black level is refused.
+        (("train", tiny, "--out", run, "--resume", "--fixed-black"), "differs in estimate_black"),
         (("train", tiny, "--out", run), "already holds a run"),
     ]
     invalid = rewrite_dataset(tiny, tmp_path / "invalid", lambda row: {**row, "valid": False})

@@ -101,15 +101,21 @@ def test_garbage_coarse_circles_and_blank_frames_give_finite_outputs_and_large_s
 
 
 def test_the_shipped_model_on_blank_frames_is_finite_and_unsure():
-    """All-black and saturated 512 x 512 frames through the shipped model (onnxruntime): finite circles, sigmas of
-    several pixels (the backbone's own, since no limb is found), never a confident answer."""
+    """All-black and saturated 512 x 512 frames, and a noise-only sky (15 DN + 1.5 DN Gaussian noise), through the
+    shipped model (onnxruntime): finite circles, and the backbone's circle and sigmas (no limb is found; within 1e-3
+    relative: the fit's variance is capped at 1e8 px^2, against coarse variances of up to ~1e4 px^2 on such frames, a
+    gain of 1e-4), never a confident answer. The previous default
+    gave the noise frame sigmas of 0.2-0.4 px and shrank the blank frames' coarse sigmas by its calibration scale."""
     from marsopnav.model import load_predictor
 
-    frames = np.stack([np.zeros((512, 512), np.uint8), np.full((512, 512), 255, np.uint8)])
-    out = load_predictor().predict(frames)
+    noise = 15 + 1.5 * np.random.default_rng(0).standard_normal((512, 512))
+    frames = np.stack([np.zeros((512, 512)), np.full((512, 512), 255.0), noise]).astype(np.float32)
+    out = load_predictor().predict(frames, coarse=True)
     assert all(np.isfinite(v).all() for v in out.values())
-    for k in ("sigma_center_x_px", "sigma_center_y_px", "sigma_radius_px"):
-        assert np.all(out[k] > 3.0), out
+    for k in ("center_x_px", "center_y_px", "radius_px"):
+        assert np.all(out[f"sigma_{k}"] > 3.0), out
+        np.testing.assert_allclose(out[f"sigma_{k}"], out[f"coarse_sigma_{k}"], rtol=1e-3)
+        np.testing.assert_allclose(out[k], out[f"coarse_{k}"], atol=1e-2)
 
 
 def test_the_bias_frames_span_the_whole_training_list():
@@ -141,3 +147,85 @@ def test_the_validation_metrics_are_graded_out_of_sample():
     assert np.all(coverage(z[halves == 0], 1.0) > 0.9) and np.all(coverage(z[halves == 1], 1.0) < 0.5)
     mean, lv = refined_outputs(fit_refinement_error_model(truth, *args), *args)
     assert np.all(np.abs(coverage((mean - truth) / np.exp(0.5 * lv), 1.0) - 0.68) < 0.06)
+
+
+def _limbless_frames() -> np.ndarray:
+    """Normalised frames (black level subtracted, / 240 DN) without a limb: the reviewer's noise-only sky (1.5 DN
+    Gaussian noise) and an in-shadow frame as Basilisk writes one (the sky exactly at the black level) with hot and
+    dead pixels, two of them on the coarse circle's limb."""
+    rng = np.random.default_rng(5)
+    noise = 1.5 / 240 * rng.standard_normal((SIZE_PX, SIZE_PX))
+    shadow = np.zeros((SIZE_PX, SIZE_PX))
+    for x, y, dn in ((103, 64, 240), (63, 24, 240), (20, 100, -15), (90, 30, 240), (40, 70, 240)):
+        shadow[y, x] = dn / 240
+    return np.stack([noise, shadow])
+
+
+def test_a_frame_without_a_limb_returns_the_coarse_circle_and_sigmas():
+    """No limb, no evidence: the fit's inward gradients must clear the image's own noise (3 sigma of the Sobel
+    derivative) and add up to a limb's worth of contrast before they count, so noise alone, or a hot pixel in the
+    annulus, leaves the coarse circle and its sigmas (within 0.1 %: the fit's variance is capped, not infinite).
+    With weights relative to the frame's strongest edge the noise frame's sigmas fell to ~0.3 px."""
+    ref = LimbRefiner((SIZE_PX, SIZE_PX), INTRINSICS, (8.0, 4.0, 2.5), 2, noise_floor=1.0 / (2 * 240))
+    pooled = torch.nn.functional.avg_pool2d(torch.from_numpy(_limbless_frames().astype(np.float32))[:, None], 2)
+    coarse = torch.tensor([[63.0, 64.0, 40.0], [63.0, 64.0, 40.0]])
+    lv = torch.log(torch.full((2, 3), 25.0))
+    mean, cov, _, _ = ref(pooled, coarse, lv)
+    sigma = torch.sqrt(torch.diagonal(cov, dim1=1, dim2=2)).numpy()
+    assert np.all(sigma >= 5.0 * (1 - 1e-3)), sigma
+    np.testing.assert_allclose(mean.numpy(), coarse.numpy(), atol=0.01)
+    # A lit limb in the same noise is still refined far below the coarse sigma.
+    lit = pooled_tensor(disk_image((61.2, 65.7), 40.0, 1.5 / 240) * 0.3)
+    mean, cov, _, _ = ref(lit, coarse[:1], lv[:1])
+    assert torch.all(torch.sqrt(torch.diagonal(cov, dim1=1, dim2=2)) < 1.0)
+    assert torch.all(torch.abs(mean - torch.tensor([[61.2, 65.7, 40.0]])) < 0.6)
+
+
+def _tiny_refining_net():
+    from marsopnav.model.config import model_config
+    from marsopnav.model.network import MarsNet
+
+    return MarsNet(model_config("marsnet-lite", (SIZE_PX, SIZE_PX), 15.0, 240.0, intrinsics_px=INTRINSICS)).eval()
+
+
+def test_the_output_calibration_scales_the_fit_not_the_coarse_sigma():
+    """The outputs' calibration scale multiplies the fit's covariance before it is combined (Joseph's form), so a
+    frame whose fit carries nothing (a blank frame) returns exactly the backbone's sigma even when the scale is 0.3;
+    a scale on the combined variance shrank it to 0.3 times."""
+    net = _tiny_refining_net()
+    net.set_refine_calibration(1.0, (0.0, 0.0, 0.0), [2 * math.log(0.3)] * 3, None, (0.01,) * 3, (0.0,) * 3)
+    blank = torch.full((2, 1, SIZE_PX, SIZE_PX), 15.0)
+    blank[1] = 255.0
+    with torch.no_grad():
+        mean, lv, coarse, coarse_lv = net(blank)
+    np.testing.assert_allclose(lv.exp().sqrt().numpy(), coarse_lv.exp().sqrt().numpy(), rtol=1e-4)
+
+
+def test_one_gate_width_per_refinement_iteration():
+    """refine_bands_px (8, 4, 2.5) with refine_iterations = 2 used to drop the last (narrowest) gate silently."""
+    from marsopnav.model.config import model_config
+    from marsopnav.model.errors import ModelConfigError
+
+    with pytest.raises(ModelConfigError, match="refine_bands_px.*refine_iterations = 2"):
+        model_config("marsnet-lite", (SIZE_PX, SIZE_PX), intrinsics_px=INTRINSICS, refine_iterations=2)
+    cfg = model_config(
+        "marsnet-lite", (SIZE_PX, SIZE_PX), intrinsics_px=INTRINSICS, refine_bands_px=(8.0, 2.5), refine_iterations=2
+    )
+    assert cfg.bands_px == (8.0, 2.5)
+
+
+def test_the_benchmark_rows_take_a_set_without_low_phase_frames():
+    """bench/marsnet.py's table row of an all-crescent set (no frame at phase <= 150 deg) has no low-phase RMSE
+    instead of a KeyError."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "bench" / "marsnet.py"
+    spec = importlib.util.spec_from_file_location("bench_marsnet", path)
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    truth = np.array([[100.0, 100.0, 50.0], [200.0, 150.0, 60.0]])
+    keys = ("center_x_px", "center_y_px", "radius_px")
+    pred = {k: truth[:, i] + 0.5 for i, k in enumerate(keys)} | {f"sigma_{k}": np.ones(2) for k in keys}
+    row = bench.accuracy_row("x", bench.accuracy(pred, truth, np.array([160.0, 170.0])))
+    assert "rmse_phase<=150" not in row and row["rmse_phase>150"] == "0.50 / 0.50 / 0.50"
