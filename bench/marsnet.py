@@ -33,7 +33,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import report
 
 from marsopnav.model.calibration import COVERAGE_1SIGMA, COVERAGE_2SIGMA, calibration_summary
-from marsopnav.model.data import LABELS, load_samples
+from marsopnav.model.data import LABELS, DatasetSamples, load_samples, to_grey
 from marsopnav.model.inference import load_predictor, resolve_model_path
 from marsopnav.nav.hough import HOUGH_SETS, hough_circle
 
@@ -100,6 +100,28 @@ def accuracy_row(method: str, acc: dict) -> dict:
         row["rmse_phase>150"] = " / ".join(f"{v:.2f}" for v in acc["phase_gt_150"]["rmse_px"])
     row["detail"] = acc
     return row
+
+
+def no_limb_frames(predictor, directory) -> dict:
+    """The refined against the coarse sigmas on the dataset's invalid frames (no lit limb: Mars in shadow or out of
+    view), where the refinement has nothing to measure and must return the backbone's sigmas."""
+    frames = []
+    for image, lab in DatasetSamples(directory, valid_only=False):
+        if not lab["valid"]:
+            image = np.asarray(image)
+            frames.append(to_grey(image) if image.ndim == 3 else image)
+    if not frames or not predictor.refines:
+        return {"frames": len(frames)}
+    pred = predictor.predict(np.stack(frames), coarse=True)
+    sig = np.stack([pred[f"sigma_{k}"] for k in LABELS], axis=1)
+    coarse = np.stack([pred[f"coarse_sigma_{k}"] for k in LABELS], axis=1)
+    return {
+        "frames": len(frames),
+        "median_sigma_px": np.median(sig, axis=0).tolist(),
+        "median_coarse_sigma_px": np.median(coarse, axis=0).tolist(),
+        "min_sigma_over_coarse": np.min(sig / coarse, axis=0).tolist(),
+        "frames_sigma_ge_0.999_coarse": int(np.all(sig >= 0.999 * coarse, axis=1).sum()),
+    }
 
 
 def latencies(runners: dict, images: np.ndarray, repeats: int) -> dict:
@@ -176,6 +198,7 @@ def main() -> None:
     )
 
     ort_fp32 = predictors["onnxruntime fp32"]
+    no_limb = no_limb_frames(ort_fp32, args.data)
     for directory in args.also:
         other = load_samples([directory])
         acc = accuracy(ort_fp32.predict(np.stack(other.images)), other.labels, other.meta["phase_deg"])
@@ -247,8 +270,10 @@ def main() -> None:
             "training_samples": card.get("split", {}).get("train_samples"),
             "frames_phase_le_150": int((phase <= CRESCENT_DEG).sum()),
             "refinement": card.get("refinement"),
+            "no_limb_frames": no_limb,
         },
     )
+    print("frames without a limb (invalid), onnxruntime fp32:", json.dumps(no_limb))
     for r in rows:
         bins = r.get("detail", {}).get("phase_bins_deg")
         if bins:
