@@ -40,6 +40,7 @@ def register(app: typer.Typer) -> None:
             from marsopnav.scenes.ephemeris import parse_utc
             from marsopnav.scenes.errors import UserInputError
 
+            from .realism import IOU_THRESHOLD
             from .report import make_twin
 
             if not image.is_file():
@@ -72,7 +73,8 @@ def register(app: typer.Typer) -> None:
             out.print(
                 f"  residual twin - real: {r['twin_minus_real_rms_dn']:.1f} DN rms "
                 f"({r['twin_minus_real_rms_dn_lit']:.1f} "
-                f"on the lit disk); lit-region IoU {rec['lit_region_iou_by_threshold']['0.10']:.3f} at 10 % "
+                f"on the lit disk); lit-region IoU {rec['lit_region_iou_by_threshold'][IOU_THRESHOLD]:.3f} at "
+                f"{100 * float(IOU_THRESHOLD):.0f} % "
                 f"({rec['lit_region_iou']:.3f} at 25 %); {rec['seconds_total']:.0f} s"
             )
             cam = rec["camera_fitted"]

@@ -152,11 +152,14 @@ def realism_table(record: dict) -> list[Row]:
             )
         )
     by = record.get("lit_region_iou_by_threshold", {})
-    iou = by.get(IOU_THRESHOLD, record["lit_region_iou"])
+    if IOU_THRESHOLD in by:
+        iou, threshold = by[IOU_THRESHOLD], f"{100 * float(IOU_THRESHOLD):.0f} % threshold"
+    else:  # an older twin.json, with the 25 % value only
+        iou, threshold = record["lit_region_iou"], "25 % threshold, an older record"
     rows.append(
         Row(
             "lit_iou",
-            f"lit-region IoU ({100 * float(IOU_THRESHOLD):.0f} % threshold)",
+            f"lit-region IoU ({threshold})",
             None,
             iou,
             f">= {IOU_MIN}",
