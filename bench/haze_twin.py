@@ -93,12 +93,13 @@ def main(argv=None) -> None:
     grey = frame.grey_dn.astype(np.float64)
     rows_ok = measure.good_rows(grey)
     clean = np.where(rows_ok[:, None], grey, np.median(grey))
-    dark = measure.background(grey, circle, rows_ok)["dark_dn"]
+    real_background = measure.background(grey, circle, rows_ok)
+    dark = real_background["dark_dn"]
     interior = measure.disk_interior(grey.shape, circle, measure.lit_mask(clean) & rows_ok[:, None])
     real_line = measure.sun_line_profile(clean, circle, sun_angle)
     real_profile = np.array(real_line["profile"], dtype=float)
     pos = np.array(real_line["position_r"])
-    real_rings = measure.background(grey, circle, rows_ok)["halo_fraction"]
+    real_rings = real_background["halo_fraction"]
     rows = [
         {
             "case": "real frame",

@@ -33,7 +33,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import report
 
 from marsopnav.model.calibration import COVERAGE_1SIGMA, COVERAGE_2SIGMA, calibration_summary
-from marsopnav.model.data import LABELS, DatasetSamples, load_samples, to_grey
+from marsopnav.model.data import LABELS, DatasetSamples, load_samples
+from marsopnav.model.evaluate import predict_dataset
 from marsopnav.model.inference import load_predictor, resolve_model_path
 from marsopnav.nav.hough import HOUGH_SETS, hough_circle
 
@@ -105,18 +106,18 @@ def accuracy_row(method: str, acc: dict) -> dict:
 def no_limb_frames(predictor, directory) -> dict:
     """The refined against the coarse sigmas on the dataset's invalid frames (no lit limb: Mars in shadow or out of
     view), where the refinement has nothing to measure and must return the backbone's sigmas."""
-    frames = []
-    for image, lab in DatasetSamples(directory, valid_only=False):
-        if not lab["valid"]:
-            image = np.asarray(image)
-            frames.append(to_grey(image) if image.ndim == 3 else image)
-    if not frames or not predictor.refines:
-        return {"frames": len(frames)}
-    pred = predictor.predict(np.stack(frames), coarse=True)
+    if not predictor.refines:
+        return {"frames": sum(not lab["valid"] for _, lab in DatasetSamples(directory, valid_only=False))}
+    everything = predict_dataset(predictor, directory, valid_only=False)
+    invalid = ~np.asarray(everything["valid"], bool)
+    frames = int(invalid.sum())
+    if not frames:
+        return {"frames": 0}
+    pred = {k: np.asarray(v)[invalid] for k, v in everything.items() if "sigma" in k}
     sig = np.stack([pred[f"sigma_{k}"] for k in LABELS], axis=1)
     coarse = np.stack([pred[f"coarse_sigma_{k}"] for k in LABELS], axis=1)
     return {
-        "frames": len(frames),
+        "frames": frames,
         "median_sigma_px": np.median(sig, axis=0).tolist(),
         "median_coarse_sigma_px": np.median(coarse, axis=0).tolist(),
         "min_sigma_over_coarse": np.min(sig / coarse, axis=0).tolist(),

@@ -205,6 +205,7 @@ class _Renders:
             from marsopnav.renderer.setup import build_setup
 
             from .report import twin_tables
+            from .twin import rate_scale
 
             pose = Pose(np.array(self.record["pose"]["position_km"]), np.array(self.record["pose"]["dcm_cn"]))
             sets = [*self.overrides, f"scene.albedo_map_contrast={key}"]
@@ -213,8 +214,7 @@ class _Renders:
             )
             e = np.asarray(build_setup(cfg).render().electrons_per_s, dtype=np.float64)
             e = np.repeat(e[:, :, None], 3, axis=2) if e.ndim == 2 else e
-            scale = float(np.percentile(e.mean(axis=2), 99.5)) or 1.0
-            e = e / scale
+            e = e / rate_scale(e)
             self.cache[key] = (e, [self.psf.halo_part(e[:, :, k]) for k in range(3)])
         return self.cache[key]
 

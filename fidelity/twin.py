@@ -442,6 +442,12 @@ def twin_psf(optics_cfg, preset_kernel: np.ndarray | None) -> TwinPsf:
     return TwinPsf("fixed", float("nan"), fixed_kernel=np.asarray(preset_kernel, dtype=np.float64), veiling_glare=veil)
 
 
+def rate_scale(electrons_rgb) -> float:
+    """The normalisation of a render's rates in the twin's fits, ``(H, W, C)`` e-/s: the 99.5th percentile of the
+    channel mean (1 for a black render), so the fitted amplitudes are of order one."""
+    return float(np.percentile(np.asarray(electrons_rgb).mean(axis=2), 99.5)) or 1.0
+
+
 def chain_signal(
     electrons_rgb: np.ndarray,
     psf: TwinPsf,
@@ -503,7 +509,7 @@ def psf_for_edge_width(
         return psf.preset_sigma_px
     e = np.asarray(electrons, dtype=np.float64)
     e = e[:, :, None] if e.ndim == 2 else e
-    scale = float(np.percentile(e.mean(axis=2), 99.5)) or 1.0
+    scale = rate_scale(e)
     halos = [psf.halo_part(e[:, :, k]) for k in range(e.shape[2])]
 
     def gap(sigma):
@@ -566,7 +572,7 @@ def refine_camera(
     e = e[:, :, None] if e.ndim == 2 else e
     if not np.isfinite(black_dn):
         raise UserInputError(f"refine_camera: the black level must be a finite number of DN, got {black_dn!r}")
-    scale = float(np.percentile(e.mean(axis=2), 99.5)) or 1.0
+    scale = rate_scale(e)
     blurred = np.stack([psf.blur(e[:, :, k] / scale, psf_sigma_px) for k in range(e.shape[2])])
     data = np.asarray(image_dn, dtype=np.float64) - float(black_dn)
     w = np.asarray(weight, dtype=np.float64)

@@ -146,7 +146,7 @@ def load_predictor(path=None, engine: str = "onnxruntime", threads: int | None =
 
     ``threads``: intra-op threads of the engine (None: its default).
     """
-    from .export import INPUT_NAME, read_config_json
+    from .export import COARSE_OUTPUT_NAMES, INPUT_NAME, OUTPUT_NAMES, read_config_json
 
     if engine not in ENGINES:
         raise ModelConfigError(f"--engine {engine!r}: expected one of {', '.join(ENGINES)}")
@@ -160,6 +160,8 @@ def load_predictor(path=None, engine: str = "onnxruntime", threads: int | None =
     if p.suffix == ".pt":
         raise ModelConfigError(f"{p}: a checkpoint runs with --engine torch; onnxruntime and opencv take the .onnx")
     config = MarsNetConfig.from_json(read_config_json(p))
+    # The refined outputs' names, then with ``coarse`` the backbone's: one run of the graph gives both.
+    names = {False: list(OUTPUT_NAMES), True: list(OUTPUT_NAMES) + list(COARSE_OUTPUT_NAMES)}
     if engine == "onnxruntime":
         import onnxruntime as ort
 
@@ -170,7 +172,7 @@ def load_predictor(path=None, engine: str = "onnxruntime", threads: int | None =
         sess = ort.InferenceSession(str(p), opts, providers=["CPUExecutionProvider"])
 
         def run(x, coarse=False):
-            return sess.run(_output_names(coarse), {INPUT_NAME: x})
+            return sess.run(names[coarse], {INPUT_NAME: x})
     else:
         import cv2
 
@@ -183,13 +185,6 @@ def load_predictor(path=None, engine: str = "onnxruntime", threads: int | None =
 
         def run(x, coarse=False):
             net.setInput(x, INPUT_NAME)
-            return net.forward(_output_names(coarse))
+            return net.forward(names[coarse])
 
     return Predictor(p, engine, config, run)
-
-
-def _output_names(coarse: bool) -> list[str]:
-    """The refined outputs' names, then with ``coarse`` the backbone's: one run of the graph gives both."""
-    from .export import COARSE_OUTPUT_NAMES, OUTPUT_NAMES
-
-    return list(OUTPUT_NAMES) + (list(COARSE_OUTPUT_NAMES) if coarse else [])

@@ -513,6 +513,10 @@ def train(opts: TrainOptions, console=None) -> TrainResult:
         cfg = model.config
     torch.save({"config": cfg.to_json(), "model": model.state_dict()}, out / "model.pt")
 
+    coarse_metrics = {
+        "val_rmse_px": dict(zip(LABELS, rmse_px(mean - labels[val_idx]))),
+        "val_median_abs_error_px": dict(zip(LABELS, np.median(np.abs(mean - labels[val_idx]), axis=0).tolist())),
+    }
     card = {
         "model": cfg.name,
         "architecture": cfg.to_json(),
@@ -558,15 +562,8 @@ def train(opts: TrainOptions, console=None) -> TrainResult:
             "loss": "Huber on the mean + Gaussian NLL with the mean detached",
         },
         "code_version": {"marsopnav": __version__, "git_commit": _git_commit()},
-        "final_metrics": (refinement or {}).get("metrics")
-        or {
-            "val_rmse_px": dict(zip(LABELS, rmse_px(mean - labels[val_idx]))),
-            "val_median_abs_error_px": dict(zip(LABELS, np.median(np.abs(mean - labels[val_idx]), axis=0).tolist())),
-        },
-        "coarse_metrics": {
-            "val_rmse_px": dict(zip(LABELS, rmse_px(mean - labels[val_idx]))),
-            "val_median_abs_error_px": dict(zip(LABELS, np.median(np.abs(mean - labels[val_idx]), axis=0).tolist())),
-        },
+        "final_metrics": (refinement or {}).get("metrics") or coarse_metrics,
+        "coarse_metrics": coarse_metrics,
         "calibration": {
             "method": "per-output sigma scale fitted on the validation split to the 1- and 2-sigma coverages",
             "sigma_scale": dict(zip(LABELS, scales)),

@@ -281,21 +281,3 @@ def fit_error_model(
         outliers=int(np.sum(np.isfinite(norm2)) - counts[0]),
         pairs=int(counts.sum() - counts[0]),
     )
-
-
-def error_model_from_dict(d: dict) -> ErrorModel:
-    """The inverse of :meth:`ErrorModel.to_dict` (for models stored in a report or a JSON file)."""
-    keys = (
-        "method",
-        "bias_cov_flat",
-        "tau_s",
-        "white_cov_flat",
-        "constant_cov_flat",
-        "phase_centres_deg",
-        "phase_scales_flat",
-        "white",
-        "frames",
-        "pairs",
-        "outliers",
-    )
-    return ErrorModel(**{k: (tuple(d[k]) if isinstance(d[k], list) else d[k]) for k in keys})

@@ -111,7 +111,6 @@ class EvalOptions:
     hough_tuned: HoughOptions = HOUGH_SETS["tuned"]
     limb: LimbOptions = LimbOptions()
     ukf: UKFOptions = UKFOptions()
-    ukf_by_method: dict = field(default_factory=dict)
     error_models: dict = field(default_factory=dict)
 
     def check(self) -> EvalOptions:
@@ -122,9 +121,6 @@ class EvalOptions:
         if self.star_tracker_sigma_deg < 0:
             raise NavOptionsError("star_tracker_sigma_deg must be >= 0")
         return self
-
-    def ukf_for(self, method: str) -> UKFOptions:
-        return self.ukf_by_method.get(method, self.ukf)
 
 
 def _sun_in_image(frame) -> np.ndarray:
@@ -323,7 +319,7 @@ def run_filter(
     """Filter every episode ``options.runs`` times with one method's measurements (module docstring)."""
     runs, n = options.runs, len(frames)
     paper = track.method == "hough-paper"
-    ukf_options = PAPER_UKF if paper else options.ukf_for(track.method)
+    ukf_options = PAPER_UKF if paper else options.ukf
     model = None if paper else options.error_models.get(track.method)
     gate = None if paper else float(chi2.ppf(options.gate_probability, 3))
     sigma_att = np.radians(options.star_tracker_sigma_deg)
