@@ -174,18 +174,13 @@ def run_dataset(
     limit: int | None,
     peer_python: str | None = None,
 ) -> tuple[list[dict], dict]:
-    from marsopnav.nav.cnn import CNNOptions, load_cnn, model_available, sensor_refusal
+    from marsopnav.nav.cnn import cnn_for_dataset
     from marsopnav.nav.evaluate import EvalOptions, calibrate, evaluate, parse_methods
     from marsopnav.nav.report import write_report
-    from marsopnav.nav.sequences import calibration_frames, check_sequences, dataset_sensor, iter_frames
+    from marsopnav.nav.sequences import calibration_frames, check_sequences, iter_frames
 
     job = check_sequences(directory)
-    cnn_ok, cnn_why = model_available()
-    methods = parse_methods("all", cnn_ok)
-    predictor = load_cnn(CNNOptions()) if cnn_ok else None
-    refusal = sensor_refusal(predictor, *dataset_sensor(directory), name) if predictor is not None else None
-    if refusal:
-        methods, predictor, cnn_ok, cnn_why = [m for m in methods if m != "cnn"], None, False, refusal
+    methods, predictor, cnn_status = cnn_for_dataset(parse_methods("all", cnn_available=True), directory)
     sigma_deg = float(job.get("attitude", {}).get("star_tracker_sigma_deg", 1.0 / 3600.0))
     options = EvalOptions(runs=runs, star_tracker_sigma_deg=sigma_deg)
     t0 = time.perf_counter()
@@ -210,7 +205,7 @@ def run_dataset(
         frames,
         ROOT / "out" / "nav-bench" / name,
         str(directory),
-        {"runs": runs, "cnn": "used" if cnn_ok else f"skipped: {cnn_why}", "calibration": calibration},
+        {"runs": runs, "cnn": cnn_status, "calibration": calibration},
     )
     rows = []
     for m, s in evaluation["summary"].items():
@@ -253,7 +248,7 @@ def run_dataset(
         "best_pos_le_0.3_pct": bool(best["position_rms_percent"] <= 0.3),
         "best_vel_le_1.0_pct": bool(best["velocity_rms_percent"] <= 1.0),
         "nees_ge_90pct_every_method": {m: bool(s["nees_fraction_inside_95"] >= 0.9) for m, s in ours.items()},
-        "cnn": "used" if cnn_ok else f"skipped: {cnn_why}",
+        "cnn": cnn_status,
         "unmodelled_acceleration": unmodelled_acceleration(frames),
         "calibration": calibration,
         "seconds": elapsed,

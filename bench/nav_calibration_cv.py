@@ -30,18 +30,10 @@ from common import report  # noqa: E402
 
 
 def main() -> None:
-    from marsopnav.nav.cnn import CNNOptions, load_cnn, model_available, sensor_refusal
+    from marsopnav.nav.cnn import cnn_for_dataset
     from marsopnav.nav.consistency import fraction_inside, fractions_outside
-    from marsopnav.nav.errormodel import fit_error_model, phase_angle_deg
-    from marsopnav.nav.evaluate import (
-        EvalOptions,
-        MethodTrack,
-        calibrate_limb,
-        measure_all,
-        normalized_circle_errors,
-        run_filter,
-    )
-    from marsopnav.nav.sequences import calibration_frames, dataset_sensor
+    from marsopnav.nav.evaluate import EvalOptions, MethodTrack, calibration_tracks, fit_error_models, run_filter
+    from marsopnav.nav.sequences import calibration_frames
 
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--sensor", default="basilisk", choices=("basilisk", "cmos"))
@@ -56,52 +48,28 @@ def main() -> None:
     if not dirs:
         sys.exit(f"no calibration set for {args.sensor} rendered (see bench/nav.py's docstring)")
     frames = calibration_frames(dirs)
-    methods = args.methods.split(",")
-    predictor = None
-    if "cnn" in methods:
-        ok, _ = model_available()
-        predictor = load_cnn(CNNOptions()) if ok else None
-        if predictor is None or sensor_refusal(predictor, *dataset_sensor(dirs[0]), str(dirs[0])):
-            methods, predictor = [m for m in methods if m != "cnn"], None
+    methods, predictor, _ = cnn_for_dataset(args.methods.split(","), dirs[0])
     options = EvalOptions(runs=1, star_tracker_sigma_deg=1.0 / 3600.0)
-    limb_cal = calibrate_limb(frames, options.limb)
-    options = replace(
-        options,
-        limb=replace(options.limb, edge_offset_px=limb_cal["offset_px"], correlation_px=limb_cal["correlation_px"]),
-    )
-    tracks = measure_all(frames, methods, options, predictor)
+    cal = calibration_tracks(frames, methods, options, predictor)  # the limb calibrated once, on every arc
+    options = replace(options, limb=cal["limb_options"])
+    tracks = cal["tracks"]
     episodes = np.array([f.episode for f in frames])
     arcs = np.unique(episodes)[: args.limit_arcs]
     confidence = None if args.confidence == "none" else float(args.confidence)
-    rows = []
-    for m in methods:
-        errors = normalized_circle_errors(tracks[m], frames)
-        phase = np.array(
-            [
-                phase_angle_deg(x.r_cam_km, f.dcm_cn_estimated @ f.sun_direction_inertial) if x else np.nan
-                for x, f in zip(tracks[m].measurements, frames)
-            ]
-        )
-        nees = []
-        for arc in arcs:
-            train = episodes != arc
-            model = fit_error_model(
-                m,
-                np.where(train[:, None], errors, np.nan),
-                episodes,
-                60.0,
-                np.where(train, phase, np.nan),
-                args.max_lag,
-                white="own" if m == "cnn" else "calibrated",
-                phase_degree=args.phase_degree,
-                confidence=confidence,
-            )
-            idx = np.where(~train)[0]
+    fit = {"confidence": confidence, "phase_degree": args.phase_degree}
+    nees = {m: [] for m in tracks}
+    for arc in arcs:
+        train = episodes != arc
+        models = fit_error_models(tracks, frames, args.max_lag, fit_on=train, **fit)
+        idx = np.where(~train)[0]
+        held = [frames[i] for i in idx]
+        for m in tracks:
             track = MethodTrack(m, [tracks[m].measurements[i] for i in idx], [0.0] * len(idx))
-            held = [frames[i] for i in idx]
-            res = run_filter(track, held, replace(options, error_models={m: model}), np.zeros(len(idx), bool))
-            nees.append(res.nees[0])
-        values = np.concatenate(nees)[None]
+            res = run_filter(track, held, replace(options, error_models={m: models[m]}), np.zeros(len(idx), bool))
+            nees[m].append(res.nees[0])
+    rows = []
+    for m in tracks:
+        values = np.concatenate(nees[m])[None]
         below, above = fractions_outside(values, 6)
         rows.append(
             {
@@ -111,7 +79,7 @@ def main() -> None:
                 "nees_in_95": fraction_inside(values, 6)[0],
                 "nees_below": below,
                 "nees_above": above,
-                "per_arc_in_95": [fraction_inside(v[None], 6)[0] for v in nees],
+                "per_arc_in_95": [fraction_inside(v[None], 6)[0] for v in nees[m]],
             }
         )
     variant = [

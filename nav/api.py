@@ -34,24 +34,17 @@ def nav_eval(
     written to ``summary.json``; errors are :class:`marsopnav.scenes.errors.MarsOpNavError` subclasses naming the
     problem.
     """
-    from .cnn import CNNOptions, ModelMismatch, load_cnn, model_available, sensor_refusal
+    from .cnn import cnn_for_dataset
     from .evaluate import EvalOptions, calibrate, evaluate, parse_methods
     from .report import write_report
-    from .sequences import calibration_frames, check_sequences, count_frames, dataset_sensor, iter_frames
+    from .sequences import calibration_frames, check_sequences, count_frames, iter_frames
     from .ukf import UKFOptions
 
     seq_dir = Path(seq_dir)
     job = check_sequences(seq_dir)
-    model_path = str(model) if model else None
-    cnn_ok, cnn_why = model_available(model_path)
-    methods = parse_methods(method, cnn_ok)
-    predictor = load_cnn(CNNOptions(model_path=model_path)) if "cnn" in methods else None
-    if predictor is not None:
-        refusal = sensor_refusal(predictor, *dataset_sensor(seq_dir), str(seq_dir))
-        if refusal and method != "all":
-            raise ModelMismatch(f"--method cnn: {refusal}")
-        if refusal:
-            methods, predictor, cnn_ok, cnn_why = [m for m in methods if m != "cnn"], None, False, refusal
+    methods, predictor, cnn_status = cnn_for_dataset(
+        parse_methods(method, cnn_available=True), seq_dir, str(model) if model else None, required=method != "all"
+    )
     sigma_deg = float(job.get("attitude", {}).get("star_tracker_sigma_deg", 1.0 / 3600.0))
     options = EvalOptions(
         runs=runs, seed=seed, star_tracker_sigma_deg=sigma_deg, ukf=replace(UKFOptions(), noise_sf=noise_sf)
@@ -85,6 +78,6 @@ def nav_eval(
             "limb": calibrated["limb"],
             "error_models": {m: e.to_dict() for m, e in calibrated["models"].items()},
         },
-        "cnn": "used" if "cnn" in methods else (f"skipped: {cnn_why}" if not cnn_ok else "not requested"),
+        "cnn": cnn_status,
     }
     return write_report(evaluation, frames, Path(report), str(seq_dir), extra)

@@ -76,6 +76,28 @@ def sensor_refusal(predictor, sensor_mode: str, sensor_json: str | None, where: 
     return None
 
 
+def cnn_for_dataset(
+    methods: list[str], directory, model_path: str | None = None, required: bool = False
+) -> tuple[list[str], object, str]:
+    """The methods that can run on ``directory``'s frames, the CNN predictor (None without ``cnn``) and the cnn
+    row's status: ``"used"``, ``"skipped: <why>"`` or ``"not requested"``. A model that is missing, unreadable or
+    trained on another sensor (:func:`sensor_refusal`) drops ``cnn`` from the methods and says why; with
+    ``required`` (``cnn`` asked for by name) it raises :class:`ModelMismatch` instead (exit 2)."""
+    from .sequences import dataset_sensor
+
+    if "cnn" not in methods:
+        return list(methods), None, "not requested"
+    ok, why = model_available(model_path)
+    if ok or required:
+        predictor = load_cnn(CNNOptions(model_path=model_path))  # ModelMismatch when it cannot be loaded
+        why = sensor_refusal(predictor, *dataset_sensor(directory), str(directory))
+        if why is None:
+            return list(methods), predictor, "used"
+        if required:
+            raise ModelMismatch(f"--method cnn: {why}")
+    return [m for m in methods if m != "cnn"], None, f"skipped: {why}"
+
+
 def _sigma(pred: dict, key: str, i: int) -> float:
     for name in (f"sigma_{key}", f"sigma_{key.removesuffix('_px')}_px", f"sigma_{key.split('_')[-2]}_px"):
         if name in pred:

@@ -117,8 +117,7 @@ class ErrorModel:
     def phase_scale(self, phase_deg: float) -> np.ndarray:
         """``g(alpha)`` ``(3,)`` (module docstring)."""
         table = np.asarray(self.phase_scales_flat, dtype=float).reshape(-1, 3)
-        centres = np.asarray(self.phase_centres_deg, dtype=float)
-        return np.array([np.interp(phase_deg, centres, table[:, j]) for j in range(3)])
+        return interpolate_phase_scale(np.asarray(self.phase_centres_deg, dtype=float), table, phase_deg)
 
     def transition(self, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
         """Per-state factors ``(6,)`` (1 for ``c``, ``phi`` for ``b``) and the process noise ``(6, 6)``
@@ -181,6 +180,13 @@ def phase_angle_deg(r_cam_km: np.ndarray, sun_direction_cam: np.ndarray) -> floa
     return float(np.degrees(np.arccos(np.clip(c, -1.0, 1.0))))
 
 
+def interpolate_phase_scale(centres_deg: np.ndarray, scales: np.ndarray, phase_deg) -> np.ndarray:
+    """``g(alpha)``: the table ``scales`` ``(bins, 3)`` at ``phase_deg`` (a number: ``(3,)``; an array ``(N,)``:
+    ``(N, 3)``), linear between the bin centres and constant beyond the outermost (module docstring)."""
+    ph = np.asarray(phase_deg, dtype=float)
+    return np.stack([np.interp(ph, centres_deg, scales[:, j]) for j in range(3)], axis=-1)
+
+
 def phase_scale_table(
     errors: np.ndarray, phase_deg: np.ndarray, degree: int | None = None
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -236,7 +242,7 @@ def fit_error_model(
     if white not in ("calibrated", "own"):
         raise NavOptionsError(f"ErrorModel.white = {white!r}: expected 'calibrated' or 'own'")
     centres, scales = phase_scale_table(errors, phase_deg, phase_degree)
-    g = np.array([[np.interp(p, centres, scales[:, j]) for j in range(3)] for p in np.nan_to_num(phase_deg)])
+    g = interpolate_phase_scale(centres, scales, np.nan_to_num(np.asarray(phase_deg, dtype=float)))
     e = np.asarray(errors, dtype=float) / g
     norm2 = np.sum(e * e, axis=1)
     scale2 = np.nanmedian(norm2) / chi2.median(3)

@@ -65,7 +65,7 @@ from .measurement import (
     circle_to_position_jacobian,
     to_inertial,
 )
-from .sequences import check_episode_start
+from .sequences import check_episode_start, median_cadence_s
 from .ukf import SquareRootUKF, UKFOptions
 
 METHODS = ("hough", "hough-paper", "hough-tuned", "limb", "cnn")
@@ -404,39 +404,62 @@ def normalized_circle_errors(track: MethodTrack, frames: list) -> np.ndarray:
     return out
 
 
-def calibrate(frames: list, methods: list[str], options: EvalOptions, cnn_predictor=None, max_lag: int = 60) -> dict:
-    """Measurement models on calibration sequences (other orbits, same camera and sensor, known truth): the limb
-    detector's edge offset and covariance scale (:func:`calibrate_limb`), then, with that limb, every method's
-    :class:`marsopnav.nav.errormodel.ErrorModel` (``cnn``: white part its own predicted covariance; the others:
-    calibrated). ``hough-paper`` gets none (the paper's filter). ``max_lag`` (images) bounds the Gauss-Markov time
-    constant the fit can find (a longer bound did not help: :mod:`marsopnav.nav.errormodel`). Returns
-    ``{"limb": ..., "limb_options": LimbOptions, "models": {method: ErrorModel}}``."""
+def calibration_tracks(frames: list, methods: list[str], options: EvalOptions, cnn_predictor=None) -> dict:
+    """The limb detector's edge offset and covariance scale on calibration frames (:func:`calibrate_limb`), then
+    every method's measurements of them with that limb (``hough-paper`` left out: the paper's filter has no error
+    model). Returns ``{"limb": ..., "limb_options": LimbOptions, "tracks": {method: MethodTrack}}``."""
     limb_cal = calibrate_limb(frames, options.limb)
     limb = replace(options.limb, edge_offset_px=limb_cal["offset_px"], correlation_px=limb_cal["correlation_px"])
     fit_methods = [m for m in methods if m != "hough-paper"]
     tracks = measure_all(frames, fit_methods, replace(options, limb=limb), cnn_predictor)
+    return {"limb": limb_cal, "limb_options": limb, "tracks": tracks}
+
+
+def fit_error_models(
+    tracks: dict[str, MethodTrack], frames: list, max_lag: int = 60, fit_on: np.ndarray | None = None, **fit_options
+) -> dict[str, ErrorModel]:
+    """Every method's :class:`marsopnav.nav.errormodel.ErrorModel` from its measurements of calibration frames
+    (``cnn``: white part its own predicted covariance; the others: calibrated); ``fit_on`` (``(N,)`` bool): only
+    those frames (a cross-validation fold); ``fit_options``: :func:`marsopnav.nav.errormodel.fit_error_model`'s."""
     episodes = np.array([f.episode for f in frames])
-    times = np.array([f.time_s for f in frames])
-    steps = np.diff(times)[np.diff(episodes) == 0]
-    if not steps.size:
+    cadence = median_cadence_s(episodes, [f.time_s for f in frames])
+    if cadence is None:
         raise NavOptionsError("calibration: the calibration dataset holds no sequences (episodes of one image)")
-    cadence = float(np.median(steps))
+    keep = np.ones(len(frames), bool) if fit_on is None else np.asarray(fit_on, bool)
     models = {}
-    for m in fit_methods:
-        phase = [
-            phase_angle_deg(meas.r_cam_km, f.dcm_cn_estimated @ f.sun_direction_inertial) if meas else np.nan
-            for meas, f in zip(tracks[m].measurements, frames)
-        ]
+    for m, track in tracks.items():
+        phase = np.array(
+            [
+                phase_angle_deg(meas.r_cam_km, f.dcm_cn_estimated @ f.sun_direction_inertial) if meas else np.nan
+                for meas, f in zip(track.measurements, frames)
+            ]
+        )
         models[m] = fit_error_model(
             m,
-            normalized_circle_errors(tracks[m], frames),
+            np.where(keep[:, None], normalized_circle_errors(track, frames), np.nan),
             episodes,
             cadence,
-            np.array(phase),
+            np.where(keep, phase, np.nan),
             max_lag,
             white="own" if m == "cnn" else "calibrated",
+            **fit_options,
         )
-    return {"limb": limb_cal, "limb_options": limb, "models": models}
+    return models
+
+
+def calibrate(frames: list, methods: list[str], options: EvalOptions, cnn_predictor=None, max_lag: int = 60) -> dict:
+    """Measurement models on calibration sequences (other orbits, same camera and sensor, known truth): the limb
+    detector's edge offset and covariance scale, then, with that limb, every method's error model
+    (:func:`calibration_tracks`, :func:`fit_error_models`). ``hough-paper`` gets none (the paper's filter).
+    ``max_lag`` (images) bounds the Gauss-Markov time constant the fit can find (a longer bound did not help:
+    :mod:`marsopnav.nav.errormodel`). Returns ``{"limb": ..., "limb_options": LimbOptions, "models": {method:
+    ErrorModel}}``."""
+    cal = calibration_tracks(frames, methods, options, cnn_predictor)
+    return {
+        "limb": cal["limb"],
+        "limb_options": cal["limb_options"],
+        "models": fit_error_models(cal["tracks"], frames, max_lag),
+    }
 
 
 def cad_errors(track: MethodTrack, frames: list) -> tuple[np.ndarray, np.ndarray]:

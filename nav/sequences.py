@@ -200,8 +200,14 @@ def dataset_setup(directory: Path) -> dict:
             cols = reader.read(group, columns=["episode", "time_s"])
             episodes += cols.column("episode").to_pylist()
             times += cols.column("time_s").to_pylist()
-    steps = np.diff(times)[np.diff(episodes) == 0]
-    return {**setup, "cadence_s": float(np.median(steps)) if steps.size else None}
+    return {**setup, "cadence_s": median_cadence_s(episodes, times)}
+
+
+def median_cadence_s(episodes, times_s) -> float | None:
+    """The median step (s) between consecutive images of one episode, in sample order; None when no episode
+    holds two images."""
+    steps = np.diff(np.asarray(times_s, dtype=float))[np.diff(np.asarray(episodes)) == 0]
+    return float(np.median(steps)) if steps.size else None
 
 
 def setup_difference(a: dict, b: dict) -> str | None:
