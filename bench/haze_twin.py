@@ -1,174 +1,132 @@
-"""The haze on the real VMC frame: the Sun-line profile, the light past the terminator and the halo rings of the
-frame's twin, clear and with the single-scatter haze, against the real frame (issue 14 part 3).
+"""The haze on the real VMC frame: issue 14's limb and twilight numbers of the frame's twin, clear and with the
+single-scatter haze, against the real frame (issue 14 part 3), through the twin's own chain.
 
-The twin's pose comes from ``marsopnav twin`` (its ``twin.json``); the renders use the ``vmc`` preset (core-halo PSF,
-white balance) with ``scene.albedo_map_contrast`` 0.458 (issue 14 part 1) and are blurred by the preset's PSF; the
-numbers are :mod:`marsopnav.fidelity.measure`'s, on the real frame and on the twin (scaled to the real disk by
-least squares over the lit interior, no sensor noise): the Sun-line shape rms (twin - real, each normalised at its
-maximum, over -0.95..0.95 R, as ``twin`` computes it), I(0.9 R) / I(0), the light at -0.7 R and the halo rings.
-``--refit-halo`` refits the PSF's halo fraction per case to the real frame's five halo rings (least squares on
-their log ratios), to show how far the haze and the halo trade against each other.
+The twin's pose comes from ``marsopnav twin`` (its ``twin.json``). Each case renders the twin (Mitsuba, the ``vmc``
+preset, ``scene.albedo_map_contrast`` 0.35 and the case's haze and surface law) and passes it through the noiseless
+chain of ``marsopnav fit-camera`` (:func:`marsopnav.fidelity.camera_fit.model_frame`: the preset's white balance,
+core-halo PSF, veil and response curve, the white balance re-solved to the frame's R/G and B/G), measured with the
+real frame's masks and scans (:mod:`marsopnav.fidelity.measure`): the Sun-line shape rms, I(0.9 R) / I(0), the light
+at -0.7 R, the halo rings, the lit-region IoU at 10 % and the fit's cost (issue 14's targets over their tolerances).
+``--refit-camera`` refits the camera per case (:func:`marsopnav.fidelity.camera_fit.fit_camera` at the held
+contrast), to show what the haze gives once the camera's halo and veil can trade against it.
 
     .venv/bin/marsopnav twin ../shared/data/real/15-102_03.53.54_VMC_Img_No_33.raw --camera vmc \\
-        --epoch 2015-04-12T03:53:54 --out out/twin
-    .venv/bin/python bench/haze_twin.py out/twin/twin.json [--refit-halo] [--set KEY=VALUE ...]
+        --epoch 2015-04-12T03:53:54 --out out/twin --set scene.albedo_map_contrast=0.35
+    .venv/bin/python bench/haze_twin.py out/twin/twin.json [--refit-camera] [--set KEY=VALUE ...]
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 import time
 from pathlib import Path
 
-import numpy as np
-
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import report  # noqa: E402
 
-#: The map contrast of the twin's scene when this bench was measured (the README's numbers); the refitted scene
-#: (fidelity/validate.py REAL_FRAME_SCENE) has 0.35, and the refitted vmc preset a response curve and a veil that
-#: this bench's linear chain (kernel only) does not apply.
-CONTRAST = 0.458
-
-
-def _law_sets(law) -> list[str]:
-    p = law.params()
-    body = ", ".join(f"{k}={v}" for k, v in p.items() if k != "law")
-    return [f'scene.photometry={{law="{p["law"]}", {body}}}']
+#: The map contrast of the twin's scene (fidelity/validate.py REAL_FRAME_SCENE).
+CONTRAST = 0.35
 
 
 def cases() -> list[tuple[str, float, list[str]]]:
-    """(name, optical depth, extra --set strings): clear, the "with haze" set, and two optical depths under the
-    default law."""
-    from marsopnav.scenes.phase_curve import MARS_HAPKE_UNDER_HAZE, MARS_HAZE_OPTICAL_DEPTH
+    """(name, optical depth, extra --set strings): clear, each tabulated surface refitted under its haze and held
+    roughness (:data:`marsopnav.scenes.phase_curve.MARS_SURFACE_UNDER_HAZE`), and tau 0.05 under the clear law."""
+    from marsopnav.fidelity.camera_fit import haze_scene, surface_under_haze
+    from marsopnav.scenes.phase_curve import MARS_SURFACE_UNDER_HAZE
 
-    return [
-        ("no haze, default law", 0.0, []),
-        ("with-haze set", MARS_HAZE_OPTICAL_DEPTH, _law_sets(MARS_HAPKE_UNDER_HAZE)),
-        ("tau 0.05, default law", 0.05, []),
-        ("tau 0.3, default law", 0.3, []),
-    ]
+    out = [("clear, default law", 0.0, [])]
+    for tau, held in MARS_SURFACE_UNDER_HAZE:
+        law, albedo_v, _, _ = surface_under_haze(tau, held)
+        rough = "" if held is None else f", roughness held at {held:g} deg"
+        out.append((f"tau {tau:g}, surface refitted{rough}", tau, haze_scene(tau, law, albedo_v)))
+    out.append(("tau 0.05, default law", 0.05, haze_scene(0.05)))
+    return out
 
 
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("twin_json", type=Path, help="twin.json written by marsopnav twin")
     ap.add_argument("--set", dest="sets", action="append", default=[], help="extra render override, KEY=VALUE")
-    ap.add_argument(
-        "--refit-halo",
-        action="store_true",
-        help="refit the core-halo PSF's halo fraction per case to the real halo rings (the haze-halo degeneracy)",
-    )
+    ap.add_argument("--refit-camera", action="store_true", help="refit the camera per case (marsopnav fit-camera)")
     args = ap.parse_args(argv)
 
-    from marsopnav.fidelity import measure
-    from marsopnav.fidelity.limb import Circle
-    from marsopnav.fidelity.realframe import load_frame
+    import numpy as np
+
+    from marsopnav.fidelity import camera_fit as cf
+    from marsopnav.fidelity.realism import IOU_MIN, SUN_LINE_RMS_MAX
     from marsopnav.fidelity.report import twin_tables
-    from marsopnav.renderer.camera import Pose
+    from marsopnav.fidelity.twin import twin_psf
     from marsopnav.renderer.config_schema import RenderImageConfig
-    from marsopnav.renderer.optics import apply_psf, gaussian_psf
     from marsopnav.renderer.setup import build_setup
 
-    tw = json.loads(args.twin_json.read_text())
-    if not Path(tw["image"]).exists():
-        raise SystemExit(f"{tw['image']}: the real frame named in {args.twin_json} is not here")
-    pose = Pose(np.array(tw["pose"]["position_km"]), np.array(tw["pose"]["dcm_cn"]))
-    c = tw["limb_circle_px"]
-    circle = Circle(c["center_x_px"], c["center_y_px"], c["radius_px"], c["rms_px"])
-    sun_cam = np.array(tw["sun_direction_cam"])
-    sun_angle = float(np.degrees(np.arctan2(sun_cam[1], sun_cam[0])))
+    record = json.loads(args.twin_json.read_text())
+    if not Path(record["image"]).exists():
+        raise SystemExit(f"{record['image']}: the real frame named in {args.twin_json} is not here")
     base = [f"scene.albedo_map_contrast={CONTRAST}", *args.sets]
-
-    def setup_for(sets):
-        cfg = RenderImageConfig.model_validate(twin_tables("vmc", tw["epoch_utc"], sets, pose, spp=16, seed=0))
-        return build_setup(cfg), cfg.optics
-
-    s0, optics = setup_for(base)
-    if args.refit_halo and (optics.psf != "core-halo" or optics.psf_core != "gaussian" or optics.halo_fraction == 0):
-        raise SystemExit("--refit-halo needs the preset's optics to be a Gaussian core with a halo")
-    frame = load_frame(tw["image"], s0.intrinsics.width_px, s0.intrinsics.height_px, 8)
-    grey = frame.grey_dn.astype(np.float64)
-    rows_ok = measure.good_rows(grey)
-    clean = np.where(rows_ok[:, None], grey, np.median(grey))
-    real_background = measure.background(grey, circle, rows_ok)
-    dark = real_background["dark_dn"]
-    interior = measure.disk_interior(grey.shape, circle, measure.lit_mask(clean) & rows_ok[:, None])
-    real_line = measure.sun_line_profile(clean, circle, sun_angle)
-    real_profile = np.array(real_line["profile"], dtype=float)
-    pos = np.array(real_line["position_r"])
-    real_rings = real_background["halo_fraction"]
+    cfg = RenderImageConfig.model_validate(twin_tables("vmc", record["epoch_utc"], base))
+    setup = build_setup(cfg)
+    psf = twin_psf(cfg.optics, setup.optics.psf_kernel)
+    sensor = setup.sensor
+    preset = cf.CameraProperties(
+        float(sensor.response_gamma),
+        float(cfg.optics.psf_sigma_px),
+        float(cfg.optics.halo_fraction),
+        float(cfg.optics.veiling_glare),
+        CONTRAST,
+        tuple(sensor.white_balance_rgb),
+    )
+    t = cf.frame_targets(record, float(sensor.black_offset_dn))
     rows = [
         {
             "case": "real frame",
-            "ratio_0p9_to_centre": real_line["ratio_0p9_to_centre"],
-            "past_terminator_m0p7": real_line["past_terminator_m0p7"],
-            **{f"ring_{k}_px": v for k, v in real_rings.items()},
+            "ratio_0p9_to_centre": t.numbers["sun_ratio_0p9"],
+            "past_terminator_m0p7": t.numbers["sun_m0p7"],
+            **{f"ring_{k}_px": v for k, v in t.numbers["rings"].items()},
         }
     ]
     for name, tau, sets in cases():
-        haze = [f'scene.atmosphere={{optical_depth={tau}, model="single-scatter"}}'] if tau > 0 else []
-        setup, _ = setup_for(base + sets + haze)
         t0 = time.perf_counter()
-        e = np.asarray(setup.render().electrons_per_s, dtype=np.float64)
-        seconds = time.perf_counter() - t0
-        gains = setup.sensor.white_balance_rgb
-        lin = np.mean([e[:, :, k] * gains[k] for k in range(3)], axis=0)
-        preset = apply_psf(lin, setup.optics.psf_kernel).astype(np.float64)
-        fraction = None
-        g = preset
-        if args.refit_halo:
-            # The preset's kernel is (1 - f0) core + f0 halo: the halo's image follows from the core's, and any
-            # fraction f is (1 - f) core + f halo; f fitted (grid, 0.005) to the log ratios of the five rings.
-            f0 = optics.halo_fraction
-            core = apply_psf(lin, gaussian_psf(optics.psf_sigma_px)).astype(np.float64)
-            halo = (preset - (1.0 - f0) * core) / f0
-            best = None
-            for f in np.arange(0.0, 0.6001, 0.005):
-                trial = (1.0 - f) * core + f * halo
-                sc = float(np.sum((clean - dark)[interior] * trial[interior]) / np.sum(trial[interior] ** 2))
-                tr = measure.background(trial * sc + dark, circle, rows_ok)["halo_fraction"]
-                cost = float(np.sum([np.log(max(tr[k], 1e-6) / real_rings[k]) ** 2 for k in real_rings]))
-                if best is None or cost < best[0]:
-                    best = (cost, f, trial)
-            _, fraction, g = best
-        scale = float(np.sum((clean - dark)[interior] * g[interior]) / np.sum(g[interior] ** 2))
-        model = g * scale + dark
-        line = measure.sun_line_profile(model, circle, sun_angle)
-        profile = np.array(line["profile"], dtype=float)
-        on = (np.abs(pos) <= 0.95) & np.isfinite(real_profile) & np.isfinite(profile)
-        rings = measure.background(model, circle, rows_ok)["halo_fraction"]
+        if args.refit_camera:
+            fit = cf.fit_camera(record, "vmc", base + sets, cf.CameraFitOptions(contrast_grid=(CONTRAST,)))
+            props = cf.CameraProperties(**{**fit["best"], "white_balance_rgb": tuple(fit["best"]["white_balance_rgb"])})
+            _, renders, _ = fit["_state"]
+        else:
+            renders = cf._Renders(record, "vmc", base + sets, 16, psf)
+            props = cf._solve_white_balance(t, *renders.get(CONTRAST), psf, dataclasses.replace(preset))
+        cost, terms, num = cf.evaluate(t, renders, props)
         rows.append(
             {
                 "case": name,
                 "optical_depth": tau,
-                "halo_fraction_fitted": fraction,
-                "ring_log_rms": float(np.sqrt(np.mean([np.log(rings[k] / real_rings[k]) ** 2 for k in rings]))),
-                "shape_rms": float(np.sqrt(np.mean((profile[on] - real_profile[on]) ** 2))),
-                "ratio_0p9_to_centre": line["ratio_0p9_to_centre"],
-                "past_terminator_m0p7": line["past_terminator_m0p7"],
-                **{f"ring_{k}_px": v for k, v in rings.items()},
-                "render_s": seconds,
+                "cost": cost,
+                "shape_rms": SUN_LINE_RMS_MAX * terms["sun_line_shape"],
+                "lit_iou": 1.0 - (1.0 - IOU_MIN) * terms["lit_iou"],
+                "ratio_0p9_to_centre": num["sun_ratio_0p9"],
+                "past_terminator_m0p7": num["sun_m0p7"],
+                **{f"ring_{k}_px": v for k, v in num["rings"].items()},
+                "camera": dataclasses.asdict(props),
+                "seconds": time.perf_counter() - t0,
             }
         )
-        print(rows[-1], flush=True)
+        print({k: v for k, v in rows[-1].items() if k != "camera"}, flush=True)
     report(
-        "haze_twin_refit_halo" if args.refit_halo else "haze_twin",
-        "the real VMC frame and its twin, clear and hazy (Sun line, twilight, halo rings)",
+        "haze_twin_refit_camera" if args.refit_camera else "haze_twin",
+        "the real VMC frame and its twin, clear and hazy (Sun line, twilight, halo rings, IoU), the fit-camera chain",
         [
             "case",
-            "halo_fraction_fitted",
+            "cost",
             "shape_rms",
+            "lit_iou",
             "ratio_0p9_to_centre",
             "past_terminator_m0p7",
             "ring_5-10_px",
             "ring_80-inf_px",
-            "ring_log_rms",
         ],
         rows,
-        {"twin_json": str(args.twin_json), "sets": base, "refit_halo": args.refit_halo},
+        {"twin_json": str(args.twin_json), "sets": base, "refit_camera": args.refit_camera, "np": np.__version__},
     )
 
 

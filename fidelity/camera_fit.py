@@ -372,3 +372,146 @@ def _public(numbers: dict) -> dict:
 def write_fit(path: Path, fit: dict) -> None:
     """``fit`` as JSON (its internal state left out)."""
     Path(path).write_text(json.dumps({k: v for k, v in fit.items() if not k.startswith("_")}, indent=1, default=float))
+
+
+def law_set(law) -> str:
+    """The ``--set`` string that makes ``law`` (a :class:`marsopnav.scenes.photometry.PhotometricLaw`) the scene's."""
+    p = law.params()
+    body = ", ".join(f"{k}={v:.6g}" for k, v in p.items() if k != "law")
+    return f'scene.photometry={{law="{p["law"]}", {body}}}'
+
+
+def haze_scene(optical_depth: float, law=None, albedo_v: float | None = None) -> list[str]:
+    """The ``--set`` strings of the single-scatter haze of ``optical_depth`` (every other haze parameter
+    :class:`marsopnav.scenes.atmosphere.DustHaze`'s literature value), the surface law ``law`` under it and the
+    law's V albedo ``albedo_v`` (``scene.albedo``; None: the renderer's clear-sky solution)."""
+    sets = (
+        []
+        if optical_depth <= 0
+        else [f'scene.atmosphere={{optical_depth={optical_depth:.4g}, model="single-scatter"}}']
+    )
+    if law is not None:
+        sets.append(law_set(law))
+    if albedo_v is not None:
+        sets.append(f"scene.albedo={albedo_v:.5g}")
+    return sets
+
+
+def surface_under_haze(optical_depth: float, roughness_deg: float | None = None, n: int = 32):
+    """``(law, albedo_v, rms_0_50_mag, rms_50_120_mag)``: the Hapke surface that keeps Mallama's curve seen through
+    the haze of ``optical_depth`` (0: clear), its roughness held at ``roughness_deg`` when given
+    (:func:`marsopnav.scenes.phase_curve.fit_hapke` with ``haze`` and ``fixed``; the tabulated
+    :data:`marsopnav.scenes.phase_curve.MARS_SURFACE_UNDER_HAZE` where it holds the pair, else fitted: minutes under a
+    haze), and its V albedo for the renderer (None when clear): the renderer's clear-sky V node of that law
+    (:func:`marsopnav.scenes.reflectance.mars_albedo_v`) times the ratio of the single-wavelength V albedos with and
+    without the haze (the haze dims the surface, so the same geometric albedo needs a brighter one)."""
+    from marsopnav.scenes import phase_curve as pc
+    from marsopnav.scenes.atmosphere import DustHaze
+    from marsopnav.scenes.reflectance import mars_albedo_v
+
+    tau = round(float(optical_depth), 4)
+    held = None if roughness_deg is None else round(float(roughness_deg), 2)
+    if tau <= 0 and held is None:
+        law = pc.default_mars_law()
+        r = pc.phase_curve_residuals(law, pc.MARS_HAPKE_W_V, n=n)
+        return law, None, r.rms_0_50_mag, r.rms_50_120_mag
+    tables = pc.mars_haze_tables(DustHaze(optical_depth=tau, model="single-scatter")) if tau > 0 else None
+    if (tau, held) in pc.MARS_SURFACE_UNDER_HAZE:
+        law = pc.MARS_SURFACE_UNDER_HAZE[(tau, held)]
+        w = pc.albedo_for_geometric(law, pc.MARS_GEOMETRIC_ALBEDO["V"], n, haze=tables)
+        r = pc.phase_curve_residuals(law, w, n=n, haze=tables)
+    else:
+        fixed = {} if held is None else {"roughness_deg": held}
+        fit = pc.fit_hapke(start=pc.MARS_HAPKE_UNDER_HAZE, n=n, fixed=fixed, haze=tables)
+        law, w, r = fit.law, fit.w_v, fit.residuals
+    if tables is None:
+        return law, None, r.rms_0_50_mag, r.rms_50_120_mag
+    clear_w = pc.albedo_for_geometric(law, pc.MARS_GEOMETRIC_ALBEDO["V"], n)
+    return law, mars_albedo_v(law) * w / clear_w, r.rms_0_50_mag, r.rms_50_120_mag
+
+
+def fit_haze(
+    record: dict,
+    depths,
+    camera: str = "vmc",
+    overrides: list[str] | None = None,
+    options: CameraFitOptions = CameraFitOptions(contrast_grid=(0.35,)),
+    log=None,
+    roughnesses=(None,),
+) -> dict:
+    """The haze's optical depth fitted to the real frame of a twin ``record`` through the twin's own chain: at each
+    of ``depths`` (and each surface roughness of ``roughnesses``, None: fitted with the rest), the surface law
+    refitted under that haze to keep Mallama's curve (:func:`surface_under_haze`), the twin rendered with both, and
+    the camera refitted on it (:func:`fit_camera`, ``options``); the cost is :func:`fit_camera`'s, issue 14's
+    targets, among them the limb (the Sun line's rim and the light just outside the limb) and the twilight band (the
+    lit region's cusps, the light past the terminator) that the haze moves. Returns every case's row (its camera,
+    cost, terms, the limb and twilight numbers and the law's phase-curve rms), ``best`` (the lowest cost),
+    ``best_keeping_mallama`` (the lowest among the cases whose surface law meets issue 4's aims, 0.05 / 0.08 mag, in
+    the NumPy fit) and ``parabola_depth`` (the vertex of a parabola through the three lowest costs over the depths
+    of the first roughness, where it lies inside the grid)."""
+    from marsopnav.scenes.phase_curve import AIM_RMS_0_50_MAG, AIM_RMS_50_120_MAG
+
+    say = log or (lambda *_: None)
+    taus = sorted(float(t) for t in depths)
+    if not taus or taus[0] < 0:
+        raise UserInputError(f"fit_haze: optical depths must be >= 0, at least one ({depths})")
+    rows = []
+    real = {}
+    for theta in roughnesses:
+        for tau in taus:
+            law, albedo_v, rms_low, rms_high = surface_under_haze(tau, theta)
+            clear_default = tau <= 0 and theta is None
+            sets = haze_scene(tau, None if clear_default else law, albedo_v)
+            fit = fit_camera(record, camera, [*(overrides or []), *sets], options, log)
+            num, real = fit["numbers"]["fitted"], fit["numbers"]["real"]
+            keeps = rms_low <= AIM_RMS_0_50_MAG and rms_high <= AIM_RMS_50_120_MAG
+            terms = fit["terms"]
+            rows.append(
+                {
+                    "optical_depth": tau,
+                    "roughness_held_deg": theta,
+                    "scene": sets,
+                    "law": law.params(),
+                    "albedo_v": albedo_v,
+                    "mallama_rms_mag": [rms_low, rms_high],
+                    "keeps_mallama": bool(keeps),
+                    "camera": fit["best"],
+                    "camera_overrides": fit["overrides"],
+                    "cost": fit["cost"],
+                    "terms": terms,
+                    "sun_line_shape_rms": SUN_LINE_RMS_MAX * terms["sun_line_shape"],
+                    "lit_iou": 1.0 - (1.0 - IOU_MIN) * terms["lit_iou"],
+                    "limb_twilight": {k: num[k] for k in ("sun_ratio_0p9", "sun_m0p7", "edge_width_px")}
+                    | {"ring_5-10": num["rings"].get("5-10")},
+                }
+            )
+            r = rows[-1]
+            say(
+                f"tau {tau:g}, roughness {'fitted' if theta is None else theta}: cost {r['cost']:.3f}, Mallama "
+                f"{rms_low:.4f} / {rms_high:.4f} mag ({'kept' if keeps else 'missed'}), IoU {r['lit_iou']:.4f}, "
+                f"Sun line {r['sun_line_shape_rms']:.4f}"
+            )
+    kept = [r for r in rows if r["keeps_mallama"]]
+    first = [r for r in rows if r["roughness_held_deg"] == roughnesses[0]]
+    return {
+        "rows": rows,
+        "best": min(rows, key=lambda r: r["cost"]),
+        "best_keeping_mallama": min(kept, key=lambda r: r["cost"]) if kept else None,
+        "parabola_depth": _parabola_vertex([(r["optical_depth"], r["cost"]) for r in first]),
+        "real": {k: real.get(k) for k in ("sun_ratio_0p9", "sun_m0p7", "edge_width_px")}
+        | {"ring_5-10": real.get("rings", {}).get("5-10")},
+    }
+
+
+def _parabola_vertex(points) -> float | None:
+    """The vertex of the parabola through the three lowest of ``points`` ``(x, y)``, or None where it is no
+    minimum or lies outside their span."""
+    if len(points) < 3:
+        return None
+    low = sorted(points, key=lambda p: p[1])[:3]
+    x, y = np.array([p[0] for p in low]), np.array([p[1] for p in low])
+    a, b, _ = np.polyfit(x, y, 2)
+    if a <= 0:
+        return None
+    v = float(-b / (2 * a))
+    return v if x.min() <= v <= x.max() else None

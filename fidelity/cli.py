@@ -137,6 +137,56 @@ def register(app: typer.Typer) -> None:
 
         run_guarded(run)
 
+    @app.command("fit-haze")
+    def fit_haze_cmd(
+        twin_json: Path = typer.Argument(..., help="twin.json written by marsopnav twin (its pose is held)."),
+        camera: str = typer.Option("vmc", "--camera", help="Camera preset refitted at each optical depth."),
+        out_file: Path = typer.Option(..., "--out", "-o", help="JSON file for the fit."),
+        depths: str = typer.Option(
+            "0,0.01,0.02,0.05", "--depths", help="Haze optical depths (comma-separated), each with its surface refit."
+        ),
+        roughness: str = typer.Option(
+            "", "--roughness", help="Surface roughnesses to hold, deg (comma-separated; default: fitted with the rest)."
+        ),
+        contrast: float = typer.Option(0.35, "--contrast", help="Map contrast held (the camera fit's)."),
+        evaluations: int = typer.Option(120, "--evaluations", help="Nelder-Mead evaluations per camera fit."),
+        set_: list[str] = typer.Option([], "--set", help="Override a render key of the preset (repeatable)."),
+    ):
+        """Fit the single-scatter haze's optical depth to the real frame of a twin: at each depth the surface law
+        refitted under the haze to keep Mallama's phase curve, the camera refitted, issue 14's targets as the
+        cost; write every depth's result as JSON."""
+        from marsopnav.cli import out, run_guarded
+
+        def run():
+            import json
+
+            from marsopnav.scenes.errors import UserInputError
+
+            from .camera_fit import CameraFitOptions, fit_haze
+
+            if not twin_json.is_file():
+                raise UserInputError(f"TWIN_JSON {twin_json}: no such file")
+            try:
+                taus = [float(x) for x in depths.split(",") if x.strip()]
+            except ValueError:
+                raise UserInputError(f"--depths {depths!r}: expected comma-separated numbers") from None
+            try:
+                held = tuple(float(x) for x in roughness.split(",") if x.strip()) or (None,)
+            except ValueError:
+                raise UserInputError(f"--roughness {roughness!r}: expected comma-separated numbers") from None
+            options = CameraFitOptions(contrast_grid=(contrast,), max_evaluations=evaluations)
+            fit = fit_haze(json.loads(twin_json.read_text()), taus, camera, set_, options, out.print, held)
+            out_file.parent.mkdir(parents=True, exist_ok=True)
+            out_file.write_text(json.dumps(fit, indent=1, default=float))
+            kept = fit["best_keeping_mallama"]
+            out.print(
+                f"best tau {fit['best']['optical_depth']:g} (cost {fit['best']['cost']:.2f}); keeping Mallama: "
+                + (f"tau {kept['optical_depth']:g} (cost {kept['cost']:.2f})" if kept else "none")
+            )
+            out.print(f"  {out_file}")
+
+        run_guarded(run)
+
     @app.command("validate")
     def validate(
         out_dir: Path = typer.Option(..., "--out", "-o", help="Output directory for report.md and its figures."),

@@ -90,6 +90,18 @@ MARS_HAPKE_W_V = MARS_HAPKE_W_BY_BAND["V"]
 MARS_HAZE_OPTICAL_DEPTH = 0.01
 MARS_HAPKE_UNDER_HAZE = Hapke(b=0.1114, c=0.0, roughness_deg=31.95, b0=0.881, h=0.0959)
 MARS_HAPKE_UNDER_HAZE_W_BY_BAND = {"U": 0.3053, "B": 0.4198, "V": 0.6682, "R": 0.8685, "I": 0.9107}
+#: The surface refitted under single-scatter hazes of the literature dust, keyed by ``(optical depth, roughness held
+#: in deg or None)``: :func:`fit_hapke` with ``haze`` = :func:`mars_haze_tables` (none at depth 0) and ``fixed``
+#: (n = 32, start :data:`MARS_HAPKE_UNDER_HAZE`). Measured rms over 0-50 / 50-120 deg (fit, NumPy): (0.01, None):
+#: 0.0275 / 0.0581; (0.05, None): 0.0338 / 0.1386 (misses the 0.08 aim; a start at b 0.3, c 0.6, roughness 35 deg,
+#: b0 0.8, h 0.08 returns to the same point); clear with the roughness held at 20 / 22 deg: 0.0277 / 0.0735,
+#: 0.0266 / 0.0650 (15 deg: 0.0978, missed).
+MARS_SURFACE_UNDER_HAZE = {
+    (MARS_HAZE_OPTICAL_DEPTH, None): MARS_HAPKE_UNDER_HAZE,
+    (0.05, None): Hapke(b=0.05114, c=0.0, roughness_deg=37.61, b0=0.6022, h=0.06279),
+    (0.0, 20.0): Hapke(b=0.04052, c=1.0, roughness_deg=20.0, b0=0.6894, h=0.08197),
+    (0.0, 22.0): Hapke(b=0.0154, c=1.0, roughness_deg=22.0, b0=0.7398, h=0.08888),
+}
 
 
 def mallama_v(alpha_deg):
@@ -389,6 +401,17 @@ def _phase_mean_table(law: PhotometricLaw, alpha_deg: tuple, n: int) -> tuple[np
     return table_a, np.array([float(np.mean(disk_integrated_reflectance(law, alpha, a, n))) for a in table_a])
 
 
+def mars_haze_tables(haze):
+    """The single-scatter estimator's tables (:func:`marsopnav.scenes.haze_single_scatter.haze_tables`) of ``haze``
+    (a :class:`marsopnav.scenes.atmosphere.DustHaze`) over Mars' mean sphere, its ground the default law's Bond
+    albedo at V: the tables :func:`fit_hapke` fits under."""
+    from .constants import MARS_RADII_KM
+    from .haze_single_scatter import haze_tables
+
+    radius_km = float(np.prod(MARS_RADII_KM)) ** (1.0 / 3.0)
+    return haze_tables(haze, radius_km, bond_albedo(default_mars_law(), MARS_HAPKE_W_V))
+
+
 def _report(n: int = 64) -> str:
     """The default law's residuals and geometric albedos: what the module docstring quotes."""
     law = default_mars_law()
@@ -412,13 +435,9 @@ if __name__ == "__main__":
     tables = None
     if "--haze" in sys.argv:  # --haze TAU: the fit under the single-scatter haze of that optical depth
         from .atmosphere import DustHaze
-        from .constants import MARS_RADII_KM
-        from .haze_single_scatter import haze_tables
 
         tau = float(sys.argv[sys.argv.index("--haze") + 1])
-        radius_km = float(np.prod(MARS_RADII_KM)) ** (1.0 / 3.0)
-        haze = DustHaze(optical_depth=tau, model="single-scatter")
-        tables = haze_tables(haze, radius_km, bond_albedo(default_mars_law(), MARS_HAPKE_W_V))
+        tables = mars_haze_tables(DustHaze(optical_depth=tau, model="single-scatter"))
     if "--fit" in sys.argv:
         fit = fit_hapke(haze=tables)
         print(

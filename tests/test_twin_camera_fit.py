@@ -48,3 +48,26 @@ def test_fitted_properties_are_render_keys_of_the_preset():
         CameraFitOptions(contrast_grid=(5.0,))
     with pytest.raises(UserInputError, match="rerun marsopnav twin"):
         frame_targets({"image": __file__, "limb_circle_px": {}}, 0.0)
+
+
+def test_haze_scene_strings_are_render_keys():
+    from marsopnav.fidelity.camera_fit import haze_scene
+    from marsopnav.scenes.phase_curve import MARS_HAPKE_UNDER_HAZE
+
+    sets = haze_scene(0.05, MARS_HAPKE_UNDER_HAZE, 0.66)
+    cfg = RenderImageConfig.model_validate(twin_tables("vmc", "2015-04-12T03:53:54", sets))
+    assert cfg.scene.atmosphere.optical_depth == pytest.approx(0.05)
+    assert cfg.scene.atmosphere.model == "single-scatter"
+    assert cfg.scene.photometry.build() == MARS_HAPKE_UNDER_HAZE
+    assert cfg.scene.albedo == pytest.approx(0.66)
+    assert haze_scene(0.0) == []
+
+
+def test_haze_fit_refines_the_depth_and_rejects_a_negative_one():
+    from marsopnav.fidelity.camera_fit import _parabola_vertex, fit_haze
+
+    pts = [(t, 2.0 + 40.0 * (t - 0.03) ** 2) for t in (0.0, 0.02, 0.05, 0.1)]
+    assert _parabola_vertex(pts) == pytest.approx(0.03, abs=1e-9)
+    assert _parabola_vertex([(0.0, 1.0), (0.02, 2.0), (0.05, 3.0)]) is None  # no minimum inside the grid
+    with pytest.raises(UserInputError, match="optical depths must be"):
+        fit_haze({}, [-0.1])
