@@ -13,9 +13,13 @@ Hough's own accuracy on those frames for context; the training time and rate fro
 the fp32 model's accuracy and calibration on further datasets (e.g. nav's ``out/paper-reference``).
 
 Targets: centre and radius RMSE <= 0.5 px each; 1-sigma coverage within 5 points of 68.27 %, 2-sigma within 3
-points of 95.45 %; onnxruntime no slower than HoughCircles.
+points of 95.45 %; onnxruntime no slower than HoughCircles. The RMSE and coverage verdicts on ``--data`` come with 95 %
+intervals from an episode bootstrap (:func:`episode_bootstrap`: episodes resampled with replacement, since the frames
+of one orbit are not independent), and a verdict is called firm only when the whole interval is on one side. For the
+latency, the backbone alone (the graph cut at its coarse outputs, :func:`backbone_only`) is timed beside the rest.
 
     .venv/bin/python bench/marsnet.py [--data out/heldout-t6] [--model MODEL.onnx] [--repeats 3] [--also DIR ...]
+        [--bootstrap 2000]
 """
 
 from __future__ import annotations
@@ -103,6 +107,49 @@ def accuracy_row(method: str, acc: dict) -> dict:
     return row
 
 
+def episode_bootstrap(err: np.ndarray, sigma: np.ndarray, episodes, resamples: int = 2000, seed: int = 0) -> dict:
+    """95 % intervals (2.5th and 97.5th percentiles) of the RMSE and of the 1- and 2-sigma coverages per output
+    (``err``, ``sigma`` ``(N, 3)`` px), resampling whole episodes (``episodes`` ``(N,)`` keys) with replacement
+    ``resamples`` times (seeded): each resample is a multinomial count per episode applied to the episodes' sums."""
+    keys, inverse = np.unique(np.asarray(episodes).astype(str), return_inverse=True)
+    n_ep = len(keys)
+    z = np.abs(err) / sigma
+    per_ep = lambda v: np.stack([np.bincount(inverse, weights=v[:, k], minlength=n_ep) for k in range(3)], 1)  # noqa: E731
+    sq, in1, in2 = per_ep(err**2), per_ep((z <= 1.0).astype(float)), per_ep((z <= 2.0).astype(float))
+    frames = np.bincount(inverse, minlength=n_ep).astype(float)
+    counts = np.random.default_rng(seed).multinomial(n_ep, np.full(n_ep, 1.0 / n_ep), size=resamples).astype(float)
+    total = counts @ frames
+    stats = {
+        "rmse_px": np.sqrt((counts @ sq) / total[:, None]),
+        "within_1_sigma": (counts @ in1) / total[:, None],
+        "within_2_sigma": (counts @ in2) / total[:, None],
+    }
+    out = {k: np.percentile(v, [2.5, 97.5], axis=0).T.tolist() for k, v in stats.items()}
+    return {"episodes": int(n_ep), "resamples": int(resamples), **out}
+
+
+def verdict(lo: float, hi: float, ok_lo: float, ok_hi: float) -> str:
+    """``met`` / ``missed`` when the interval [lo, hi] lies wholly inside / outside [ok_lo, ok_hi], else
+    ``undecided``."""
+    if ok_lo <= lo and hi <= ok_hi:
+        return "met"
+    if hi < ok_lo or lo > ok_hi:
+        return "missed"
+    return "undecided"
+
+
+def backbone_only(model_path: Path, out_dir: Path) -> Path:
+    """The model's graph cut at the backbone's coarse outputs (``onnx.utils.extract_model``), for timing the
+    backbone alone (onnxruntime runs every node of a graph whatever outputs are asked for)."""
+    from onnx.utils import extract_model
+
+    from marsopnav.model.export import COARSE_OUTPUT_NAMES, INPUT_NAME
+
+    out = out_dir / (model_path.stem + "-backbone.onnx")
+    extract_model(str(model_path), str(out), [INPUT_NAME], list(COARSE_OUTPUT_NAMES))
+    return out
+
+
 def no_limb_frames(predictor, directory) -> dict:
     """The refined against the coarse sigmas on the dataset's invalid frames (no lit limb: Mars in shadow or out of
     view), where the refinement has nothing to measure and must return the backbone's sigmas."""
@@ -155,6 +202,7 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=3, help="latency passes over the frames")
     ap.add_argument("--latency-frames", type=int, default=64)
     ap.add_argument("--also", nargs="*", default=[], help="further datasets for the fp32 model's accuracy")
+    ap.add_argument("--bootstrap", type=int, default=2000, help="episode-bootstrap resamples of the verdicts")
     args = ap.parse_args()
 
     import cv2
@@ -174,14 +222,23 @@ def main() -> None:
     variants = [("onnxruntime fp32", model_path, "onnxruntime"), ("opencv fp32", model_path, "opencv")]
     if int8_path.is_file():
         variants.append(("onnxruntime int8", int8_path, "onnxruntime"))
-    predictors = {}
+    predictors, preds = {}, {}
     for name, path, engine in variants:
         predictors[name] = load_predictor(path, engine=engine, threads=1)
         both = predictors[name].refines and engine == "onnxruntime"
         pred = predictors[name].predict(images, coarse=both)  # one pass: the refined and (both) the coarse circle
+        preds[name] = pred
         for coarse in (False, True) if both else (False,):
             acc = accuracy(pred, truth, phase, coarse=coarse)
             rows.append(accuracy_row(name + (" coarse (backbone only)" if coarse else ""), acc))
+
+    fp32_pred = preds["onnxruntime fp32"]
+    episodes = np.char.add(
+        np.asarray(samples.meta["dataset"]).astype(str), np.asarray(samples.meta["episode"]).astype(str)
+    )
+    err = np.stack([fp32_pred[k] for k in LABELS], 1) - truth
+    sig = np.stack([fp32_pred[f"sigma_{k}"] for k in LABELS], 1)
+    boot = episode_bootstrap(err, sig, episodes, args.bootstrap)
 
     hough = []
     for im in images:
@@ -209,11 +266,27 @@ def main() -> None:
     lat_frames = images[: args.latency_frames]
     runners = {name: (lambda im, p=p: p.predict(im)) for name, p in predictors.items()}
     runners["HoughCircles (basilisk)"] = lambda im: hough_circle(im, HOUGH_SETS["basilisk"])
+    if predictors["onnxruntime fp32"].refines:
+        import tempfile
+
+        import onnxruntime as ort
+
+        tmp = tempfile.TemporaryDirectory()
+        opts = ort.SessionOptions()
+        opts.intra_op_num_threads, opts.inter_op_num_threads = 1, 1
+        sess = ort.InferenceSession(
+            str(backbone_only(model_path, Path(tmp.name))), opts, providers=["CPUExecutionProvider"]
+        )
+        runners["onnxruntime fp32, backbone only"] = lambda im: sess.run(
+            None, {"image_dn": np.ascontiguousarray(im, np.float32)[None, None]}
+        )
     for p in predictors.values():  # first calls allocate
         p.predict(lat_frames[0])
     lat = latencies(runners, lat_frames, args.repeats)
     for r in rows:
         r.update(lat.get(r["method"], {}))
+    if "onnxruntime fp32, backbone only" in lat:
+        rows.append({"method": "onnxruntime fp32, backbone only", **lat["onnxruntime fp32, backbone only"]})
 
     card_path = (
         model_path.with_name("model_card.json")
@@ -231,6 +304,23 @@ def main() -> None:
         },
         "within_2_sigma_95_pm_3": {
             k: abs(cov[1][i] - COVERAGE_2SIGMA) <= COVERAGE_SLACK[1] for i, k in enumerate(("x", "y", "r"))
+        },
+        "episode_bootstrap_95": {
+            "rmse_le_0.5px": {
+                k: verdict(*boot["rmse_px"][i], 0.0, RMSE_TARGET_PX) for i, k in enumerate(("x", "y", "r"))
+            },
+            "within_1_sigma_68_pm_5": {
+                k: verdict(
+                    *boot["within_1_sigma"][i], COVERAGE_1SIGMA - COVERAGE_SLACK[0], COVERAGE_1SIGMA + COVERAGE_SLACK[0]
+                )
+                for i, k in enumerate(("x", "y", "r"))
+            },
+            "within_2_sigma_95_pm_3": {
+                k: verdict(
+                    *boot["within_2_sigma"][i], COVERAGE_2SIGMA - COVERAGE_SLACK[1], COVERAGE_2SIGMA + COVERAGE_SLACK[1]
+                )
+                for i, k in enumerate(("x", "y", "r"))
+            },
         },
         "onnxruntime_not_slower_than_hough": lat["onnxruntime fp32"]["median_ms"]
         <= lat["HoughCircles (basilisk)"]["median_ms"],
@@ -253,8 +343,9 @@ def main() -> None:
         "p90_ms",
         "cpu_median_ms",
     ]
+    default_data = Path(args.data).resolve() == (ROOT / "out" / "heldout-t6").resolve()
     report(
-        "marsnet",
+        "marsnet" if default_data else f"marsnet-{Path(args.data).name}",
         "MarsNet, held-out Table 6 episodes (coverage x / y / r; ms per frame, batch 1, 1 thread: wall, thread CPU)",
         columns,
         rows,
@@ -272,6 +363,7 @@ def main() -> None:
             "frames_phase_le_150": int((phase <= CRESCENT_DEG).sum()),
             "refinement": card.get("refinement"),
             "no_limb_frames": no_limb,
+            "episode_bootstrap_95": boot,
         },
     )
     print("frames without a limb (invalid), onnxruntime fp32:", json.dumps(no_limb))
@@ -284,6 +376,17 @@ def main() -> None:
                     f"{k} deg ({v['frames']}) " + " / ".join(f"{e:.2f}" for e in v["rmse_px"]) for k, v in bins.items()
                 )
             )
+    print(
+        f"episode bootstrap ({boot['episodes']} episodes, {boot['resamples']} resamples), 95 % intervals, x / y / r: "
+        + "; ".join(
+            f"{name} " + " / ".join(f"{scale * lo:.2f}-{scale * hi:.2f}" for lo, hi in boot[key])
+            for key, name, scale in (
+                ("rmse_px", "RMSE px", 1.0),
+                ("within_1_sigma", "within 1 sigma %", 100.0),
+                ("within_2_sigma", "within 2 sigma %", 100.0),
+            )
+        )
+    )
     print("targets:", json.dumps(targets))
     init_run = training.get("init_run") or {}
     if init_run.get("seconds") is not None:

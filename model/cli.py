@@ -1,5 +1,5 @@
 """Command-line commands of the ``marsopnav.model`` stage, added to the main app by ``marsopnav/cli.py``:
-``train``, ``predict`` and ``evaluate``."""
+``train``, ``export-model``, ``predict`` and ``evaluate``."""
 
 from __future__ import annotations
 
@@ -100,6 +100,28 @@ def register(app: typer.Typer) -> None:
                 f"run {result.out_dir}: validation RMSE x {m['center_x_px']:.3f}, y {m['center_y_px']:.3f}, "
                 f"r {m['radius_px']:.3f} px; model {result.out_dir / 'model.onnx'}"
             )
+
+        run_guarded(go)
+
+    @app.command("export-model")
+    def export_model_cmd(
+        checkpoint: Path = typer.Argument(..., help="A trained checkpoint (a run's model.pt)."),
+        out_dir: Path = typer.Option(
+            ..., "--out", "-o", help="Directory for model.onnx, model-int8.onnx, model.pt, card."
+        ),
+        data_dirs: list[Path] = typer.Option(
+            ..., "--data", help="Training-like dataset(s): the int8 calibration and the parity frames (repeatable)."
+        ),
+        card: Optional[Path] = typer.Option(None, "--card", help="Model card to copy (default: the checkpoint's)."),
+    ):
+        """Export a trained checkpoint to ONNX (and int8) without training: the three-engine parity check included."""
+        from marsopnav.cli import run_guarded
+
+        def go():
+            from .export import export_checkpoint
+
+            export_checkpoint(checkpoint, out_dir, data_dirs, card, say=typer.echo)
+            typer.echo(f"model {out_dir / 'model.onnx'}")
 
         run_guarded(go)
 

@@ -11,10 +11,15 @@ Parity: torch, onnxruntime and OpenCV DNN must agree within :data:`PARITY_TOL` (
 log-variance: float32 arithmetic in a different operation order differs by about 1e-5 px at these magnitudes, so
 1e-3 is loose enough for any correct graph and far below anything that matters to navigation).
 
-The int8 model is onnxruntime's static quantization (QDQ, per-channel int8 weights of the backbone's convolutions
-and head, uint8 activations), calibrated on training images; the limb refinement stays float32 (its Sobel gradient
-and its moment products need the digits: an 8-bit gradient or moment would cost the fit its sub-pixel accuracy; it
-has no Conv or Gemm, the only operators quantized). Its accuracy change is measured on the validation images and
+The int8 model is onnxruntime's static quantization (QDQ, per-channel int8 weights of the backbone's convolutions,
+uint8 activations, min-max ranges), calibrated on training-like images; the first convolution and the head stay
+float32 (:func:`float_nodes`), and so does the limb refinement (its Sobel gradient and its moment products need the
+digits: an 8-bit gradient or moment would cost the fit its sub-pixel accuracy; it has no Conv or Gemm, the only
+operators quantized). Why those two: the head's six outputs share one per-tensor activation scale, so an 8-bit
+output step is 1/255 of the range spanned by the centre, the radius and the log-variances together (several px);
+and the first convolution's input is the normalised image itself, whose min-max range one unusual calibration frame
+can stretch (with all 166 frames of a 40-episode paper-table6 render the held-out radius RMSE was 51 px, with 64 of
+them 4 px, with the first convolution in float32 3.8 px against fp32's 3.7). Its accuracy change is measured and
 reported. It runs in onnxruntime only (OpenCV DNN does not load every QDQ pattern).
 """
 
@@ -40,8 +45,19 @@ COARSE_OUTPUT_NAMES = ("coarse_mean_px", "coarse_log_var_px2")
 OPSET = 18
 PARITY_TOL = {"mean_px": 1e-3, "log_var_px2": 1e-3}
 #: Operators given int8 weights; BatchNorm follows a LeakyReLU here, so it cannot fold into a convolution and stays
-#: float. (The refinement's MatMuls, its Sobel gradient among them, are left float, see the module docstring.)
+#: float. (The refinement's MatMuls, its Sobel gradient among them, are left float, and so are the first convolution
+#: and the head, :func:`float_nodes`; see the module docstring.)
 QUANTIZED_OPS = ("Conv", "Gemm")
+
+
+def float_nodes(model_path) -> list[str]:
+    """The nodes of the ONNX model at ``model_path`` that the int8 model keeps in float32: the first convolution
+    (in graph order, which is topological) and every Gemm (the head)."""
+    import onnx
+
+    nodes = onnx.load(str(model_path)).graph.node
+    first_conv = [n.name for n in nodes if n.op_type == "Conv"][:1]
+    return first_conv + [n.name for n in nodes if n.op_type == "Gemm"]
 
 
 def export_onnx(model: MarsNet, path: Path) -> Path:
@@ -149,6 +165,7 @@ def quantize_int8(fp32_path: Path, int8_path: Path, calibration_images) -> Path:
                     activation_type=QuantType.QUInt8,
                     calibrate_method=CalibrationMethod.MinMax,
                     op_types_to_quantize=list(QUANTIZED_OPS),
+                    nodes_to_exclude=float_nodes(pre),
                 )
                 staged.rename(tmp)
             finally:
@@ -168,6 +185,7 @@ def export_run(
     say=print,
     grade_images=None,
     grade_labels_px=None,
+    grade_name: str = "validation",
 ) -> dict:
     """Export ``model`` into ``out_dir/model.onnx``, check the engines on ``val_images``, and (``quantize``) write
     ``out_dir/model-int8.onnx`` calibrated on ``train_images`` and graded against fp32 on ``grade_images`` with
@@ -216,13 +234,61 @@ def export_run(
             "bytes": int8.stat().st_size,
             "calibration_images": len(train_images),
             "graded_images": int(len(grade)),
+            "graded_on": grade_name,
             "val_rmse_px_fp32": rmse(fp32[0]),
             "val_rmse_px_int8": rmse(q[0]),
             "max_abs_diff_mean_px": float(np.abs(q[0] - fp32[0]).max()),
         }
         say(
-            f"int8 model {int8} ({info['int8']['bytes'] / 1e6:.2f} MB): RMSE x, y, r on {len(grade)} validation frames "
+            f"int8 model {int8} ({info['int8']['bytes'] / 1e6:.2f} MB): RMSE x, y, r on {len(grade)} {grade_name} "
+            "frames "
             f"{', '.join(f'{v:.2f}' for v in info['int8']['val_rmse_px_int8'])} px (fp32 "
             f"{', '.join(f'{v:.2f}' for v in info['int8']['val_rmse_px_fp32'])} px)"
         )
+    return info
+
+
+def export_checkpoint(checkpoint: Path, out_dir: Path, data_dirs, card_path=None, say=print) -> dict:
+    """Export a trained checkpoint (``model.pt``: its config carries the calibration) without training: write
+    ``out_dir/model.onnx``, ``model-int8.onnx`` (calibrated on every valid frame of ``data_dirs``, training-like
+    frames: graded there too, so in sample), ``model.pt`` (a copy, for the torch engine) and, from ``card_path``
+    (default: the card beside the checkpoint, ``model_card.json`` or ``<stem>.model_card.json``, if there is one),
+    ``model_card.json`` with its ``export`` section replaced. The parity check runs on 32 of those frames spread over
+    them. Returns the ``export`` section."""
+    import shutil
+
+    from .config import MarsNetConfig
+    from .data import load_samples
+    from .train import bias_frames, load_checkpoint
+
+    checkpoint, out_dir = Path(checkpoint), Path(out_dir)
+    state = load_checkpoint(checkpoint)
+    model = MarsNet(MarsNetConfig.from_json(state["config"]))
+    model.load_state_dict(state["model"])
+    model.eval()
+    samples = load_samples(list(data_dirs), expect_shape_px=tuple(model.config.input_shape_px))
+    parity = bias_frames(np.arange(len(samples.images)), 32)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    if checkpoint.resolve() != (out_dir / "model.pt").resolve():  # the torch engine's weights, beside model.onnx
+        shutil.copyfile(checkpoint, out_dir / "model.pt")
+    info = export_run(
+        model,
+        out_dir,
+        [samples.images[i] for i in parity],
+        samples.images,
+        samples.labels[parity],
+        say=say,
+        grade_images=samples.images,
+        grade_labels_px=samples.labels,
+        grade_name="calibration (in-sample)",
+    )
+    info["source_checkpoint"] = checkpoint.name
+    info["int8"]["calibration_dirs"] = [str(d) for d in data_dirs]
+    if card_path is None:
+        beside = [checkpoint.with_name("model_card.json"), checkpoint.with_name(checkpoint.stem + ".model_card.json")]
+        card_path = next((c for c in beside if c.is_file()), None)
+    if card_path is not None:
+        card = json.loads(Path(card_path).read_text())
+        card["export"] = info
+        (out_dir / "model_card.json").write_text(json.dumps(card, indent=2) + "\n")
     return info

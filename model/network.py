@@ -43,6 +43,7 @@ import torch
 from torch import nn
 
 from .config import MarsNetConfig
+from .refine import diag3, diag_embed3
 
 #: Block size (px) over which the black level is averaged before its minimum is taken (``estimate_black``).
 BLACK_BLOCK_PX = 16
@@ -114,6 +115,14 @@ class MarsNet(nn.Module):
             p = config.refine_pool
             floor = NOISE_FLOOR_DN / (p * config.scale_dn)  # 1 DN of white raw noise, pooled by p, normalised
             self.refiner = LimbRefiner(config.input_shape_px, config.intrinsics_px, config.bands_px, p, floor)
+            # The outputs' calibration (non-persistent: a checkpoint carries it in its config), set just below.
+            for name in (
+                "refine_log_var_offset",
+                "refine_output_floor",
+                "refine_output_arc",
+                "refine_output_arc_power",
+            ):
+                self.register_buffer(name, torch.zeros(3), persistent=False)
             self.set_refine_calibration(
                 config.refine_noise_scale, config.refine_floor_px2, config.refine_calibration_log_var, None
             )
@@ -145,8 +154,8 @@ class MarsNet(nn.Module):
         if self.refiner is None:
             return self.forward_prepared(self.prepare(raw_dn))
         pooled, coarse, coarse_lv = self._coarse(raw_dn)
-        mean, cov, _, _ = self.refiner(pooled, coarse, coarse_lv, self.calibrated_fit_covariance)
-        var = torch.clamp(torch.diagonal(cov, dim1=1, dim2=2), min=1e-8)
+        mean, cov, _, _ = self.refiner(pooled, coarse, coarse_lv, self.calibrated_fit_covariance, self.inv_scale)
+        var = torch.clamp(diag3(cov), min=1e-8)
         return mean, torch.log(var), coarse, coarse_lv
 
     def calibrated_fit_covariance(self, fit_cov: torch.Tensor, arc_cov: torch.Tensor) -> torch.Tensor:
@@ -154,10 +163,10 @@ class MarsNet(nn.Module):
         px^2 (``s^2 = exp(refine_calibration_log_var)``, ``v_arc`` the diagonal of the fit's arc covariance): what
         :meth:`LimbRefiner.combine` carries through the gain, so the calibration scales the fit's part of the
         refined covariance and never the coarse circle's."""
-        arc = torch.pow(torch.diagonal(arc_cov, dim1=1, dim2=2), self.refine_output_arc_power)
-        extra = torch.diag_embed(self.refine_output_floor + self.refine_output_arc * arc)
-        s2 = torch.exp(self.refine_log_var_offset)
-        return (fit_cov + extra) * torch.sqrt(s2)[:, None] * torch.sqrt(s2)[None, :]
+        arc = torch.pow(diag3(arc_cov), self.refine_output_arc_power)
+        extra = diag_embed3(self.refine_output_floor + self.refine_output_arc * arc)
+        s = torch.exp(0.5 * self.refine_log_var_offset)
+        return (fit_cov + extra) * (s[:, None] * s[None, :])
 
     def refine_evidence(self, raw_dn: torch.Tensor):
         """For calibrating the refinement: (coarse mean clamped as the refinement takes it, coarse log-variance, the
@@ -165,23 +174,24 @@ class MarsNet(nn.Module):
         arc covariance, the arc's centroid ``(B, 2)``)."""
         pooled, coarse, coarse_lv = self._coarse(raw_dn)
         coarse = self.refiner.plausible(coarse)
-        fit, stat, arc_cov, arc = self.refiner.arc_evidence(pooled, coarse)
+        fit, stat, arc_cov, arc = self.refiner.arc_evidence(pooled, coarse, self.inv_scale)
         cap = self.refiner.fit_covariance
         return coarse, coarse_lv, fit, cap(stat, calibrated=False), cap(arc_cov, calibrated=False), arc
 
     def _coarse(self, raw_dn: torch.Tensor):
         """Pooling commutes with the affine normalisation, so the image is pooled first, by the refinement's
-        factor, then on to the backbone's when it divides it: (pooled image, coarse mean, coarse log-variance)."""
+        factor, then on to the backbone's when it divides it, and normalised there: (the image pooled by the
+        refinement's factor, in raw DN: the refinement's gradient and noise level need no black level and take the
+        normalisation's scale on their few samples, :meth:`LimbRefiner.sample`; coarse mean, coarse log-variance)."""
         p, d = self.refiner.pool, self.config.downsample
         pooled_dn = nn.functional.avg_pool2d(raw_dn, p) if p > 1 else raw_dn
-        black = self.black_level(pooled_dn, p) if BLACK_BLOCK_PX % p == 0 else self.black_level(raw_dn)
-        pooled = self.normalise(pooled_dn, black)
         if d % p == 0:
-            x = nn.functional.avg_pool2d(pooled, d // p) if d > p else pooled
+            black = self.black_level(pooled_dn, p) if BLACK_BLOCK_PX % p == 0 else self.black_level(raw_dn)
+            x = self.normalise(nn.functional.avg_pool2d(pooled_dn, d // p) if d > p else pooled_dn, black)
         else:
             x = self.prepare(raw_dn)
         coarse, coarse_lv = self.forward_prepared(x)
-        return pooled, coarse, coarse_lv
+        return pooled_dn, coarse, coarse_lv
 
     def set_refine_calibration(
         self,
@@ -220,16 +230,10 @@ class MarsNet(nn.Module):
                 self.refiner.bias_coefficients.copy_(torch.tensor(bias))
             self.refiner.fit_noise_scale.fill_(float(noise_scale))
             self.refiner.fit_floor_px2.copy_(torch.tensor(floor))
-        if hasattr(self, "refine_log_var_offset"):
             self.refine_log_var_offset.copy_(torch.tensor(cal))
             self.refine_output_floor.copy_(torch.tensor(out_floor))
             self.refine_output_arc.copy_(torch.tensor(out_arc))
             self.refine_output_arc_power.copy_(torch.tensor(power))
-        else:
-            self.register_buffer("refine_log_var_offset", torch.tensor(cal), persistent=False)
-            self.register_buffer("refine_output_floor", torch.tensor(out_floor), persistent=False)
-            self.register_buffer("refine_output_arc", torch.tensor(out_arc), persistent=False)
-            self.register_buffer("refine_output_arc_power", torch.tensor(power), persistent=False)
 
     def set_calibration(self, calibration_log_var) -> None:
         """Replace the calibration offsets (natural log of the variance scale per output)."""

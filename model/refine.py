@@ -10,10 +10,12 @@ runs in onnxruntime and OpenCV DNN alike.
 resolution x = pool i + (pool - 1) / 2), is differentiated by fixed Sobel kernels at the picked pixels only (one gather
 of their 3 x 3 neighbourhoods; no gradient at the frame's border). The fit does not visit every pixel: ``RAYS`` rays
 from the coarse limb's centre, each sampled at one-pooled-pixel steps across +-(2 b_0) of the coarse limb, pick the
-pooled pixels nearest those points (about 4,400 pixels of the 65,000: ORT's cost here is per operator and per element,
-so the annulus is what makes the refinement affordable). The pixels' own coordinates enter the fit, so the rounding
-costs no accuracy, and the rays start from the limb centre and radius rounded to whole pooled pixels, so the picked set
-does not flicker with the last digits in which two engines' coarse circles differ. With the current circle's limb centre
+pooled pixels nearest those points (4,352 samples of the 65,536 pooled pixels: onnxruntime's cost here is per
+operator and per element, so the annulus is what makes the refinement affordable). The pixels' own coordinates
+enter the fit, so the rounding costs no accuracy, and the rays start from the limb centre and radius rounded to whole
+pooled pixels, so the picked set does not flicker with the last digits in which two engines' coarse circles differ.
+(The model pools the raw DN and takes the normalisation's scale on the gradient, whose kernels sum to zero, so the
+black level drops out: :meth:`LimbRefiner.sample`.) With the current circle's limb centre
 ``c_e`` and radius ``r_e`` (below), each picked pixel ``p`` gets the weight
 
     v(p) = relu(-g(p) . (p - c_e) - K sigma_g r_e) * exp(-d(p)^2 / (2 b_k^2)),
@@ -28,8 +30,7 @@ Gaussian gate of width ``b_k`` around the current limb (``d`` is the distance to
 r_e``), squared so that bright stretches of limb count more than faint ones (the fit is invariant to the weights' scale,
 so dividing by the largest only keeps float32 in range; the absolute evidence enters the covariance below): near the
 cusps Basilisk's zeroing of faint values (everything at or below 6 g DN) eats the outer half of a dim edge and pulls it
-inwards. Squaring cut the held-out error at phases up to 150 deg from 0.85 / 0.44 / 1.07 px RMSE (x / y / r) to 0.78 /
-0.47 / 0.86 px (before the bias correction, in a trial with 384 rays).
+inwards (squaring lowered the held-out error at phases up to 150 deg in a design trial of an earlier session).
 
 **The fit** (Christian and Robinson 2016, "Noniterative Horizon-Based Optical Navigation by Cholesky
 Factorization", JGCD 39(12); Christian 2021, IEEE Access 9). A sphere's limb seen through a pinhole is the cone of
@@ -57,26 +58,30 @@ spans ``f tan(theta +- rho)`` along the radial line, so its centre is ``a (1 + t
 (< 0.2 % here), far inside any gate.
 
 **Band schedule** ``b_k`` = (8, 4, 2.5) px, three unrolled iterations. The first gate must hold the coarse error's tail
-(the shipped backbone: RMSE 3-5 px, 99th percentile 9-16 px on held-out Table 6 frames): at ``b_0 = 8`` px an edge
-12 px away keeps ``exp(-1.1)`` of its weight, inside the sampled annulus of +-16 px. The last stays at the blurred
-edge's own width (Basilisk's box blur up to 5 px plus the Sobel and pooling support), since a gate narrower than the
-edge profile pulls the estimate towards the previous iterate instead of the profile's centre. The third iteration
-(8, 4, 2.5) against two, (8, 2.5), on the validation split (RMSE x / y / r, out of sample): 2.36 / 1.58 / 3.47
-against 2.42 / 1.63 / 3.58 px, for about 0.13 ms of onnxruntime CPU time (127 operators); earlier comparisons on
-held-out frames: wider first gates let more of a thin crescent's
-surroundings in ((10, 5, 2.5) px 2.40 / 1.44 / 3.02, (12, 6, 2.5) px 2.56 / 1.46 / 3.28). Thin crescents (phase
-above 150 deg) are what is left: started from the true circle the fit reaches 2.6 / 2.0 / 2.9 px on them, started
-from the backbone's (10 px or more off on 14 of 47) 4.3 / 2.6 / 6.2 px; a short, faint arc leaves the radius and the
-centre along its axis loosely determined. A pooling of 2 beat 4 (median errors 0.4-0.7 against 0.5-1.2 px) at a
-tenth of the cost of full resolution; 256 rays matched 384; 128 lost accuracy and 192 saved little (validation
-medians 0.45 / 0.21 / 0.43 and 0.41 / 0.17 / 0.34 px against 0.40 / 0.17 / 0.36 with 256).
+(the shipped backbone's coarse circle is several px off on held-out Table 6 frames, more on thin crescents: README,
+MarsNet): at ``b_0 = 8`` px an edge 12 px away keeps ``exp(-1.1)`` of its weight, inside the sampled annulus of +-16 px.
+The last stays at the blurred edge's own width (Basilisk's box blur up to 5 px plus the Sobel and pooling support),
+since a gate narrower than the edge profile pulls the estimate towards the previous iterate instead of the profile's
+centre. The schedule, the third iteration, the pooling (2 rather than 4 or none) and the number of rays (256 rather
+than 128, 192 or 384) were chosen by comparisons in earlier sessions, partly on the old held-out set (README,
+MarsNet: the fresh held-out set ``out/heldout-t6b`` was rendered after those choices). Thin crescents (phase above
+150 deg) are what is left: a short, faint arc leaves the radius and the centre along its axis loosely determined.
+
+**Graph cost.** onnxruntime's cost here is about a microsecond per operator plus a little per element, so the graph is
+written for few operators: everything that does not depend on an iteration's circle (each picked pixel's offset
+``(u, v)`` from the rays' origin, ``u^2 + v^2``, the normalised coordinates, ``h - 1``, the gradient and ``g . (u, v)``)
+is computed once (:class:`Annulus`), so an iteration's gate distance and inward gradient are each one ``(B, 1, 3)``
+row times fixed planes (:meth:`LimbRefiner.weights`) and its residual one more (:meth:`LimbRefiner.fit`); the
+circle's terms are computed once per iteration (:meth:`LimbRefiner.geometry`); diagonals, diagonal matrices and the
+3 x 3 adjugate are single strided slices, products and one gather (:func:`diag3`, :func:`inverse3`). The same
+arithmetic in fewer operators: the outputs agree with the previous graph's to about 1e-4 px (float32 rounding).
 
 **A learned bias correction** (:func:`bias_features`, 9 x 3 coefficients fitted by least squares on training
 frames, ``marsopnav.model.calibration.fit_bias_correction``): the fit's systematic error depends on which part of
 the limb is lit, which the arc's weighted centroid tells. The oblate limb against the spherical CAD label moves the
 fitted centre towards the Sun by up to ``a - b`` (0.5-0.8 px here) and shrinks the radius as much; faint cusps and
-crescents thinner than the blur move the edge with the arc's length. On held-out frames it halved the errors at
-phases up to 150 deg (RMSE 0.78 / 0.47 / 0.86 -> 0.54 / 0.25 / 0.56 px).
+crescents thinner than the blur move the edge with the arc's length. (Its effect on held-out frames was measured in an
+earlier session; the current errors are in the README, MarsNet.)
 
 **Covariance.** With the weights' sum ``S``, ``N_eff = S^2 / sum w^2`` (the effective number of pixels; times ``min(1, 2
 pi r / (pool RAYS))`` with ``r`` the CAD radius (within 0.2 % of ``r_e`` here), since on a limb shorter than ``RAYS``
@@ -104,6 +109,7 @@ normal matrix), edge width and noise (the residual)."""
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 import torch
@@ -149,6 +155,40 @@ EVIDENCE_POWER = 24
 #: The largest tan(off-axis angle) tan(angular radius) of a coarse circle the refinement takes (see
 #: :meth:`LimbRefiner.plausible`; 0.7: a disk 35 deg off-axis with a 45 deg angular radius, far beyond these frames).
 MAX_TAN_PRODUCT = 0.7
+
+
+class Geometry(NamedTuple):
+    """A CAD circle's terms (:meth:`LimbRefiner.geometry`), each ``(B, 2)`` or ``(B, 1)``: the normalised centre
+    ``a`` and ``t = tan(rho)``, the limb ellipse's centre (px) and radial semi-axis ``r_e`` (px), the cone's ``n_xy``
+    and ``n_z - 1``."""
+
+    a: torch.Tensor
+    t: torch.Tensor
+    limb_centre: torch.Tensor
+    limb_radius: torch.Tensor
+    n_xy: torch.Tensor
+    mz: torch.Tensor
+
+
+class Annulus(NamedTuple):
+    """The picked pixels of :meth:`LimbRefiner.sample`, planes over the ``K`` pixels: ``xy`` ``(B, 2, K)`` px,
+    ``uv1`` ``(B, 3, K)`` (the offset from the rays' origin ``origin`` ``(B, 2)`` px, and ones), ``uu`` ``(B, K)``
+    its squared length, ``xyn`` ``(B, 2, K)`` the normalised coordinates ``(x', y')`` and ``xyn1`` with ones,
+    ``hm1`` ``(B, K)`` ``h - 1 = |q| - 1``, the Sobel gradient ``g`` ``(B, 2, K)`` (zero outside the frame) and
+    ``g1`` with ones, ``gu`` ``(B, K)`` ``g . (u, v)``, and ``inside`` ``(B, K)`` 1 where the sample fell inside
+    the frame."""
+
+    xy: torch.Tensor
+    uv1: torch.Tensor
+    uu: torch.Tensor
+    xyn: torch.Tensor
+    xyn1: torch.Tensor
+    hm1: torch.Tensor
+    g: torch.Tensor
+    g1: torch.Tensor
+    gu: torch.Tensor
+    origin: torch.Tensor
+    inside: torch.Tensor
 
 
 class LimbRefiner(nn.Module):
@@ -215,21 +255,28 @@ class LimbRefiner(nn.Module):
     def limb_circle(self, circle: torch.Tensor):
         """CAD circle ``(B, 3)`` -> limb ellipse centre ``(B, 2)`` and radial semi-axis ``(B, 1)`` px (module
         docstring)."""
-        a, t = self.normalised(circle)
-        a2 = (a * a).sum(1, keepdim=True)
-        inv_den = 1.0 / (1.0 - a2 * t * t)
-        centre = self.intrinsics[2:] + self.intrinsics[:2] * a * ((1.0 + t * t) * inv_den)
-        return centre, self.intrinsics[0] * t * (1.0 + a2) * inv_den
+        return self.geometry(circle).limb_centre, self.geometry(circle).limb_radius
 
     def cone(self, circle: torch.Tensor):
         """CAD circle ``(B, 3)`` -> ``n = (a_x, a_y, 1) sqrt(1 + t^2) / |(a_x, a_y, 1)|`` as ``n_xy`` ``(B, 2)`` and
         ``n_z - 1`` ``(B, 1)``, with ``a`` ``(B, 2)`` and ``t`` ``(B, 1)``."""
+        geo = self.geometry(circle)
+        return geo.n_xy, geo.mz, geo.a, geo.t
+
+    def geometry(self, circle: torch.Tensor) -> Geometry:
+        """CAD circle ``(B, 3)`` -> its :class:`Geometry`: the normalised centre and ``tan(rho)``, the limb ellipse's
+        centre and radial semi-axis (module docstring), and the cone ``n`` (:meth:`cone`), from one set of shared
+        terms (each iteration needs them all)."""
         a, t = self.normalised(circle)
         a2 = (a * a).sum(1, keepdim=True)
         t2 = t * t
-        k = torch.sqrt((1.0 + t2) / (1.0 + a2))
+        inv_den = 1.0 / (1.0 - a2 * t2)
+        one_t2, one_a2 = 1.0 + t2, 1.0 + a2
+        centre = self.intrinsics[2:] + self.intrinsics[:2] * a * (one_t2 * inv_den)
+        k = torch.sqrt(one_t2 / one_a2)
         # k - 1 = (t^2 - |a|^2) / ((1 + |a|^2)(1 + k)), without the cancellation of k - 1 in float32.
-        return k * a, (t2 - a2) / ((1.0 + a2) * (1.0 + k)), a, t
+        mz = (t2 - a2) / (one_a2 * (1.0 + k))
+        return Geometry(a, t, centre, self.intrinsics[0] * t * one_a2 * inv_den, k * a, mz)
 
     def circle_from_cone(self, n_xy: torch.Tensor, mz: torch.Tensor):
         """(n_x, n_y) ``(B, 2)`` and ``n_z - 1`` ``(B, 1)`` -> CAD circle ``(B, 3)`` and ``tan^2 rho`` ``(B, 1)``."""
@@ -240,70 +287,105 @@ class LimbRefiner(nn.Module):
 
     # -- evidence -------------------------------------------------------------------------------------------------
 
-    def sample(self, pooled: torch.Tensor, circle: torch.Tensor):
+    def sample(self, pooled: torch.Tensor, circle: torch.Tensor, geo: Geometry | None = None, dn_scale=None) -> Annulus:
         """The annulus around the limb of ``circle`` in the normalised image pooled by ``pool`` ``(B, 1, H / p, W /
-        p)``: per picked pixel the planes (x, y, x', y', h - 1), each ``(B, K)``, its Sobel gradient (g_x, g_y) and a
-        mask ``(B, K)`` of the samples that fell inside the frame. (Planes rather than ``(B, K, 5)``: onnxruntime
-        reduces and broadcasts a short last axis slowly.)
+        p)`` (or in raw DN, with ``dn_scale`` the normalisation's factor: the Sobel kernels sum to zero, so the
+        black level drops out): the picked pixels' planes, Sobel gradient and frame mask (:class:`Annulus`); ``geo``:
+        the circle's :meth:`geometry` if already computed.
 
         The rays start from the limb centre and radius rounded to whole pooled pixels, so the picked pixels do not
         flicker with the last digits of the coarse circle (engines differ there by ~1e-4 px). The gradient is taken
         at the picked pixels only, from one gather of their 3 x 3 neighbourhoods (a convolution over the whole image
-        cost onnxruntime ten times as much); the pixels' coordinates are computed, not looked up.
+        cost onnxruntime ten times as much); the pixels' coordinates are computed, not looked up. Everything an
+        iteration needs that does not depend on its circle is computed here once, so that an iteration's weights and
+        its design are each one small matrix product over the picked pixels (:meth:`weights`, :meth:`fit`;
+        onnxruntime's cost is per operator, about a microsecond each, and per element).
         """
         p = self.pool
-        centre, re = self.limb_circle(circle)
-        centre = torch.round((centre - (p - 1) / 2.0) / p) * p + (p - 1) / 2.0
-        rad = torch.clamp(torch.round(re / p) * p, min=float(p))[:, :, None] + self.ray_offsets  # (B, 1, L)
-        pos = centre[:, :, None, None] + rad[:, None] * self.ray_dirs  # (B, 2, M, L)
+        geo = self.geometry(circle) if geo is None else geo
+        cidx = torch.round((geo.limb_centre - (p - 1) / 2.0) / p)
+        origin = cidx * p + (p - 1) / 2.0  # the rays' origin: the limb centre rounded to a pooled pixel's centre
+        rad = torch.clamp(torch.round(geo.limb_radius / p) * p, min=float(p))[:, :, None] + self.ray_offsets
+        pos = origin[:, :, None, None] + rad[:, None] * self.ray_dirs  # (B, 2, M, L)
         hv, wv = self.valid_shape
         ij = torch.round((pos - (p - 1) / 2.0) / p)  # pooled column, row
         lim = torch.tensor([wv * 1.0, hv * 1.0], dtype=pos.dtype, device=pos.device)[None, :, None, None]
         ijc = torch.minimum(torch.clamp(ij, min=1.0), lim)  # one pixel in from the border: a whole 3 x 3 patch
-        inside = (ijc == ij).all(1).to(pooled.dtype).flatten(1)
-        col, row = ijc[:, 0].flatten(1), ijc[:, 1].flatten(1)  # (B, K)
-        centre_idx = (row * (wv + 2) + col).to(torch.int64)
+        same = (ijc == ij).to(pooled.dtype).flatten(2)
+        inside = same[:, 0] * same[:, 1]  # (B, K) (a product: onnxruntime reduces a short axis slowly)
+        ijc = ijc.flatten(2)  # (B, 2, K) column, row
+        centre_idx = (ijc[:, 1] * (wv + 2) + ijc[:, 0]).to(torch.int64)
         idx = (centre_idx[:, None, :] + self.patch_offsets[None, :, None]).flatten(1)  # (B, 9 K)
         patch = torch.gather(pooled.flatten(1), 1, idx).reshape(idx.shape[0], 9, -1)
-        g = self.sobel @ patch  # (B, 2, K)
-        x, y = col * p + (p - 1) / 2.0, row * p + (p - 1) / 2.0
-        xn, yn = (x - self.intrinsics[2]) / self.intrinsics[0], (y - self.intrinsics[3]) / self.intrinsics[1]
-        s2 = xn * xn + yn * yn
-        # h - 1 = |q| - 1 as s / (1 + sqrt(1 + s)): sqrt(1 + s) - 1 loses digits in float32.
-        return (x, y, xn, yn, s2 / (1.0 + torch.sqrt(1.0 + s2))), g.unbind(1), inside
+        # Zero outside the frame, so that the inward gradient there is below the noise and gets no weight.
+        sobel = self.sobel if dn_scale is None else self.sobel * dn_scale  # (folded into a constant on export)
+        g = (sobel @ patch) * inside[:, None]  # (B, 2, K)
+        xy = ijc * p + (p - 1) / 2.0
+        uv = xy - origin[:, :, None]  # from the rays' origin: whole multiples of the pool, exact in float32
+        xyn = (xy - self.intrinsics[2:, None]) / self.intrinsics[:2, None]
+        s2 = _sum2(xyn * xyn)
+        ones = torch.ones_like(s2)[:, None]
+        return Annulus(
+            xy=xy,
+            uv1=torch.cat([uv, ones], 1),
+            uu=_sum2(uv * uv),
+            xyn=xyn,
+            xyn1=torch.cat([xyn, ones], 1),
+            # h - 1 = |q| - 1 as s / (1 + sqrt(1 + s)): sqrt(1 + s) - 1 loses digits in float32.
+            hm1=s2 / (1.0 + torch.sqrt(1.0 + s2)),
+            g=g,
+            g1=torch.cat([g, ones], 1),
+            gu=_sum2(g * uv),
+            origin=origin,
+            inside=inside,
+        )
 
-    def noise_level(self, pooled: torch.Tensor) -> torch.Tensor:
+    def noise_level(self, pooled: torch.Tensor, dn_scale=None) -> torch.Tensor:
         """The pooled image's pixel noise ``(B, 1)`` (normalised units): the smallest standard deviation over blocks
         of ``16 / pool`` pooled pixels (a block of sky or night side; the limb's and the surface's structure only
-        raise a block's), at least ``noise_floor`` (:data:`NOISE_FLOOR_DN` pooled)."""
+        raise a block's), at least ``noise_floor`` (:data:`NOISE_FLOOR_DN` pooled). ``pooled`` in raw DN with
+        ``dn_scale`` (:meth:`sample`): the blocks' means are then the black level's (one pooling for both), and a
+        sky block's DN^2 of 10^2 - 10^3 against its variance of ~1 loses about 1e-5 of the variance to rounding."""
         k = max(1, 16 // self.pool)
         mean = nn.functional.avg_pool2d(pooled, k)
-        var = nn.functional.avg_pool2d(pooled * pooled, k) - mean * mean
-        return torch.sqrt(torch.clamp(var.amin((2, 3)), min=0.0) + self.noise_floor * self.noise_floor)
+        var = torch.clamp((nn.functional.avg_pool2d(pooled * pooled, k) - mean * mean).amin((2, 3)), min=0.0)
+        if dn_scale is not None:
+            var = var * (dn_scale * dn_scale)
+        return torch.sqrt(var + self.noise_floor * self.noise_floor)
 
-    def weights(self, table, g, inside, circle, band_px: float, noise: torch.Tensor):
-        """Edge weights ``(B, K)`` around the limb of ``circle`` with a gate of ``band_px``, and the edge evidence
-        ``(B, 1)`` (:data:`EVIDENCE_RAYS`), given the pooled image's pixel noise ``(B, 1)``
-        (:meth:`noise_level`)."""
-        centre, re = self.limb_circle(circle)
-        dx = table[0] - centre[:, 0:1]
-        dy = table[1] - centre[:, 1:2]
+    def weights(self, ann: Annulus, geo: Geometry, band_px: float, noise: torch.Tensor, evidence: bool = False):
+        """Edge weights ``(B, K)`` around the limb of the circle of ``geo`` (its :meth:`geometry`) with a gate of
+        ``band_px``, and (``evidence``; else None) the edge evidence ``(B, 1)`` (:data:`EVIDENCE_RAYS`), given the
+        annulus (:meth:`sample`) and the pooled image's pixel noise ``(B, 1)`` (:meth:`noise_level`).
+
+        With ``d`` the limb centre from the rays' origin and ``(u, v)`` a pixel's offset from it, ``|p - c_e|^2 -
+        r_e^2 = u^2 + v^2 - 2 d . (u, v) + |d|^2 - r_e^2`` and ``-g . (p - c_e) = -g . (u, v) + g . d``: each one
+        product of a ``(B, 1, 3)`` row with the annulus' fixed planes."""
+        re = geo.limb_radius
+        d = geo.limb_centre - ann.origin
+        r2 = re * re
+        coef_d = torch.cat([-2.0 * d, (d * d).sum(1, keepdim=True) - r2], 1)[:, None]  # (B, 1, 3)
+        dsq = (coef_d @ ann.uv1)[:, 0] + ann.uu  # |p - c_e|^2 - r_e^2
         # The inward component above NOISE_SIGMAS times its noise (the projection on p - c_e carries |p - c_e| ~ r_e).
-        inward = torch.relu(-(g[0] * dx + g[1] * dy) - (NOISE_SIGMAS * SOBEL_NOISE_GAIN) * noise * re)
-        dist = (dx * dx + dy * dy - re * re) * (0.5 / re)
-        w = inward * torch.exp(dist * dist * (-0.5 / band_px**2)) * inside
-        rays = self.ray_dirs.shape[2]
-        dup = torch.clamp(re * (2.0 * math.pi / (self.pool * rays)), max=1.0)
-        per_ray = (w / re).reshape(w.shape[0], rays, -1).sum(2)
-        evidence = torch.clamp(per_ray * (1.0 / RAY_CONTRAST), max=1.0).sum(1, keepdim=True) * dup
+        coef_g = torch.cat([d, (-NOISE_SIGMAS * SOBEL_NOISE_GAIN) * noise * re], 1)[:, None]
+        inward = torch.relu((coef_g @ ann.g1)[:, 0] - ann.gu)
+        # The gate exp(-dist^2 / (2 b^2)) with dist = (|p - c_e|^2 - r_e^2) / (2 r_e).
+        w = inward * torch.exp(dsq * dsq * ((-0.125 / band_px**2) / r2))
+        strength = None
+        if evidence:
+            rays = self.ray_dirs.shape[2]
+            dup = torch.clamp(re * (2.0 * math.pi / (self.pool * rays)), max=1.0)
+            per_ray = w.reshape(w.shape[0], rays, -1).sum(2) / (re * RAY_CONTRAST)
+            strength = torch.clamp(per_ray, max=1.0).sum(1, keepdim=True) * dup
         # Squared, relative to the frame's strongest edge: a dim stretch of limb (towards the cusps, where Basilisk's
         # zeroing of faint values eats the edge's outer half) counts less than a bright one.
-        return w * w / (w.amax(1, keepdim=True) + EPS_WEIGHT), evidence
+        return w * w / (w.amax(1, keepdim=True) + EPS_WEIGHT), strength
 
     # -- the fit --------------------------------------------------------------------------------------------------
 
-    def fit(self, table, w, circle, step_limit_px: float, terms: bool = False, evidence=None):
-        """One horizon fit about ``circle`` ``(B, 3)`` with weights ``w`` ``(B, K)`` -> the new circle ``(B, 3)``.
+    def fit(self, ann: Annulus, w, circle, geo: Geometry, step_limit_px: float, terms: bool = False, evidence=None):
+        """One horizon fit about ``circle`` ``(B, 3)`` (its :meth:`geometry` ``geo``) with weights ``w`` ``(B, K)``
+        on the annulus ``ann`` -> the new circle ``(B, 3)``.
 
         With ``terms``, also its statistical covariance ``(B, 3, 3)`` px^2 (before the error model; plus
         ``(EVIDENCE_RAYS / evidence)^EVIDENCE_POWER NO_EVIDENCE_VARIANCE_PX2`` on the diagonal, ``evidence``
@@ -311,15 +393,14 @@ class LimbRefiner(nn.Module):
         covariance ``(B, 3, 3)`` px^2 per px^2 of an edge error common to the arc, and the arc's weighted centroid
         ``(B, 2)``.
         """
-        n_xy, mz, a, t0 = self.cone(circle)
+        a, t0, n_xy, mz = geo.a, geo.t, geo.n_xy, geo.mz
         # Design (xi, eta) and residual e = h - n0 . q per pixel, their weighted means, then the central moments
         # about those means (two passes: a short arc lies far from the circle's centre, where the moments about the
         # centre cancel to the arc's small spread and lose three digits of float32).
         inv_t = 1.0 / t0
-        xi = (table[2] - a[:, 0:1]) * inv_t
-        eta = (table[3] - a[:, 1:2]) * inv_t
-        e = table[4] - table[2] * n_xy[:, 0:1] - table[3] * n_xy[:, 1:2] - mz
-        f = torch.stack([xi, eta, e], 1)  # (B, 3, K)
+        design = (ann.xyn - a[:, :, None]) * inv_t[:, :, None]  # (B, 2, K): xi, eta
+        e = (torch.cat([-n_xy, -mz], 1)[:, None] @ ann.xyn1)[:, 0] + ann.hm1
+        f = torch.cat([design, e[:, None]], 1)  # (B, 3, K)
         sw = w.sum(1, keepdim=True)
         s = torch.clamp(sw, min=EPS_WEIGHT)
         wn = (w / s)[:, :, None]  # (B, K, 1)
@@ -378,7 +459,7 @@ class LimbRefiner(nn.Module):
         # Weak evidence: an isotropic variance (E_0 / E)^24 NO_EVIDENCE_VARIANCE_PX2 added (isotropic, since without
         # evidence no direction is known: scaling the fit's own covariance kept one direction of a few hot pixels'
         # or a noise frame's near-degenerate covariance, correlations 0.97 and more, tight).
-        stat = stat + torch.diag_embed((excess * NO_EVIDENCE_VARIANCE_PX2).expand(-1, 3))
+        stat = stat + diag_embed3((excess * NO_EVIDENCE_VARIANCE_PX2).expand(-1, 3))
         # The same geometry for an edge error of 1 px common to the whole arc (N_eff = 1, no residual): how much a
         # systematic error of the limb (a crescent thinner than the blur, a faint cusp) moves this circle; short arcs
         # amplify it. Its diagonal enters the outputs' calibration.
@@ -386,26 +467,31 @@ class LimbRefiner(nn.Module):
         arc_cov = cov_u * ja[:, :, None] * ja[:, None, :]
         return new, stat, arc_cov, mean
 
-    def evidence(self, pooled: torch.Tensor, coarse: torch.Tensor):
+    def evidence(self, pooled: torch.Tensor, coarse: torch.Tensor, dn_scale=None):
         """The unrolled fits from ``coarse`` (a circle :meth:`plausible` has clamped): (the fit's circle ``(B, 3)``
         after the bias correction, its statistical and arc covariances ``(B, 3, 3)``, see :meth:`fit`)."""
-        circle, stat, arc_cov, arc = self.arc_evidence(pooled, coarse)
+        circle, stat, arc_cov, arc = self.arc_evidence(pooled, coarse, dn_scale)
         return circle - bias_features(arc) @ self.bias_coefficients, stat, arc_cov
 
-    def arc_evidence(self, pooled: torch.Tensor, coarse: torch.Tensor):
+    def arc_evidence(self, pooled: torch.Tensor, coarse: torch.Tensor, dn_scale=None):
         """As :meth:`evidence` without the bias correction, plus the arc's weighted centroid ``(B, 2)``
         (relative to the circle's centre, in radii) from which the correction is fitted."""
-        table, g, inside = self.sample(pooled, coarse)
-        noise = self.noise_level(pooled)
+        geo = self.geometry(coarse)
+        ann = self.sample(pooled, coarse, geo, dn_scale)
+        noise = self.noise_level(pooled, dn_scale)
         circle = coarse
         for band in self.bands_px[:-1]:
-            circle = self.fit(table, self.weights(table, g, inside, circle, band, noise)[0], circle, 2.0 * band)
+            circle = self.fit(ann, self.weights(ann, geo, band, noise)[0], circle, geo, 2.0 * band)
+            geo = self.geometry(circle)
         band = self.bands_px[-1]
-        w, evidence = self.weights(table, g, inside, circle, band, noise)
-        return self.fit(table, w, circle, 2.0 * band, terms=True, evidence=evidence)
+        w, evidence = self.weights(ann, geo, band, noise, evidence=True)
+        return self.fit(ann, w, circle, geo, 2.0 * band, terms=True, evidence=evidence)
 
-    def forward(self, pooled: torch.Tensor, coarse: torch.Tensor, coarse_log_var: torch.Tensor, output_terms=None):
-        """Normalised image pooled by ``pool`` ``(B, 1, H / p, W / p)``, coarse circle ``(B, 3)`` px and its
+    def forward(
+        self, pooled: torch.Tensor, coarse: torch.Tensor, coarse_log_var: torch.Tensor, output_terms=None, dn_scale=None
+    ):
+        """Normalised image pooled by ``pool`` ``(B, 1, H / p, W / p)`` (or raw DN with ``dn_scale``, see
+        :meth:`sample`), coarse circle ``(B, 3)`` px and its
         log-variance ``(B, 3)`` -> (refined circle ``(B, 3)`` px, its covariance ``(B, 3, 3)`` px^2, the fit's own
         circle ``(B, 3)``, the fit's arc covariance ``(B, 3, 3)`` px^2 per px^2, see :meth:`fit`).
 
@@ -413,7 +499,7 @@ class LimbRefiner(nn.Module):
         :meth:`marsopnav.model.network.MarsNet.calibrated_fit_covariance`) enters :meth:`combine`'s covariance; None:
         the fit's covariance as it is."""
         coarse = self.plausible(coarse)
-        circle, stat, arc_cov = self.evidence(pooled, coarse)
+        circle, stat, arc_cov = self.evidence(pooled, coarse, dn_scale)
         fit_cov = self.fit_covariance(stat)
         arc_cov = self.fit_covariance(arc_cov, calibrated=False)
         honest = fit_cov if output_terms is None else output_terms(fit_cov, arc_cov)
@@ -426,7 +512,7 @@ class LimbRefiner(nn.Module):
         diagonal congruence (which keeps it positive semi-definite): a frame without evidence leaves the coarse circle
         standing alone."""
         cov = self.fit_noise_scale * stat + torch.diag(self.fit_floor_px2) if calibrated else stat
-        c = torch.sqrt(torch.clamp(MAX_FIT_VARIANCE_PX2 / torch.diagonal(cov, dim1=1, dim2=2), max=1.0))
+        c = torch.sqrt(torch.clamp(MAX_FIT_VARIANCE_PX2 / diag3(cov), max=1.0))
         return cov * c[:, :, None] * c[:, None, :]
 
     @staticmethod
@@ -437,12 +523,12 @@ class LimbRefiner(nn.Module):
         ``(I - G) D (I - G)^T + G S' G^T`` with ``S'`` the fit's calibrated covariance ``honest_cov`` (default
         ``S``): Joseph's form is the covariance of the combined circle for any gain, so the calibration of the fit
         (``S'``) never touches the coarse part, and a frame whose fit carries nothing returns the coarse sigmas."""
-        d = torch.diag_embed(torch.exp(torch.clamp(coarse_log_var, -20.0, 20.0)))
-        gain = d @ inverse3(d + fit_cov)
+        d = torch.exp(torch.clamp(coarse_log_var, -20.0, 20.0))  # (B, 3): D's diagonal
+        gain = d[:, :, None] * inverse3(fit_cov + diag_embed3(d))
         mean = coarse + (gain @ (fit - coarse)[:, :, None])[:, :, 0]
         rest = torch.eye(3, dtype=d.dtype, device=d.device) - gain
         honest = fit_cov if honest_cov is None else honest_cov
-        return mean, rest @ d @ rest.transpose(1, 2) + gain @ honest @ gain.transpose(1, 2)
+        return mean, (rest * d[:, None, :]) @ rest.transpose(1, 2) + gain @ honest @ gain.transpose(1, 2)
 
 
 #: Features of the learned bias correction, see :func:`bias_features`.
@@ -466,22 +552,46 @@ def bias_features(arc):
     return lib.concatenate([cx * 0 + 1, cx, cy, cx * l2, cy * l2, cx * cx - cy * cy, 2 * cx * cy, l2, l2 * l2], 1)
 
 
+def _sum2(t: torch.Tensor) -> torch.Tensor:
+    """``(B, 2, K)`` -> the sum of its two planes ``(B, K)`` (onnxruntime's ReduceSum over a short inner axis costs
+    several elementwise operators)."""
+    a, b = t.unbind(1)
+    return a + b
+
+
+def diag3(m: torch.Tensor) -> torch.Tensor:
+    """The diagonals ``(B, 3)`` of ``(B, 3, 3)`` matrices (one strided slice of the flattened matrices: fewer graph
+    operators than ``torch.diagonal``'s export)."""
+    return m.flatten(1)[:, ::4]
+
+
+def diag_embed3(v: torch.Tensor) -> torch.Tensor:
+    """``(B, 3)`` -> the diagonal matrices ``(B, 3, 3)``."""
+    return v[:, :, None] * torch.eye(3, dtype=v.dtype, device=v.device)
+
+
+#: For the flattened symmetric 3 x 3 matrix ``a``: the cofactor ``C_ij = a[p] a[q] - a[r] a[s]`` with ``(p, q, r, s)``
+#: the flat indices of ``a_{i+1, j+1}``, ``a_{i+2, j+2}``, ``a_{i+1, j+2}``, ``a_{i+2, j+1}`` (indices mod 3), as
+#: four rows of nine: all nine cofactors from one gather.
+_COFACTOR_INDEX = torch.tensor(
+    [
+        [3 * ((i + di) % 3) + (j + dj) % 3 for i in range(3) for j in range(3)]
+        for di, dj in ((1, 1), (2, 2), (1, 2), (2, 1))
+    ]
+).flatten()
+
+
 def inverse3(a: torch.Tensor) -> torch.Tensor:
     """Inverse of symmetric positive definite ``(B, 3, 3)`` matrices by the adjugate (ONNX has no Inverse op), after
     scaling to a unit diagonal (Jacobi), which keeps float32 accurate for the badly scaled sums met here."""
-    r = torch.rsqrt(torch.clamp(torch.diagonal(a, dim1=1, dim2=2), min=1e-30))  # (B, 3)
+    r = torch.rsqrt(torch.clamp(diag3(a), min=1e-30))  # (B, 3)
     rr = r[:, :, None] * r[:, None, :]
     return _adjugate_inverse(a * rr) * rr
 
 
 def _adjugate_inverse(a: torch.Tensor) -> torch.Tensor:
-    a00, a01, a02, _, a11, a12, _, _, a22 = a.flatten(1).split(1, dim=1)
-    c00 = a11 * a22 - a12 * a12
-    c01 = a02 * a12 - a01 * a22
-    c02 = a01 * a12 - a02 * a11
-    c11 = a00 * a22 - a02 * a02
-    c12 = a01 * a02 - a00 * a12
-    c22 = a00 * a11 - a01 * a01
-    det = a00 * c00 + a01 * c01 + a02 * c02
-    adj = torch.cat([c00, c01, c02, c01, c11, c12, c02, c12, c22], 1) / det
-    return adj.reshape(-1, 3, 3)
+    flat = a.flatten(1)
+    p, q, r, t = flat[:, _COFACTOR_INDEX.to(a.device)].reshape(-1, 4, 9).unbind(1)
+    cof = p * q - r * t  # (B, 9): the cofactors, which for a symmetric matrix are its adjugate
+    det = (flat[:, :3] * cof[:, :3]).sum(1, keepdim=True)
+    return (cof / det).reshape(-1, 3, 3)

@@ -230,6 +230,28 @@ def test_run_directory_and_three_engines_agree(run, tiny):
     assert np.array_equal(to_grey(rgb), samples.images[0].astype(np.float32))
 
 
+def test_export_model_writes_the_same_model_from_a_checkpoint(run, tiny, tmp_path):
+    """``export-model`` turns a run's ``model.pt`` into the same ONNX model without training (its config carries the
+    calibration), checks the three engines, writes the int8 model graded on every valid frame of ``--data``, and
+    copies the run's card with the new export section."""
+    from marsopnav.model import load_predictor
+
+    out = tmp_path / "exported"
+    code, _, err = invoke("export-model", run / "model.pt", "--out", out, "--data", tiny)
+    assert code == 0, err[-3000:]
+    for name in ("model.onnx", "model-int8.onnx", "model.pt", "model_card.json"):
+        assert (out / name).is_file(), name
+    card = json.loads((out / "model_card.json").read_text())
+    assert card["export"]["parity"]["ok"] and card["export"]["source_checkpoint"] == "model.pt"
+    assert card["export"]["int8"]["graded_images"] == len(load_samples([tiny]).labels)
+    assert card["split"] == json.loads((run / "model_card.json").read_text())["split"]
+    x = np.stack(load_samples([tiny]).images[:8]).astype(np.float32)[:, None]
+    a = load_predictor(run / "model.onnx").predict_raw(x)
+    b = load_predictor(out / "model.onnx").predict_raw(x)
+    np.testing.assert_allclose(b[0], a[0], atol=PARITY_PX)
+    np.testing.assert_allclose(b[1], a[1], atol=PARITY_PX)
+
+
 def test_predict_and_evaluate_commands(run, tiny, tmp_path):
     import cv2
     import pyarrow.parquet as pq

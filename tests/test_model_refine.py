@@ -47,14 +47,25 @@ def test_the_gradient_at_the_picked_pixels_is_the_sobel_of_the_pooled_image():
     (x = 2 i + 0.5 at pool 2) with x' = (x - c_x) / f_x."""
     ref = LimbRefiner((SIZE_PX, SIZE_PX), INTRINSICS, (8.0, 2.5), 2)
     pooled = pooled_tensor(disk_image((60.3, 66.8), 30.0, 0.05))
-    table, g, inside = ref.sample(pooled, torch.tensor([[61.0, 66.0, 31.0]]))
+    ann = ref.sample(pooled, torch.tensor([[61.0, 66.0, 31.0]]))
     sobel = torch.tensor([[-1.0, 0.0, 1.0], [-2.0, 0.0, 2.0], [-1.0, 0.0, 1.0]]) / 8.0
     full = torch.nn.functional.conv2d(pooled, torch.stack([sobel, sobel.T])[:, None], padding=1)[0]
-    col = ((table[0] - 0.5) / 2).round().long()[0]
-    row = ((table[1] - 0.5) / 2).round().long()[0]
-    np.testing.assert_allclose(g[0][0].numpy(), full[0, row, col].numpy(), atol=1e-6)
-    np.testing.assert_allclose(g[1][0].numpy(), full[1, row, col].numpy(), atol=1e-6)
-    np.testing.assert_allclose(table[2][0].numpy(), ((table[0][0] - 63.5) / FOCAL_PX).numpy(), rtol=1e-6)
+    col = ((ann.xy[0, 0] - 0.5) / 2).round().long()
+    row = ((ann.xy[0, 1] - 0.5) / 2).round().long()
+    np.testing.assert_allclose(ann.g[0, 0].numpy(), full[0, row, col].numpy(), atol=1e-6)
+    np.testing.assert_allclose(ann.g[0, 1].numpy(), full[1, row, col].numpy(), atol=1e-6)
+    np.testing.assert_allclose(ann.xyn[0, 0].numpy(), ((ann.xy[0, 0] - 63.5) / FOCAL_PX).numpy(), rtol=1e-6)
+    # The planes the iterations read: offsets from the rays' origin, their squared length, g . (u, v), h - 1.
+    uv = ann.uv1[0, :2]
+    np.testing.assert_array_equal((ann.xy[0] - ann.origin[0][:, None]).numpy(), uv.numpy())
+    np.testing.assert_allclose(ann.uu[0].numpy(), (uv * uv).sum(0).numpy(), rtol=1e-6)
+    np.testing.assert_allclose(ann.gu[0].numpy(), (ann.g[0] * uv).sum(0).numpy(), rtol=1e-5, atol=1e-7)
+    h = torch.sqrt(1.0 + (ann.xyn[0].double() ** 2).sum(0))
+    np.testing.assert_allclose(ann.hm1[0].numpy(), (h - 1.0).numpy(), rtol=1e-5)
+    # Raw DN with the normalisation's scale gives the same gradient (the Sobel kernels sum to zero: no black level).
+    raw = ref.sample(pooled * 240.0 + 15.0, torch.tensor([[61.0, 66.0, 31.0]]), dn_scale=torch.tensor(1.0 / 240.0))
+    np.testing.assert_allclose(raw.g.numpy(), ann.g.numpy(), atol=1e-6)
+    inside = ann.inside
     assert inside.min() == 1.0  # the whole annulus lies inside this frame
 
 
