@@ -6,7 +6,8 @@ same medium), the default Hapke law without a map, the Johnson V response, seen 
 
 * view A, the whole disk (128 x 128 px, 40 deg): the disk-integrated flux ``sum L Omega`` (haze annulus included);
 * view B, zoomed on the sunward limb (64 x 64 px, about 5 km per pixel): the limb profile, the radiance averaged
-  in 1-pixel bins of distance to the limb (the label conic), from 100 km inside to 60 km outside.
+  in 1-pixel bins of its pixel centre's angular distance to the limb (the same distance the Monte Carlo bins its
+  rays by), from 100 km inside to 60 km outside; graded over the bins above 10 % of the reference's peak.
 
 Two references: ``model = "volumetric"`` (Mitsuba's path tracer) with ``max_depth`` 32 (every order that matters)
 at many samples, its Monte-Carlo error estimated from two renders of different seeds (flux) and from the spread
@@ -89,16 +90,36 @@ def _flux(frame, data: dict) -> float:
     return float(np.sum(frame.radiance_w_per_m2_sr.astype(np.float64) * intr.pixel_solid_angle_sr()))
 
 
+def _limb_view_directions(xy_px: np.ndarray) -> np.ndarray:
+    """Unit directions ``(N, 3)`` of view B's rays through image points ``xy_px`` ``(N, 2)`` (pixels from the image
+    centre, x right, y down): the camera of :func:`_config`'s limb view, 64 px over 1.52 deg about the limb point."""
+    cam = np.array([RANGE_KM, 0.0, 0.0])
+    limb = np.array([R_KM**2 / RANGE_KM, R_KM * np.sqrt(1 - (R_KM / RANGE_KM) ** 2), 0.0])
+    fwd = (limb - cam) / np.linalg.norm(limb - cam)
+    right = np.cross(fwd, [0.0, 0.0, 1.0])
+    right /= np.linalg.norm(right)
+    down = np.cross(fwd, right)
+    tan_px = np.tan(np.radians(1.52) / 2) / 32.0
+    v = fwd + (xy_px[:, :1] * tan_px) * right + (xy_px[:, 1:] * tan_px) * down
+    return v / np.linalg.norm(v, axis=1, keepdims=True)
+
+
+def _limb_distance_of(directions: np.ndarray) -> np.ndarray:
+    """Distance (km, positive outside) from the limb of the sphere, at the limb's range, of view B's rays: their
+    angle from the direction to the centre minus the limb's angular radius, times the range to the limb."""
+    angle = np.arccos(np.clip(directions @ np.array([-1.0, 0.0, 0.0]), -1.0, 1.0))
+    return (angle - np.arcsin(R_KM / RANGE_KM)) * np.sqrt(RANGE_KM**2 - R_KM**2)
+
+
 def _limb_distance_km(frame) -> np.ndarray:
-    """Signed distance of each pixel centre to the limb conic (km at the limb, positive outside)."""
-    conic = np.asarray(frame.labels["conic_px"], dtype=float)
+    """Signed distance of each pixel centre of view B to the limb (km at the limb, positive outside), exactly as the
+    Monte-Carlo reference bins its rays (:func:`_limb_distance_of`). (The label conic's ``value / gradient``, used
+    before, is only first order in the distance: it put a pixel 50 km out 0.33 km too low, 60 km out 0.47 km, which
+    darkened the profile's steep outer bins by 3-5 % against the reference.)"""
     h, w = frame.radiance_w_per_m2_sr.shape
     ys, xs = np.mgrid[0:h, 0:w]
-    u = np.stack([xs, ys, np.ones_like(xs)], -1).astype(float)
-    val = np.einsum("...i,ij,...j->...", u, conic, u)
-    grad = np.linalg.norm(2 * np.einsum("...i,ij->...j", u, conic)[..., :2], axis=-1)
-    km_per_px = np.sqrt(RANGE_KM**2 - R_KM**2) * np.radians(1.52) / w
-    return val / grad * km_per_px
+    xy = np.stack([xs.ravel() + 0.5 - w / 2, ys.ravel() + 0.5 - h / 2], axis=1).astype(float)
+    return _limb_distance_of(_limb_view_directions(xy)).reshape(h, w)
 
 
 def _profile(frame, edges_km: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -152,21 +173,9 @@ def mc_reference(tau: float, shell_name: str, n_disk: int, n_limb: int, edges_km
     # View B: the camera of _config's limb view (64 px over 1.52 deg about the limb point).
     _, _, law, albedo, _, _ = _mc_setup(tau, SHELLS[shell_name], n_limb, rng)
     cam = np.array([RANGE_KM, 0.0, 0.0])
-    limb = np.array([R_KM**2 / RANGE_KM, R_KM * np.sqrt(1 - (R_KM / RANGE_KM) ** 2), 0.0])
-    fwd = (limb - cam) / np.linalg.norm(limb - cam)
-    right = np.cross(fwd, [0.0, 0.0, 1.0])
-    right /= np.linalg.norm(right)
-    down = np.cross(fwd, right)
-    tan_px = np.tan(np.radians(1.52) / 2) / 32.0
     centre = rng.uniform(-32.0, 32.0, (n_limb, 2))
-
-    def ray(xy):
-        v = fwd + (xy[:, :1] * tan_px) * right + (xy[:, 1:] * tan_px) * down
-        return v / np.linalg.norm(v, axis=1, keepdims=True)
-
-    d = ray(centre + rng.uniform(-0.5, 0.5, (n_limb, 2)))
-    angle = np.arccos(np.clip(ray(centre) @ (-cam / RANGE_KM), -1.0, 1.0))
-    dist_km = (angle - np.arcsin(R_KM / RANGE_KM)) * np.sqrt(RANGE_KM**2 - R_KM**2)
+    d = _limb_view_directions(centre + rng.uniform(-0.5, 0.5, (n_limb, 2)))
+    dist_km = _limb_distance_of(_limb_view_directions(centre))
     radiance = mc.trace(medium, law, albedo, np.tile(cam, (n_limb, 1)), d, sun, rng).radiance * e_band
     k = np.digitize(dist_km, edges_km) - 1
     inside = (k >= 0) & (k < len(edges_km) - 1)

@@ -28,14 +28,17 @@ with ``rho`` the surface's BRDF (sr^-1) and ``mu0``, ``mu`` its cosines of incid
 * ``P`` the Henyey-Greenstein phase function (:func:`henyey_greenstein`) of the scattering angle, ``cos = s . d``.
 * ``Psi(h, mu_s, mu_v, phi)``, sr^-1: the radiance scattered a second time and more per unit (diffuse) scattering
   coefficient towards the camera (``mu_v`` the cosine of the direction towards it, ``phi`` its azimuth from the Sun
-  about the local vertical), after Hillaire (2020, "A Scalable and Production Ready Sky and Atmosphere Rendering
-  Technique", Computer Graphics Forum 39(4), 13-22), with the second order resolved in direction: at each point the
-  once-scattered light ``L_1`` (the Sun's light with the truncated phase function, and the ground, a Lambert surface
-  of the tables' ``ground_albedo`` lit by the attenuated Sun and by the sky) is scattered towards the camera with
-  the truncated phase function, and the higher orders are summed as Hillaire's geometric series of isotropic
-  scatterings ``L_2 f_ms / (1 - f_ms)``, with ``f_ms`` the fraction of isotropically scattered light scattered
-  again on its way out (:func:`diffuse_source_table`). The ground's light and the sky's are coupled by one step of
-  their fixed point and the geometric series of its ratio (:func:`haze_tables`).
+  about the local vertical), resolved in direction (:func:`diffuse_source_table`): at each point the once-scattered
+  light ``L_1`` (the Sun's light with the truncated phase function, and the ground, a Lambert surface of the
+  tables' ``ground_albedo`` lit by the attenuated Sun and by the sky) plus the light of the higher orders ``L_m``
+  (the mean source of the second and higher orders at every point, Hillaire's geometric series of isotropic
+  scatterings: Hillaire 2020, "A Scalable and Production Ready Sky and Atmosphere Rendering Technique", Computer
+  Graphics Forum 39(4), 13-22; carried along each direction to the point) is scattered towards the camera with the
+  truncated phase function, and a forward-lobe correction replaces the delta scaling's assumption that the light
+  of the forward peak stays in its beam by the exact phase function's lobe over that field (in the spirit of
+  Nakajima and Tanaka's IMS correction, 1988): it matters where a ray grazes the haze, whose neighbours above see
+  space and below the planet. The ground's light and the sky's are coupled by one step of their fixed point and
+  the geometric series of its ratio (:func:`haze_tables`).
 * ``E_sky(mu0)`` the diffuse sky irradiance on the ground (the truncated single scattering and ``Psi`` integrated
   over the upper hemisphere, :func:`sky_irradiance_table`), which lights the surface as an isotropic sky; ``A_h(mu)``
   is the surface's directional-hemispherical albedo towards the camera (for the renderer: one cosine-weighted BSDF
@@ -46,9 +49,12 @@ The approximations are checked against the Monte-Carlo solution of the same prob
 made the haze over a dark ground 8-10 % too bright and the light the ground sends through it 7-26 % too dark
 (phase 60 deg, tau 0.3 / 0.9); resolving its direction, lighting the ground of ``Psi`` by the sky too and giving it
 the band's albedo (:func:`band_ground_albedo`) brought ``bench/haze.py``'s disk flux within 2.1 % of the
-Monte-Carlo reference. What is left: the isotropic higher orders, the delta scaling of the camera's slant path
-at the limb (the forward peak leaves a grazing ray rather than staying in it), the isotropic sky on the surface;
-``bench/haze.py`` and the README give the numbers.
+Monte-Carlo reference. Along the limb the delta-scaled source then made the haze up to 19 % too bright at the limb
+and 21 % too dark 35-60 km above it (the first order, the surface's and the haze's, matches the Monte Carlo there
+to its 0.2-1 % noise: the error was all in the orders past it); the forward-lobe correction and the higher orders
+carried along each direction (:func:`diffuse_source_table`) remove most of it. What is left: the lobe's correction
+from a tabulated field (its angular quadrature and view grid move the limb by about 2 points), the isotropic
+higher-order source, the isotropic sky on the surface; ``bench/haze.py`` and the README give the numbers.
 
 Ellipsoid: the kernel (:mod:`marsopnav.renderer.convex_kernel`) takes the height of a point above the ellipsoid
 along its radius and the cosines against the radial direction, and evaluates these tables built for the sphere
@@ -318,45 +324,83 @@ def view_azimuth_cosine(mu_s, mu_v, cos_sv):
     return np.where(den > 1e-6, np.clip((cos_sv - mu_s * mu_v) / np.maximum(den, 1e-6), -1.0, 1.0), 1.0)
 
 
+def forward_lobe_weights(shell: Shell, views: np.ndarray, quad: np.ndarray, wdir: np.ndarray) -> np.ndarray:
+    """Quadrature weights ``(V, M)`` of the forward lobe that the delta scaling takes out, ``P - (1 - f) P'``, for
+    the light arriving along ``-quad`` (unit ``(M, 3)``, weights ``wdir``) scattered into each of ``views`` (unit
+    ``(V, 3)``): the exact HG and the truncated one (:func:`truncated_scattering`), each normalised over the
+    quadrature, so that every row sums to ``f`` exactly and a uniform field gets no correction
+    (:func:`diffuse_source_table`)."""
+    kept, g_diffuse = truncated_scattering(shell)
+    cos = -(views @ quad.T)
+    full = henyey_greenstein(cos, shell.asymmetry) * wdir[None, :]
+    cut = henyey_greenstein(cos, g_diffuse) * wdir[None, :]
+    return full / full.sum(axis=1, keepdims=True) - kept * cut / cut.sum(axis=1, keepdims=True)
+
+
 def diffuse_source_table(
     shell: Shell,
     transmittance: Table2D,
     ground_albedo: float,
     n_h: int = 13,
     n_mu: int = 41,
-    n_v: int = 17,
+    n_v: int = 25,
     n_phi: int = 7,
-    n_dir_mu: int = 16,
-    n_dir_phi: int = 24,
+    n_dir_mu: int = 24,
+    n_dir_phi: int = 36,
     n_steps: int = 40,
     sky_irradiance=None,
+    sun_terms: bool = True,
 ) -> DiffuseTable:
     """``Psi(h, mu_s, mu_v, phi)`` (sr^-1) of the module docstring, with the delta-scaled medium, on ``h`` in
     [0, top], ``mu_s`` in [:data:`MU_MIN`, 1], ``mu_v`` in [-1, 1], ``phi`` in [0, pi]. Per unit solar irradiance,
     with ``T`` the delta-scaled transmittance and ``L_1(x, w)`` the once-scattered light reaching ``x`` from the
     direction ``w`` (the Sun's light scattered by the truncated phase function ``P'`` along that path, and the
-    Lambert ground of ``ground_albedo`` lit by the attenuated Sun where the path meets it),
+    Lambert ground of ``ground_albedo`` lit by the attenuated Sun, and by ``sky_irradiance(mu0)`` if given, where
+    the path meets it),
 
-    ``L_1(x, w) = int omega' sigma T(x, y) T(y, s) P'(s . w) / (4 pi) dt + T(x, g) (A / pi) mu0_g T(g, s)``,
+    ``L_1(x, w) = int omega' sigma T(x, y) T(y, s) P'(s . w) / (4 pi) dt + T(x, g) (A / pi) E_g``,
 
-    the second order is scattered towards the view direction ``v`` with the truncated phase function itself, and the
-    orders past it as a geometric series of isotropic scatterings (Hillaire 2020, Computer Graphics Forum 39(4),
-    13-22, eqs. 6-10):
+    and ``L_m(x, w) = int omega' sigma T(x, y) J(y) dt`` the light of the higher orders arriving along ``w``, from
+    the mean source of the second and higher orders at each point, ``J(y) = L_2(y) / (1 - f_ms(y))`` (Hillaire's
+    geometric series of isotropic scatterings, 2020, Computer Graphics Forum 39(4), 13-22, eqs. 6-10, evaluated at
+    ``y`` and carried to ``x`` by the formal solution, instead of Hillaire's value at ``x``):
 
-    ``Psi(x, v) = (1 / 4 pi) int P'(-w . v) L_1(x, w) dw + L_2 f_ms / (1 - f_ms)``,
+    ``Psi(x, v) = (1 / 4 pi) int P'(-w . v) L(x, w) dw + C(x, v)``,  ``L = L_1 + L_m``,
     ``L_2 = (1 / 4 pi) int L_1 dw``, ``f_ms = (1 / 4 pi) int dw int omega' sigma T(x, y) dt``,
 
-    ``omega' = omega (1 - f)``, ``P'`` HG with ``g'`` (:func:`truncated_scattering`). The second order is where the
-    diffuse light's direction matters most (the dust's forward peak sends the downwelling sky light on down and the
-    ground's light on up); treating it as isotropic (as Hillaire does) made the haze over a dark ground 8-10 %
-    too bright and the light reflected by the ground through it 7-26 % too dark against a Monte-Carlo reference
-    (:mod:`marsopnav.scenes.haze_monte_carlo`). Directions ``w``: Gauss-Legendre in the cosine times midpoints in
-    azimuth over the whole circle; ``n_steps`` midpoints along each.
+    ``omega' = omega (1 - f)``, ``P'`` HG with ``g'`` (:func:`truncated_scattering`). ``C`` is the forward lobe's
+    correction: the delta scaling keeps the fraction ``f`` of the light scattered at ``x`` in its own beam, which
+    is exact only where the field is the same over the phase function's forward lobe (20-30 deg wide for
+    ``g = 0.65``). Near the limb it is not: a ray that grazes the haze carries the bright light of its long path
+    (the horizon's peak of ``L``), its neighbours above see space and those below the planet, so the lobe gathers
+    less than the ray keeps at the tangent point and more above it. ``C`` puts the true lobe back in place of the
+    delta (an intensity correction of the second and higher orders in the spirit of Nakajima and Tanaka's IMS,
+    1988, JQSRT 40, 51-69):
+
+    ``C(x, v) = [ (1 / 4 pi) int (P - (1 - f) P')(-w . v) L*(x, w) dw - f L*(x, -v) ] / (1 - f)``,
+
+    with ``P`` the exact HG and ``L*`` the field with its single scattering by ``omega P`` (the TMS form of the
+    light the ray actually carries, Nakajima and Tanaka 1988) rather than ``omega' P'``; ``C`` is 0 for a field
+    that is smooth over the lobe, and ``L*(x, -v)`` is marched along every view's own backward direction (the
+    light travelling with the camera's ray). Against the Monte-Carlo reference
+    (:mod:`marsopnav.scenes.haze_monte_carlo`, ``bench/haze.py``'s limb view, eight layers, tau 0.3) the
+    delta-scaled source without ``C`` and with Hillaire's local series made the haze 15-19 % too bright at the
+    limb and 13-21 % too dark 35-60 km above it; ``C`` and ``L_m`` bring both within about 4 %. Treating the
+    second order as isotropic (as Hillaire does) made the haze over a dark ground 8-10 % too bright and the light
+    reflected by the ground through it 7-26 % too dark. Directions ``w``: Gauss-Legendre in the cosine times
+    midpoints in azimuth over the whole circle (the lobe's weights normalised per view, so that a uniform field
+    gets ``C = 0`` exactly); ``n_steps`` midpoints along each. The default grid: the limb profile moved by up to
+    4 points from 17 view cosines and 16 x 24 directions to 25 and 24 x 36 (under-resolved), and by under 2.2
+    points from there to 33 and 32 x 48; heights (13 to 25) and steps (40 to 80) moved it by under 0.5.
+
+    ``sun_terms = False`` leaves the Sun out (no single scattering, no direct Sun on the ground): the table of the
+    ground lit by ``sky_irradiance`` alone, the part of ``Psi`` linear in the sky's light (:func:`haze_tables`).
     """
     omega = shell.single_scattering_albedo
-    scaled = 1.0 - omega * shell.forward_fraction
+    f = shell.forward_fraction
+    scaled = 1.0 - omega * f
     kept, g_diffuse = truncated_scattering(shell)
-    dirs, wdir = _directions(n_dir_mu, n_dir_phi, full_circle=True)
+    quad, wdir = _directions(n_dir_mu, n_dir_phi, full_circle=True)
     hs = np.linspace(0.0, shell.top_km, n_h)
     mus = np.linspace(MU_MIN, 1.0, n_mu)
     mu_v = np.linspace(-1.0, 1.0, n_v)
@@ -367,35 +411,50 @@ def diffuse_source_table(
     )
     # Scattering from the light arriving along -w into v, the 4 pi-normalised truncated phase function, with the
     # quadrature weights: (V, M).
-    to_view = henyey_greenstein(-(views @ dirs.T), g_diffuse) * wdir[None, :] / (4 * np.pi)
+    to_view = henyey_greenstein(-(views @ quad.T), g_diffuse) * wdir[None, :] / (4 * np.pi)
     suns = np.stack([np.sqrt(np.maximum(1.0 - mus**2, 0.0)), np.zeros(n_mu), mus], axis=1)
+    n_quad = len(quad)
+    lobe = f > 0.0
+    # The marched directions: the quadrature's, then (for the lobe's correction) each view's backward direction.
+    dirs = np.concatenate([quad, -views], axis=0) if lobe else quad
     l_1 = np.zeros((n_h, n_mu, len(dirs)))
+    tms = np.zeros_like(l_1)  # omega P - omega' P' single scattering: L* - L
     f_ms = np.zeros(n_h)
+    paths = []
     for i, h in enumerate(hs):
         pts, dt, ground, gpt = _march(shell, h, dirs, n_steps)
         hy = np.linalg.norm(pts, axis=-1) - shell.radius_km
         step_tau = extinction_at_height(shell, hy) * dt[:, None]
         tau_mid = np.cumsum(step_tau, axis=1) - 0.5 * step_tau
         weight = omega * kept * step_tau * np.exp(-scaled * tau_mid)  # omega' sigma T(x, y) dt
+        paths.append((pts, weight))
         t_xg = np.exp(-scaled * np.sum(step_tau, axis=1))
-        f_ms[i] = np.sum(wdir * np.sum(weight, axis=1)) / (4 * np.pi)
+        f_ms[i] = np.sum(wdir * np.sum(weight[:n_quad], axis=1)) / (4 * np.pi)
         gr = np.linalg.norm(gpt, axis=-1)
         for j, sun in enumerate(suns):
-            hh, ms = _local(shell, pts, sun)
-            phase = henyey_greenstein(dirs @ sun, g_diffuse)[:, None] / (4 * np.pi)
-            single = np.sum(weight * transmittance(hh, ms) * phase, axis=1)
             mu0g = (gpt @ sun) / gr
-            e_ground = np.maximum(mu0g, 0.0) * transmittance(0.0, mu0g)
-            if sky_irradiance is not None:
-                e_ground = e_ground + sky_irradiance(mu0g)
-            l_1[i, j] = single + np.where(ground, t_xg * ground_albedo / np.pi * e_ground, 0.0)
-    # The orders past the second: a geometric series of isotropic scatterings on the second order's mean. (An
-    # explicit third order, the second-order source carried along every path, moved the disk's flux by under 0.1 %
-    # and the limb by 1-5 % the wrong way against the Monte-Carlo reference, at three times the cost.)
-    l_2 = np.sum(l_1 * wdir, axis=-1) / (4 * np.pi)
-    out = (l_1 @ to_view.T).reshape(n_h, n_mu, n_v, n_phi)
-    out += (l_2 * (f_ms / (1.0 - f_ms))[:, None])[:, :, None, None]
-    return DiffuseTable(hs, mus, mu_v, phi, out)
+            e_ground = np.zeros(len(dirs)) if sky_irradiance is None else sky_irradiance(mu0g)
+            if sun_terms:
+                hh, ms = _local(shell, pts, sun)
+                column = np.sum(weight * transmittance(hh, ms), axis=1)
+                l_1[i, j] = column * henyey_greenstein(dirs @ sun, g_diffuse) / (4 * np.pi)
+                if lobe:
+                    tms[i, j] = column / kept * henyey_greenstein(dirs @ sun, shell.asymmetry) / (4 * np.pi) - l_1[i, j]
+                e_ground = e_ground + np.maximum(mu0g, 0.0) * transmittance(0.0, mu0g)
+            l_1[i, j] += np.where(ground, t_xg * ground_albedo / np.pi * e_ground, 0.0)
+    # The orders past the second, carried along every direction from their mean source at each point.
+    l_2 = np.sum(l_1[..., :n_quad] * wdir, axis=-1) / (4 * np.pi)
+    source = Table2D(hs, mus, l_2 / (1.0 - f_ms)[:, None])
+    for i, (pts, weight) in enumerate(paths):
+        for j, sun in enumerate(suns):
+            hh, ms = _local(shell, pts, sun)
+            l_1[i, j] += np.sum(weight * np.where(ms >= MU_MIN, source(hh, ms), 0.0), axis=1)
+    out = l_1[..., :n_quad] @ to_view.T
+    if lobe:
+        rows = forward_lobe_weights(shell, views, quad, wdir)
+        l_star = l_1 + tms
+        out = out + (l_star[..., :n_quad] @ rows.T - f * l_star[..., n_quad:]) / (1.0 - f)
+    return DiffuseTable(hs, mus, mu_v, phi, out.reshape(n_h, n_mu, n_v, n_phi))
 
 
 def sky_irradiance_table(
@@ -468,15 +527,20 @@ def haze_tables(haze: DustHaze, radius_km: float, ground_albedo: float) -> HazeT
     # Delta E = A s E (A the ground's albedo, s the sky's spherical albedo from below), and the bounces after it
     # sum as the geometric series of ratio q = A s (the plane-parallel coupling 1 / (1 - A s); Chandrasekhar 1960,
     # section 72).
+    # The step's table is the part of the source linear in the ground's sky light alone (no Sun terms: they are
+    # ms0's), which costs half a full table.
     ms0 = diffuse_source_table(shell, trans, ground_albedo)
     mu0, sky0 = sky_irradiance_table(shell, trans, ms0)
-    ms1 = diffuse_source_table(shell, trans, ground_albedo, sky_irradiance=lambda m: _sky_at(mu0, sky0, m))
+    step = diffuse_source_table(
+        shell, trans, ground_albedo, sky_irradiance=lambda m: _sky_at(mu0, sky0, m), sun_terms=False
+    ).values
+    ms1 = DiffuseTable(ms0.h_km, ms0.mu_s, ms0.mu_v, ms0.phi_rad, ms0.values + step)
     _, sky1 = sky_irradiance_table(shell, trans, ms1)
     up = mu0 >= 0.0
     q = min(float(np.sum((sky1 - sky0)[up]) / max(float(np.sum(sky0[up])), 1e-30)), 0.9)
     rest = q / (1.0 - q)
     sky = sky1 + (sky1 - sky0) * rest
-    ms = DiffuseTable(ms1.h_km, ms1.mu_s, ms1.mu_v, ms1.phi_rad, ms1.values + (ms1.values - ms0.values) * rest)
+    ms = DiffuseTable(ms0.h_km, ms0.mu_s, ms0.mu_v, ms0.phi_rad, ms1.values + step * rest)
     return HazeTables(shell, trans, ms, mu0, sky, float(ground_albedo))
 
 

@@ -104,9 +104,46 @@ def test_multiple_scattering_and_sky_light_are_physical(tables):
     removed = 1.0 - math.exp(-0.6)
     assert 0.0 < tables.sky(1.0) < removed
     assert np.all(np.diff(tables.sky(np.linspace(0.0, 1.0, 11))) > 0)
-    assert np.all(tables.multiple.values >= 0.0)
+    # Psi itself may be negative where the forward lobe's correction takes back what the delta scaling keeps in the
+    # beam (the bright horizon), but the light a ray gathers may not: rays tangent at 0-60 km and through the disk,
+    # the Sun overhead, at the terminator and in the twilight.
+    rng = np.random.default_rng(7)
+    o, d, _ = _limb_rays(400, rng.uniform(-800.0, 60.0, 400), [0.0, 1.0, 0.0])
+    for sun in ([0.0, 1.0, 0.0], [0.6, 0.0, 0.8], [0.0, -0.1, 0.995]):
+        assert np.all(hs.haze_radiance(tables, o, d, np.asarray(sun) / np.linalg.norm(sun), n_nodes=200) >= 0.0)
     up = (1.0, 1.0)  # the diffuse source towards the zenith
     assert tables.multiple(0.0, hs.MU_MIN, *up) < 1e-3 * tables.multiple(0.0, 1.0, *up)
+
+
+def test_the_forward_lobe_correction_leaves_a_uniform_field_alone():
+    # The delta scaling's lobe P - (1 - f) P' holds the fraction f of the scattering; normalised over the quadrature
+    # it sums to f for every view, so that the correction [sum w L - f L(-v)] / (1 - f) of a uniform field is 0.
+    shell = hs.shell_of(DustHaze(optical_depth=0.6), R_KM, 0.65**2)
+    quad, wdir = hs._directions(12, 16, full_circle=True)
+    views, _ = hs._directions(5, 7, full_circle=True)
+    rows = hs.forward_lobe_weights(shell, views, quad, wdir)
+    np.testing.assert_allclose(rows.sum(axis=1), shell.forward_fraction, rtol=1e-12)
+    # It is the forward peak: positive towards the view, negative behind (where P' exceeds (1 - f) P).
+    forward = -(views @ quad.T)
+    assert np.all(rows[forward > 0.95] > 0) and np.all(rows[forward < -0.5] < 0)
+
+
+def test_the_sky_lit_ground_pass_is_the_difference_of_two_full_tables():
+    # haze_tables builds the step of the ground-sky fixed point from the ground lit by the sky alone
+    # (sun_terms=False); the diffuse source is linear in the ground's light, so it must equal the difference of the
+    # tables with and without that light (a small grid: the identity holds on any).
+    shell = hs.shell_of(DustHaze(optical_depth=0.6), R_KM, 0.65**2)
+    trans = hs.transmittance_table(shell, n_h=61, n_mu=301)
+    grid = {"n_h": 5, "n_mu": 9, "n_v": 9, "n_phi": 3, "n_dir_mu": 8, "n_dir_phi": 12, "n_steps": 16}
+
+    def sky(mu0):
+        return 0.2 * np.clip(np.asarray(mu0) + 0.25, 0.0, None)
+
+    bare = hs.diffuse_source_table(shell, trans, 0.3, **grid).values
+    lit = hs.diffuse_source_table(shell, trans, 0.3, sky_irradiance=sky, **grid).values
+    step = hs.diffuse_source_table(shell, trans, 0.3, sky_irradiance=sky, sun_terms=False, **grid).values
+    assert np.max(np.abs(step)) > 1e-3 * np.max(np.abs(bare))
+    np.testing.assert_allclose(bare + step, lit, rtol=1e-10, atol=1e-12 * np.max(np.abs(lit)))
 
 
 def _render(variant, haze: dict, res: int, fov: float, spp: int, look_at=None, sun=(1.0, 0.0, 0.0), law="lambert"):
