@@ -11,6 +11,9 @@ checks and where their targets come from:
 * ``phase_curve``: the rendered V(1, alpha) of the default law against Mallama and Hilton (2018), rms 0.05 mag over
   0-50 deg and 0.08 over 50-120 deg, and the geometric albedos (V only when quick) within 5 % of Mallama et al.
   (2017) (the phase-curve command's aims).
+* ``phase_curve_real_frame_scene``: the same with the real frame's twin scene (:data:`REAL_FRAME_SCENE`: its haze,
+  the surface law refitted under it, the map and its contrast): issue 14's "the same fitted scene parameters keep
+  the phase curve (Mallama) and UBVRI albedos within their current tolerances" (not in quick mode, like the twin).
 * ``emva_<preset>``: the EMVA 1288 characterisation of each physical sensor preset recovers its gain and read
   noise within 3 % (the EMVA tests' tolerance; 6 % for the smaller quick measurement), the read noise only where
   it exceeds 1 DN (below that the quantisation hides it).
@@ -137,15 +140,19 @@ def check_label_geometry(quick: bool) -> Check:
     )
 
 
-def check_phase_curve(quick: bool, out_dir: Path) -> Check:
+def check_phase_curve(quick: bool, out_dir: Path, scene_sets=(), name: str = "phase_curve") -> Check:
+    """The rendered V(1, alpha) and UBVRI geometric albedos against Mallama's; ``scene_sets`` (``--set`` strings)
+    change the scene (then the default Viking map is kept, as in the twin; without them the disk mean is rendered,
+    as the fit)."""
     from marsopnav.renderer.config_load import apply_overrides
     from marsopnav.renderer.disk_photometry import render_disk_reflectance
     from marsopnav.scenes.phase_curve import mallama_v, v_magnitude
     from marsopnav.scenes.spectra import MARS_GEOMETRIC_ALBEDO
 
+    scene = {} if scene_sets else {"albedo_map": "none"}
     base = apply_overrides(
-        {"scene": {"albedo_map": "none"}, "camera": {"position_km": [20000.0, 0.0, 0.0]}, "sensor": {"mode": "none"}},
-        [],
+        {"scene": scene, "camera": {"position_km": [20000.0, 0.0, 0.0]}, "sensor": {"mode": "none"}},
+        list(scene_sets),
     )
 
     def build(data):
@@ -164,10 +171,11 @@ def check_phase_curve(quick: bool, out_dir: Path) -> Check:
         p = render_disk_reflectance(base, [0.0], b, res, spp, build)[0].p_phi
         geo[b] = float(100 * (p / MARS_GEOMETRIC_ALBEDO[b] - 1))
     ok = rms1 < 0.05 and rms2 < 0.08 and all(abs(v) <= 5.0 for v in geo.values())
-    fig = _plot_phase(out_dir, alpha, resid)
+    fig = _plot_phase(out_dir, alpha, resid, name)
     return Check(
-        "phase_curve",
-        "rms <= 0.05 mag (0-50 deg), <= 0.08 (50-120); albedos within 5 %",
+        name,
+        "rms <= 0.05 mag (0-50 deg), <= 0.08 (50-120); albedos within 5 %"
+        + (f"; scene: {', '.join(scene_sets)}" if scene_sets else ""),
         f"{rms1:.3f} / {rms2:.3f} mag; albedo errors " + ", ".join(f"{b} {v:+.1f} %" for b, v in geo.items()),
         "pass" if ok else "fail",
         details={"phase_deg": alpha.tolist(), "residual_mag": resid.tolist(), "albedo_error_pct": geo},
@@ -175,7 +183,7 @@ def check_phase_curve(quick: bool, out_dir: Path) -> Check:
     )
 
 
-def _plot_phase(out_dir: Path, alpha, resid) -> str:
+def _plot_phase(out_dir: Path, alpha, resid, name: str = "phase_curve") -> str:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -188,9 +196,9 @@ def _plot_phase(out_dir: Path, alpha, resid) -> str:
     ax.set_ylabel("rendered - Mallama, mag")
     ax.set_title("V(1, alpha) residual")
     fig.tight_layout()
-    fig.savefig(out_dir / "phase_curve.png", dpi=90)
+    fig.savefig(out_dir / f"{name}.png", dpi=90)
     plt.close(fig)
-    return "phase_curve.png"
+    return f"{name}.png"
 
 
 def check_emva(preset: str, quick: bool) -> Check:
@@ -365,10 +373,20 @@ def real_frame_path() -> Path | None:
 REAL_FRAME_EPOCH_UTC = "2015-04-12T03:53:54"
 
 
-#: The scene of the real frame's twin: the default scene plus issue 14's fitted values, the Viking mosaic's contrast
+#: The scene of the real frame's twin: the default scene plus issue 14's fitted values: the Viking mosaic's contrast
 #: stretch undone (``scene.albedo_map_contrast`` 0.35, fitted on the real frame jointly with the ``vmc`` preset's
-#: response curve, PSF, veil and white balance by ``marsopnav fit-camera``); the preset carries the camera's values.
-REAL_FRAME_SCENE = ("scene.albedo_map_contrast=0.35",)
+#: response curve, PSF, veil and white balance by ``marsopnav fit-camera``), the single-scatter haze of the optical
+#: depth fitted to the frame by ``marsopnav fit-haze`` among those whose refitted surface keeps Mallama's curve, and
+#: that surface (:data:`marsopnav.scenes.phase_curve.MARS_SURFACE_UNDER_HAZE`) with its V albedo under the haze
+#: (:func:`marsopnav.fidelity.camera_fit.surface_under_haze`); the preset carries the camera's values, refitted
+#: under this scene.
+REAL_FRAME_HAZE_DEPTH = 0.01
+REAL_FRAME_SCENE = (
+    "scene.albedo_map_contrast=0.35",
+    'scene.atmosphere={optical_depth=0.01, model="single-scatter"}',
+    'scene.photometry={law="hapke", b=0.1114, c=0, roughness_deg=31.95, b0=0.881, h=0.0959}',
+    "scene.albedo=0.63116",
+)
 
 
 def check_twin(out_dir: Path, heldout: Path | None = None, model_path: str | None = None) -> list[Check]:
@@ -449,6 +467,12 @@ def run_checks(
         ("radiometry", lambda: check_radiometry(quick)),
         ("label_geometry", lambda: check_label_geometry(quick)),
         ("phase_curve", lambda: check_phase_curve(quick, out_dir)),
+        (
+            "phase_curve_real_frame_scene",
+            (lambda: Check("phase_curve_real_frame_scene", "the twin's scene", "not run with --quick", "skipped"))
+            if quick
+            else (lambda: check_phase_curve(quick, out_dir, REAL_FRAME_SCENE, "phase_curve_real_frame_scene")),
+        ),
         ("mc_noise", lambda: check_mc_noise(quick)),
     ]
     jobs += [(f"emva_{p}", lambda p=p: check_emva(p, quick)) for p in physical]

@@ -50,6 +50,10 @@ fit (0.092 rendered), 0.05 0.137 and 0.3 0.475, because the haze brightens the c
 volumetric path tracer agrees: tau 0.3 makes the disk 2.5 times brighter at phase 100 deg, ``bench/haze.py``'s
 geometry). The default law above is the "without haze" set: it stays the default, for scenes without
 ``scene.atmosphere``.
+
+:data:`MARS_SURFACE_UNDER_HAZE` tabulates the refit at further depths (and with the roughness held), the surfaces
+``marsopnav fit-haze`` renders the real VMC frame with: the frame's own targets keep improving up to tau 0.05, which
+this surface cannot carry (0.139 mag over 50-120 deg), so the twin's haze is the thickest one that keeps the aims.
 """
 
 from __future__ import annotations
@@ -93,11 +97,13 @@ MARS_HAPKE_UNDER_HAZE_W_BY_BAND = {"U": 0.3053, "B": 0.4198, "V": 0.6682, "R": 0
 #: The surface refitted under single-scatter hazes of the literature dust, keyed by ``(optical depth, roughness held
 #: in deg or None)``: :func:`fit_hapke` with ``haze`` = :func:`mars_haze_tables` (none at depth 0) and ``fixed``
 #: (n = 32, start :data:`MARS_HAPKE_UNDER_HAZE`). Measured rms over 0-50 / 50-120 deg (fit, NumPy): (0.01, None):
-#: 0.0275 / 0.0581; (0.05, None): 0.0338 / 0.1386 (misses the 0.08 aim; a start at b 0.3, c 0.6, roughness 35 deg,
-#: b0 0.8, h 0.08 returns to the same point); clear with the roughness held at 20 / 22 deg: 0.0277 / 0.0735,
-#: 0.0266 / 0.0650 (15 deg: 0.0978, missed).
+#: 0.0275 / 0.0581; (0.02, None): 0.0297 / 0.0761; (0.05, None): 0.0338 / 0.1386 (misses the 0.08 aim; a start at
+#: b 0.3, c 0.6, roughness 35 deg, b0 0.8, h 0.08 returns to the same point); clear with the roughness held at 20 /
+#: 22 deg: 0.0277 / 0.0735, 0.0266 / 0.0650 (15 deg: 0.0978, missed). ``marsopnav fit-haze`` fits the real frame
+#: at these depths (README, Sim-to-real).
 MARS_SURFACE_UNDER_HAZE = {
     (MARS_HAZE_OPTICAL_DEPTH, None): MARS_HAPKE_UNDER_HAZE,
+    (0.02, None): Hapke(b=0.0929056, c=0.0, roughness_deg=33.4589, b0=0.785685, h=0.0845913),
     (0.05, None): Hapke(b=0.05114, c=0.0, roughness_deg=37.61, b0=0.6022, h=0.06279),
     (0.0, 20.0): Hapke(b=0.04052, c=1.0, roughness_deg=20.0, b0=0.6894, h=0.08197),
     (0.0, 22.0): Hapke(b=0.0154, c=1.0, roughness_deg=22.0, b0=0.7398, h=0.08888),

@@ -375,3 +375,20 @@ def test_methods_on_held_out_renders(tmp_path):
     # earlier linear preset).
     assert s["limb"]["center_error_px_median"] < 1.0
     assert s["limb"]["radius_error_px_median_abs"] < 1.5
+
+
+def test_real_frame_scene_is_the_fitted_haze_and_the_surface_refitted_under_it():
+    from marsopnav.fidelity.camera_fit import haze_scene
+    from marsopnav.fidelity.report import twin_tables
+    from marsopnav.fidelity.validate import REAL_FRAME_HAZE_DEPTH, REAL_FRAME_SCENE
+    from marsopnav.renderer.config_schema import RenderImageConfig
+    from marsopnav.scenes.phase_curve import MARS_SURFACE_UNDER_HAZE
+    from marsopnav.scenes.reflectance import mars_albedo_v
+
+    law = MARS_SURFACE_UNDER_HAZE[(REAL_FRAME_HAZE_DEPTH, None)]
+    assert list(REAL_FRAME_SCENE[1:3]) == haze_scene(REAL_FRAME_HAZE_DEPTH, law)
+    cfg = RenderImageConfig.model_validate(twin_tables("vmc", EPOCH, list(REAL_FRAME_SCENE)))
+    assert cfg.scene.atmosphere.model == "single-scatter" and cfg.scene.photometry.build() == law
+    # The haze dims the surface (about exp(-2 tau) at opposition), so the V albedo under it is above the clear one.
+    clear = mars_albedo_v(law)
+    assert clear < cfg.scene.albedo < clear * (1 + 2 * REAL_FRAME_HAZE_DEPTH)
