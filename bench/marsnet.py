@@ -17,6 +17,7 @@ points of 95.45 %; onnxruntime no slower than HoughCircles. The RMSE and coverag
 intervals from an episode bootstrap (:func:`episode_bootstrap`: episodes resampled with replacement, since the frames
 of one orbit are not independent), and a verdict is called firm only when the whole interval is on one side. For the
 latency, the backbone alone (the graph cut at its coarse outputs, :func:`backbone_only`) is timed beside the rest.
+Results go to ``bench/results/marsnet.json`` for the default ``--data``, else ``marsnet-<its name>.json``.
 
     .venv/bin/python bench/marsnet.py [--data out/heldout-t6] [--model MODEL.onnx] [--repeats 3] [--also DIR ...]
         [--bootstrap 2000]
