@@ -36,9 +36,15 @@ def _scene() -> np.ndarray:
     return np.stack([2.1 * grey, grey, 0.4 * grey], axis=2)
 
 
+def _vmc() -> dict:
+    """The ``vmc`` sensor preset with round white-balance gains of its kind (R 0.5, B 2.3), so that the test does not
+    follow each refit of the preset's gains (the fit's spurious vignetting moves with the noise's realisation)."""
+    return {**load_preset("vmc"), "white_balance_rgb": [0.5, 1.0, 2.3]}
+
+
 def _capture(rates: np.ndarray, gamma: float, exposure_s: float, psf):
     """The frame the ``vmc`` sensor records of ``rates`` through ``psf`` (kernel, then veil): demosaiced grey DN."""
-    params = sensor_params_from_dict({**load_preset("vmc"), "response_gamma": gamma, "exposure_s": exposure_s})
+    params = sensor_params_from_dict({**_vmc(), "response_gamma": gamma, "exposure_s": exposure_s})
     blurred = [veiling_glare(apply_psf(rates[:, :, k], psf.kernel(1.5)), psf.veiling_glare) for k in range(3)]
     dn, _ = expose(bayer_mosaic(np.stack(blurred)), params, np.random.default_rng(3), cfa="rggb")
     return demosaic(dn).mean(axis=0), params
@@ -50,7 +56,7 @@ def test_refine_camera_recovers_exposure_and_gamma_of_a_non_linear_sensor(gamma)
     # balance) at a known exposure chosen to put the disk's peak near 200 DN, with response_gamma = gamma.
     psf = twin_psf(OPTICS, None)
     rates = _scene()
-    params0 = sensor_params_from_dict(load_preset("vmc"))
+    params0 = sensor_params_from_dict(_vmc())
     wb = np.asarray(params0.white_balance_rgb)
     peak = float(np.percentile((rates * wb).max(axis=2), 99.5))
     # exposure at which the peak maps to ~200 DN through FW (t x / FW)^gamma / K
