@@ -32,10 +32,17 @@ out and the process noise it would imply (``unmodelled_acceleration``).
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
 from dataclasses import replace
 from pathlib import Path
+
+# One BLAS/OpenMP thread: the filter's many 3 x 3 to 12 x 12 LAPACK calls spent most of their time handing work to
+# idle threads on a shared machine (100 limb filter steps: 7.0 s with the default threads, 2.3 s with one, at load
+# 8 on 2 cores, a one-off profile of nav.evaluate.run_filter); the per-image latencies are then one thread's.
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -299,13 +306,25 @@ def main() -> None:
         metavar="PYTHON",
         help="an interpreter with Basilisk (e.g. /tmp/bskvenv/bin/python): add Basilisk's own pipeline",
     )
+    ap.add_argument(
+        "--datasets",
+        default="paper-reference,cmos-space",
+        help="which of paper-reference, cmos-space to run (a subset writes bench/results/nav_NAME.json)",
+    )
     args = ap.parse_args()
     rows, checks = [], {}
     cases = (
         ("paper-reference", args.reference, "basilisk"),
         ("cmos-space", args.cmos, "cmos"),
     )
+    chosen = [d.strip() for d in args.datasets.split(",") if d.strip()]
+    unknown = sorted(set(chosen) - {c[0] for c in cases})
+    if unknown or not chosen:
+        print(f"--datasets {args.datasets!r}: expected paper-reference and/or cmos-space", file=sys.stderr)
+        sys.exit(2)
     for name, directory, sensor in cases:
+        if name not in chosen:
+            continue
         calibration_dirs = [ROOT / "out" / f"nav-calib-seq-{sensor}{part}" for part in ("", "-far")]
         if not (directory / "manifest.json").exists():
             print(f"{name}: {directory} not rendered; skipped (see this file's docstring for the command)")
@@ -316,7 +335,7 @@ def main() -> None:
     if not rows:
         sys.exit("no dataset rendered: nothing to benchmark")
     report(
-        "nav",
+        "nav" if len(chosen) == len(cases) else "_".join(["nav", *chosen]),
         f"Navigation on the reference orbit ({args.runs} runs each)",
         [
             "dataset",

@@ -18,10 +18,14 @@ Writes
 from __future__ import annotations
 
 import argparse
+import os
+import pickle
 import sys
 from dataclasses import replace
 from pathlib import Path
 
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):  # one thread: bench/nav.py says why
+    os.environ.setdefault(_var, "1")
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
@@ -42,44 +46,70 @@ def main() -> None:
     ap.add_argument("--max-lag", type=int, default=60)
     ap.add_argument("--phase-degree", type=int, default=None)
     ap.add_argument("--limit-arcs", type=int, default=None, help="hold out only the first N arcs (a quick look)")
+    ap.add_argument(
+        "--process-noise",
+        default=None,
+        help="comma-separated q values (km^2/s^3) to compare (default: the filter's UKFOptions value)",
+    )
+    ap.add_argument("--no-systematic", action="store_true", help="no systematic (mean) part in the error models")
+    ap.add_argument(
+        "--measurements",
+        type=Path,
+        default=None,
+        help="a pickle of the calibration measurements: written when absent, read (not remeasured) when present",
+    )
     args = ap.parse_args()
     dirs = [ROOT / "out" / f"nav-calib-seq-{args.sensor}{part}" for part in ("", "-far")]
     dirs = [d for d in dirs if (d / "manifest.json").exists()]
     if not dirs:
         sys.exit(f"no calibration set for {args.sensor} rendered (see bench/nav.py's docstring)")
-    frames = calibration_frames(dirs)
-    methods, predictor, _ = cnn_for_dataset(args.methods.split(","), dirs[0])
     options = EvalOptions(runs=1, star_tracker_sigma_deg=1.0 / 3600.0)
-    cal = calibration_tracks(frames, methods, options, predictor)  # the limb calibrated once, on every arc
+    if args.measurements is not None and args.measurements.exists():
+        with open(args.measurements, "rb") as fh:
+            cal = pickle.load(fh)  # frames without their images, the limb options, every method's measurements
+        frames = cal["frames"]
+    else:
+        frames = calibration_frames(dirs)
+        methods, predictor, _ = cnn_for_dataset(args.methods.split(","), dirs[0])
+        cal = calibration_tracks(frames, methods, options, predictor)  # the limb calibrated once, on every arc
+        frames = [replace(f, image=None) for f in frames]
+        if args.measurements is not None:
+            with open(args.measurements, "wb") as fh:
+                pickle.dump({"frames": frames, **cal}, fh)
     options = replace(options, limb=cal["limb_options"])
-    tracks = cal["tracks"]
+    methods = [m for m in args.methods.split(",") if m in cal["tracks"]]
+    tracks = {m: cal["tracks"][m] for m in methods}
     episodes = np.array([f.episode for f in frames])
     arcs = np.unique(episodes)[: args.limit_arcs]
     confidence = None if args.confidence == "none" else float(args.confidence)
-    fit = {"confidence": confidence, "phase_degree": args.phase_degree}
-    nees = {m: [] for m in tracks}
+    fit = {"confidence": confidence, "phase_degree": args.phase_degree, "systematic": not args.no_systematic}
+    qs = [options.ukf.process_noise_km2_per_s3]
+    if args.process_noise:
+        qs = [float(q) for q in args.process_noise.split(",")]
+    nees = {(m, q): [] for m in tracks for q in qs}
     for arc in arcs:
         train = episodes != arc
         models = fit_error_models(tracks, frames, args.max_lag, fit_on=train, **fit)
         idx = np.where(~train)[0]
         held = [frames[i] for i in idx]
-        for m in tracks:
+        for m, q in nees:
             track = MethodTrack(m, [tracks[m].measurements[i] for i in idx], [0.0] * len(idx))
-            res = run_filter(track, held, replace(options, error_models={m: models[m]}), np.zeros(len(idx), bool))
-            nees[m].append(res.nees[0])
+            fold = replace(options, error_models={m: models[m]}, ukf=replace(options.ukf, process_noise_km2_per_s3=q))
+            nees[m, q].append(run_filter(track, held, fold, np.zeros(len(idx), bool)).nees[0])
     rows = []
-    for m in tracks:
-        values = np.concatenate(nees[m])[None]
+    for (m, q), per_arc in nees.items():
+        values = np.concatenate(per_arc)[None]
         below, above = fractions_outside(values, 6)
         rows.append(
             {
                 "sensor": args.sensor,
                 "method": m,
+                "q_km2_per_s3": q,
                 "arcs": len(arcs),
                 "nees_in_95": fraction_inside(values, 6)[0],
                 "nees_below": below,
                 "nees_above": above,
-                "per_arc_in_95": [fraction_inside(v[None], 6)[0] for v in nees[m]],
+                "per_arc_in_95": [fraction_inside(v[None], 6)[0] for v in per_arc],
             }
         )
     variant = [
@@ -88,18 +118,21 @@ def main() -> None:
             ("confidence", args.confidence, "0.95"),
             ("max-lag", args.max_lag, 60),
             ("phase-degree", args.phase_degree, None),
+            ("process-noise", args.process_noise, None),
+            ("no-systematic", args.no_systematic, False),
         )
         if v != d
     ]
     report(
         "_".join(["nav_calibration_cv", args.sensor, *variant]),
         f"Leave-one-arc-out NEES on the {args.sensor} calibration arcs",
-        ["sensor", "method", "arcs", "nees_in_95", "nees_below", "nees_above"],
+        ["sensor", "method", "q_km2_per_s3", "arcs", "nees_in_95", "nees_below", "nees_above"],
         rows,
         {
             "confidence": args.confidence,
             "max_lag": args.max_lag,
             "phase_degree": args.phase_degree,
+            "systematic": not args.no_systematic,
             "datasets": [str(d.relative_to(ROOT)) for d in dirs],
         },
     )

@@ -19,14 +19,25 @@ calibrated per-component scale ``g(alpha)``. So ``e_k = L_k G_k e'_k`` with ``L_
 calibration frames (bins with fewer than 20 frames left out), interpolated linearly between bin centres and
 constant beyond the outermost.
 
-Process. ``e'_k = c + b_k + w_k`` (Gelb, *Applied Optimal Estimation*, 1974, sections 3.8 and 4.6; Maybeck,
+Systematic part. Some of the error is a smooth function of the geometry, the same on any orbit: a crescent pulls
+a Hough circle towards the Sun and shrinks it, the CNN's radius drifts with the disk's size. Left in the random
+parts, it is taken for a slow random error whose size depends on how far an arc's geometry drifts (the previous
+model's ``tau`` sat at its grid's upper bound for three of four methods). With ``radius_px`` (the measured CAD
+radius, known on board) :func:`fit_error_model` regresses ``e'`` (below) on ``mu(alpha, rho) = f(alpha, rho) A``,
+``f = (1, p, p^2, s, s^2, p s)``, ``p = alpha / 180 deg``, ``s = ln(rho / 100 px)`` (each clipped to the
+calibration's range: no extrapolation of the quadratic), ``A`` ``(6, 3)`` by least squares; the filter subtracts
+``L G mu`` from the measured circle. The random parts below are then fitted to the residuals of the
+leave-one-arc-out predictions of ``mu`` (each arc's from the fit on the other arcs), so they carry the correction's
+own error on an orbit it was not fitted on.
+
+Process. ``e'_k = mu_k + c + b_k + w_k`` (Gelb, *Applied Optimal Estimation*, 1974, sections 3.8 and 4.6; Maybeck,
 *Stochastic Models, Estimation and Control* vol. 1, 1979, section 4.9): ``c`` a random constant over an
 arc (``Sigma_c``), ``b`` a first-order Gauss-Markov vector with ``E[b_k b_(k+j)^T] = Sigma_b exp(-|t_(k+j) - t_k| /
 tau)``, ``w`` white (``Sigma_w``; ``I`` with ``white = "own"``: the method's own covariance as it comes, the CNN's
 predicted sigmas). A filter carries ``(c, b)`` as six states, ``c' = c``, ``b' = phi b + u``, ``phi =
 exp(-dt / tau)``, ``E[u u^T] = (1 - phi^2) Sigma_b`` (the exact discretization of the stationary process), prior
-``diag(Sigma_c, Sigma_b)``, and measures ``z = r + D_k L_k G_k (c + b_k + w_k)`` with ``D_k`` the pixel-line
-Jacobian (km per px).
+``diag(Sigma_c, Sigma_b)``, and measures ``z = r + D_k L_k G_k (mu_k + c + b_k + w_k)`` (``mu_k`` known) with
+``D_k`` the pixel-line Jacobian (km per px).
 
 Calibration (method of moments, :func:`fit_error_model`) of ``e'``, on sequences of one cadence ``dt``: the lag
 moments about zero ``M_j = mean(e'_k e'_(k+j)^T)`` over pairs of valid frames ``j`` steps apart in one episode, ``j
@@ -91,6 +102,8 @@ class ErrorModel:
     phase_centres_deg: tuple = (90.0,)
     phase_scales_flat: tuple = (1.0, 1.0, 1.0)
     white: str = "calibrated"
+    mean_coef_flat: tuple = ()
+    mean_feature_bounds: tuple = ()
     frames: int = 0
     pairs: int = 0
     outliers: int = 0
@@ -118,6 +131,14 @@ class ErrorModel:
         """``g(alpha)`` ``(3,)`` (module docstring)."""
         table = np.asarray(self.phase_scales_flat, dtype=float).reshape(-1, 3)
         return interpolate_phase_scale(np.asarray(self.phase_centres_deg, dtype=float), table, phase_deg)
+
+    def mean_error(self, phase_deg: float, radius_px: float) -> np.ndarray:
+        """The systematic part ``mu(alpha, rho)`` ``(3,)`` of the normalized error (module docstring); zeros
+        when the model has none."""
+        if not self.mean_coef_flat:
+            return np.zeros(3)
+        coef = np.asarray(self.mean_coef_flat, dtype=float).reshape(-1, 3)
+        return mean_features([phase_deg], [radius_px], self.mean_feature_bounds)[0] @ coef
 
     def transition(self, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
         """Per-state factors ``(6,)`` (1 for ``c``, ``phi`` for ``b``) and the process noise ``(6, 6)``
@@ -165,6 +186,37 @@ def lag_moments(errors: np.ndarray, episodes: np.ndarray, max_lag: int) -> tuple
         if counts[j]:
             moments[j] = a[ok].T @ b[ok] / counts[j]
     return moments, counts
+
+
+def mean_features(phase_deg, radius_px, bounds: tuple = ()) -> np.ndarray:
+    """The regressors ``(N, 6)`` of the systematic error: ``1, p, p^2, s, s^2, p s`` with ``p = alpha / 180 deg``
+    and ``s = ln(rho / 100 px)`` (``rho`` the measured CAD radius), each clipped to ``bounds`` ``(p_min, p_max,
+    s_min, s_max)`` (the calibration's range: no extrapolation of the quadratic beyond it)."""
+    p = np.asarray(phase_deg, dtype=float) / 180.0
+    s = np.log(np.maximum(np.asarray(radius_px, dtype=float), 1e-3) / 100.0)
+    if bounds:
+        p, s = np.clip(p, bounds[0], bounds[1]), np.clip(s, bounds[2], bounds[3])
+    return np.column_stack([np.ones_like(p), p, p * p, s, s * s, p * s])
+
+
+def fit_mean(errors: np.ndarray, features: np.ndarray) -> np.ndarray:
+    """Least-squares coefficients ``(6, 3)`` of ``errors`` ``(N, 3)`` on ``features`` ``(N, 6)`` over finite
+    rows (a tiny ridge keeps a degenerate design, e.g. one phase only, solvable)."""
+    ok = np.all(np.isfinite(errors), axis=1) & np.all(np.isfinite(features), axis=1)
+    x, y = features[ok], errors[ok]
+    return np.linalg.solve(x.T @ x + 1e-6 * len(x) * np.eye(x.shape[1]), x.T @ y)
+
+
+def out_of_fold_mean(errors: np.ndarray, features: np.ndarray, episodes: np.ndarray) -> np.ndarray:
+    """Each arc's systematic-error prediction ``(N, 3)`` from the fit on all other arcs (leave one arc out), so
+    that the residuals the slow and white parts are fitted to carry the correction's own error on an orbit it was
+    not fitted on."""
+    out = np.full(errors.shape, np.nan)
+    ep = np.asarray(episodes)
+    for arc in np.unique(ep[np.all(np.isfinite(errors), axis=1)]):
+        sel = ep == arc
+        out[sel] = features[sel] @ fit_mean(np.where(sel[:, None], np.nan, errors), features)
+    return out
 
 
 PHASE_BIN_DEG = 15.0
@@ -231,6 +283,7 @@ def fit_error_model(
     gate_probability: float = 0.9999,
     phase_degree: int | None = None,
     confidence: float | None = 0.95,
+    radius_px: np.ndarray | None = None,
 ) -> ErrorModel:
     """The phase scale and the Gauss-Markov + white model of one method's normalized Sun-aligned circle errors
     ``(N, 3)`` with each frame's phase angle ``phase_deg`` (module docstring; ``floor``: the smallest eigenvalue
@@ -247,6 +300,15 @@ def fit_error_model(
     norm2 = np.sum(e * e, axis=1)
     scale2 = np.nanmedian(norm2) / chi2.median(3)
     e[norm2 > scale2 * chi2.ppf(gate_probability, 3)] = np.nan
+    mean_coef, bounds = (), ()
+    if radius_px is not None:  # the systematic part, then the residuals of its leave-one-arc-out predictions
+        ok = np.all(np.isfinite(e), axis=1)
+        feats = mean_features(np.nan_to_num(phase_deg), radius_px)
+        p, s = feats[ok, 1], feats[ok, 3]
+        bounds = (float(p.min()), float(p.max()), float(s.min()), float(s.max()))
+        feats = mean_features(np.nan_to_num(phase_deg), radius_px, bounds)
+        mean_coef = tuple(fit_mean(e, feats).ravel().tolist())
+        e = e - out_of_fold_mean(e, feats, episodes)
     moments, counts = lag_moments(e, episodes, max_lag)
     if counts[-1] < 2 * max_lag:
         raise NavOptionsError(
@@ -283,6 +345,8 @@ def fit_error_model(
         phase_centres_deg=tuple(centres.tolist()),
         phase_scales_flat=tuple(scales.ravel().tolist()),
         white=white,
+        mean_coef_flat=mean_coef,
+        mean_feature_bounds=bounds,
         frames=int(counts[0]),
         outliers=int(np.sum(np.isfinite(norm2)) - counts[0]),
         pairs=int(counts.sum() - counts[0]),

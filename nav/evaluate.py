@@ -15,8 +15,8 @@ factory draws it).
 Our filter (every method but ``hough-paper``): two-body + J2, ``P0`` as drawn, and, for a method with an
 :class:`marsopnav.nav.errormodel.ErrorModel` in ``EvalOptions.error_models`` (calibrated by :func:`calibrate` on
 sequences of other orbits), six bias states of its CAD circle (a random constant and a Gauss-Markov bias, three
-components each in the Sun-aligned basis) with the measurement covariance of the model's white part
-(``calibrated``, or the method's own: the CNN's predicted sigmas); a method without a model is filtered with its
+components each in the Sun-aligned basis) with the measurement covariance of the model's white part, its known
+systematic part subtracted; a method without a model is filtered with its
 own covariance as white noise. NEES is computed on the six
 orbit states. Fault detection: a chi-square gate on each measurement's NIS (``gate_probability``, 3 degrees of
 freedom) and, with several methods, a cross-check: a measurement farther than the gate (in the summed covariance)
@@ -301,11 +301,14 @@ def _measurement_in_n(
         z, r_cov = to_inertial(meas.r_cam_km, meas.cov_cam_km2, dcm, 0.0 if paper else sigma_att)
         return z, r_cov, None
     jac_sun, chol = circle_frame(meas, frame, dcm)
-    d_cam = jac_sun @ chol * model.phase_scale(phase_angle_deg(meas.r_cam_km, dcm @ frame.sun_direction_inertial))
+    phase = phase_angle_deg(meas.r_cam_km, dcm @ frame.sun_direction_inertial)
+    d_cam = jac_sun @ chol * model.phase_scale(phase)
     # In the model's normalised units the white part is Sigma_w (I for white = "own"), so in km it carries the
     # phase scale like the bias states: D Sigma_w D^T (nav/errormodel.py, z = r + D L G (c + b + w)).
     white = d_cam @ model.white_cov @ d_cam.T
-    z, r_cov = to_inertial(meas.r_cam_km, white, dcm, sigma_att)
+    # The systematic part mu is known: the position of the circle c - L G mu (first order in the Jacobian).
+    r_cam = meas.r_cam_km - d_cam @ model.mean_error(phase, meas.circle_px[2])
+    z, r_cov = to_inertial(r_cam, white, dcm, sigma_att)
     d_n = -dcm.T @ d_cam
     return z, r_cov, np.hstack([d_n, d_n])  # the constant and the Gauss-Markov parts add
 
@@ -416,10 +419,19 @@ def calibration_tracks(frames: list, methods: list[str], options: EvalOptions, c
 
 
 def fit_error_models(
-    tracks: dict[str, MethodTrack], frames: list, max_lag: int = 60, fit_on: np.ndarray | None = None, **fit_options
+    tracks: dict[str, MethodTrack],
+    frames: list,
+    max_lag: int = 60,
+    fit_on: np.ndarray | None = None,
+    systematic: bool = True,
+    own_white: tuple = (),
+    **fit_options,
 ) -> dict[str, ErrorModel]:
     """Every method's :class:`marsopnav.nav.errormodel.ErrorModel` from its measurements of calibration frames
-    (``cnn``: white part its own predicted covariance; the others: calibrated); ``fit_on`` (``(N,)`` bool): only
+    (the white part calibrated from neighbouring frames for every method; ``own_white``: methods whose white part
+    is their own covariance as it comes, the CNN's default before; its predicted sigmas exceed its frame-to-frame
+    scatter: ``white_sigma`` < 1 in summary.json's calibration); ``systematic``: with the
+    systematic part ``mu`` (:mod:`marsopnav.nav.errormodel`); ``fit_on`` (``(N,)`` bool): only
     those frames (a cross-validation fold); ``fit_options``: :func:`marsopnav.nav.errormodel.fit_error_model`'s."""
     episodes = np.array([f.episode for f in frames])
     cadence = median_cadence_s(episodes, [f.time_s for f in frames])
@@ -441,7 +453,10 @@ def fit_error_models(
             cadence,
             np.where(keep, phase, np.nan),
             max_lag,
-            white="own" if m == "cnn" else "calibrated",
+            white="own" if m in own_white else "calibrated",
+            radius_px=np.array([meas.circle_px[2] if meas else np.nan for meas in track.measurements])
+            if systematic
+            else None,
             **fit_options,
         )
     return models

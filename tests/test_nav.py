@@ -407,3 +407,39 @@ def test_whiteness_uses_the_used_measurements_of_one_episode_only():
     assert np.allclose(innovation_autocorrelation(pairs, 1, episodes), 1.0)
     assert np.all(np.abs(innovation_autocorrelation(pairs, 1) - 0.5) < 0.15)
     assert np.all(np.isnan(innovation_autocorrelation(pairs, 1, np.arange(600))))
+
+
+def test_error_model_removes_a_systematic_error_of_phase_and_radius():
+    """Synthetic normalized errors = a known smooth function of the phase and the CAD radius (along-Sun +0.8 p,
+    radius -0.5 ln(rho / 100)) + a Gauss-Markov bias + white noise, 24 arcs of 150 images: the systematic part is
+    recovered within 0.1 at an interior point, the slow variance left is the Gauss-Markov one within 35 % (its sampling
+    error and the leave-one-arc-out correction's own error) while the fit without it takes the arcs' phase and
+    range drift for 50 % or more of slow random error, and a model without
+    one has mean_error 0."""
+    from marsopnav.nav.errormodel import fit_error_model
+
+    rng = np.random.default_rng(5)
+    dt, tau = 60.0, 1800.0
+    phi = np.exp(-dt / tau)
+    errors, episodes, phases, radii = [], [], [], []
+    for ep in range(24):
+        b = rng.normal(0, 0.3, 3)
+        p0, r0 = rng.uniform(10, 120), rng.uniform(50, 200)
+        for k in range(150):
+            p, r = p0 + 40 * k / 150, r0 * (1 + 0.6 * k / 150)
+            mu = np.array([0.8 * p / 180, 0.0, -0.5 * np.log(r / 100)])
+            errors.append(mu + b + rng.normal(0, 0.3, 3))
+            b = phi * b + rng.normal(0, 0.3 * np.sqrt(1 - phi**2), 3)
+            episodes.append(ep)
+            phases.append(p)
+            radii.append(r)
+    args = ("synthetic", np.array(errors), np.array(episodes), dt, np.array(phases))
+    with_mean = fit_error_model(*args, confidence=None, radius_px=np.array(radii))
+    without = fit_error_model(*args, confidence=None)
+    # The phase scale g is ~1 here (a constant RMS up to the systematic part); compare in g's units.
+    g = with_mean.phase_scale(60.0)
+    assert np.allclose(with_mean.mean_error(60.0, 150.0) * g, [0.8 * 60 / 180, 0.0, -0.5 * np.log(1.5)], atol=0.1)
+    slow = lambda m: np.trace(m.bias_cov + m.constant_cov)  # noqa: E731
+    true_slow = np.sum(0.3**2 / g**2)  # the Gauss-Markov variance in g's units
+    assert abs(slow(with_mean) / true_slow - 1) < 0.35 and slow(without) > 1.5 * true_slow
+    assert np.all(without.mean_error(60.0, 150.0) == 0.0)
