@@ -156,7 +156,10 @@ class AtmosphereConfig(Strict):
                 f"top_km = {self.top_km:g}: the single-scatter estimator's tables hold shells up to {TOP_MAX_KM:g} km "
                 '(use model = "volumetric" for a higher top)'
             )
-        if self.model == "single-scatter" and "max_depth" in self.model_fields_set:
+        # A dumped config (a job's trial configs, a report's re-read) carries the default: only another value is
+        # the user asking for a bounce limit the estimator does not have.
+        depth_default = type(self).model_fields["max_depth"].default
+        if self.model == "single-scatter" and "max_depth" in self.model_fields_set and self.max_depth != depth_default:
             raise ValueError(
                 f"max_depth = {self.max_depth}: the path tracer's bounce limit; the single-scatter estimator sums "
                 'every order in closed form and has none (remove it, or use model = "volumetric")'

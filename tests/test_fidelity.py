@@ -326,6 +326,18 @@ def test_sim2real_job_uses_the_vmc_camera():
     assert spec.base["scene"]["epoch_utc"] == EPOCH
 
 
+def test_sim2real_job_uses_the_twin_scene():
+    """The job renders the real frame's twin scene: REAL_FRAME_SCENE's overrides change nothing in it, and another
+    haze does (so the comparison can fail)."""
+    from marsopnav.datasets.jobspec import load_job
+    from marsopnav.fidelity.validate import REAL_FRAME_SCENE
+
+    scene = load_job("vmc-sim2real", []).base["scene"]
+    assert load_job("vmc-sim2real", list(REAL_FRAME_SCENE)).base["scene"] == scene
+    thicker = 'scene.atmosphere={optical_depth=0.02, model="single-scatter"}'
+    assert load_job("vmc-sim2real", [thicker]).base["scene"] != scene
+
+
 def test_emva_of_the_8_bit_vmc_sensor_measures_its_gain():
     """VMC's dark signal (~2 e-/s, 0.03 DN per 1 s) is below its 8-bit ADC's step: the EMVA characterisation
     still recovers the gain and reports the dark doubling as NaN instead of failing on log2(0)."""
@@ -357,7 +369,6 @@ def test_methods_on_held_out_renders(tmp_path):
         "camera.resolution_px=[160,120]",
         "camera.sensor_size_mm=[1.6,1.2]",
         "render.spp=4",
-        'render.method="mitsuba"',
         "job.attitude.off_pointing_mrp=0.0",
     ]
     res = CliRunner().invoke(
