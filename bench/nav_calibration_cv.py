@@ -10,8 +10,11 @@ error (``nav.evaluate.run_filter``, one run); the table gives the fraction of NE
 never read: this is how nav/errormodel.py's fitting choices were compared. The limb's edge offset and covariance
 scale (``calibrate_limb``) are calibrated once on all arcs before the folds, the held-out arc included, so the
 limb's number is optimistic (refitting them per fold means measuring every frame 24 times). Variants:
-``--confidence`` (the slow parts' upper bound; ``none``: the moment estimates), ``--max-lag``, ``--phase-degree``.
-Writes
+``--confidence`` (the slow parts' upper bound; ``none``: the moment estimates), ``--max-lag``, ``--phase-degree``,
+``--no-systematic`` (no systematic part ``mu``), ``--process-noise q1,q2,...`` (the filter's ``q``, km^2/s^3: every
+value on the same folds; how nav/ukf.py's default is chosen). ``--measurements FILE`` caches the one measurement pass
+(the limb's calibration and every method's measurements of every frame, a pickle without the images): written when
+absent, read when present, so variants need not remeasure the 3,600 frames (~30 min at load 8). Writes
 ``bench/results/nav_calibration_cv_SENSOR[_VARIANT].json``.
 """
 

@@ -62,10 +62,18 @@ be overconfident takes the largest slow error the calibration leaves plausible. 
 predictive factor: a variance parameter picked by cross-validation, at an upper confidence bound of the moment estimate,
 not a variance the model predicts. Chosen by leave-one-arc-out cross-validation on the 24 Basilisk-sensor calibration
 arcs (run for that sensor only, never on the evaluated sequence; `bench/nav_calibration_cv.py`: fit on 23 arcs, filter
-the 24th from the Table 4 error; fraction of NEES in its 95 % interval, limb / hough-tuned / hough / cnn): 0.74 / 0.70 /
-0.70 / 0.77 as shipped, 0.68 / 0.66 / 0.69 / 0.71 without the bound (`--confidence none`; the CNN default of 5be4c6f;
-per arc, the bound's gain, mean +- standard error over the 24 arcs, is +0.068 +- 0.021 for the limb, 16 arcs better and
-2 worse, +0.045 +- 0.036 / +0.014 +- 0.007 / +0.057 +- 0.032 for the others, from the two runs' ``per_arc_in_95``). The
+the 24th from the Table 4 error; fraction of NEES in its 95 % interval, limb / hough-tuned / hough / cnn), in an earlier
+session (the CNN default of 5be4c6f, no systematic part, the CNN's own white part): 0.74 / 0.70 / 0.70 / 0.77 with the
+bound, 0.68 / 0.66 / 0.69 / 0.71 without it (`--confidence none`; per arc, the bound's gain, mean +- standard error
+over the 24 arcs, was +0.068 +- 0.021 for the limb, +0.045 +- 0.036 / +0.014 +- 0.007 / +0.057 +- 0.032 for the
+others). With the systematic part and every white part calibrated (measured with the CNN default of 0eaec6b,
+whose outputs 16039c1's match within 3.1e-5 px; one measurement pass cached with `--measurements`, 06:49-07:13, load
+4-7): 0.74 / 0.68 / 0.72 / 0.74, against 0.74 / 0.70 / 0.70 / 0.75 with
+`--no-systematic`: the systematic part leaves the out-of-sample consistency where it was (differences within the
++-0.02-0.03 the 24 arcs resolve) and every method stays overconfident out of sample (0.21-0.32 of the NEES above the
+interval). The process noise ``q`` (:mod:`marsopnav.nav.ukf`) is chosen by the same cross-validation
+(`--process-noise 1e-13,1e-12,1e-11,1e-10`): 1e-10 is best or level for every method (limb 0.58 / 0.61 / 0.68 / 0.74
+across the grid, the others within 0.02), the grid's top value; larger values were not tried. The
 limb's number is optimistic: its edge offset and covariance scale (:func:`marsopnav.nav.evaluate.calibrate_limb`) are
 calibrated once on all 24 arcs before the folds, the held-out arc included. The 16 far arcs were designed after the
 evaluated reference's failure was diagnosed and are centred on its orbit (a_km 18,000 +- 1,000 against its 18,000; e

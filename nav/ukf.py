@@ -11,14 +11,12 @@ of about 3e4 s (0.8e-10 to 4.3e-10 on the calibration orbits: a one-off measurem
 no command in the tree prints it). As a first-order Gauss-Markov acceleration that is a white-noise density ``q = 2
 sigma_a^2 tau_a`` of about 2e-14 km^2/s^3. The default ``q = 1e-10`` km^2/s^3 is 5,000 times that: it is not the
 dynamics' uncertainty but the filter's allowance for the image errors' slow parts that the error model
-(:mod:`marsopnav.nav.errormodel`) does not capture. It was chosen on the evaluated sequences themselves
-(out/paper-reference and out/paper-reference-cmos), not on the calibration orbits, so it is tuned on the data it
-is scored on. The comparisons behind it are one-off runs that no command in the tree reproduces (first recorded in
-commits 9b17df4 and c94a7cb): on the 600-image reference (10 runs, the 8-orbit calibration of
-out/nav-calib-seq-basilisk), with the physical 2e-14 the Hough fixes stayed consistent (NEES 0.99 in bounds, 0.29 %
-position) while the limb's NEES fell to 0.01 in bounds (0.04 % position) and the tuned Hough's to 0.00: with the
-dynamics trusted the filter averages slow image errors as if they were known; 1e-6 gave 4.3 % velocity RMS on the
-physical-sensor reference, 1e-10 with the bias states 0.44 %.
+(:mod:`marsopnav.nav.errormodel`) does not capture. It is chosen on the calibration arcs, not on the evaluated
+sequences: leave-one-arc-out cross-validation on the 24 Basilisk-sensor arcs (``bench/nav_calibration_cv.py
+--process-noise 1e-13,1e-12,1e-11,1e-10``; numbers in :mod:`marsopnav.nav.errormodel`) puts 1e-10 best or level for
+every method, at the grid's top (larger values were not tried; the arcs are 150 images long, the reference 600, so
+the choice is made on shorter arcs than it is used on). An earlier session had picked the same value on the evaluated
+sequences themselves (one-off runs first recorded in commits 9b17df4 and c94a7cb).
 Measurement: the position in frame N with its covariance ``R`` (from any image method), ``h(x) = r``.
 
 Unscented transform: scaled sigma points (Julier 2002; van der Merwe and Wan, "The square-root unscented Kalman
