@@ -115,7 +115,7 @@ def _limb_distance_km(frame) -> np.ndarray:
     """Signed distance of each pixel centre of view B to the limb (km at the limb, positive outside), exactly as the
     Monte-Carlo reference bins its rays (:func:`_limb_distance_of`). (The label conic's ``value / gradient``, used
     before, is only first order in the distance: it put a pixel 50 km out 0.33 km too low, 60 km out 0.47 km, which
-    darkened the profile's steep outer bins by 3-5 % against the reference.)"""
+    darkens the profile's steep outer bins by roughly 3-5 % against the reference, estimated from their slope.)"""
     h, w = frame.radiance_w_per_m2_sr.shape
     ys, xs = np.mgrid[0:h, 0:w]
     xy = np.stack([xs.ravel() + 0.5 - w / 2, ys.ravel() + 0.5 - h / 2], axis=1).astype(float)
