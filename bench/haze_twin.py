@@ -2,9 +2,10 @@
 single-scatter haze, against the real frame (issue 14 part 3), through the twin's own chain.
 
 The twin's pose comes from ``marsopnav twin`` (its ``twin.json``). Each case renders the twin (Mitsuba, the ``vmc``
-preset, ``scene.albedo_map_contrast`` 0.35 and the case's haze and surface law) and passes it through the noiseless
-chain of ``marsopnav fit-camera`` (:func:`marsopnav.fidelity.camera_fit.model_frame`: the preset's white balance,
-core-halo PSF, veil and response curve, the white balance re-solved to the frame's R/G and B/G), measured with the
+preset, ``scene.albedo_map_contrast`` :data:`marsopnav.fidelity.REAL_FRAME_MAP_CONTRAST`, 0.35, and the case's haze
+and surface law) and passes it through the noiseless chain of ``marsopnav fit-camera``
+(:func:`marsopnav.fidelity.camera_fit.model_frame`: the preset's white balance, core-halo PSF, veil and response
+curve, the white balance re-solved to the frame's R/G and B/G), measured with the
 real frame's masks and scans (:mod:`marsopnav.fidelity.measure`): the Sun-line shape rms, I(0.9 R) / I(0), the light
 at -0.7 R, the halo rings, the lit-region IoU at 10 % and the fit's cost (issue 14's targets over their tolerances).
 ``--refit-camera`` refits the camera per case (:func:`marsopnav.fidelity.camera_fit.fit_camera` at the held
@@ -27,8 +28,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from common import report  # noqa: E402
 
-#: The map contrast of the twin's scene (fidelity/validate.py REAL_FRAME_SCENE).
-CONTRAST = 0.35
+from marsopnav.fidelity import REAL_FRAME_MAP_CONTRAST as CONTRAST  # noqa: E402  (the twin scene's map contrast)
 
 
 def cases() -> list[tuple[str, float, list[str]]]:
@@ -56,15 +56,13 @@ def main(argv=None) -> None:
     import numpy as np
 
     from marsopnav.fidelity import camera_fit as cf
-    from marsopnav.fidelity.realism import IOU_MIN, SUN_LINE_RMS_MAX
     from marsopnav.fidelity.report import twin_tables
     from marsopnav.fidelity.twin import twin_psf
     from marsopnav.renderer.config_schema import RenderImageConfig
     from marsopnav.renderer.setup import build_setup
 
     record = json.loads(args.twin_json.read_text())
-    if not Path(record["image"]).exists():
-        raise SystemExit(f"{record['image']}: the real frame named in {args.twin_json} is not here")
+    cf.check_twin_record(record, str(args.twin_json))
     base = [f"scene.albedo_map_contrast={CONTRAST}", *args.sets]
     cfg = RenderImageConfig.model_validate(twin_tables("vmc", record["epoch_utc"], base))
     setup = build_setup(cfg)
@@ -92,18 +90,18 @@ def main(argv=None) -> None:
         if args.refit_camera:
             fit = cf.fit_camera(record, "vmc", base + sets, cf.CameraFitOptions(contrast_grid=(CONTRAST,)))
             props = cf.CameraProperties(**{**fit["best"], "white_balance_rgb": tuple(fit["best"]["white_balance_rgb"])})
-            _, renders, _ = fit["_state"]
+            _, renders, _ = cf.fit_state(fit)
         else:
-            renders = cf._Renders(record, "vmc", base + sets, 16, psf)
-            props = cf._solve_white_balance(t, *renders.get(CONTRAST), psf, dataclasses.replace(preset))
+            renders = cf.TwinRenders(record, "vmc", base + sets, 16, psf)
+            props = cf.solve_white_balance(t, *renders.get(CONTRAST), psf, dataclasses.replace(preset))
         cost, terms, num = cf.evaluate(t, renders, props)
         rows.append(
             {
                 "case": name,
                 "optical_depth": tau,
                 "cost": cost,
-                "shape_rms": SUN_LINE_RMS_MAX * terms["sun_line_shape"],
-                "lit_iou": 1.0 - (1.0 - IOU_MIN) * terms["lit_iou"],
+                "shape_rms": cf.target_values(terms)["sun_line_shape_rms"],
+                "lit_iou": cf.target_values(terms)["lit_iou"],
                 "ratio_0p9_to_centre": num["sun_ratio_0p9"],
                 "past_terminator_m0p7": num["sun_m0p7"],
                 **{f"ring_{k}_px": v for k, v in num["rings"].items()},

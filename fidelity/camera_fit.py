@@ -36,13 +36,24 @@ import numpy as np
 
 from marsopnav.scenes.errors import UserInputError
 
-from . import measure
+from . import REAL_FRAME_MAP_CONTRAST, measure
 from .limb import Circle
 from .realism import DETAIL_FACTOR, EDGE_HALO_TOLERANCE, IOU_MIN, IOU_THRESHOLD, SUN_LINE_RMS_MAX
 
 #: Every this many of the twin's limb scans measure the edge width in the fit (the median of ~45 scans moves by
 #: under 0.1 px against all ~180 on the real frame; the scans' least squares are 80 % of an evaluation's time).
 EDGE_SCAN_STRIDE = 4
+
+#: The keys a twin record (``twin.json``) must hold for the fits, and the types they must have.
+TWIN_RECORD_KEYS = {
+    "frame_shape_px": list,
+    "limb_angles_rad": list,
+    "limb_circle_px": dict,
+    "pose": dict,
+    "epoch_utc": str,
+    "image": str,
+    "sun_direction_cam": list,
+}
 
 
 @dataclass(frozen=True)
@@ -129,26 +140,68 @@ def _numbers(t: FrameTargets, grey: np.ndarray, rgb: np.ndarray, black_dn: float
     }
 
 
+def check_twin_record(record, source: str = "the twin record") -> None:
+    """:class:`UserInputError` (naming ``source``, the key and the value) unless ``record`` holds every key of
+    :data:`TWIN_RECORD_KEYS` with its type, a limb circle and pose with their numbers, and an ``image`` that is a
+    file: checked before any render or fit starts."""
+    if not isinstance(record, dict):
+        raise UserInputError(
+            f"{source}: expected a JSON object (written by marsopnav twin), got {type(record).__name__}"
+        )
+    missing = [k for k in TWIN_RECORD_KEYS if k not in record]
+    if missing:
+        raise UserInputError(
+            f"{source} lacks {', '.join(missing)} (written by an earlier marsopnav twin?): rerun marsopnav twin"
+        )
+    for k, kind in TWIN_RECORD_KEYS.items():
+        if not isinstance(record[k], kind):
+            raise UserInputError(f"{source}: {k} = {record[k]!r}: expected a JSON {kind.__name__}")
+    for k, sub in (
+        ("limb_circle_px", ("center_x_px", "center_y_px", "radius_px", "rms_px")),
+        ("pose", ("position_km", "dcm_cn")),
+    ):
+        lacking = [x for x in sub if x not in record[k]]
+        if lacking:
+            raise UserInputError(f"{source}: {k} lacks {', '.join(lacking)}: rerun marsopnav twin")
+    if len(record["frame_shape_px"]) != 2 or len(record["sun_direction_cam"]) != 3:
+        raise UserInputError(
+            f"{source}: frame_shape_px = {record['frame_shape_px']!r} (2 numbers), sun_direction_cam = "
+            f"{record['sun_direction_cam']!r} (3): rerun marsopnav twin"
+        )
+    if not Path(record["image"]).is_file():
+        raise UserInputError(f"{source}: image = {record['image']!r}: the real frame named in the record is not here")
+
+
+#: The thickest haze :func:`fit_haze` accepts (a dust storm's optical depth; the fit's useful range is far below).
+HAZE_FIT_MAX_DEPTH = 10.0
+
+
+def check_optical_depths(depths, source: str = "optical depths") -> list[float]:
+    """The haze optical depths ``depths`` as floats, sorted; :class:`UserInputError` naming ``source`` and the value
+    unless there is at least one and each is finite with ``0 <= tau <= HAZE_FIT_MAX_DEPTH``."""
+    try:
+        taus = sorted(float(t) for t in depths)
+    except (TypeError, ValueError):
+        raise UserInputError(f"{source} {depths!r}: expected numbers") from None
+    bad = [t for t in taus if not (np.isfinite(t) and 0.0 <= t <= HAZE_FIT_MAX_DEPTH)]
+    if not taus or bad:
+        raise UserInputError(
+            f"{source} {list(depths)!r}: expected at least one, each finite and within 0-{HAZE_FIT_MAX_DEPTH:g}"
+            + (f" (got {', '.join(map(repr, bad))})" if bad else "")
+        )
+    return taus
+
+
 def frame_targets(record: dict, black_dn: float) -> FrameTargets:
     """The real frame of a twin record (its ``image``, pose and limb circle) and its numbers."""
     from scipy.ndimage import binary_erosion
 
     from .realframe import load_frame
 
-    missing = [
-        k
-        for k in ("frame_shape_px", "limb_angles_rad", "limb_circle_px", "pose", "epoch_utc", "image")
-        if k not in record
-    ]
-    if missing:
-        raise UserInputError(
-            f"the twin record lacks {', '.join(missing)} (written by an earlier marsopnav twin): rerun marsopnav twin"
-        )
+    check_twin_record(record)
     c = record["limb_circle_px"]
     circle = Circle(c["center_x_px"], c["center_y_px"], c["radius_px"], c["rms_px"])
     path = Path(record["image"])
-    if not path.is_file():
-        raise UserInputError(f"{path}: the real frame named in the twin record is not here")
     h, w = record["frame_shape_px"]
     frame = load_frame(path, w, h, 8)
     grey = frame.grey_dn.astype(np.float64)
@@ -190,7 +243,7 @@ def cost_terms(real: dict, model: dict) -> dict:
     return {k: (v if np.isfinite(v) else 1e3) for k, v in terms.items()}
 
 
-class _Renders:
+class TwinRenders:
     """The twin's render per map contrast (e-/s, ``(H, W, 3)``), its halo convolutions, cached."""
 
     def __init__(self, record: dict, camera: str, overrides: list[str], spp: int, psf):
@@ -234,7 +287,7 @@ def model_frame(e: np.ndarray, halos: list, psf, props: CameraProperties, black_
     return rgb.mean(axis=0), rgb
 
 
-def _solve_white_balance(t: FrameTargets, e, halos, psf, props: CameraProperties) -> CameraProperties:
+def solve_white_balance(t: FrameTargets, e, halos, psf, props: CameraProperties) -> CameraProperties:
     """Two fixed-point steps of the gains (G held) on the disk's R/G and B/G."""
     for _ in range(2):
         _, rgb = model_frame(e, halos, psf, props, t.black_dn)
@@ -253,7 +306,7 @@ def _solve_white_balance(t: FrameTargets, e, halos, psf, props: CameraProperties
     return props
 
 
-def evaluate(t: FrameTargets, renders: _Renders, props: CameraProperties) -> tuple[float, dict, dict]:
+def evaluate(t: FrameTargets, renders: TwinRenders, props: CameraProperties) -> tuple[float, dict, dict]:
     """``(cost, terms, numbers)`` of ``props`` against the frame."""
     e, halos = renders.get(props.albedo_map_contrast)
     grey, rgb = model_frame(e, halos, renders.psf, props, t.black_dn)
@@ -309,6 +362,7 @@ def fit_camera(
     from .report import twin_tables
     from .twin import twin_psf
 
+    check_twin_record(record)
     overrides = list(overrides or [])
     cfg = RenderImageConfig.model_validate(twin_tables(camera, record["epoch_utc"], overrides))
     setup = build_setup(cfg)
@@ -318,7 +372,7 @@ def fit_camera(
     sensor = setup.sensor
     black = float(getattr(sensor, "black_offset_dn", 0))
     t = frame_targets(record, black)
-    renders = _Renders(record, camera, overrides, options.spp, psf)
+    renders = TwinRenders(record, camera, overrides, options.spp, psf)
     g0, s0, f0, v0 = options.start
     wb0 = tuple(getattr(sensor, "white_balance_rgb", (1.0, 1.0, 1.0)))
     say = log or (lambda *_: None)
@@ -326,16 +380,16 @@ def fit_camera(
     best = None
     for c in options.contrast_grid:
         props = CameraProperties(g0, s0, f0, v0, float(c), wb0)
-        props = _solve_white_balance(t, *renders.get(c), psf, props)
+        props = solve_white_balance(t, *renders.get(c), psf, props)
         props, _ = _minimise(t, renders, props, options)
-        props = _solve_white_balance(t, *renders.get(c), psf, props)
+        props = solve_white_balance(t, *renders.get(c), psf, props)
         cost, terms, _ = evaluate(t, renders, props)
         per_contrast.append({"properties": dataclasses.asdict(props), "cost": cost, "terms": terms})
         say(f"contrast {c}: cost {cost:.3f} {props}")
         if best is None or cost < best[0]:
             best = (cost, props)
     props, _ = _minimise(t, renders, best[1], options)
-    props = _solve_white_balance(t, *renders.get(props.albedo_map_contrast), psf, props)
+    props = solve_white_balance(t, *renders.get(props.albedo_map_contrast), psf, props)
     cost, terms, num = evaluate(t, renders, props)
     return {
         "best": dataclasses.asdict(props),
@@ -350,15 +404,30 @@ def fit_camera(
     }
 
 
+def fit_state(fit: dict) -> tuple:
+    """``(targets, renders, psf)`` of a :func:`fit_camera` result (its :class:`FrameTargets`, its
+    :class:`TwinRenders` cache and its PSF): what :func:`evaluate` needs to measure other camera properties on it."""
+    return fit["_state"]
+
+
+def target_values(terms: dict) -> dict:
+    """The Sun-line shape rms and the lit-region IoU back from :func:`cost_terms`' normalised terms (each term is
+    its miss over the tolerance: ``SUN_LINE_RMS_MAX`` for the rms, ``1 - IOU_MIN`` for ``1 - IoU``)."""
+    return {
+        "sun_line_shape_rms": SUN_LINE_RMS_MAX * terms["sun_line_shape"],
+        "lit_iou": 1.0 - (1.0 - IOU_MIN) * terms["lit_iou"],
+    }
+
+
 def valley(fit: dict, gammas, options: CameraFitOptions = CameraFitOptions()) -> list[dict]:
     """The cost along the response curve's exponent: for each of ``gammas``, the rest (core, halo, veil; contrast
     and gains of the best fit) refitted with gamma held."""
-    t, renders, psf = fit["_state"]
+    t, renders, psf = fit_state(fit)
     best = CameraProperties(**{**fit["best"], "white_balance_rgb": tuple(fit["best"]["white_balance_rgb"])})
     out = []
     for g in gammas:
         props, _ = _minimise(t, renders, dataclasses.replace(best, response_gamma=float(g)), options, fixed_gamma=g)
-        props = _solve_white_balance(t, *renders.get(props.albedo_map_contrast), psf, props)
+        props = solve_white_balance(t, *renders.get(props.albedo_map_contrast), psf, props)
         cost, terms, num = evaluate(t, renders, props)
         out.append({"properties": dataclasses.asdict(props), "cost": cost, "terms": terms, "numbers": _public(num)})
     return out
@@ -435,7 +504,7 @@ def fit_haze(
     depths,
     camera: str = "vmc",
     overrides: list[str] | None = None,
-    options: CameraFitOptions = CameraFitOptions(contrast_grid=(0.35,)),
+    options: CameraFitOptions = CameraFitOptions(contrast_grid=(REAL_FRAME_MAP_CONTRAST,)),
     log=None,
     roughnesses=(None,),
 ) -> dict:
@@ -446,15 +515,18 @@ def fit_haze(
     targets, among them the limb (the Sun line's rim and the light just outside the limb) and the twilight band (the
     lit region's cusps, the light past the terminator) that the haze moves. Returns every case's row (its camera,
     cost, terms, the limb and twilight numbers and the law's phase-curve rms), ``best`` (the lowest cost),
-    ``best_keeping_mallama`` (the lowest among the cases whose surface law meets issue 4's aims, 0.05 / 0.08 mag, in
-    the NumPy fit) and ``parabola_depth`` (the vertex of a parabola through the three lowest costs over the depths
+    ``best_keeping_mallama_numpy`` (the lowest among the cases whose surface law meets issue 4's aims, 0.05 / 0.08
+    mag, in the NumPy disk integral without the albedo map: ``keeps_mallama_numpy``; a necessary condition only. The
+    twin's depth is chosen after it by the rendered check with the map, validate's ``phase_curve_real_frame_scene``,
+    which 0.02 misses although its NumPy curve keeps the aims; see
+    :data:`marsopnav.fidelity.validate.REAL_FRAME_SCENE`) and ``parabola_depth`` (the vertex of a parabola through
+    the three lowest costs over the depths
     of the first roughness, where it lies inside the grid)."""
     from marsopnav.scenes.phase_curve import AIM_RMS_0_50_MAG, AIM_RMS_50_120_MAG
 
     say = log or (lambda *_: None)
-    taus = sorted(float(t) for t in depths)
-    if not taus or taus[0] < 0:
-        raise UserInputError(f"fit_haze: optical depths must be >= 0, at least one ({depths})")
+    check_twin_record(record)
+    taus = check_optical_depths(depths, "fit_haze: optical depths")
     rows = []
     real = {}
     for theta in roughnesses:
@@ -474,13 +546,12 @@ def fit_haze(
                     "law": law.params(),
                     "albedo_v": albedo_v,
                     "mallama_rms_mag": [rms_low, rms_high],
-                    "keeps_mallama": bool(keeps),
+                    "keeps_mallama_numpy": bool(keeps),
                     "camera": fit["best"],
                     "camera_overrides": fit["overrides"],
                     "cost": fit["cost"],
                     "terms": terms,
-                    "sun_line_shape_rms": SUN_LINE_RMS_MAX * terms["sun_line_shape"],
-                    "lit_iou": 1.0 - (1.0 - IOU_MIN) * terms["lit_iou"],
+                    **target_values(terms),
                     "limb_twilight": {k: num[k] for k in ("sun_ratio_0p9", "sun_m0p7", "edge_width_px")}
                     | {"ring_5-10": num["rings"].get("5-10")},
                 }
@@ -491,12 +562,12 @@ def fit_haze(
                 f"{rms_low:.4f} / {rms_high:.4f} mag ({'kept' if keeps else 'missed'}), IoU {r['lit_iou']:.4f}, "
                 f"Sun line {r['sun_line_shape_rms']:.4f}"
             )
-    kept = [r for r in rows if r["keeps_mallama"]]
+    kept = [r for r in rows if r["keeps_mallama_numpy"]]
     first = [r for r in rows if r["roughness_held_deg"] == roughnesses[0]]
     return {
         "rows": rows,
         "best": min(rows, key=lambda r: r["cost"]),
-        "best_keeping_mallama": min(kept, key=lambda r: r["cost"]) if kept else None,
+        "best_keeping_mallama_numpy": min(kept, key=lambda r: r["cost"]) if kept else None,
         "parabola_depth": _parabola_vertex([(r["optical_depth"], r["cost"]) for r in first]),
         "real": {k: real.get(k) for k in ("sun_ratio_0p9", "sun_m0p7", "edge_width_px")}
         | {"ring_5-10": real.get("rings", {}).get("5-10")},

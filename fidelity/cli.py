@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Optional
 
 import typer
+
+from . import REAL_FRAME_MAP_CONTRAST
 
 
 def register(app: typer.Typer) -> None:
@@ -148,7 +151,9 @@ def register(app: typer.Typer) -> None:
         roughness: str = typer.Option(
             "", "--roughness", help="Surface roughnesses to hold, deg (comma-separated; default: fitted with the rest)."
         ),
-        contrast: float = typer.Option(0.35, "--contrast", help="Map contrast held (the camera fit's)."),
+        contrast: float = typer.Option(
+            REAL_FRAME_MAP_CONTRAST, "--contrast", help="Map contrast held (the camera fit's)."
+        ),
         evaluations: int = typer.Option(120, "--evaluations", help="Nelder-Mead evaluations per camera fit."),
         set_: list[str] = typer.Option([], "--set", help="Override a render key of the preset (repeatable)."),
     ):
@@ -162,25 +167,38 @@ def register(app: typer.Typer) -> None:
 
             from marsopnav.scenes.errors import UserInputError
 
-            from .camera_fit import CameraFitOptions, fit_haze
+            from .camera_fit import CameraFitOptions, check_optical_depths, check_twin_record, fit_haze
 
             if not twin_json.is_file():
                 raise UserInputError(f"TWIN_JSON {twin_json}: no such file")
             try:
+                record = json.loads(twin_json.read_text())
+            except (json.JSONDecodeError, UnicodeDecodeError) as e:
+                raise UserInputError(f"TWIN_JSON {twin_json}: not JSON ({e})") from None
+            check_twin_record(record, f"TWIN_JSON {twin_json}")
+            try:
                 taus = [float(x) for x in depths.split(",") if x.strip()]
             except ValueError:
                 raise UserInputError(f"--depths {depths!r}: expected comma-separated numbers") from None
+            taus = check_optical_depths(taus, f"--depths {depths!r}:")
             try:
                 held = tuple(float(x) for x in roughness.split(",") if x.strip()) or (None,)
             except ValueError:
                 raise UserInputError(f"--roughness {roughness!r}: expected comma-separated numbers") from None
+            if any(h is not None and not (math.isfinite(h) and 0.0 <= h <= 45.0) for h in held):
+                raise UserInputError(f"--roughness {roughness!r}: each must be finite and within 0-45 deg")
+            if not (math.isfinite(contrast) and contrast > 0):
+                raise UserInputError(f"--contrast {contrast!r}: expected a finite number > 0")
+            if evaluations < 1:
+                raise UserInputError(f"--evaluations {evaluations}: expected at least 1")
             options = CameraFitOptions(contrast_grid=(contrast,), max_evaluations=evaluations)
-            fit = fit_haze(json.loads(twin_json.read_text()), taus, camera, set_, options, out.print, held)
+            fit = fit_haze(record, taus, camera, set_, options, out.print, held)
             out_file.parent.mkdir(parents=True, exist_ok=True)
             out_file.write_text(json.dumps(fit, indent=1, default=float))
-            kept = fit["best_keeping_mallama"]
+            kept = fit["best_keeping_mallama_numpy"]
             out.print(
-                f"best tau {fit['best']['optical_depth']:g} (cost {fit['best']['cost']:.2f}); keeping Mallama: "
+                f"best tau {fit['best']['optical_depth']:g} (cost {fit['best']['cost']:.2f}); keeping Mallama in the "
+                "NumPy curve (without the map; check the pick rendered, validate's phase_curve_real_frame_scene): "
                 + (f"tau {kept['optical_depth']:g} (cost {kept['cost']:.2f})" if kept else "none")
             )
             out.print(f"  {out_file}")

@@ -265,10 +265,8 @@ def make_twin(
 
     # A Lambert twin at the same pose and disk flux, through the same (noiseless) chain: the law's shape on the Sun
     # line.
-    # (Only the keys that were set: a dumped single-scatter haze would carry the path tracer's max_depth, which its
-    # schema refuses.)
     lam_cfg = RenderImageConfig.model_validate(
-        apply_overrides(cfg.model_dump(mode="json", exclude_unset=True), ["scene.photometry=lambert", "render.spp=8"])
+        apply_overrides(cfg.model_dump(mode="json"), ["scene.photometry=lambert", "render.spp=8"])
     )
     lam = build_setup(lam_cfg).render()
     le = np.asarray(lam.electrons_per_s, dtype=np.float64)

@@ -13,7 +13,8 @@ checks and where their targets come from:
   (2017) (the phase-curve command's aims).
 * ``phase_curve_real_frame_scene``: the same with the real frame's twin scene (:data:`REAL_FRAME_SCENE`: its haze,
   the surface law refitted under it, the map and its contrast): issue 14's "the same fitted scene parameters keep
-  the phase curve (Mallama) and UBVRI albedos within their current tolerances" (not in quick mode, like the twin).
+  the phase curve (Mallama) and UBVRI albedos within their current tolerances" (not in quick mode, like the twin);
+  the same law and haze without the map (NumPy disk integral) is reported beside it, not graded.
 * ``emva_<preset>``: the EMVA 1288 characterisation of each physical sensor preset recovers its gain and read
   noise within 3 % (the EMVA tests' tolerance; 6 % for the smaller quick measurement), the read noise only where
   it exceeds 1 DN (below that the quantisation hides it).
@@ -41,6 +42,8 @@ import numpy as np
 
 from marsopnav.renderer.config_schema import RenderImageConfig
 from marsopnav.renderer.setup import build_setup
+
+from . import REAL_FRAME_MAP_CONTRAST
 
 
 @dataclass
@@ -374,19 +377,44 @@ REAL_FRAME_EPOCH_UTC = "2015-04-12T03:53:54"
 
 
 #: The scene of the real frame's twin: the default scene plus issue 14's fitted values: the Viking mosaic's contrast
-#: stretch undone (``scene.albedo_map_contrast`` 0.35, fitted on the real frame jointly with the ``vmc`` preset's
-#: response curve, PSF, veil and white balance by ``marsopnav fit-camera``), the single-scatter haze of the optical
-#: depth fitted to the frame by ``marsopnav fit-haze`` among those whose refitted surface keeps Mallama's curve, and
-#: that surface (:data:`marsopnav.scenes.phase_curve.MARS_SURFACE_UNDER_HAZE`) with its V albedo under the haze
+#: stretch undone (``scene.albedo_map_contrast`` :data:`marsopnav.fidelity.REAL_FRAME_MAP_CONTRAST`, fitted on the
+#: real frame jointly with the ``vmc`` preset's response curve, PSF, veil and white balance by ``marsopnav
+#: fit-camera``), the single-scatter haze of optical depth 0.01 and the surface refitted under it
+#: (:data:`marsopnav.scenes.phase_curve.MARS_SURFACE_UNDER_HAZE`) with its V albedo under the haze
 #: (:func:`marsopnav.fidelity.camera_fit.surface_under_haze`); the preset carries the camera's values, refitted
-#: under this scene.
+#: under this scene. What chose 0.01: ``marsopnav fit-haze``'s frame cost falls over the whole grid (0, 0.01, 0.02,
+#: 0.05), and its ``best_keeping_mallama_numpy`` (the NumPy phase curve without the map) is 0.02; but 0.02 misses
+#: the rendered check with the map (``phase_curve_real_frame_scene``: 0.108 mag over 50-120 deg against 0.08), so
+#: the twin takes the thickest depth that passes that check, 0.01 (0.079 mag). A choice by hand from those two
+#: measurements, not one command's output. ``scene.albedo`` 0.63116 is the renderer's V node of the albedo
+#: spectrum under the haze (the solar-weighted band-mean convention of
+#: :func:`marsopnav.scenes.reflectance.law_band_albedos`), not the single-wavelength V ``w`` of
+#: :data:`marsopnav.scenes.phase_curve.MARS_HAPKE_UNDER_HAZE_W_BY_BAND` (0.6682).
 REAL_FRAME_HAZE_DEPTH = 0.01
 REAL_FRAME_SCENE = (
-    "scene.albedo_map_contrast=0.35",
+    f"scene.albedo_map_contrast={REAL_FRAME_MAP_CONTRAST}",
     'scene.atmosphere={optical_depth=0.01, model="single-scatter"}',
     'scene.photometry={law="hapke", b=0.1114, c=0, roughness_deg=31.95, b0=0.881, h=0.0959}',
     "scene.albedo=0.63116",
 )
+
+
+def check_phase_curve_real_frame_scene(quick: bool, out_dir: Path) -> Check:
+    """:func:`check_phase_curve` with :data:`REAL_FRAME_SCENE` (graded; skipped with ``quick``), plus the same law
+    and haze without the map (reported, not graded): the NumPy disk integral of
+    :func:`marsopnav.fidelity.camera_fit.surface_under_haze` at :data:`REAL_FRAME_HAZE_DEPTH` (its ``w`` solved for
+    Mallama's p_V, the fit's convention), so that the map's share of the rendered residual shows (the rendered
+    check samples the Viking map at one fixed sub-observer longitude)."""
+    name = "phase_curve_real_frame_scene"
+    if quick:
+        return Check(name, "the twin's scene", "not run with --quick", "skipped")
+    from .camera_fit import surface_under_haze
+
+    check = check_phase_curve(quick, out_dir, REAL_FRAME_SCENE, name)
+    _, _, low, high = surface_under_haze(REAL_FRAME_HAZE_DEPTH)
+    check.details["numpy_without_map_rms_mag"] = [float(low), float(high)]
+    check.value += f"; without the map (NumPy, reported): {low:.3f} / {high:.3f} mag"
+    return check
 
 
 def check_twin(out_dir: Path, heldout: Path | None = None, model_path: str | None = None) -> list[Check]:
@@ -467,12 +495,7 @@ def run_checks(
         ("radiometry", lambda: check_radiometry(quick)),
         ("label_geometry", lambda: check_label_geometry(quick)),
         ("phase_curve", lambda: check_phase_curve(quick, out_dir)),
-        (
-            "phase_curve_real_frame_scene",
-            (lambda: Check("phase_curve_real_frame_scene", "the twin's scene", "not run with --quick", "skipped"))
-            if quick
-            else (lambda: check_phase_curve(quick, out_dir, REAL_FRAME_SCENE, "phase_curve_real_frame_scene")),
-        ),
+        ("phase_curve_real_frame_scene", lambda: check_phase_curve_real_frame_scene(quick, out_dir)),
         ("mc_noise", lambda: check_mc_noise(quick)),
     ]
     jobs += [(f"emva_{p}", lambda p=p: check_emva(p, quick)) for p in physical]

@@ -14,7 +14,8 @@ Hilton's (2018) curve over 0-120 deg, then the single-scattering albedo per band
 albedo equals Mallama et al.'s (2017) U, B, V, R, I values (``w`` at V is solved inside the fit from p_V = 0.170,
 so the fitted curve is the one a render with those band albedos gets). Result, rounded, and its residuals
 (``python -m marsopnav.scenes.phase_curve`` re-measures them; ``--fit`` reruns the fit first, about 10 s; ``--fit
---haze TAU`` fits under the haze, a few minutes):
+--haze TAU`` fits under the haze, a few minutes; ``--start under-haze`` starts from :data:`MARS_HAPKE_UNDER_HAZE`
+and ``--hold NAME=VALUE`` holds a parameter, as :data:`MARS_SURFACE_UNDER_HAZE`'s rows were fitted):
 
     b 0.132, c 0.0, roughness_deg 30.4, b0 1.0, h 0.109; w: U 0.3050, B 0.4175, V 0.6627, R 0.8627, I 0.9053
     V(1, alpha) minus Mallama: rms 0.0247 mag over 0-50 deg (aim 0.05), 0.0460 mag over 50-120 deg (aim 0.08),
@@ -93,13 +94,22 @@ MARS_HAPKE_W_V = MARS_HAPKE_W_BY_BAND["V"]
 #: the thin crescent far more than Mallama's curve allows).
 MARS_HAZE_OPTICAL_DEPTH = 0.01
 MARS_HAPKE_UNDER_HAZE = Hapke(b=0.1114, c=0.0, roughness_deg=31.95, b0=0.881, h=0.0959)
+#: Single-wavelength single-scattering albedos of :data:`MARS_HAPKE_UNDER_HAZE` per band (each band inverted at its
+#: effective wavelength under the haze, :func:`band_single_scattering_albedos` with ``haze``; the fit's convention).
+#: The renderer's ``scene.albedo`` under the haze is another convention: the V node of the albedo spectrum solved
+#: for the solar-weighted band means (:func:`marsopnav.scenes.reflectance.law_band_albedos`), 0.63116 in the twin's
+#: scene (:func:`marsopnav.fidelity.camera_fit.surface_under_haze`), against 0.6682 here.
 MARS_HAPKE_UNDER_HAZE_W_BY_BAND = {"U": 0.3053, "B": 0.4198, "V": 0.6682, "R": 0.8685, "I": 0.9107}
 #: The surface refitted under single-scatter hazes of the literature dust, keyed by ``(optical depth, roughness held
 #: in deg or None)``: :func:`fit_hapke` with ``haze`` = :func:`mars_haze_tables` (none at depth 0) and ``fixed``
-#: (n = 32, start :data:`MARS_HAPKE_UNDER_HAZE`). Measured rms over 0-50 / 50-120 deg (fit, NumPy): (0.01, None):
-#: 0.0275 / 0.0581; (0.02, None): 0.0297 / 0.0761; (0.05, None): 0.0338 / 0.1386 (misses the 0.08 aim; a start at
-#: b 0.3, c 0.6, roughness 35 deg, b0 0.8, h 0.08 returns to the same point); clear with the roughness held at 20 /
-#: 22 deg: 0.0277 / 0.0735, 0.0266 / 0.0650 (15 deg: 0.0978, missed). ``marsopnav fit-haze`` fits the real frame
+#: (n = 32, start :data:`MARS_HAPKE_UNDER_HAZE`). Each row is rebuilt by ``python -m marsopnav.scenes.phase_curve
+#: --fit --start under-haze --haze TAU`` (the (0.02, None) row: ``--haze 0.02``) or, with the roughness held, by
+#: ``python -m marsopnav.scenes.phase_curve --fit --start under-haze --hold roughness_deg=20`` (clear; 22 likewise);
+#: minutes each under a haze. These options were added after the rows were fitted (through :func:`fit_hapke`
+#: itself, same arguments) and the rows were not re-run through them. Measured rms over 0-50 / 50-120 deg (fit, NumPy):
+#: (0.01, None): 0.0275 / 0.0581; (0.02, None): 0.0297 / 0.0761; (0.05, None): 0.0338 / 0.1386 (misses the 0.08 aim; a
+#: start at b 0.3, c 0.6, roughness 35 deg, b0 0.8, h 0.08 returns to the same point); clear with the roughness held at
+#: 20 / 22 deg: 0.0277 / 0.0735, 0.0266 / 0.0650 (15 deg: 0.0978, missed). ``marsopnav fit-haze`` fits the real frame
 #: at these depths (README, Sim-to-real).
 MARS_SURFACE_UNDER_HAZE = {
     (MARS_HAZE_OPTICAL_DEPTH, None): MARS_HAPKE_UNDER_HAZE,
@@ -410,7 +420,11 @@ def _phase_mean_table(law: PhotometricLaw, alpha_deg: tuple, n: int) -> tuple[np
 def mars_haze_tables(haze):
     """The single-scatter estimator's tables (:func:`marsopnav.scenes.haze_single_scatter.haze_tables`) of ``haze``
     (a :class:`marsopnav.scenes.atmosphere.DustHaze`) over Mars' mean sphere, its ground the default law's Bond
-    albedo at V: the tables :func:`fit_hapke` fits under."""
+    albedo at V (:func:`bond_albedo` of :func:`default_mars_law` at :data:`MARS_HAPKE_W_V`, 0.1675): the tables
+    :func:`fit_hapke` fits under. The renderer lights the haze from the scene law's own ground
+    (``band_ground_albedo``: 0.150 at ``scene.albedo`` 0.63116 for :data:`MARS_HAPKE_UNDER_HAZE`), so the two
+    differ in the ground's light sent back into the haze; small at tau 0.01 (that light is a fraction of order tau
+    of the haze's), growing with the optical depth. Not corrected here."""
     from .constants import MARS_RADII_KM
     from .haze_single_scatter import haze_tables
 
@@ -435,21 +449,58 @@ def _report(n: int = 64) -> str:
     return "\n".join(lines)
 
 
-if __name__ == "__main__":
-    import sys
+def _main(argv=None) -> None:
+    """``python -m marsopnav.scenes.phase_curve [--fit] [--haze TAU] [--start default|under-haze]
+    [--hold NAME=VALUE ...] [--n N]``: the default law's residuals (module docstring), or with ``--fit`` the fit of
+    :func:`fit_hapke` (under the single-scatter haze of optical depth TAU with ``--haze``; started from
+    :class:`Hapke`'s defaults or :data:`MARS_HAPKE_UNDER_HAZE`; ``--hold`` keeps parameters of
+    :data:`HAPKE_FIT_PARAMETERS` fixed; n nodes, default 32 as the tables)."""
+    import argparse
 
+    from .errors import UserInputError
+
+    ap = argparse.ArgumentParser(prog="python -m marsopnav.scenes.phase_curve", description=_main.__doc__)
+    ap.add_argument("--fit", action="store_true", help="rerun the Hapke fit")
+    ap.add_argument("--haze", type=float, default=None, help="single-scatter haze optical depth to fit under")
+    ap.add_argument("--start", choices=("default", "under-haze"), default="default", help="the fit's start")
+    ap.add_argument("--hold", action="append", default=[], help="NAME=VALUE: a parameter held (repeatable)")
+    ap.add_argument("--n", type=int, default=32, help="Gauss-Legendre nodes of the disk integral")
+    args = ap.parse_args(argv)
+    fixed = {}
+    for item in args.hold:
+        name, _, value = item.partition("=")
+        try:
+            fixed[name.strip()] = float(value)
+        except ValueError:
+            raise UserInputError(f"--hold {item!r}: expected NAME=VALUE with a number") from None
+        if name.strip() not in HAPKE_FIT_PARAMETERS or not math.isfinite(fixed[name.strip()]):
+            raise UserInputError(f"--hold {item!r}: NAME one of {HAPKE_FIT_PARAMETERS}, VALUE finite")
+    if args.haze is not None and not (math.isfinite(args.haze) and 0.0 <= args.haze <= 10.0):
+        raise UserInputError(f"--haze {args.haze!r}: expected a finite optical depth within 0-10")
     tables = None
-    if "--haze" in sys.argv:  # --haze TAU: the fit under the single-scatter haze of that optical depth
+    if args.haze:
         from .atmosphere import DustHaze
 
-        tau = float(sys.argv[sys.argv.index("--haze") + 1])
-        tables = mars_haze_tables(DustHaze(optical_depth=tau, model="single-scatter"))
-    if "--fit" in sys.argv:
-        fit = fit_hapke(haze=tables)
+        tables = mars_haze_tables(DustHaze(optical_depth=args.haze, model="single-scatter"))
+    if args.fit:
+        start = MARS_HAPKE_UNDER_HAZE if args.start == "under-haze" else None
+        fit = fit_hapke(start=start, n=args.n, fixed=fixed, haze=tables)
         print(
             f"fit: {fit.law.params()}, w_V {fit.w_v:.4f}, rms 0-50 {fit.residuals.rms_0_50_mag:.4f}, "
             f"rms 50-120 {fit.residuals.rms_50_120_mag:.4f}"
         )
         print("band w:", band_single_scattering_albedos(fit.law, n=32 if tables else 64, haze=tables))
-    if tables is None:
+    if tables is None and not args.fit:
         print(_report())
+
+
+if __name__ == "__main__":
+    import sys
+
+    from .errors import UserInputError
+
+    try:
+        _main()
+    except UserInputError as e:
+        print(f"error: {e}", file=sys.stderr)
+        sys.exit(2)

@@ -403,3 +403,28 @@ def test_real_frame_scene_is_the_fitted_haze_and_the_surface_refitted_under_it()
     # The haze dims the surface (about exp(-2 tau) at opposition), so the V albedo under it is above the clear one.
     clear = mars_albedo_v(law)
     assert clear < cfg.scene.albedo < clear * (1 + 2 * REAL_FRAME_HAZE_DEPTH)
+
+
+def test_a_dumped_twin_scene_config_validates_again():
+    """The twin's config (a single-scatter haze) dumped whole and re-read validates and is the same config: what the
+    twin's Lambert comparison and the jobs' trial configs do (renderer/config_schema.py refuses only a max_depth
+    other than the default)."""
+    from marsopnav.fidelity.report import twin_tables
+    from marsopnav.fidelity.validate import REAL_FRAME_SCENE
+    from marsopnav.renderer.config_schema import RenderImageConfig
+
+    cfg = RenderImageConfig.model_validate(twin_tables("vmc", EPOCH, list(REAL_FRAME_SCENE)))
+    again = RenderImageConfig.model_validate(cfg.model_dump(mode="json"))
+    assert again == cfg and again.scene.atmosphere.model == "single-scatter"
+    with pytest.raises(ValueError, match="max_depth"):  # another bounce limit is still refused
+        data = cfg.model_dump(mode="json")
+        data["scene"]["atmosphere"]["max_depth"] = 3
+        RenderImageConfig.model_validate(data)
+
+
+def test_validate_quick_skips_the_twin_scene_phase_curve(tmp_path):
+    from marsopnav.fidelity.validate import check_phase_curve_real_frame_scene
+
+    check = check_phase_curve_real_frame_scene(True, tmp_path)
+    assert check.status == "skipped" and "--quick" in check.value
+    assert not list(tmp_path.iterdir())  # nothing rendered

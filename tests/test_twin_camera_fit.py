@@ -63,11 +63,66 @@ def test_haze_scene_strings_are_render_keys():
     assert haze_scene(0.0) == []
 
 
-def test_haze_fit_refines_the_depth_and_rejects_a_negative_one():
-    from marsopnav.fidelity.camera_fit import _parabola_vertex, fit_haze
+def test_haze_fit_refines_the_depth_and_rejects_bad_depths_and_records():
+    from marsopnav.fidelity.camera_fit import _parabola_vertex, check_optical_depths, fit_haze
 
     pts = [(t, 2.0 + 40.0 * (t - 0.03) ** 2) for t in (0.0, 0.02, 0.05, 0.1)]
     assert _parabola_vertex(pts) == pytest.approx(0.03, abs=1e-9)
     assert _parabola_vertex([(0.0, 1.0), (0.02, 2.0), (0.05, 3.0)]) is None  # no minimum inside the grid
-    with pytest.raises(UserInputError, match="optical depths must be"):
-        fit_haze({}, [-0.1])
+    assert check_optical_depths([0.05, 0, 10]) == [0.0, 0.05, 10.0]
+    for bad in ([-0.1], [float("nan")], [float("inf")], [20.0], []):
+        with pytest.raises(UserInputError, match="each finite and within 0-10"):
+            check_optical_depths(bad)
+    with pytest.raises(UserInputError, match="lacks frame_shape_px"):  # before any fit or render
+        fit_haze({}, [0.0])
+
+
+def _twin_json(tmp_path, **change):
+    """A twin record with every key the fits need (its image a stand-in file), ``change`` applied."""
+    import json
+
+    image = tmp_path / "frame.raw"
+    image.write_bytes(b"\0")
+    record = {
+        "frame_shape_px": [480, 640],
+        "limb_angles_rad": [0.0, 1.0],
+        "limb_circle_px": {"center_x_px": 320.0, "center_y_px": 240.0, "radius_px": 100.0, "rms_px": 0.1},
+        "pose": {"position_km": [1.0, 0.0, 0.0], "dcm_cn": [[1, 0, 0], [0, 1, 0], [0, 0, 1]]},
+        "epoch_utc": "2015-04-12T03:53:54",
+        "image": str(image),
+        "sun_direction_cam": [1.0, 0.0, 0.0],
+    }
+    record.update(change)
+    path = tmp_path / "twin.json"
+    path.write_text(json.dumps(record))
+    return path
+
+
+def test_fit_haze_rejects_bad_input_up_front(tmp_path):
+    """Each bad input exits 2 with a message naming the file, key or value, before any fit or render."""
+    from typer.testing import CliRunner
+
+    from marsopnav.cli import app
+
+    def run(twin, *extra):
+        return CliRunner().invoke(app, ["fit-haze", str(twin), "--out", str(tmp_path / "fit.json"), *extra])
+
+    bad_json = tmp_path / "bad.json"
+    bad_json.write_text("{not json")
+    res = run(bad_json)
+    assert res.exit_code == 2 and "not JSON" in res.output and "bad.json" in res.output, res.output
+    empty = tmp_path / "empty.json"
+    empty.write_text("{}")
+    res = run(empty)
+    assert res.exit_code == 2 and "lacks" in res.output and "epoch_utc" in res.output, res.output
+    res = run(_twin_json(tmp_path, epoch_utc=3))
+    assert res.exit_code == 2 and "epoch_utc = 3" in res.output, res.output
+    res = run(_twin_json(tmp_path, image=str(tmp_path / "gone.raw")))
+    assert res.exit_code == 2 and "gone.raw" in res.output, res.output
+    good = _twin_json(tmp_path)
+    for depths in ("nan", "inf", "20", "-0.1", "0,x"):
+        res = run(good, "--depths", depths)
+        assert res.exit_code == 2 and "--depths" in res.output, (depths, res.output)
+    res = run(good, "--roughness", "60")
+    assert res.exit_code == 2 and "--roughness" in res.output, res.output
+    assert not (tmp_path / "fit.json").exists()
