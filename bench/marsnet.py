@@ -112,7 +112,8 @@ def episode_bootstrap(err: np.ndarray, sigma: np.ndarray, episodes, resamples: i
     """95 % intervals (2.5th and 97.5th percentiles) of the RMSE and of the 1- and 2-sigma coverages per output
     (``err``, ``sigma`` ``(N, 3)`` px), resampling whole episodes (``episodes`` ``(N,)`` keys) with replacement
     ``resamples`` times (seeded): each resample is a multinomial count per episode applied to the episodes' sums."""
-    keys, inverse = np.unique(np.asarray(episodes).astype(str), return_inverse=True)
+    keys, inverse = np.unique(np.asarray(episodes), axis=0, return_inverse=True)
+    inverse = inverse.reshape(-1)
     n_ep = len(keys)
     z = np.abs(err) / sigma
     per_ep = lambda v: np.stack([np.bincount(inverse, weights=v[:, k], minlength=n_ep) for k in range(3)], 1)  # noqa: E731
@@ -234,9 +235,7 @@ def main() -> None:
             rows.append(accuracy_row(name + (" coarse (backbone only)" if coarse else ""), acc))
 
     fp32_pred = preds["onnxruntime fp32"]
-    episodes = np.char.add(
-        np.asarray(samples.meta["dataset"]).astype(str), np.asarray(samples.meta["episode"]).astype(str)
-    )
+    episodes = np.stack([np.asarray(samples.meta["dataset"]), np.asarray(samples.meta["episode"])], 1)  # (N, 2)
     err = np.stack([fp32_pred[k] for k in LABELS], 1) - truth
     sig = np.stack([fp32_pred[f"sigma_{k}"] for k in LABELS], 1)
     boot = episode_bootstrap(err, sig, episodes, args.bootstrap)
@@ -272,15 +271,24 @@ def main() -> None:
 
         import onnxruntime as ort
 
+        from marsopnav.model.export import COARSE_OUTPUT_NAMES, INPUT_NAME
+        from marsopnav.model.inference import Predictor
+
         tmp = tempfile.TemporaryDirectory()
         opts = ort.SessionOptions()
         opts.intra_op_num_threads, opts.inter_op_num_threads = 1, 1
         sess = ort.InferenceSession(
             str(backbone_only(model_path, Path(tmp.name))), opts, providers=["CPUExecutionProvider"]
         )
-        runners["onnxruntime fp32, backbone only"] = lambda im: sess.run(
-            None, {"image_dn": np.ascontiguousarray(im, np.float32)[None, None]}
+        # Through the same Predictor.predict wrapper as the full model's row (input checks, float64 outputs, sigma
+        # dict), so the two rows differ by the refinement alone.
+        backbone = Predictor(
+            model_path,
+            "onnxruntime",
+            ort_fp32.config,
+            lambda x, coarse=False: sess.run(list(COARSE_OUTPUT_NAMES), {INPUT_NAME: x}),
         )
+        runners["onnxruntime fp32, backbone only"] = lambda im: backbone.predict(im)
     for p in predictors.values():  # first calls allocate
         p.predict(lat_frames[0])
     lat = latencies(runners, lat_frames, args.repeats)

@@ -113,14 +113,20 @@ def register(app: typer.Typer) -> None:
             ..., "--data", help="Training-like dataset(s): the int8 calibration and the parity frames (repeatable)."
         ),
         card: Optional[Path] = typer.Option(None, "--card", help="Model card to copy (default: the checkpoint's)."),
+        frames: int = typer.Option(
+            200,
+            "--calibration-frames",
+            help="At most this many --data frames, spread over them: the int8 calibration, its grading, the parity.",
+        ),
     ):
-        """Export a trained checkpoint to ONNX (and int8) without training: the three-engine parity check included."""
+        """Export a run's final model.pt to ONNX (and int8) without training: the three-engine parity check included
+        (a failure exits 1). Training checkpoints (checkpoints/*.pt, saved before the calibration) are refused."""
         from marsopnav.cli import run_guarded
 
         def go():
             from .export import export_checkpoint
 
-            export_checkpoint(checkpoint, out_dir, data_dirs, card, say=typer.echo)
+            export_checkpoint(checkpoint, out_dir, data_dirs, card, say=typer.echo, frames=frames)
             typer.echo(f"model {out_dir / 'model.onnx'}")
 
         run_guarded(go)

@@ -18,5 +18,14 @@ class SensorMismatchError(UserInputError):
     be wrong, so the model refuses them (exit 2)."""
 
 
+class CheckpointError(UserInputError):
+    """A checkpoint argument that is missing, not a marsopnav checkpoint, or the wrong kind (a training checkpoint
+    where a calibrated final ``model.pt`` is needed) (exit 2)."""
+
+
+class ParityError(DataError):
+    """An exported model whose engines disagree beyond the parity tolerance (exit 1)."""
+
+
 class ModelFileError(DataError):
     """A model file or checkpoint that is missing or unreadable (exit 1)."""

@@ -34,7 +34,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from .errors import ModelConfigError, ModelFileError
+from .errors import CheckpointError, ModelConfigError, ModelFileError, ParityError
 from .network import MarsNet
 
 METADATA_KEY = "marsopnav.model_config"
@@ -132,10 +132,11 @@ def read_config_json(path: Path) -> dict:
 
 
 class _Calibration:
-    """onnxruntime's calibration reader over a list of raw images."""
+    """onnxruntime's calibration reader over a list of raw images, each converted to float32 only when read (no
+    second float copy of the whole set)."""
 
     def __init__(self, images):
-        self.items = iter([{INPUT_NAME: np.asarray(im, np.float32)[None, None]} for im in images])
+        self.items = ({INPUT_NAME: np.asarray(im, np.float32)[None, None]} for im in images)
 
     def get_next(self):
         return next(self.items, None)
@@ -185,12 +186,18 @@ def export_run(
     say=print,
     grade_images=None,
     grade_labels_px=None,
-    grade_name: str = "validation",
+    grade_name: str = "validation split (out of sample)",
+    parity_name: str = "validation",
+    in_sample: bool = False,
 ) -> dict:
-    """Export ``model`` into ``out_dir/model.onnx``, check the engines on ``val_images``, and (``quantize``) write
-    ``out_dir/model-int8.onnx`` calibrated on ``train_images`` and graded against fp32 on ``grade_images`` with
-    ``grade_labels_px`` (default: ``val_images``, ``val_labels_px``). Returns the model card's ``export``
-    section."""
+    """Export ``model`` into ``out_dir/model.onnx``, check the engines on ``val_images`` (``parity_name`` says what
+    they are), and (``quantize``) write ``out_dir/model-int8.onnx`` calibrated on ``train_images`` and graded
+    against fp32 on ``grade_images`` with ``grade_labels_px`` (default: ``val_images``, ``val_labels_px``), named
+    ``grade_name`` in the card (``in_sample``: the graded frames are the calibration frames). Returns the model
+    card's ``export`` section.
+
+    Engines that disagree beyond :data:`PARITY_TOL` raise :class:`marsopnav.model.errors.ParityError` (exit 1) and
+    remove the exported file, so no model that failed its check is left to be used."""
     from .inference import load_predictor
 
     out_dir = Path(out_dir)
@@ -213,12 +220,22 @@ def export_run(
             name: float(np.abs(preds[engine][k] - preds["torch"][k]).max()) for k, name in enumerate(OUTPUT_NAMES)
         }
     ok = all(parity[e][n] <= PARITY_TOL[n] for e in parity for n in OUTPUT_NAMES)
-    info["parity"] = {"images": int(len(images)), "max_abs_diff_vs_torch": parity, "tolerance": PARITY_TOL, "ok": ok}
-    say(
-        f"exported {onnx_path} ({info['bytes'] / 1e6:.2f} MB); parity on {len(images)} validation images: "
-        + ", ".join(f"{e} {parity[e]['mean_px']:.1e} px / {parity[e]['log_var_px2']:.1e}" for e in parity)
-        + ("" if ok else "  ** ABOVE TOLERANCE **")
-    )
+    info["parity"] = {
+        "images": int(len(images)),
+        "images_from": parity_name,
+        "max_abs_diff_vs_torch": parity,
+        "tolerance": PARITY_TOL,
+        "ok": ok,
+    }
+    summary = ", ".join(f"{e} {parity[e]['mean_px']:.1e} px / {parity[e]['log_var_px2']:.1e}" for e in parity)
+    if not ok:
+        onnx_path.unlink(missing_ok=True)
+        raise ParityError(
+            f"{onnx_path}: the engines disagree with torch beyond the tolerance (mean {PARITY_TOL['mean_px']:g} px, "
+            f"log-variance {PARITY_TOL['log_var_px2']:g}) on {len(images)} {parity_name} images: {summary}; the "
+            "exported file was removed"
+        )
+    say(f"exported {onnx_path} ({info['bytes'] / 1e6:.2f} MB); parity on {len(images)} {parity_name} images: {summary}")
     if quantize:
         int8 = quantize_int8(onnx_path, out_dir / "model-int8.onnx", train_images)
         if grade_images is not None and len(grade_images):
@@ -235,60 +252,142 @@ def export_run(
             "calibration_images": len(train_images),
             "graded_images": int(len(grade)),
             "graded_on": grade_name,
-            "val_rmse_px_fp32": rmse(fp32[0]),
-            "val_rmse_px_int8": rmse(q[0]),
+            "graded_in_sample": bool(in_sample),
+            "rmse_px_fp32": rmse(fp32[0]),
+            "rmse_px_int8": rmse(q[0]),
             "max_abs_diff_mean_px": float(np.abs(q[0] - fp32[0]).max()),
         }
         say(
-            f"int8 model {int8} ({info['int8']['bytes'] / 1e6:.2f} MB): RMSE x, y, r on {len(grade)} {grade_name} "
-            "frames "
-            f"{', '.join(f'{v:.2f}' for v in info['int8']['val_rmse_px_int8'])} px (fp32 "
-            f"{', '.join(f'{v:.2f}' for v in info['int8']['val_rmse_px_fp32'])} px)"
+            f"int8 model {int8} ({info['int8']['bytes'] / 1e6:.2f} MB): RMSE x, y, r on {len(grade)} frames of the "
+            f"{grade_name} {', '.join(f'{v:.2f}' for v in info['int8']['rmse_px_int8'])} px (fp32 "
+            f"{', '.join(f'{v:.2f}' for v in info['int8']['rmse_px_fp32'])} px)"
         )
     return info
 
 
-def export_checkpoint(checkpoint: Path, out_dir: Path, data_dirs, card_path=None, say=print) -> dict:
-    """Export a trained checkpoint (``model.pt``: its config carries the calibration) without training: write
-    ``out_dir/model.onnx``, ``model-int8.onnx`` (calibrated on every valid frame of ``data_dirs``, training-like
-    frames: graded there too, so in sample), ``model.pt`` (a copy, for the torch engine) and, from ``card_path``
-    (default: the card beside the checkpoint, ``model_card.json`` or ``<stem>.model_card.json``, if there is one),
-    ``model_card.json`` with its ``export`` section replaced. The parity check runs on 32 of those frames spread over
-    them. Returns the ``export`` section."""
+#: Default cap on the ``--data`` frames ``export-model`` reads (int8 calibration, grading, parity): 200 frames of
+#: 512 x 512 px are 200 MB as float32, and onnxruntime's min-max ranges settle well before that.
+CALIBRATION_FRAMES = 200
+
+
+def _valid_count(directory) -> int:
+    """Valid rows of a dataset directory's shards, read from the ``valid`` column alone (no image decoded)."""
+    import pyarrow.parquet as pq
+
+    from marsopnav.datasets.shards import shard_files
+
+    return sum(
+        sum(map(bool, pq.read_table(f, columns=["valid"]).column("valid").to_pylist())) for f in shard_files(directory)
+    )
+
+
+def read_calibration_frames(data_dirs, config, count: int = CALIBRATION_FRAMES):
+    """Up to ``count`` valid frames of ``data_dirs``, evenly spaced over all their valid frames in order (so spread
+    over the episodes), as stored (colour as grey), and their labels ``(N, 3)`` px. Only the picked frames are kept
+    in memory. Refused (exit 2): a directory that is not a dataset with shards or has no valid frame, frames of
+    another size than the model's, frames of another sensor (:func:`marsopnav.model.data.check_sensor`)."""
+    from .data import LABELS, DatasetSamples, check_sensor, to_grey
+    from .errors import TrainingDataError
+    from .train import bias_frames
+
+    if count < 1:
+        raise ModelConfigError(f"--calibration-frames {count}: must be >= 1")
+    readers = [DatasetSamples(d) for d in data_dirs]  # each a dataset with shards and the label columns
+    counts = [_valid_count(r.directory) for r in readers]
+    for r, n in zip(readers, counts):
+        if n == 0:
+            raise TrainingDataError(f"{r.directory}: no valid samples (out of frame, in shadow or unlit)")
+    picks = set(bias_frames(np.arange(sum(counts)), count).tolist())
+    last = max(picks)
+    h, w = config.input_shape_px
+    images, labels, rank = [], [], 0
+    for r in readers:
+        checked = set()
+        for image, lab in r:
+            sensor = (lab["sensor_mode"], lab["sensor"])
+            if sensor not in checked:
+                check_sensor(config, *sensor, where=f"{r.directory}: sample {lab['sample_id']}")
+                checked.add(sensor)
+            image = to_grey(image) if np.ndim(image) == 3 else np.asarray(image)
+            if image.shape != (h, w):
+                raise TrainingDataError(
+                    f"{r.directory}: sample {lab['sample_id']} is {image.shape[1]} x {image.shape[0]} px (W x H), "
+                    f"but the model {config.name} takes {w} x {h} px"
+                )
+            if rank in picks:
+                images.append(image)
+                labels.append([lab[k] for k in LABELS])
+            rank += 1
+            if rank > last:
+                break
+        if rank > last:
+            break
+    return images, np.asarray(labels, dtype=np.float64).reshape(-1, 3)
+
+
+def card_beside(checkpoint: Path) -> Path | None:
+    """The model card beside a checkpoint (``model_card.json`` or ``<stem>.model_card.json``), or None."""
+    beside = [checkpoint.with_name("model_card.json"), checkpoint.with_name(checkpoint.stem + ".model_card.json")]
+    return next((c for c in beside if c.is_file()), None)
+
+
+def export_checkpoint(
+    checkpoint: Path, out_dir: Path, data_dirs, card_path=None, say=print, frames: int = CALIBRATION_FRAMES
+) -> dict:
+    """Export a run's final checkpoint (``model.pt``: its config carries the calibration) without training: write
+    ``out_dir/model.onnx``, ``model-int8.onnx`` (calibrated on up to ``frames`` valid frames of ``data_dirs``
+    spread over them, training-like frames, and graded on the same frames, so in sample), ``model.pt`` (a copy, for
+    the torch engine) and, from ``card_path`` (default: :func:`card_beside` the checkpoint, if there is one),
+    ``model_card.json`` with its ``export`` section replaced. The parity check runs on 32 of those frames. Returns
+    the ``export`` section.
+
+    Everything is checked before anything is written (exit 2): the checkpoint (a training checkpoint is refused:
+    :func:`marsopnav.model.network.load_marsnet`), ``card_path``, and the data (shards, sizes, sensor)."""
     import shutil
 
-    from .config import MarsNetConfig
-    from .data import load_samples
-    from .train import bias_frames, load_checkpoint
+    from .network import load_marsnet
+    from .train import bias_frames
 
     checkpoint, out_dir = Path(checkpoint), Path(out_dir)
-    state = load_checkpoint(checkpoint)
-    model = MarsNet(MarsNetConfig.from_json(state["config"]))
-    model.load_state_dict(state["model"])
-    model.eval()
-    samples = load_samples(list(data_dirs), expect_shape_px=tuple(model.config.input_shape_px))
-    parity = bias_frames(np.arange(len(samples.images)), 32)
+    model = load_marsnet(checkpoint, final=True)
+    if card_path is not None:
+        card_path = Path(card_path)
+        if not card_path.is_file():
+            raise CheckpointError(f"--card {card_path}: no such model card file")
+    else:
+        card_path = card_beside(checkpoint)
+        if card_path is None:
+            say(
+                f"note: no model card beside {checkpoint} (model_card.json or {checkpoint.stem}.model_card.json): "
+                "none is written; pass --card to copy one"
+            )
+    try:
+        card = None if card_path is None else json.loads(card_path.read_text())
+    except (OSError, ValueError) as exc:
+        raise CheckpointError(f"{card_path}: not a readable model card ({exc})") from None
+    images, labels = read_calibration_frames(list(data_dirs), model.config, frames)
+    names = ", ".join(Path(d).name for d in data_dirs)
+    say(f"{len(images)} frames of {names} for the int8 calibration, its grading and the parity check")
+    parity = bias_frames(np.arange(len(images)), 32)
     out_dir.mkdir(parents=True, exist_ok=True)
     if checkpoint.resolve() != (out_dir / "model.pt").resolve():  # the torch engine's weights, beside model.onnx
         shutil.copyfile(checkpoint, out_dir / "model.pt")
     info = export_run(
         model,
         out_dir,
-        [samples.images[i] for i in parity],
-        samples.images,
-        samples.labels[parity],
+        [images[i] for i in parity],
+        images,
+        labels[parity],
         say=say,
-        grade_images=samples.images,
-        grade_labels_px=samples.labels,
-        grade_name="calibration (in-sample)",
+        grade_images=images,
+        grade_labels_px=labels,
+        grade_name=f"int8 calibration frames of {names} (in sample)",
+        parity_name=f"--data frames of {names}",
+        in_sample=True,
     )
     info["source_checkpoint"] = checkpoint.name
     info["int8"]["calibration_dirs"] = [str(d) for d in data_dirs]
-    if card_path is None:
-        beside = [checkpoint.with_name("model_card.json"), checkpoint.with_name(checkpoint.stem + ".model_card.json")]
-        card_path = next((c for c in beside if c.is_file()), None)
-    if card_path is not None:
-        card = json.loads(Path(card_path).read_text())
+    if card is not None:
         card["export"] = info
         (out_dir / "model_card.json").write_text(json.dumps(card, indent=2) + "\n")
     return info

@@ -120,16 +120,10 @@ def _circle_dict(mean: np.ndarray, log_var: np.ndarray) -> dict[str, np.ndarray]
 def _torch_runner(weights: Path, threads):
     import torch
 
-    from .network import MarsNet
+    from .network import load_marsnet
 
-    try:
-        state = torch.load(weights, map_location="cpu", weights_only=False)
-        config = MarsNetConfig.from_json(state["config"])
-        model = MarsNet(config)
-        model.load_state_dict(state["model"])
-    except (OSError, RuntimeError, KeyError, EOFError) as exc:
-        raise ModelFileError(f"{weights}: not a marsopnav checkpoint ({exc})") from None
-    model.eval()
+    model = load_marsnet(weights)
+    config = model.config
     if threads:
         torch.set_num_threads(threads)
 

@@ -10,7 +10,7 @@ function of the constructor arguments:
          then ``blocks_per_stage`` ResNet blocks, each twice (3 x 3 conv -> LeakyReLU -> BatchNorm -> Dropout)
          plus the identity skip
       -> flatten -> one linear layer -> 6 numbers: the coarse circle and its log-variances
-      -> (``refine_iterations`` > 0) the limb refinement on the normalised full-resolution image
+      -> (``refine_iterations`` > 0) the limb refinement on the 2 x 2-pooled raw DN of the full-resolution image
          (:mod:`marsopnav.model.refine`: a gradient-weighted horizon fit, fixed arithmetic, no weights)
 
 The head's six numbers are decoded to full-resolution pixels, in the project's pixel convention (pixel (i, j) is
@@ -245,3 +245,59 @@ class MarsNet(nn.Module):
 
 def count_parameters(model: nn.Module) -> int:
     return int(sum(p.numel() for p in model.parameters()))
+
+
+#: Keys that only a training checkpoint (``checkpoints/last.pt``, ``best.pt``) holds; a run's final ``model.pt``
+#: (weights after the sigma and refinement calibration) has only ``config`` and ``model``.
+TRAINING_ONLY_KEYS = ("optimizer", "scheduler", "epoch", "metrics", "best", "identity", "split")
+
+
+def read_checkpoint(path) -> dict:
+    """The dict a ``marsopnav train`` checkpoint holds (``config``, ``model``, and for a training checkpoint the
+    optimizer state etc.). :class:`marsopnav.model.errors.CheckpointError` (exit 2) naming the file when it is
+    missing, not a torch file, or not a dict with ``config`` and ``model``."""
+    from pathlib import Path
+
+    from .errors import CheckpointError
+
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"{path}: no such checkpoint file")
+    try:
+        state = torch.load(path, map_location="cpu", weights_only=False)
+    except Exception as exc:  # pickle, zip and torch errors of a file that is not a checkpoint
+        raise CheckpointError(f"{path}: not a marsopnav checkpoint ({type(exc).__name__}: {exc})") from None
+    if not isinstance(state, dict) or not {"config", "model"} <= set(state):
+        got = f"a dict with keys {sorted(map(str, state))}" if isinstance(state, dict) else type(state).__name__
+        raise CheckpointError(f"{path}: not a marsopnav checkpoint (expected a dict with config and model, got {got})")
+    return state
+
+
+def is_training_checkpoint(state: dict) -> bool:
+    """Whether a checkpoint dict is a training one (saved before the calibration) rather than a final ``model.pt``."""
+    return any(k in state for k in TRAINING_ONLY_KEYS)
+
+
+def load_marsnet(path, final: bool = False) -> MarsNet:
+    """The MarsNet of a checkpoint file, in eval mode. ``final``: refuse a training checkpoint (its config was saved
+    before the calibration, so its sigmas and its refinement's error model are not fitted) with
+    :class:`marsopnav.model.errors.CheckpointError` pointing to the run's ``model.pt``. Every failure to load
+    (missing file, not a checkpoint, a config or weights that do not fit) is that error, naming the file."""
+    from pathlib import Path
+
+    from .errors import CheckpointError
+
+    path = Path(path)
+    state = read_checkpoint(path)
+    if final and is_training_checkpoint(state):
+        run_dir = path.parent.parent if path.parent.name == "checkpoints" else path.parent
+        raise CheckpointError(
+            f"{path}: a training checkpoint (epoch {state.get('epoch', '?')}, saved before the sigma and refinement "
+            f"calibration), not a calibrated final model; export the run's model.pt ({run_dir / 'model.pt'})"
+        )
+    try:
+        model = MarsNet(MarsNetConfig.from_json(state["config"]))
+        model.load_state_dict(state["model"])
+    except Exception as exc:  # a config or state dict that does not rebuild this network
+        raise CheckpointError(f"{path}: not a loadable MarsNet checkpoint ({type(exc).__name__}: {exc})") from None
+    return model.eval()

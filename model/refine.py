@@ -74,7 +74,8 @@ is computed once (:class:`Annulus`), so an iteration's gate distance and inward 
 row times fixed planes (:meth:`LimbRefiner.weights`) and its residual one more (:meth:`LimbRefiner.fit`); the
 circle's terms are computed once per iteration (:meth:`LimbRefiner.geometry`); diagonals, diagonal matrices and the
 3 x 3 adjugate are single strided slices, products and one gather (:func:`diag3`, :func:`inverse3`). The same
-arithmetic in fewer operators: the outputs agree with the previous graph's to about 1e-4 px (float32 rounding).
+arithmetic in fewer operators: the shipped model's outputs agree with the previous graph's within 3.1e-5 px (mean) and
+1.2e-5 (log-variance) on 120 frames of out/heldout-t6b (float32 rounding; a one-off comparison).
 
 **A learned bias correction** (:func:`bias_features`, 9 x 3 coefficients fitted by least squares on training
 frames, ``marsopnav.model.calibration.fit_bias_correction``): the fit's systematic error depends on which part of
@@ -192,7 +193,8 @@ class Annulus(NamedTuple):
 
 
 class LimbRefiner(nn.Module):
-    """Normalised image ``(B, 1, H, W)`` and coarse circle -> refined circle and covariance (see the module docstring).
+    """The 2 x 2-pooled raw DN image ``(B, 1, H / p, W / p)`` (or a normalised one) and the coarse circle -> refined
+    circle and covariance (see the module docstring).
 
     ``intrinsics_px``: (f_x, f_y, c_x, c_y) of the camera the model is for; ``bands_px``: the gate width of each
     unrolled iteration (full-resolution px); ``pool``: the average pooling before the gradient; ``noise_floor``:
@@ -237,8 +239,8 @@ class LimbRefiner(nn.Module):
         """The coarse circle ``(B, 3)`` px clamped to where the fit's geometry holds: the centre within half a frame
         outside the image, the radius at least ``2 pool`` px, at most one frame size, and small enough that all of
         Mars lies in front of the camera (``tan(theta) tan(rho) <= MAX_TAN_PRODUCT``; at 1 the limb ellipse becomes
-        a parabola and its centre, :meth:`limb_circle`, goes to infinity). A garbage backbone output (a blank or
-        saturated frame) so cannot carry the refinement to a NaN."""
+        a parabola and its centre, :meth:`geometry`'s ``limb_centre``, goes to infinity). A garbage backbone output
+        (a blank or saturated frame) so cannot carry the refinement to a NaN."""
         h, w = self.input_shape_px
         lo = torch.tensor([-0.5 * w, -0.5 * h], dtype=circle.dtype, device=circle.device)
         centre = torch.minimum(torch.maximum(circle[:, :2], lo), lo + 2.0 * torch.tensor([w, h]).to(lo))
@@ -251,17 +253,6 @@ class LimbRefiner(nn.Module):
         """CAD circle ``(B, 3)`` -> the normalised centre ``a = (a_x, a_y)`` ``(B, 2)`` and ``t = tan(rho)``
         ``(B, 1)``."""
         return (circle[:, :2] - self.intrinsics[2:]) / self.intrinsics[:2], circle[:, 2:] / self.intrinsics[0]
-
-    def limb_circle(self, circle: torch.Tensor):
-        """CAD circle ``(B, 3)`` -> limb ellipse centre ``(B, 2)`` and radial semi-axis ``(B, 1)`` px (module
-        docstring)."""
-        return self.geometry(circle).limb_centre, self.geometry(circle).limb_radius
-
-    def cone(self, circle: torch.Tensor):
-        """CAD circle ``(B, 3)`` -> ``n = (a_x, a_y, 1) sqrt(1 + t^2) / |(a_x, a_y, 1)|`` as ``n_xy`` ``(B, 2)`` and
-        ``n_z - 1`` ``(B, 1)``, with ``a`` ``(B, 2)`` and ``t`` ``(B, 1)``."""
-        geo = self.geometry(circle)
-        return geo.n_xy, geo.mz, geo.a, geo.t
 
     def geometry(self, circle: torch.Tensor) -> Geometry:
         """CAD circle ``(B, 3)`` -> its :class:`Geometry`: the normalised centre and ``tan(rho)``, the limb ellipse's

@@ -45,8 +45,8 @@ from marsopnav.renderer.imageio import atomic_path, write_json
 
 from .config import PRESETS, MarsNetConfig, model_config, multiply_adds
 from .data import LABELS, SampleSet, dihedral_count, dihedral_labels, dihedral_params, episode_split, load_samples
-from .errors import ModelConfigError, ModelFileError, TrainingDataError
-from .network import MarsNet, count_parameters
+from .errors import ModelConfigError, TrainingDataError
+from .network import MarsNet, count_parameters, read_checkpoint
 
 CHECKPOINT = "checkpoints/last.pt"
 #: Training frames (evenly spread) on which the limb refinement's bias correction is fitted.
@@ -199,10 +199,9 @@ def _save(path: Path, state: dict) -> None:
 
 
 def load_checkpoint(path: Path) -> dict:
-    try:
-        return torch.load(path, map_location="cpu", weights_only=False)
-    except (OSError, RuntimeError, EOFError) as exc:
-        raise ModelFileError(f"{path}: unreadable checkpoint ({exc})") from None
+    """A checkpoint's dict (:func:`marsopnav.model.network.read_checkpoint`: exit 2 naming the file when it is
+    missing or not a checkpoint)."""
+    return read_checkpoint(path)
 
 
 def _run_identity(opts: TrainOptions, cfg: MarsNetConfig, samples: SampleSet) -> dict:

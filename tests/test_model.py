@@ -206,6 +206,7 @@ def test_run_directory_and_three_engines_agree(run, tiny):
     assert card["export"]["opset"] >= 17 and card["export"]["parity"]["ok"]
     # The int8 model is graded on every validation frame, not the parity subset.
     assert card["export"]["int8"]["graded_images"] == card["split"]["val_samples"]
+    assert not card["export"]["int8"]["graded_in_sample"]
     assert len((run / "metrics.jsonl").read_text().splitlines()) == 4
 
     from marsopnav.model.inference import load_predictor
@@ -244,12 +245,85 @@ def test_export_model_writes_the_same_model_from_a_checkpoint(run, tiny, tmp_pat
     card = json.loads((out / "model_card.json").read_text())
     assert card["export"]["parity"]["ok"] and card["export"]["source_checkpoint"] == "model.pt"
     assert card["export"]["int8"]["graded_images"] == len(load_samples([tiny]).labels)
+    assert card["export"]["int8"]["graded_in_sample"] and "in sample" in card["export"]["int8"]["graded_on"]
     assert card["split"] == json.loads((run / "model_card.json").read_text())["split"]
     x = np.stack(load_samples([tiny]).images[:8]).astype(np.float32)[:, None]
     a = load_predictor(run / "model.onnx").predict_raw(x)
     b = load_predictor(out / "model.onnx").predict_raw(x)
     np.testing.assert_allclose(b[0], a[0], atol=PARITY_PX)
     np.testing.assert_allclose(b[1], a[1], atol=PARITY_PX)
+
+
+def test_export_model_refuses_bad_inputs_before_writing_anything(run, tiny, tmp_path):
+    """Exit 2 with the file named, and no output directory: a missing file, a file that is no checkpoint (text, a
+    list, a dict without a config), a training checkpoint (saved before the calibration: the message points to the
+    run's model.pt), a data directory without shards, frames of another sensor, a missing --card."""
+    text = tmp_path / "notes.pt"
+    text.write_text("# not a checkpoint\n")
+    torch.save([1, 2, 3], tmp_path / "list.pt")
+    torch.save({"model": {}}, tmp_path / "noconfig.pt")
+    noshards = tmp_path / "noshards"
+    noshards.mkdir()
+    shutil.copyfile(tiny / "manifest.json", noshards / "manifest.json")
+
+    def physical(row):
+        return {**row, "sensor_mode": "physical", "sensor": json.dumps({"bit_depth": 12, "black_offset_dn": 64})}
+
+    other = rewrite_dataset(tiny, tmp_path / "cmos", physical)
+    pt = run / "model.pt"
+    checks = [
+        ((tmp_path / "missing.pt", "--data", tiny), "missing.pt: no such checkpoint file"),
+        ((text, "--data", tiny), "notes.pt: not a marsopnav checkpoint"),
+        ((tmp_path / "list.pt", "--data", tiny), "got list"),
+        ((tmp_path / "noconfig.pt", "--data", tiny), "got a dict with keys ['model']"),
+        ((run / "checkpoints" / "last.pt", "--data", tiny), "a training checkpoint (epoch 4"),
+        ((run / "checkpoints" / "last.pt", "--data", tiny), f"export the run's model.pt ({run / 'model.pt'})"),
+        ((pt, "--data", noshards), "no shards"),
+        ((pt, "--data", other), "physical sensor mode, 12-bit"),
+        ((pt, "--data", tiny, "--card", tmp_path / "nocard.json"), "--card"),
+        ((pt, "--data", tiny, "--calibration-frames", 0), "--calibration-frames 0"),
+    ]
+    for k, (args, needle) in enumerate(checks):
+        out = tmp_path / f"out{k}"
+        code, _, err = invoke("export-model", *args, "--out", out)
+        assert code == 2, (args, code, err[-2000:])
+        assert needle in " ".join(err.split()), (args, err[-2000:])
+        assert not out.exists(), args
+
+
+def test_a_failed_parity_check_is_an_error(run, tiny, tmp_path, monkeypatch):
+    """Engines that disagree beyond the tolerance (here a tolerance no graph can meet) fail the export: exit 1, and
+    the exported file is removed."""
+    from marsopnav.model import export
+
+    monkeypatch.setattr(export, "PARITY_TOL", {"mean_px": -1.0, "log_var_px2": -1.0})
+    out = tmp_path / "exported"
+    code, _, err = invoke("export-model", run / "model.pt", "--out", out, "--data", tiny, "--calibration-frames", 8)
+    assert code == 1, err[-2000:]
+    assert "disagree with torch beyond the tolerance" in " ".join(err.split()) and "8 --data frames" in " ".join(
+        err.split()
+    )
+    assert not (out / "model.onnx").exists() and not (out / "model-int8.onnx").exists()
+
+
+def test_the_int8_model_keeps_the_first_conv_and_the_head_in_float(run):
+    """In the run's int8 model the first convolution and the head's Gemm read float32 initializers (not the output of
+    a DequantizeLinear), and every other convolution reads dequantized int8 weights."""
+    import onnx
+
+    from marsopnav.model.export import float_nodes
+
+    keep = float_nodes(run / "model.onnx")
+    graph = onnx.load(str(run / "model-int8.onnx")).graph
+    inits = {i.name: i for i in graph.initializer}
+    producer = {o: n for n in graph.node for o in n.output}
+    nodes = {n.name: n for n in graph.node}
+    assert len(keep) == 2 and {nodes[k].op_type for k in keep} == {"Conv", "Gemm"}
+    for k in keep:
+        w = nodes[k].input[1]
+        assert w in inits and w not in producer and inits[w].data_type == onnx.TensorProto.FLOAT, k
+    others = [n for n in graph.node if n.op_type == "Conv" and n.name not in keep]
+    assert others and all(producer[n.input[1]].op_type == "DequantizeLinear" for n in others)
 
 
 def test_predict_and_evaluate_commands(run, tiny, tmp_path):

@@ -69,6 +69,22 @@ def test_the_gradient_at_the_picked_pixels_is_the_sobel_of_the_pooled_image():
     assert inside.min() == 1.0  # the whole annulus lies inside this frame
 
 
+def test_samples_outside_the_frame_get_no_gradient_and_no_weight():
+    """A disk crossing the frame's left border: the rays' pixels beyond it are clamped to the border's 3 x 3 patch
+    (where the lit disk has a strong gradient), so the mask must zero their gradient and their edge weight, while
+    the limb inside the frame keeps its weights."""
+    ref = LimbRefiner((SIZE_PX, SIZE_PX), INTRINSICS, (8.0, 2.5), 2)
+    circle = torch.tensor([[12.0, 64.0, 30.0]])
+    pooled = pooled_tensor(disk_image((12.0, 64.0), 30.0, 0.01))
+    geo = ref.geometry(circle)
+    ann = ref.sample(pooled, circle, geo)
+    w, _ = ref.weights(ann, geo, 8.0, ref.noise_level(pooled))
+    outside = ann.inside[0] == 0
+    assert outside.any() and (~outside).any()
+    assert torch.all(ann.g[0][:, outside] == 0) and torch.all(w[0][outside] == 0)
+    assert float(w[0][~outside].max()) > 0.5  # relative to the strongest edge: the limb inside the frame counts
+
+
 @pytest.mark.parametrize("radius_px", [20.0, 45.0])
 def test_a_small_disk_gets_no_smaller_sigma_from_sampling_its_pixels_twice(monkeypatch, radius_px):
     """On a disk whose limb is shorter than the number of rays (here 2 pi r / 2 < 256 pooled pixels), neighbouring
