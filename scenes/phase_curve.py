@@ -106,7 +106,8 @@ MARS_HAPKE_UNDER_HAZE_W_BY_BAND = {"U": 0.3053, "B": 0.4198, "V": 0.6682, "R": 0
 #: --fit --start under-haze --haze TAU`` (the (0.02, None) row: ``--haze 0.02``) or, with the roughness held, by
 #: ``python -m marsopnav.scenes.phase_curve --fit --start under-haze --hold roughness_deg=20`` (clear; 22 likewise);
 #: minutes each under a haze. These options were added after the rows were fitted (through :func:`fit_hapke`
-#: itself, same arguments) and the rows were not re-run through them. Measured rms over 0-50 / 50-120 deg (fit, NumPy):
+#: itself, same arguments): the two clear rows come back through them to the digits tabulated (seconds each); the
+#: hazy rows were not re-run. Measured rms over 0-50 / 50-120 deg (fit, NumPy):
 #: (0.01, None): 0.0275 / 0.0581; (0.02, None): 0.0297 / 0.0761; (0.05, None): 0.0338 / 0.1386 (misses the 0.08 aim; a
 #: start at b 0.3, c 0.6, roughness 35 deg, b0 0.8, h 0.08 returns to the same point); clear with the roughness held at
 #: 20 / 22 deg: 0.0277 / 0.0735, 0.0266 / 0.0650 (15 deg: 0.0978, missed). ``marsopnav fit-haze`` fits the real frame
