@@ -103,9 +103,9 @@ def test_the_estimator_reflects_all_the_light_of_a_conservative_haze_over_a_whit
     # The energy check that the sky irradiance lacked: over a white Lambert ground a non-absorbing haze (omega 1)
     # sends up all the light that comes in, mu0 per unit irradiance. The estimator's upward flux at the top, the
     # surface term [mu0 T(mu0) + E_sky(mu0)] T(mu) / pi plus the haze's own light, integrated over the downward
-    # view directions (Gauss-Legendre in mu, 24 azimuths). 2 %: the estimator measured 1.4 % low at tau 0.9, the
-    # Monte-Carlo reference 99.9 % (0.3 % noise, the test above): its isotropic higher orders and the isotropic sky
-    # on the ground.
+    # view directions (Gauss-Legendre in mu, 24 azimuths). 2 %: the estimator measured 99.0 % / 100.2 % at mu0 1 / 0.5
+    # (98.6 / 98.9 % before the higher orders were carried along each direction), the Monte-Carlo reference 99.9 %
+    # (0.3 % noise, the test above): its isotropic higher-order source and the isotropic sky on the ground.
     haze = DustHaze(optical_depth=0.9, single_scattering_albedo=1.0, **SLAB)
     tables = hs.haze_tables(haze, FLAT_R_KM, 1.0)
     x, w = np.polynomial.legendre.leggauss(16)
@@ -142,8 +142,9 @@ def test_the_estimators_disk_flux_matches_the_monte_carlo_reference(tau):
     # renders to 0.4 %) against the Monte-Carlo reference, over a black ground (the haze alone: Psi's direction-resolved
     # second order) and over the surface. Issue 14's flux tolerance, 2 %, plus two standard errors of the reference's
     # 640,000 paths per case (the noise is in the paths, not the disk positions: 60,000 paths gave 1.8 / 1.4 % black,
-    # 0.7 / 1.0 % with the surface), so the bound is 2.4-3.1 %. Measured (tau 0.3 / 0.9): black ground +0.16 / +0.53 %
-    # (se 0.55 / 0.42 %), with the surface +0.02 / -0.83 % (se 0.21 / 0.31 %); the reference costs 9.4 CPU s.
+    # 0.7 / 1.0 % with the surface), so the bound is 2.4-3.1 %. The same case in bench/haze.py --diagnostics (400,000
+    # paths, other seeds): black ground -0.6 / -1.5 % (tau 0.3 / 0.9; se 0.7 / 0.5 %), with the surface -0.8 / -0.6 %
+    # (se 0.3 / 0.4 %); the reference costs 9.4 CPU s.
     from marsopnav.scenes.phase_curve import bond_albedo, disk_integrated_reflectance
     from marsopnav.scenes.reflectance import mars_albedo_v
 
