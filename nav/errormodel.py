@@ -78,9 +78,10 @@ limb's number is optimistic: its edge offset and covariance scale (:func:`marsop
 calibrated once on all 24 arcs before the folds, the held-out arc included. The 16 far arcs were designed after the
 evaluated reference's failure was diagnosed and are centred on its orbit (a_km 18,000 +- 1,000 against its 18,000; e
 0.4-0.7 around its 0.6), so the calibration set is not blind to the evaluated orbit either. The fitted ``tau`` sits at
-the grid's upper bound ``max_lag dt`` (3600 s) for hough and hough-tuned on both sensors and for cnn (basilisk; skipped
-on cmos) (the limb: 1,433 s on basilisk, 1,483 s on cmos): the slow error is slower than the grid allows, and the fit
-says only that. One-off measurements with the script's prototype (first recorded in commit 94390b6; no command in the
+the grid's upper bound ``max_lag dt`` (3600 s) for hough-tuned on both sensors, hough on basilisk and cnn (basilisk;
+skipped on cmos) (this session's bench, with the systematic part: the limb 1,385 s on both, hough 2,233 s on cmos): the
+slow error is slower than the grid allows, and the fit says only that.
+One-off measurements with the script's prototype (first recorded in commit 94390b6; no command in the
 tree reproduces them: the limb's edge offset from the first 8 orbits, the previous CNN default): 0.46 / 0.68 / 0.71 /
 0.59 with neither the bound nor the white part from neighbouring frames, 0.59 / 0.69 / 0.70 / 0.65 with the bound only,
 0.71 / 0.70 / 0.70 / 0.65 with both; a Gauss-Markov lag bound of 100 images instead of 60 (0.43 / 0.54 / 0.72 / 0.61)
