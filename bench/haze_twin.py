@@ -93,15 +93,16 @@ def main(argv=None) -> None:
             _, renders, _ = cf.fit_state(fit)
         else:
             renders = cf.TwinRenders(record, "vmc", base + sets, 16, psf)
-            props = cf.solve_white_balance(t, *renders.get(CONTRAST), psf, dataclasses.replace(preset))
+            props = cf.solve_white_balance(t, *renders.get(CONTRAST), psf, preset)
         cost, terms, num = cf.evaluate(t, renders, props)
+        targets = cf.target_values(terms)
         rows.append(
             {
                 "case": name,
                 "optical_depth": tau,
                 "cost": cost,
-                "shape_rms": cf.target_values(terms)["sun_line_shape_rms"],
-                "lit_iou": cf.target_values(terms)["lit_iou"],
+                "shape_rms": targets["sun_line_shape_rms"],
+                "lit_iou": targets["lit_iou"],
                 "ratio_0p9_to_centre": num["sun_ratio_0p9"],
                 "past_terminator_m0p7": num["sun_m0p7"],
                 **{f"ring_{k}_px": v for k, v in num["rings"].items()},

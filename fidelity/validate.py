@@ -393,7 +393,7 @@ REAL_FRAME_EPOCH_UTC = "2015-04-12T03:53:54"
 REAL_FRAME_HAZE_DEPTH = 0.01
 REAL_FRAME_SCENE = (
     f"scene.albedo_map_contrast={REAL_FRAME_MAP_CONTRAST}",
-    'scene.atmosphere={optical_depth=0.01, model="single-scatter"}',
+    f'scene.atmosphere={{optical_depth={REAL_FRAME_HAZE_DEPTH}, model="single-scatter"}}',
     'scene.photometry={law="hapke", b=0.1114, c=0, roughness_deg=31.95, b0=0.881, h=0.0959}',
     "scene.albedo=0.63116",
 )
