@@ -10,7 +10,9 @@ A shard is written under a temporary name, flushed to disk and renamed: a reader
 manifest is rewritten the same way after each finished shard. Images are byte-shuffled zstd blobs
 (:mod:`marsopnav.datasets.codec`) in a column stored without further compression, with ``image_shape`` and
 ``image_dtype`` beside them. The Parquet key-value metadata carries ``marsopnav.schema_version``,
-``marsopnav.job`` (the canonical job JSON), ``marsopnav.job_sha256`` and ``marsopnav.code_version``.
+``marsopnav.job`` (the canonical job JSON), ``marsopnav.job_sha256``, ``marsopnav.code_version`` and
+``marsopnav.code_commit`` (the git commit that wrote the shard, also in its manifest entry: a resumed dataset can mix
+commits, and this says which shard came from which).
 """
 
 from __future__ import annotations
@@ -27,7 +29,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from marsopnav import __version__
+from marsopnav import __version__, git_commit
 from marsopnav.renderer.imageio import atomic_path
 from marsopnav.scenes.errors import DataError
 
@@ -120,6 +122,7 @@ def dataset_metadata(job_json: str, job_sha256: str) -> dict[str, str]:
         "marsopnav.job": job_json,
         "marsopnav.job_sha256": job_sha256,
         "marsopnav.code_version": __version__,
+        "marsopnav.code_commit": git_commit() or "unknown",
         "marsopnav.image_codec": codec.CODEC_NAME,
     }
 
@@ -146,6 +149,7 @@ def write_shard(directory: Path, index: int, table: pa.Table, row_group_size: in
         "rows": table.num_rows,
         "sha256": sha256_file(final),
         "bytes": final.stat().st_size,
+        "code_commit": git_commit(),
     }
 
 

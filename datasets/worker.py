@@ -87,6 +87,7 @@ def sample_row(spec: JobSpec, plan, store_electrons: bool) -> dict:
             "spectral_response": plan.config.camera.spectral_response,
             "render_seed": plan.render_seed,
             "mitsuba_variant": result.variant,
+            "render_method": setup.inputs.spec.method,  # render.method resolved ("auto" -> "convex" or "mitsuba")
         }
     )
     row.update(shot.columns)

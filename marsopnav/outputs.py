@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from marsopnav import __version__
+from marsopnav import __version__, git_commit
 from marsopnav.renderer.imageio import tonemap_preview, write_exr, write_json, write_png
 
 
@@ -16,7 +16,9 @@ def render_metadata(cfg, setup, result) -> dict:
     intr = setup.intrinsics
     return {
         "marsopnav_version": __version__,
+        "code_commit": git_commit(),
         "mitsuba_variant": result.variant,
+        "render_method": setup.inputs.spec.method,
         "render_time_s": result.render_time_s,
         "epoch_utc": setup.epoch.utc_iso,
         "epoch_tdb_jd": setup.epoch.tdb_jd1 + setup.epoch.tdb_jd2,

@@ -14,6 +14,7 @@ import pytest
 from helpers import CLI, cli
 from helpers import TINY_JOB as TINY
 
+from marsopnav import git_commit
 from marsopnav.datasets import ShardDataset, iterable
 from marsopnav.datasets.codec import decode
 from marsopnav.datasets.jobspec import load_job
@@ -43,6 +44,11 @@ def test_manifest_counts_and_shards(reference):
     pf = pq.ParquetFile(reference / "shard-00000.parquet")
     meta = pf.schema_arrow.metadata
     assert meta[b"marsopnav.schema_version"] == b"1" and b"marsopnav.job" in meta
+    # Provenance: the commit that wrote each shard ("unknown" outside a git checkout) and the resolved method.
+    commit = git_commit()
+    assert commit is None or len(commit.split("+")[0]) == 40
+    assert meta[b"marsopnav.code_commit"].decode() == (commit or "unknown")
+    assert m["shards"]["shard-00000.parquet"]["code_commit"] == commit
     assert pf.metadata.num_rows == 2 and pf.metadata.row_group(0).column(0).compression == "ZSTD"
     row = pf.read().to_pylist()[0]
     img = decode(row["image"], row["image_shape"], row["image_dtype"])
@@ -64,6 +70,7 @@ def test_manifest_counts_and_shards(reference):
         "drawn.sensor.gaussian",
     ):
         assert key in row
+    assert row["render_method"] == "convex"  # "auto" on the bare ellipsoid in an LLVM variant
 
 
 def test_ray_engine_gives_identical_shards(reference, tmp_path):
