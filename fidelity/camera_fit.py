@@ -192,13 +192,15 @@ def check_optical_depths(depths, source: str = "optical depths") -> list[float]:
     return taus
 
 
-def frame_targets(record: dict, black_dn: float) -> FrameTargets:
-    """The real frame of a twin record (its ``image``, pose and limb circle) and its numbers."""
+def frame_targets(record: dict, black_dn: float, checked: bool = False) -> FrameTargets:
+    """The real frame of a twin record (its ``image``, pose and limb circle) and its numbers (the record checked by
+    :func:`check_twin_record` first unless ``checked`` says the caller did)."""
     from scipy.ndimage import binary_erosion
 
     from .realframe import load_frame
 
-    check_twin_record(record)
+    if not checked:
+        check_twin_record(record)
     c = record["limb_circle_px"]
     circle = Circle(c["center_x_px"], c["center_y_px"], c["radius_px"], c["rms_px"])
     path = Path(record["image"])
@@ -345,17 +347,21 @@ def _minimise(t, renders, props: CameraProperties, options: CameraFitOptions, fi
     return of(sol.x), float(sol.fun)
 
 
-def fit_camera(
-    record: dict,
-    camera: str = "vmc",
-    overrides: list[str] | None = None,
-    options: CameraFitOptions = CameraFitOptions(),
-    log=None,
-) -> dict:
-    """Fit the properties of the module docstring to the real frame of a twin ``record`` (its pose held), through the
-    camera preset ``camera`` (``overrides``: further ``--set`` strings, applied before the fitted values). Returns
-    the best :class:`CameraProperties` (``best``), its cost and terms, the per-contrast results and the real and
-    fitted numbers."""
+@dataclass(frozen=True)
+class FitSetup:
+    """What a fit on a twin record needs that no scene parameter changes: the real frame's :class:`FrameTargets`,
+    the camera preset's PSF (:class:`marsopnav.fidelity.twin.TwinPsf`), black level (DN) and white balance."""
+
+    targets: FrameTargets
+    psf: object
+    black_dn: float
+    white_balance_rgb: tuple
+
+
+def fit_setup(record: dict, camera: str = "vmc", overrides: list[str] | None = None) -> FitSetup:
+    """The :class:`FitSetup` of a twin ``record`` through camera preset ``camera`` with ``overrides`` (``--set``
+    strings; only their camera, optics and sensor parts matter): the record checked first
+    (:func:`check_twin_record`), before any render or fit."""
     from marsopnav.renderer.config_schema import RenderImageConfig
     from marsopnav.renderer.setup import build_setup
 
@@ -363,18 +369,34 @@ def fit_camera(
     from .twin import twin_psf
 
     check_twin_record(record)
-    overrides = list(overrides or [])
-    cfg = RenderImageConfig.model_validate(twin_tables(camera, record["epoch_utc"], overrides))
+    cfg = RenderImageConfig.model_validate(twin_tables(camera, record["epoch_utc"], list(overrides or [])))
     setup = build_setup(cfg)
     psf = twin_psf(cfg.optics, setup.optics.psf_kernel)
     if psf.kind != "core-halo":
         raise UserInputError(f"fit_camera: the {camera!r} preset's PSF is {psf.kind!r}; the fit needs a core-halo PSF")
     sensor = setup.sensor
     black = float(getattr(sensor, "black_offset_dn", 0))
-    t = frame_targets(record, black)
-    renders = TwinRenders(record, camera, overrides, options.spp, psf)
+    wb = tuple(getattr(sensor, "white_balance_rgb", (1.0, 1.0, 1.0)))
+    return FitSetup(frame_targets(record, black, checked=True), psf, black, wb)
+
+
+def fit_camera(
+    record: dict,
+    camera: str = "vmc",
+    overrides: list[str] | None = None,
+    options: CameraFitOptions = CameraFitOptions(),
+    log=None,
+    prepared: FitSetup | None = None,
+) -> dict:
+    """Fit the properties of the module docstring to the real frame of a twin ``record`` (its pose held), through the
+    camera preset ``camera`` (``overrides``: further ``--set`` strings, applied before the fitted values;
+    ``prepared``: :func:`fit_setup` of the record, camera and the overrides' camera part, built here when None).
+    Returns the best :class:`CameraProperties` (``best``), its cost and terms, the per-contrast results and the real
+    and fitted numbers."""
+    prepared = prepared or fit_setup(record, camera, overrides)
+    t, psf, black, wb0 = prepared.targets, prepared.psf, prepared.black_dn, prepared.white_balance_rgb
+    renders = TwinRenders(record, camera, list(overrides or []), options.spp, psf)
     g0, s0, f0, v0 = options.start
-    wb0 = tuple(getattr(sensor, "white_balance_rgb", (1.0, 1.0, 1.0)))
     say = log or (lambda *_: None)
     per_contrast = []
     best = None
@@ -525,8 +547,8 @@ def fit_haze(
     from marsopnav.scenes.phase_curve import AIM_RMS_0_50_MAG, AIM_RMS_50_120_MAG
 
     say = log or (lambda *_: None)
-    check_twin_record(record)
     taus = check_optical_depths(depths, "fit_haze: optical depths")
+    prepared = fit_setup(record, camera, overrides)  # checks the record; the same for every depth
     rows = []
     real = {}
     for theta in roughnesses:
@@ -534,7 +556,7 @@ def fit_haze(
             law, albedo_v, rms_low, rms_high = surface_under_haze(tau, theta)
             clear_default = tau <= 0 and theta is None
             sets = haze_scene(tau, None if clear_default else law, albedo_v)
-            fit = fit_camera(record, camera, [*(overrides or []), *sets], options, log)
+            fit = fit_camera(record, camera, [*(overrides or []), *sets], options, log, prepared)
             num, real = fit["numbers"]["fitted"], fit["numbers"]["real"]
             keeps = rms_low <= AIM_RMS_0_50_MAG and rms_high <= AIM_RMS_50_120_MAG
             terms = fit["terms"]

@@ -34,6 +34,7 @@ checks and where their targets come from:
 from __future__ import annotations
 
 import dataclasses
+import json
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -43,7 +44,7 @@ import numpy as np
 from marsopnav.renderer.config_schema import RenderImageConfig
 from marsopnav.renderer.setup import build_setup
 
-from . import REAL_FRAME_MAP_CONTRAST
+from . import REAL_FRAME_SCENE_TABLE
 
 
 @dataclass
@@ -376,6 +377,17 @@ def real_frame_path() -> Path | None:
 REAL_FRAME_EPOCH_UTC = "2015-04-12T03:53:54"
 
 
+def _toml_value(value) -> str:
+    """A TOML value (number, string, inline table of those) as the ``--set`` syntax writes it."""
+    if isinstance(value, dict):
+        return "{" + ", ".join(f"{k}={_toml_value(v)}" for k, v in value.items()) + "}"
+    if isinstance(value, str):
+        return json.dumps(value)
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise TypeError(f"_toml_value: {value!r} is not a number, string or table")
+    return repr(value)
+
+
 #: The scene of the real frame's twin: the default scene plus issue 14's fitted values: the Viking mosaic's contrast
 #: stretch undone (``scene.albedo_map_contrast`` :data:`marsopnav.fidelity.REAL_FRAME_MAP_CONTRAST`, fitted on the
 #: real frame jointly with the ``vmc`` preset's response curve, PSF, veil and white balance by ``marsopnav
@@ -390,12 +402,12 @@ REAL_FRAME_EPOCH_UTC = "2015-04-12T03:53:54"
 #: spectrum under the haze (the solar-weighted band-mean convention of
 #: :func:`marsopnav.scenes.reflectance.law_band_albedos`), not the single-wavelength V ``w`` of
 #: :data:`marsopnav.scenes.phase_curve.MARS_HAPKE_UNDER_HAZE_W_BY_BAND` (0.6682).
-REAL_FRAME_HAZE_DEPTH = 0.01
-REAL_FRAME_SCENE = (
-    f"scene.albedo_map_contrast={REAL_FRAME_MAP_CONTRAST}",
-    f'scene.atmosphere={{optical_depth={REAL_FRAME_HAZE_DEPTH}, model="single-scatter"}}',
-    'scene.photometry={law="hapke", b=0.1114, c=0, roughness_deg=31.95, b0=0.881, h=0.0959}',
-    "scene.albedo=0.63116",
+#: The values are written once, in the ``vmc-sim2real`` job preset's ``[scene]`` table
+#: (:data:`marsopnav.fidelity.REAL_FRAME_SCENE_TABLE`); these are its ``--set`` strings.
+REAL_FRAME_HAZE_DEPTH = float(REAL_FRAME_SCENE_TABLE["atmosphere"]["optical_depth"])
+REAL_FRAME_SCENE = tuple(
+    f"scene.{key}={_toml_value(REAL_FRAME_SCENE_TABLE[key])}"
+    for key in ("albedo_map_contrast", "atmosphere", "photometry", "albedo")
 )
 
 

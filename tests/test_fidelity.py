@@ -327,8 +327,9 @@ def test_sim2real_job_uses_the_vmc_camera():
 
 
 def test_sim2real_job_uses_the_twin_scene():
-    """The job renders the real frame's twin scene: REAL_FRAME_SCENE's overrides change nothing in it, and another
-    haze does (so the comparison can fail)."""
+    """The job renders the real frame's twin scene: REAL_FRAME_SCENE (built from the job's own [scene] table, the
+    one place the values are written) parses back through --set to the same scene, and another haze changes it (so
+    the comparison can fail)."""
     from marsopnav.datasets.jobspec import load_job
     from marsopnav.fidelity.validate import REAL_FRAME_SCENE
 

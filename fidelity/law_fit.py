@@ -1,0 +1,320 @@
+"""The surface's photometric law fitted to a real frame's resolved photometry, jointly with Mallama's phase curve
+(issue 14: the law's shape across the disk, which a disk-integrated fit does not pin down).
+
+The fast model is the twin's own render relit: one Mitsuba render of the twin (its scene, haze included, at the
+fitted pose) gives the electron rate ``e_0``; for a trial law ``f`` (albedo parameter ``w`` solved for Mallama's
+p_V through the haze, :func:`marsopnav.scenes.phase_curve.albedo_for_geometric`) each pixel is scaled by the ratio
+of the law's reflectance to the render law's, ``e = e_0 R_f / R_0`` with ``R = mean over the pixel's sub-pixels of
+mu0 f(mu0, mu, g; w)`` at each sub-pixel's exact geometry on the IAU ellipsoid (:class:`PixelGeometry`; the local
+phase ``g`` spans about 49-75 deg over the real frame's disk). The map's modulation is law-independent to first
+order (the renderer inverts the law per texel, issue 14 part 1), so it cancels in the ratio; the haze's own light
+(the limb's path radiance, the twilight past the terminator, where ``R_0 = 0`` and ``e_0`` is kept) is carried at
+the render law's value, a second-order error at the twin's optical depth 0.01. :func:`relit_check` measures the
+model against a second render of another law.
+
+The camera is held (the ``vmc`` preset: response curve, PSF, veil; white balance re-solved per law), and the frame
+is scored by :func:`marsopnav.fidelity.camera_fit.cost_terms` (issue 14's targets over their tolerances: Sun-line
+shape, lit-region IoU, halo rings, edge width, detail). The phase curve enters as a hinge on a surrogate of the
+*rendered* check ``phase_curve_real_frame_scene`` (the graded one, with the Viking map): the NumPy curve of the trial
+law at the check's phases plus the rendered-minus-NumPy residual of the render law at the same phases
+(:func:`rendered_minus_numpy`, from validate's rendered residuals), whose rms must stay below
+:data:`MALLAMA_SURROGATE_LIMITS_MAG`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from marsopnav.scenes.errors import UserInputError
+
+#: The phases (deg) of validate's rendered phase-curve check (:func:`marsopnav.fidelity.validate.check_phase_curve`).
+CHECK_PHASES_DEG = (0.0, 10.0, 20.0, 30.0, 40.0, 50.0, 60.0, 75.0, 90.0, 105.0, 120.0)
+
+#: The Hapke parameters :func:`fit_law` varies, with their bounds (the albedo ``w`` is solved, not free).
+LAW_FIT_PARAMETERS = ("b", "c", "roughness_deg", "b0", "h")
+LAW_FIT_BOUNDS = {"b": (0.0, 0.6), "c": (0.0, 1.0), "roughness_deg": (5.0, 45.0), "b0": (0.0, 1.0), "h": (0.02, 0.5)}
+
+#: The surrogate's limits (rms, mag, 0-50 and 50-120 deg): issue 4's aims (0.05, 0.08) less a margin of 0.004 mag
+#: for the surrogate's own error (the map's share of the rendered residual is taken as law-independent).
+MALLAMA_SURROGATE_LIMITS_MAG = (0.046, 0.076)
+
+
+@dataclass(frozen=True)
+class PixelGeometry:
+    """The lit sub-pixels of a frame: ``flat`` (pixel index ``y W + x``), ``mu0``, ``mu``, ``cos_g`` (local phase)
+    and ``weight`` (the natural fall-off ``cos^4`` over the sub-pixel count), frame ``shape`` ``(H, W)``."""
+
+    flat: np.ndarray
+    mu0: np.ndarray
+    mu: np.ndarray
+    cos_g: np.ndarray
+    weight: np.ndarray
+    shape: tuple
+
+    def reflectance(self, law, albedo: float) -> np.ndarray:
+        """``(H, W)``: each pixel's mean of ``mu0 f(mu0, mu, g; albedo)`` times the fall-off (0 off the lit disk)."""
+        r = self.weight * self.mu0 * np.asarray(law.brdf(self.mu0, self.mu, self.cos_g, albedo), dtype=np.float64)
+        h, w = self.shape
+        return np.bincount(self.flat, r, minlength=h * w).reshape(h, w)
+
+
+def pixel_geometry(intr, pose, surface, supersample: int = 2) -> PixelGeometry:
+    """The lit sub-pixels (``supersample^2`` per pixel) of the ellipsoid seen from ``pose`` through ``intr``
+    (:class:`marsopnav.fidelity.forward.Surface` for the shape, frames and Sun), as
+    :func:`marsopnav.fidelity.forward.reflectance_image` traces them."""
+    from marsopnav.scenes.shape import ellipsoid_normals, ray_ellipsoid
+
+    n = int(supersample)
+    if n < 1:
+        raise UserInputError(f"pixel_geometry: supersample must be >= 1, got {supersample!r}")
+    h, w = intr.height_px, intr.width_px
+    sub = (np.arange(n) + 0.5) / n - 0.5
+    xs = (np.arange(w)[:, None] + sub[None, :]).ravel()
+    ys = (np.arange(h)[:, None] + sub[None, :]).ravel()
+    gx, gy = np.meshgrid(xs, ys)
+    flat = (np.arange(h * n)[:, None] // n) * w + (np.arange(w * n)[None, :] // n)
+    d_b = intr.rays(gx, gy) @ (surface.dcm_bn @ pose.dcm_cn.T).T
+    o_b = surface.dcm_bn @ np.asarray(pose.position_km, dtype=float)
+    t = ray_ellipsoid(o_b, d_b, surface.radii_km)
+    hit = np.isfinite(t)
+    p = o_b + t[hit][:, None] * d_b[hit]
+    nrm = ellipsoid_normals(p, surface.radii_km)
+    s_b = surface.dcm_bn @ (np.asarray(surface.sun_inertial, dtype=float) / np.linalg.norm(surface.sun_inertial))
+    v = -d_b[hit]
+    mu0 = nrm @ s_b
+    lit = mu0 > 0
+    cos_t = 1.0 / np.sqrt(1.0 + ((gx - intr.cx_px) / intr.fx_px) ** 2 + ((gy - intr.cy_px) / intr.fy_px) ** 2)
+    return PixelGeometry(
+        flat[hit][lit],
+        mu0[lit],
+        np.sum(nrm * v, axis=1)[lit],
+        (v @ s_b)[lit],
+        (cos_t[hit][lit] ** 4) / (n * n),
+        (h, w),
+    )
+
+
+@dataclass
+class RelitTwin:
+    """A render ``e0`` ``(H, W, 3)`` (e-/s, any scale) of ``law0`` at albedo ``w0`` relit to other laws (module
+    docstring)."""
+
+    e0: np.ndarray
+    geometry: PixelGeometry
+    law0: object
+    w0: float
+
+    def __post_init__(self):
+        self.r0 = self.geometry.reflectance(self.law0, self.w0)
+
+    def ratio(self, law, w: float) -> np.ndarray:
+        """``R_law / R_0`` per pixel, 1 where the render law's reflectance is 0 (sky, night side)."""
+        r = self.geometry.reflectance(law, w)
+        return np.where(self.r0 > 0, r / np.where(self.r0 > 0, self.r0, 1.0), 1.0)
+
+    def frame(self, law, w: float) -> np.ndarray:
+        """The relit electron rate ``(H, W, 3)``."""
+        return self.e0 * self.ratio(law, w)[:, :, None]
+
+
+def relit_check(relit: RelitTwin, law, w: float, rendered: np.ndarray, mask: np.ndarray) -> dict:
+    """The relit model of ``law`` against a Mitsuba render ``rendered`` ``(H, W, 3)`` of it (same pose, scene and
+    scale): the median and the 5-95 % range of the channel-mean ratio rendered / relit over ``mask``, and the
+    ratio's rms about its median."""
+    model = relit.frame(law, w).mean(axis=2)
+    q = rendered.mean(axis=2)[mask] / np.maximum(model[mask], 1e-30)
+    med = float(np.median(q))
+    return {
+        "median": med,
+        "p5": float(np.percentile(q, 5)),
+        "p95": float(np.percentile(q, 95)),
+        "rms_about_median": float(np.sqrt(np.mean((q / med - 1.0) ** 2))),
+    }
+
+
+def mallama_surrogate(law, w: float, tables, rendered_minus_numpy: np.ndarray) -> tuple[float, float]:
+    """The rendered check's rms (0-50, 50-120 deg) predicted for ``law``: its NumPy curve through the haze
+    ``tables`` at :data:`CHECK_PHASES_DEG` plus ``rendered_minus_numpy`` (mag, per phase)."""
+    from marsopnav.scenes.phase_curve import disk_integrated_reflectance, mallama_v, v_magnitude
+
+    a = np.asarray(CHECK_PHASES_DEG)
+    res = v_magnitude(disk_integrated_reflectance(law, a, w, 32, tables)) - mallama_v(a) + rendered_minus_numpy
+    return float(np.sqrt(np.mean(res[a <= 50] ** 2))), float(np.sqrt(np.mean(res[a > 50] ** 2)))
+
+
+def rendered_minus_numpy(rendered_residual_mag, law, w: float, tables) -> np.ndarray:
+    """Per phase of :data:`CHECK_PHASES_DEG`: a rendered check's residual (validate's
+    ``phase_curve_real_frame_scene`` details) minus the NumPy residual of the law it rendered."""
+    from marsopnav.scenes.phase_curve import disk_integrated_reflectance, mallama_v, v_magnitude
+
+    a = np.asarray(CHECK_PHASES_DEG)
+    r = np.asarray(rendered_residual_mag, dtype=float)
+    if r.shape != a.shape:
+        raise UserInputError(f"rendered residual: expected {len(a)} values at {CHECK_PHASES_DEG} deg, got {r.shape}")
+    return r - (v_magnitude(disk_integrated_reflectance(law, a, w, 32, tables)) - mallama_v(a))
+
+
+def fit_law(
+    record: dict,
+    rendered_residual_mag,
+    camera: str = "vmc",
+    overrides: list[str] | None = None,
+    free: tuple = LAW_FIT_PARAMETERS,
+    max_evaluations: int = 150,
+    spp: int = 16,
+    log=None,
+) -> dict:
+    """Fit the Hapke parameters ``free`` (of :data:`LAW_FIT_PARAMETERS`) of the twin scene ``overrides`` (its
+    ``scene.photometry`` the start, its haze held) to the real frame of a twin ``record``, the camera preset held,
+    jointly with the phase-curve surrogate (module docstring; ``rendered_residual_mag``: validate's rendered
+    residuals of the start law). Nelder-Mead on the frame cost plus ``100 (excess / 0.01)^2`` for each surrogate
+    rms above its limit. Returns the start's and the best law's rows (cost, terms, Sun-line rms, IoU, surrogate and
+    NumPy Mallama rms) and the scan of evaluations."""
+    from scipy.optimize import minimize
+
+    from marsopnav.renderer.camera import Pose
+    from marsopnav.renderer.config_schema import RenderImageConfig
+    from marsopnav.renderer.setup import build_setup
+    from marsopnav.scenes import phase_curve as pc
+    from marsopnav.scenes.atmosphere import DustHaze
+
+    from . import camera_fit as cf
+    from .report import surface_of, twin_tables
+    from .twin import twin_psf
+
+    say = log or (lambda *_: None)
+    unknown = [k for k in free if k not in LAW_FIT_PARAMETERS]
+    if unknown or not free:
+        raise UserInputError(f"fit_law: free parameters from {LAW_FIT_PARAMETERS}, got {free!r}")
+    t0 = time.perf_counter()
+    overrides = list(overrides or [])
+    pose = Pose(np.array(record["pose"]["position_km"]), np.array(record["pose"]["dcm_cn"]))
+    cfg = RenderImageConfig.model_validate(twin_tables(camera, record["epoch_utc"], overrides, pose, spp))
+    setup = build_setup(cfg)
+    law0 = cfg.scene.photometry.build()
+    if law0.name != "hapke":
+        raise UserInputError(f"fit_law: the scene's law is {law0.name!r}; the fit varies Hapke's parameters")
+    atm = cfg.scene.atmosphere
+    tau = 0.0 if atm is None else float(atm.optical_depth)
+    tables = pc.mars_haze_tables(DustHaze(optical_depth=tau, model="single-scatter")) if tau > 0 else None
+    psf = twin_psf(cfg.optics, setup.optics.psf_kernel)
+    sensor = setup.sensor
+    t = cf.frame_targets(record, float(getattr(sensor, "black_offset_dn", 0)))
+    contrast = float(cfg.scene.albedo_map_contrast)
+    props0 = cf.CameraProperties(
+        float(sensor.response_gamma),
+        float(cfg.optics.psf_sigma_px),
+        float(cfg.optics.halo_fraction),
+        float(cfg.optics.veiling_glare),
+        contrast,
+        tuple(sensor.white_balance_rgb),
+    )
+    renders = cf.TwinRenders(record, camera, overrides, spp, psf)
+    e0, _ = renders.get(contrast)
+    w_of = functools_cache(lambda law: pc.albedo_for_geometric(law, pc.MARS_GEOMETRIC_ALBEDO["V"], 32, haze=tables))
+    w0 = w_of(law0)
+    relit = RelitTwin(e0, pixel_geometry(setup.intrinsics, pose, surface_of(setup)), law0, w0)
+    offset = rendered_minus_numpy(rendered_residual_mag, law0, w0, tables)
+    say(f"fit_law: render and geometry {time.perf_counter() - t0:.0f} s")
+    bounds = [LAW_FIT_BOUNDS[k] for k in free]
+    scan = []
+
+    def row(law):
+        w = w_of(law)
+        e = relit.frame(law, w)
+        halos = [psf.halo_part(e[:, :, k]) for k in range(3)]
+        fake = _Renders(e, halos, psf)
+        props = cf.solve_white_balance(t, e, halos, psf, props0)
+        cost, terms, num = cf.evaluate(t, fake, props)
+        low, high = mallama_surrogate(law, w, tables, offset)
+        lim_low, lim_high = MALLAMA_SURROGATE_LIMITS_MAG
+        penalty = 100.0 * ((max(0.0, low - lim_low) / 0.01) ** 2 + (max(0.0, high - lim_high) / 0.01) ** 2)
+        return {
+            "law": law.params(),
+            "w_v": w,
+            "cost": cost,
+            "penalty": penalty,
+            "terms": terms,
+            **cf.target_values(terms),
+            "sun_ratio_0p9": num["sun_ratio_0p9"],
+            "mallama_surrogate_rms_mag": [low, high],
+            "white_balance_rgb": list(props.white_balance_rgb),
+        }
+
+    def law_of(x):
+        return dataclasses.replace(law0, **{k: float(v) for k, v in zip(free, x)})
+
+    def objective(x):
+        if any(not lo <= v <= hi for v, (lo, hi) in zip(x, bounds)):
+            return 1e6
+        try:
+            r = row(law_of(x))
+        except ValueError:  # p_V out of the law's reach
+            return 1e6
+        scan.append(r)
+        if len(scan) % 10 == 0:
+            best = min(scan, key=lambda s: s["cost"] + s["penalty"])
+            say(
+                f"  {len(scan)} evaluations ({time.perf_counter() - t0:.0f} s): best cost {best['cost']:.3f} + "
+                f"{best['penalty']:.3f}, Sun line {best['sun_line_shape_rms']:.4f}, IoU {best['lit_iou']:.4f}"
+            )
+        return r["cost"] + r["penalty"]
+
+    start = row(law0)
+    say(f"start: cost {start['cost']:.3f}, Sun line {start['sun_line_shape_rms']:.4f}, IoU {start['lit_iou']:.4f}")
+    x0 = np.array([getattr(law0, k) for k in free], dtype=float)
+    step = np.array([{"b": 0.05, "c": 0.15, "roughness_deg": 4.0, "b0": 0.15, "h": 0.03}[k] for k in free])
+    simplex = np.vstack([x0, x0 + np.diag(step)])
+    for j, (lo, hi) in enumerate(bounds):  # keep the initial simplex inside the bounds
+        simplex[:, j] = np.clip(simplex[:, j], lo, hi)
+        if simplex[j + 1, j] == x0[j]:
+            simplex[j + 1, j] = x0[j] - step[j]
+    sol = minimize(
+        objective,
+        x0,
+        method="Nelder-Mead",
+        options={"initial_simplex": simplex, "maxfev": int(max_evaluations), "xatol": 1e-3, "fatol": 1e-3},
+    )
+    best = row(law_of(sol.x))
+    r = pc.phase_curve_residuals(law_of(sol.x), best["w_v"], n=32, haze=tables)
+    best["mallama_numpy_rms_mag"] = [r.rms_0_50_mag, r.rms_50_120_mag]
+    r0 = pc.phase_curve_residuals(law0, w0, n=32, haze=tables)
+    start["mallama_numpy_rms_mag"] = [r0.rms_0_50_mag, r0.rms_50_120_mag]
+    return {
+        "start": start,
+        "best": best,
+        "free": list(free),
+        "optical_depth": tau,
+        "evaluations": len(scan),
+        "seconds": time.perf_counter() - t0,
+        "camera_held": dataclasses.asdict(props0),
+        "scan": scan,
+        "_relit": relit,
+    }
+
+
+class _Renders:
+    """A :class:`marsopnav.fidelity.camera_fit.TwinRenders` stand-in holding one relit frame."""
+
+    def __init__(self, e, halos, psf):
+        self.e, self.halos, self.psf = e, halos, psf
+
+    def get(self, _contrast):
+        return self.e, self.halos
+
+
+def functools_cache(fn):
+    """``fn(law)`` memoised on the law's parameters."""
+    memo = {}
+
+    def wrapped(law):
+        key = tuple(sorted(law.params().items()))
+        if key not in memo:
+            memo[key] = fn(law)
+        return memo[key]
+
+    return wrapped

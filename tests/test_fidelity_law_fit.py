@@ -1,0 +1,59 @@
+"""The relit-render model of fidelity/law_fit.py: its sub-pixel geometry is the fast forward model's, relighting by
+the render's own law changes nothing, and a second law changes each pixel by its reflectance ratio."""
+
+import numpy as np
+import pytest
+
+from marsopnav.fidelity.forward import Geometry, Surface, pose_from_geometry, reflectance_image
+from marsopnav.fidelity.law_fit import CHECK_PHASES_DEG, RelitTwin, pixel_geometry, rendered_minus_numpy
+from marsopnav.renderer.camera import Intrinsics
+from marsopnav.scenes.constants import MARS_RADII_KM
+from marsopnav.scenes.errors import UserInputError
+from marsopnav.scenes.photometry import Hapke, Lambert
+
+SIZE = 64
+INTR = Intrinsics(SIZE, SIZE, 90.0, 90.0, (SIZE - 1) / 2, (SIZE - 1) / 2, 0.01)
+SUN = np.array([1.0, 0.0, 0.0])
+
+
+def _surface(law):
+    return Surface(law, 0.6, None, MARS_RADII_KM, np.eye(3), SUN)
+
+
+def _pose():
+    return pose_from_geometry(Geometry((0.0, 0.0, 12500.0), 60.0, 0.0, 30.0), SUN)
+
+
+def test_pixel_geometry_reflectance_is_the_forward_models():
+    law = Hapke()
+    geom = pixel_geometry(INTR, _pose(), _surface(law), supersample=2)
+    ours = geom.reflectance(law, 0.6)
+    theirs = reflectance_image(INTR, _pose(), _surface(law), supersample=2)
+    assert ours.sum() > 0
+    np.testing.assert_allclose(ours, theirs, rtol=1e-9, atol=1e-12)
+    # The local phase is each sub-pixel's own (it varies over the lit disk), about the pose's 60 deg.
+    g = np.degrees(np.arccos(geom.cos_g))
+    assert 45 < g.min() < 60 < g.max() < 80
+
+
+def test_relit_frame_is_the_render_for_its_own_law_and_scales_by_the_ratio_for_another():
+    law0, law1 = Hapke(), Lambert()
+    geom = pixel_geometry(INTR, _pose(), _surface(law0), supersample=1)
+    rng = np.random.default_rng(0)
+    e0 = rng.uniform(1.0, 2.0, (SIZE, SIZE, 3))
+    relit = RelitTwin(e0, geom, law0, 0.6)
+    np.testing.assert_allclose(relit.frame(law0, 0.6), e0)
+    r0, r1 = geom.reflectance(law0, 0.6), geom.reflectance(law1, 0.3)
+    on = r0 > 0
+    out = relit.frame(law1, 0.3)
+    np.testing.assert_allclose(out[on], e0[on] * (r1[on] / r0[on])[:, None])
+    np.testing.assert_array_equal(out[~on], e0[~on])  # sky and night side: the render's own light kept
+    # Lambert is flatter than Hapke towards the limb at 60 deg phase: the ratio is not one number.
+    assert np.ptp(r1[on] / r0[on]) > 0.1
+
+
+def test_rendered_minus_numpy_needs_the_checks_phases():
+    with pytest.raises(UserInputError, match="11 values"):
+        rendered_minus_numpy([0.0, 0.1], Hapke(), 0.6, None)
+    offset = rendered_minus_numpy(np.zeros(len(CHECK_PHASES_DEG)), Hapke(), 0.66, None)
+    assert offset.shape == (len(CHECK_PHASES_DEG),) and np.all(np.isfinite(offset))
