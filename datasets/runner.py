@@ -304,8 +304,31 @@ def _run_local(job_json, base_dir, todo, out, workers, threads, recycle_after, b
             reader.join(timeout=2)
 
 
+#: HTTP/2's client connection preface and an empty SETTINGS frame (RFC 9113 sections 3.4 and 6.5).
+_HTTP2_PREFACE = b"PRI * HTTP/2.0\r\n\r\nSM\r\n\r\n" + bytes([0, 0, 0, 4, 0, 0, 0, 0, 0])
+
+
+def speaks_http2(sock: socket.socket, timeout_s: float) -> bool:
+    """Whether the server on ``sock`` answers an HTTP/2 preface with a SETTINGS frame, as every gRPC server (Ray's
+    GCS and its client server among them) must (RFC 9113 section 3.4): a cheap test that a listening port is not
+    some other service, which ``ray.init`` would otherwise retry against for minutes."""
+    sock.settimeout(timeout_s)
+    try:
+        sock.sendall(_HTTP2_PREFACE)
+        header = b""
+        while len(header) < 9:
+            chunk = sock.recv(9 - len(header))
+            if not chunk:
+                return False
+            header += chunk
+    except OSError:
+        return False
+    return header[3] == 4  # the frame header's type byte: 0x4 = SETTINGS
+
+
 def _check_reachable(address: str, timeout_s: float) -> None:
-    """Fail within ``timeout_s`` naming ``address`` when nothing answers there (Ray itself retries for minutes)."""
+    """Fail within about ``timeout_s`` naming ``address`` when no Ray cluster answers there: nothing listens, or
+    what listens does not speak gRPC (Ray itself retries for minutes in both cases)."""
     if address == "auto":
         return
     hostport = address.split("://", 1)[-1]
@@ -313,12 +336,18 @@ def _check_reachable(address: str, timeout_s: float) -> None:
     if not host or not port.isdigit():
         raise RunError(f"--ray-address {address!r}: expected HOST:PORT (or ray://HOST:PORT, or auto)")
     try:
-        socket.create_connection((host, int(port)), timeout=timeout_s).close()
+        sock = socket.create_connection((host, int(port)), timeout=timeout_s)
     except OSError as exc:
         raise RunError(
             f"--ray-address {address}: no Ray cluster answers there within {timeout_s:g} s "
             f"({exc.strerror or exc}); start one with `ray start --head` or leave the option out"
         ) from None
+    with sock:
+        if not speaks_http2(sock, timeout_s):
+            raise RunError(
+                f"--ray-address {address}: something listens there but it is not a Ray cluster (no gRPC answer "
+                f"within {timeout_s:g} s); give the head's GCS address (`ray start --head` prints it) or ray://HOST:PORT"
+            )
 
 
 def _ray_task(job_json, base_dir, shard, out, threads):

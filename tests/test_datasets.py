@@ -74,9 +74,18 @@ def test_manifest_counts_and_shards(reference):
 
 
 def test_ray_engine_gives_identical_shards(reference, tmp_path):
-    pytest.importorskip("ray")
+    """A real local Ray cluster, joined by its GCS address as a cluster would be (so the runner's gRPC probe of the
+    address and its connect path run), renders the same shards as the local pool."""
+    ray = pytest.importorskip("ray")
     spec = load_job("quick", TINY)
-    summary = run_job(spec, tmp_path / "ray", workers=2, engine="ray", progress=False, on_note=lambda m: None)
+    ray.init(num_cpus=2, include_dashboard=False)
+    try:
+        address = ray.get_runtime_context().gcs_address
+        summary = run_job(
+            spec, tmp_path / "ray", workers=2, engine="ray", ray_address=address, progress=False, on_note=lambda m: None
+        )
+    finally:
+        ray.shutdown()
     assert summary.complete
     assert shard_hashes(tmp_path / "ray") == shard_hashes(reference)
 

@@ -167,6 +167,36 @@ def test_ray_address_that_does_not_answer_fails_fast(tmp_path):
         )
 
 
+def test_ray_address_that_is_not_ray_fails_fast(tmp_path):
+    """A port that accepts connections but is not Ray (a plain TCP listener) is refused in seconds; ``ray.init``
+    alone retries against it for minutes. (A real Ray GCS passes the same probe: test_datasets' Ray test.)"""
+    import socket
+    import threading
+
+    pytest.importorskip("ray")
+    from marsopnav.datasets.runner import RunError, run_job
+
+    listener = socket.socket()
+    listener.bind(("127.0.0.1", 0))
+    listener.listen(4)
+    port = listener.getsockname()[1]
+    threading.Thread(target=listener.accept, daemon=True).start()
+    spec = load_job("quick", TINY)
+    try:
+        with pytest.raises(RunError, match=f"127.0.0.1:{port}: something listens there but it is not a Ray cluster"):
+            run_job(
+                spec,
+                tmp_path / "r",
+                engine="ray",
+                ray_address=f"127.0.0.1:{port}",
+                progress=False,
+                on_note=lambda m: None,
+                ray_timeout_s=2.0,
+            )
+    finally:
+        listener.close()
+
+
 @pytest.mark.parametrize(
     "setting",
     [
