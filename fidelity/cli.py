@@ -205,6 +205,85 @@ def register(app: typer.Typer) -> None:
 
         run_guarded(run)
 
+    @app.command("fit-law")
+    def fit_law_cmd(
+        twin_json: Path = typer.Argument(..., help="twin.json written by marsopnav twin (its pose is held)."),
+        report: Path = typer.Option(
+            ...,
+            "--report",
+            help="validate's report.json rendered with the start scene (its phase_curve_real_frame_scene residuals).",
+        ),
+        out_file: Path = typer.Option(..., "--out", "-o", help="JSON file for the fit."),
+        camera: str = typer.Option("vmc", "--camera", help="Camera preset (held but for --camera-free)."),
+        free: str = typer.Option("b,c,roughness_deg,b0,h", "--free", help="Hapke parameters fitted (comma-separated)."),
+        camera_free: str = typer.Option(
+            "", "--camera-free", help="Camera properties fitted with the law (e.g. response_gamma,halo_fraction)."
+        ),
+        evaluations: int = typer.Option(150, "--evaluations", help="Nelder-Mead evaluations."),
+        set_: list[str] = typer.Option(
+            [], "--set", help="Override a render key (repeatable; default scene: validate's REAL_FRAME_SCENE)."
+        ),
+    ):
+        """Fit the twin scene's Hapke law to the real frame's resolved photometry (issue 14's targets, the twin's
+        render relit per pixel), jointly with a surrogate of validate's rendered phase-curve check; write the
+        start's and the best law's numbers as JSON."""
+        from marsopnav.cli import out, run_guarded
+
+        def run():
+            import json
+
+            from marsopnav.scenes.errors import UserInputError
+
+            from .camera_fit import check_twin_record
+            from .law_fit import fit_law
+            from .validate import REAL_FRAME_SCENE
+
+            def read(path, what):
+                if not path.is_file():
+                    raise UserInputError(f"{what} {path}: no such file")
+                try:
+                    return json.loads(path.read_text())
+                except (json.JSONDecodeError, UnicodeDecodeError) as e:
+                    raise UserInputError(f"{what} {path}: not JSON ({e})") from None
+
+            record = read(twin_json, "TWIN_JSON")
+            check_twin_record(record, f"TWIN_JSON {twin_json}")
+            data = read(report, "--report")
+            checks = data.get("checks", []) if isinstance(data, dict) else []
+            found = [c for c in checks if isinstance(c, dict) and c.get("name") == "phase_curve_real_frame_scene"]
+            if not found or "residual_mag" not in found[0].get("details", {}):
+                raise UserInputError(
+                    f"--report {report}: no phase_curve_real_frame_scene residuals (run marsopnav validate without "
+                    "--quick)"
+                )
+            if evaluations < 10:
+                raise UserInputError(f"--evaluations {evaluations}: expected at least 10")
+            names = tuple(x.strip() for x in free.split(",") if x.strip())
+            cam = tuple(x.strip() for x in camera_free.split(",") if x.strip())
+            fit = fit_law(
+                record,
+                found[0]["details"]["residual_mag"],
+                camera,
+                [*REAL_FRAME_SCENE, *set_],
+                names,
+                cam,
+                evaluations,
+                log=out.print,
+            )
+            fit.pop("_relit")
+            out_file.parent.mkdir(parents=True, exist_ok=True)
+            out_file.write_text(json.dumps(fit, indent=1, default=float))
+            for key in ("start", "best"):
+                r = fit[key]
+                out.print(
+                    f"{key}: {r['law']} {r['camera']}: cost {r['cost']:.3f} (+ {r['penalty']:.3f}), Sun line "
+                    f"{r['sun_line_shape_rms']:.4f}, IoU {r['lit_iou']:.4f}, Mallama surrogate "
+                    f"{r['mallama_surrogate_rms_mag'][0]:.3f} / {r['mallama_surrogate_rms_mag'][1]:.3f} mag"
+                )
+            out.print(f"  {out_file}")
+
+        run_guarded(run)
+
     @app.command("validate")
     def validate(
         out_dir: Path = typer.Option(..., "--out", "-o", help="Output directory for report.md and its figures."),

@@ -38,6 +38,16 @@ CHECK_PHASES_DEG = (0.0, 10.0, 20.0, 30.0, 40.0, 50.0, 60.0, 75.0, 90.0, 105.0, 
 LAW_FIT_PARAMETERS = ("b", "c", "roughness_deg", "b0", "h")
 LAW_FIT_BOUNDS = {"b": (0.0, 0.6), "c": (0.0, 1.0), "roughness_deg": (5.0, 45.0), "b0": (0.0, 1.0), "h": (0.02, 0.5)}
 
+#: The camera properties :func:`fit_law` may free with the law (:class:`marsopnav.fidelity.camera_fit.CameraProperties`
+#: names), their bounds (those of ``marsopnav fit-camera``) and the Nelder-Mead steps.
+CAMERA_FIT_BOUNDS = {
+    "response_gamma": (0.5, 3.0),
+    "psf_sigma_px": (0.5, 8.0),
+    "halo_fraction": (0.0, 0.95),
+    "veiling_glare": (0.0, 0.5),
+}
+CAMERA_FIT_STEPS = {"response_gamma": 0.15, "psf_sigma_px": 0.4, "halo_fraction": 0.08, "veiling_glare": 0.01}
+
 #: The surrogate's limits (rms, mag, 0-50 and 50-120 deg): issue 4's aims (0.05, 0.08) less a margin of 0.004 mag
 #: for the surrogate's own error (the map's share of the rendered residual is taken as law-independent).
 MALLAMA_SURROGATE_LIMITS_MAG = (0.046, 0.076)
@@ -164,12 +174,14 @@ def fit_law(
     camera: str = "vmc",
     overrides: list[str] | None = None,
     free: tuple = LAW_FIT_PARAMETERS,
+    camera_free: tuple = (),
     max_evaluations: int = 150,
     spp: int = 16,
     log=None,
 ) -> dict:
     """Fit the Hapke parameters ``free`` (of :data:`LAW_FIT_PARAMETERS`) of the twin scene ``overrides`` (its
-    ``scene.photometry`` the start, its haze held) to the real frame of a twin ``record``, the camera preset held,
+    ``scene.photometry`` the start, its haze held) to the real frame of a twin ``record``, the camera preset held
+    but for ``camera_free`` (of :data:`CAMERA_FIT_PARAMETERS`: the response curve trades with the law's shape),
     jointly with the phase-curve surrogate (module docstring; ``rendered_residual_mag``: validate's rendered
     residuals of the start law). Nelder-Mead on the frame cost plus ``100 (excess / 0.01)^2`` for each surrogate
     rms above its limit. Returns the start's and the best law's rows (cost, terms, Sun-line rms, IoU, surrogate and
@@ -187,9 +199,12 @@ def fit_law(
     from .twin import twin_psf
 
     say = log or (lambda *_: None)
-    unknown = [k for k in free if k not in LAW_FIT_PARAMETERS]
+    unknown = [k for k in free if k not in LAW_FIT_PARAMETERS] + [k for k in camera_free if k not in CAMERA_FIT_BOUNDS]
     if unknown or not free:
-        raise UserInputError(f"fit_law: free parameters from {LAW_FIT_PARAMETERS}, got {free!r}")
+        raise UserInputError(
+            f"fit_law: free parameters from {LAW_FIT_PARAMETERS} and {tuple(CAMERA_FIT_BOUNDS)}, got {free!r}, "
+            f"{camera_free!r}"
+        )
     t0 = time.perf_counter()
     overrides = list(overrides or [])
     pose = Pose(np.array(record["pose"]["position_km"]), np.array(record["pose"]["dcm_cn"]))
@@ -220,15 +235,16 @@ def fit_law(
     relit = RelitTwin(e0, pixel_geometry(setup.intrinsics, pose, surface_of(setup)), law0, w0)
     offset = rendered_minus_numpy(rendered_residual_mag, law0, w0, tables)
     say(f"fit_law: render and geometry {time.perf_counter() - t0:.0f} s")
-    bounds = [LAW_FIT_BOUNDS[k] for k in free]
+    bounds = [LAW_FIT_BOUNDS[k] for k in free] + [CAMERA_FIT_BOUNDS[k] for k in camera_free]
     scan = []
 
-    def row(law):
+    def row(law, camera_values=()):
         w = w_of(law)
         e = relit.frame(law, w)
         halos = [psf.halo_part(e[:, :, k]) for k in range(3)]
         fake = _Renders(e, halos, psf)
-        props = cf.solve_white_balance(t, e, halos, psf, props0)
+        props = dataclasses.replace(props0, **dict(zip(camera_free, map(float, camera_values))))
+        props = cf.solve_white_balance(t, e, halos, psf, props)
         cost, terms, num = cf.evaluate(t, fake, props)
         low, high = mallama_surrogate(law, w, tables, offset)
         lim_low, lim_high = MALLAMA_SURROGATE_LIMITS_MAG
@@ -243,16 +259,17 @@ def fit_law(
             "sun_ratio_0p9": num["sun_ratio_0p9"],
             "mallama_surrogate_rms_mag": [low, high],
             "white_balance_rgb": list(props.white_balance_rgb),
+            "camera": {k: getattr(props, k) for k in camera_free},
         }
 
     def law_of(x):
-        return dataclasses.replace(law0, **{k: float(v) for k, v in zip(free, x)})
+        return dataclasses.replace(law0, **{k: float(v) for k, v in zip(free, x[: len(free)])})
 
     def objective(x):
         if any(not lo <= v <= hi for v, (lo, hi) in zip(x, bounds)):
             return 1e6
         try:
-            r = row(law_of(x))
+            r = row(law_of(x), x[len(free) :])
         except ValueError:  # p_V out of the law's reach
             return 1e6
         scan.append(r)
@@ -266,8 +283,9 @@ def fit_law(
 
     start = row(law0)
     say(f"start: cost {start['cost']:.3f}, Sun line {start['sun_line_shape_rms']:.4f}, IoU {start['lit_iou']:.4f}")
-    x0 = np.array([getattr(law0, k) for k in free], dtype=float)
-    step = np.array([{"b": 0.05, "c": 0.15, "roughness_deg": 4.0, "b0": 0.15, "h": 0.03}[k] for k in free])
+    x0 = np.array([getattr(law0, k) for k in free] + [getattr(props0, k) for k in camera_free], dtype=float)
+    steps = {"b": 0.05, "c": 0.15, "roughness_deg": 4.0, "b0": 0.15, "h": 0.03, **CAMERA_FIT_STEPS}
+    step = np.array([steps[k] for k in (*free, *camera_free)])
     simplex = np.vstack([x0, x0 + np.diag(step)])
     for j, (lo, hi) in enumerate(bounds):  # keep the initial simplex inside the bounds
         simplex[:, j] = np.clip(simplex[:, j], lo, hi)
@@ -279,7 +297,7 @@ def fit_law(
         method="Nelder-Mead",
         options={"initial_simplex": simplex, "maxfev": int(max_evaluations), "xatol": 1e-3, "fatol": 1e-3},
     )
-    best = row(law_of(sol.x))
+    best = row(law_of(sol.x), sol.x[len(free) :])
     r = pc.phase_curve_residuals(law_of(sol.x), best["w_v"], n=32, haze=tables)
     best["mallama_numpy_rms_mag"] = [r.rms_0_50_mag, r.rms_50_120_mag]
     r0 = pc.phase_curve_residuals(law0, w0, n=32, haze=tables)
@@ -288,6 +306,7 @@ def fit_law(
         "start": start,
         "best": best,
         "free": list(free),
+        "camera_free": list(camera_free),
         "optical_depth": tau,
         "evaluations": len(scan),
         "seconds": time.perf_counter() - t0,

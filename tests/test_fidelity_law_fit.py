@@ -57,3 +57,33 @@ def test_rendered_minus_numpy_needs_the_checks_phases():
         rendered_minus_numpy([0.0, 0.1], Hapke(), 0.6, None)
     offset = rendered_minus_numpy(np.zeros(len(CHECK_PHASES_DEG)), Hapke(), 0.66, None)
     assert offset.shape == (len(CHECK_PHASES_DEG),) and np.all(np.isfinite(offset))
+
+
+def test_fit_law_rejects_bad_input_up_front(tmp_path):
+    """A missing report, a report without the rendered phase-curve check, or an unknown parameter exits 2 naming
+    it, before any render."""
+    import json
+
+    from test_twin_camera_fit import _twin_json
+    from typer.testing import CliRunner
+
+    from marsopnav.cli import app
+
+    twin = _twin_json(tmp_path)
+    report = tmp_path / "report.json"
+
+    def run(*extra):
+        return CliRunner().invoke(app, ["fit-law", str(twin), "--out", str(tmp_path / "fit.json"), *extra])
+
+    res = run("--report", str(report))
+    assert res.exit_code == 2 and "report.json" in res.output and "no such file" in res.output, res.output
+    report.write_text(json.dumps({"checks": [{"name": "phase_curve", "details": {}}]}))
+    res = run("--report", str(report))
+    assert res.exit_code == 2 and "phase_curve_real_frame_scene" in res.output, res.output
+    check = {"name": "phase_curve_real_frame_scene", "details": {"residual_mag": [0.0] * len(CHECK_PHASES_DEG)}}
+    report.write_text(json.dumps({"checks": [check]}))
+    res = run("--report", str(report), "--free", "b,w")
+    assert res.exit_code == 2 and "'w'" in res.output, res.output
+    res = run("--report", str(report), "--camera-free", "exposure")
+    assert res.exit_code == 2 and "exposure" in res.output, res.output
+    assert not (tmp_path / "fit.json").exists()
