@@ -26,6 +26,7 @@ only the estimator's NumPy disk integral against the Monte Carlo at phases 0 / 6
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import sys
 import time
@@ -34,7 +35,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from common import report  # noqa: E402
+from common import RESULTS, machine, report  # noqa: E402
 
 R_KM = 3389.5
 RANGE_KM = 12500.0
@@ -256,6 +257,36 @@ def compare(tau: float, shell_name: str, ref_spp_disk: int, ref_spp_limb: int, s
     return out
 
 
+def tables_build_seconds() -> dict:
+    """Wall and CPU seconds of a cold build of the estimator's tables (the default eight layers at tau 0.5 over
+    the Mars-sized sphere, ground albedo 0.15; :func:`build_haze_tables`, no cache), and of a read from the disk
+    cache (:mod:`marsopnav.scenes.haze_table_cache`, a fresh temporary folder)."""
+    import tempfile
+
+    from marsopnav.scenes import haze_single_scatter as hs
+    from marsopnav.scenes import haze_table_cache as hc
+    from marsopnav.scenes.atmosphere import DustHaze
+
+    haze = DustHaze(optical_depth=0.5, model="single-scatter")
+    w0, c0 = time.perf_counter(), time.process_time()
+    hs.build_haze_tables(haze, R_KM, 0.15)
+    out = {"cold_wall_s": time.perf_counter() - w0, "cold_cpu_s": time.process_time() - c0, "load": os.getloadavg()}
+    with tempfile.TemporaryDirectory() as tmp:
+        os.environ[hc.CACHE_DIR_ENV], saved = tmp, os.environ.get(hc.CACHE_DIR_ENV)
+        try:
+            hc.cached_haze_tables(haze, R_KM, 0.15)
+            w0 = time.perf_counter()
+            hc.cached_haze_tables(haze, R_KM, 0.15)
+            out["cache_hit_wall_s"] = time.perf_counter() - w0
+        finally:
+            if saved is None:
+                del os.environ[hc.CACHE_DIR_ENV]
+            else:
+                os.environ[hc.CACHE_DIR_ENV] = saved
+    print("tables:", out, flush=True)
+    return out
+
+
 def cost_rows(reps: int) -> list[dict]:
     """Seconds per default 512 x 512 image at 16 spp, clear and with the estimator (tau 0.5)."""
     import marsopnav
@@ -361,8 +392,17 @@ def main(argv=None) -> None:
         return
     ref_disk, ref_limb = (128, 256) if args.quick else (1024, 2048)
     load = os.getloadavg()
-    rows = [compare(tau, shell, ref_disk, ref_limb, 64, args.mc_rays) for shell in args.shell for tau in args.tau]
     extra = {"reference_spp_disk": ref_disk, "reference_spp_limb": ref_limb, "load_average_start": load}
+    extra["tables_build_s"] = tables_build_seconds()
+    rows = []
+    cases = [(shell, tau) for shell in args.shell for tau in args.tau]
+    for shell, tau in cases:
+        rows.append(compare(tau, shell, ref_disk, ref_limb, 64, args.mc_rays))
+        # The rows so far, so that a run stopped before its end still leaves its finished cases on disk.
+        RESULTS.mkdir(exist_ok=True)
+        partial = {"benchmark": "haze", "machine": machine(), "rows": rows, **extra, "complete": False}
+        partial["cases_left"] = [f"{s} tau {t}" for s, t in cases[len(rows) :]]
+        (RESULTS / "haze.partial.json").write_text(json.dumps(partial, indent=2))
     if not args.skip_cost:
         extra["cost"] = cost_rows(3 if args.quick else 6)
         report(
@@ -395,8 +435,9 @@ def main(argv=None) -> None:
             "limb_mc_se_of_peak_pct",
         ],
         rows,
-        extra,
+        {**extra, "complete": True},
     )
+    (RESULTS / "haze.partial.json").unlink(missing_ok=True)
 
 
 if __name__ == "__main__":

@@ -194,14 +194,45 @@ class Table2D:
 
 def bilinear(table: Table2D, h_km, mu):
     """Bilinear interpolation in ``table`` (the scheme the kernel repeats in Dr.Jit), clamped to the grid."""
-    nh, nm = table.values.shape
-    fh = np.clip((np.asarray(h_km, float) - table.h_km[0]) / (table.h_km[-1] - table.h_km[0]) * (nh - 1), 0, nh - 1)
-    fm = np.clip((np.asarray(mu, float) - table.mu[0]) / (table.mu[-1] - table.mu[0]) * (nm - 1), 0, nm - 1)
-    i0 = np.minimum(np.floor(fh).astype(int), nh - 2)
-    j0 = np.minimum(np.floor(fm).astype(int), nm - 2)
-    a, b = fh - i0, fm - j0
-    v = table.values
-    return (1 - a) * ((1 - b) * v[i0, j0] + b * v[i0, j0 + 1]) + a * ((1 - b) * v[i0 + 1, j0] + b * v[i0 + 1, j0 + 1])
+    return _bilinear_at(table.values, _grid_cell(table.h_km, h_km), _grid_cell(table.mu, mu))
+
+
+def _grid_cell(grid: np.ndarray, x):
+    """The cell ``i`` (in ``0 .. n - 2``) and the fraction ``a`` within it of ``x`` on the regular ``grid``, clamped
+    to the grid: the look-up of :func:`bilinear` and :class:`DiffuseTable`, split out so that an axis shared by many
+    look-ups (the height of a point, against every Sun) is located once."""
+    n = len(grid)
+    scale = (n - 1) / (grid[-1] - grid[0])
+    x = np.asarray(x, dtype=float)
+    f = np.multiply(x, scale, out=np.empty_like(x))  # an array even for a scalar, worked on in place
+    f -= grid[0] * scale
+    np.clip(f, 0, n - 1, out=f)
+    i = f.astype(np.intp)
+    np.minimum(i, n - 2, out=i)
+    f -= i
+    return i, f
+
+
+def _bilinear_at(values: np.ndarray, cell_h, cell_mu):
+    """:func:`bilinear` of ``values`` ``(n_h, n_mu)`` at the cells :func:`_grid_cell` found (any broadcastable
+    shapes; in place on temporaries, the build's hot loop)."""
+    (i0, a), (j0, b) = cell_h, cell_mu
+    nm = values.shape[1]
+    v = np.ascontiguousarray(values).ravel()
+    k = j0 + i0 * nm
+    low, high = v.take(k), v[nm:].take(k)
+    part = v[1:].take(k)
+    part -= low
+    part *= b
+    low += part
+    part = v[nm + 1 :].take(k)
+    part -= high
+    part *= b
+    high += part
+    high -= low
+    high *= a
+    low += high
+    return low
 
 
 def transmittance_table(shell: Shell, n_h: int = 241, n_mu: int = 1201) -> Table2D:
@@ -250,10 +281,10 @@ def _march(shell: Shell, h_km: float, dirs: np.ndarray, n_steps: int):
     return pts, dt, ground, start + t_end[:, None] * dirs
 
 
-def _local(shell: Shell, pts: np.ndarray, sun: np.ndarray):
-    """Height (km) and the cosine of the Sun to the local vertical at points ``(..., 3)``."""
-    r = np.linalg.norm(pts, axis=-1)
-    return r - shell.radius_km, (pts @ sun) / r
+def _sun_cosines(pts: np.ndarray, r_km: np.ndarray, suns: np.ndarray) -> np.ndarray:
+    """The cosine of each Sun (unit ``(J, 3)``) to the local vertical at points ``(..., 3)`` of radius ``r_km``
+    ``(...)``: ``(J, ...)``."""
+    return np.moveaxis(pts @ suns.T, -1, 0) / r_km
 
 
 @dataclass(frozen=True)
@@ -299,20 +330,22 @@ class DiffuseTable:
     def __call__(self, h_km, mu_s, mu_v, cos_phi):
         axes = (self.h_km, self.mu_s, self.mu_v, self.phi_rad)
         coords = (h_km, mu_s, mu_v, np.arccos(np.clip(cos_phi, -1.0, 1.0)))
-        idx, frac = [], []
-        for grid, x in zip(axes, coords):
-            n = len(grid)
-            f = np.clip((np.asarray(x, float) - grid[0]) / (grid[-1] - grid[0]) * (n - 1), 0, n - 1)
-            i = np.minimum(np.floor(f).astype(int), n - 2)
-            idx.append(i)
-            frac.append(f - i)
+        return self.at([_grid_cell(grid, x) for grid, x in zip(axes, coords)], mu_s)
+
+    def at(self, cells, mu_s):
+        """The look-up of :meth:`__call__` at the cells :func:`_grid_cell` found on each of the four axes (an axis
+        shared by many look-ups is located once), 0 where ``mu_s`` is below the first Sun cosine."""
+        v = np.ascontiguousarray(self.values).ravel()
+        strides = np.cumprod((1,) + self.values.shape[:0:-1])[::-1]
+        base = sum(i * int(st) for (i, _), st in zip(cells, strides))
+        weights = [(1.0 - a, a) for _, a in cells]
         out = 0.0
         for corner in range(16):
             bits = [(corner >> k) & 1 for k in range(4)]
             w = 1.0
-            for b, a in zip(bits, frac):
-                w = w * (a if b else 1.0 - a)
-            out = out + w * self.values[tuple(i + b for i, b in zip(idx, bits))]
+            for b, pair in zip(bits, weights):
+                w = w * pair[b]
+            out = out + w * v.take(base + int(sum(b * int(st) for b, st in zip(bits, strides))))
         # Deeper in the night than the grid's first Sun cosine (MU_MIN): no diffuse source, not its edge value.
         return np.where(np.asarray(mu_s, float) >= self.mu_s[0], out, 0.0)
 
@@ -415,40 +448,66 @@ def diffuse_source_table(
     suns = np.stack([np.sqrt(np.maximum(1.0 - mus**2, 0.0)), np.zeros(n_mu), mus], axis=1)
     n_quad = len(quad)
     lobe = f > 0.0
+    # The field about a point under a Sun in the x-z plane is symmetric about that plane: the quadrature direction at
+    # azimuth phi (the midpoint k of its row) sees what its mirror at 2 pi - phi (k' = n - 1 - k) sees, so one of
+    # each pair is marched, and `spread` gives every quadrature direction its marched twin.
+    k = np.tile(np.arange(n_dir_phi), n_dir_mu)
+    twin = np.repeat(np.arange(n_dir_mu), n_dir_phi) * n_dir_phi + np.minimum(k, n_dir_phi - 1 - k)
+    marched = np.unique(twin)
+    spread = np.searchsorted(marched, twin)
     # The marched directions: the quadrature's, then (for the lobe's correction) each view's backward direction.
-    dirs = np.concatenate([quad, -views], axis=0) if lobe else quad
+    dirs = np.concatenate([quad[marched], -views], axis=0) if lobe else quad[marched]
+    spread = np.concatenate([spread, len(marched) + np.arange(len(views))]) if lobe else spread
     l_1 = np.zeros((n_h, n_mu, len(dirs)))
     tms = np.zeros_like(l_1)  # omega P - omega' P' single scattering: L* - L
     f_ms = np.zeros(n_h)
+    cos_sun = suns @ dirs.T  # (J, M): every Sun against every marched direction
+    hg_cut = henyey_greenstein(cos_sun, g_diffuse)
+    hg_full = henyey_greenstein(cos_sun, shell.asymmetry) if lobe else None
     paths = []
     for i, h in enumerate(hs):
         pts, dt, ground, gpt = _march(shell, h, dirs, n_steps)
-        hy = np.linalg.norm(pts, axis=-1) - shell.radius_km
+        r = np.linalg.norm(pts, axis=-1)
+        hy = r - shell.radius_km
         step_tau = extinction_at_height(shell, hy) * dt[:, None]
         tau_mid = np.cumsum(step_tau, axis=1) - 0.5 * step_tau
         weight = omega * kept * step_tau * np.exp(-scaled * tau_mid)  # omega' sigma T(x, y) dt
-        paths.append((pts, weight))
+        paths.append((pts, r, hy, weight))
         t_xg = np.exp(-scaled * np.sum(step_tau, axis=1))
-        f_ms[i] = np.sum(wdir * np.sum(weight[:n_quad], axis=1)) / (4 * np.pi)
-        gr = np.linalg.norm(gpt, axis=-1)
-        for j, sun in enumerate(suns):
-            mu0g = (gpt @ sun) / gr
-            e_ground = np.zeros(len(dirs)) if sky_irradiance is None else sky_irradiance(mu0g)
-            if sun_terms:
-                hh, ms = _local(shell, pts, sun)
-                column = np.sum(weight * transmittance(hh, ms), axis=1)
-                l_1[i, j] = column * henyey_greenstein(dirs @ sun, g_diffuse) / (4 * np.pi)
-                if lobe:
-                    tms[i, j] = column / kept * henyey_greenstein(dirs @ sun, shell.asymmetry) / (4 * np.pi) - l_1[i, j]
-                e_ground = e_ground + np.maximum(mu0g, 0.0) * transmittance(0.0, mu0g)
-            l_1[i, j] += np.where(ground, t_xg * ground_albedo / np.pi * e_ground, 0.0)
+        f_ms[i] = np.sum(wdir * np.sum(weight[spread[:n_quad]], axis=1)) / (4 * np.pi)
+        mu0g = (suns @ gpt.T) / np.linalg.norm(gpt, axis=-1)  # (J, M): the Sun's cosine where each path lands
+        e_ground = np.zeros(mu0g.shape) if sky_irradiance is None else sky_irradiance(mu0g)
+        if sun_terms:
+            cell_h = _grid_cell(transmittance.h_km, hy)
+            column = np.empty((n_mu, len(dirs)))
+            for j, sun in enumerate(suns):  # one Sun at a time: (M, S) arrays that stay in the processor's cache
+                sunlit = _bilinear_at(transmittance.values, cell_h, _grid_cell(transmittance.mu, (pts @ sun) / r))
+                column[j] = np.sum(weight * sunlit, axis=-1)
+            l_1[i] = column * hg_cut / (4 * np.pi)
+            if lobe:
+                tms[i] = column / kept * hg_full / (4 * np.pi) - l_1[i]
+            e_ground = e_ground + np.maximum(mu0g, 0.0) * transmittance(0.0, mu0g)
+        l_1[i] += np.where(ground, t_xg * ground_albedo / np.pi * e_ground, 0.0)
     # The orders past the second, carried along every direction from their mean source at each point.
-    l_2 = np.sum(l_1[..., :n_quad] * wdir, axis=-1) / (4 * np.pi)
-    source = Table2D(hs, mus, l_2 / (1.0 - f_ms)[:, None])
-    for i, (pts, weight) in enumerate(paths):
+    l_2 = np.sum(l_1[..., spread[:n_quad]] * wdir, axis=-1) / (4 * np.pi)
+    source = l_2 / (1.0 - f_ms)[:, None]
+    for i, (pts, r, hy, weight) in enumerate(paths):
+        # The source at each point's height first (the same for every Sun), then along the Sun's cosine.
+        (ih, ah), n_pts = _grid_cell(hs, hy), hy.size
+        at_height = ((1.0 - ah)[..., None] * source[ih] + ah[..., None] * source[ih + 1]).ravel()  # (M S n_mu,)
+        first = np.arange(n_pts).reshape(hy.shape) * n_mu
         for j, sun in enumerate(suns):
-            hh, ms = _local(shell, pts, sun)
-            l_1[i, j] += np.sum(weight * np.where(ms >= MU_MIN, source(hh, ms), 0.0), axis=1)
+            ms = (pts @ sun) / r
+            k, b = _grid_cell(mus, ms)
+            k += first
+            mean, upper = at_height.take(k), at_height[1:].take(k)
+            upper -= mean
+            upper *= b
+            mean += upper
+            mean *= weight
+            mean[ms < MU_MIN] = 0.0  # deeper in the night than the grid: no source
+            l_1[i, j] += np.sum(mean, axis=-1)
+    l_1, tms = l_1[..., spread], tms[..., spread]
     out = l_1[..., :n_quad] @ to_view.T
     if lobe:
         rows = forward_lobe_weights(shell, views, quad, wdir)
@@ -470,27 +529,65 @@ def sky_irradiance_table(
     ``L_sky(w) = int omega sigma T(x, y) (1 - f) [T_s(y) P'(s . w) / (4 pi) + Psi(y)] dt`` along the upward
     direction ``w`` (the diffuse light: truncated phase function ``P'``, :func:`truncated_scattering`);
     ``mu0`` in [:data:`MU_MIN`, 1] (below 0: twilight, the Sun under the horizon). Returns ``(mu0, E_sky)``."""
-    omega = shell.single_scattering_albedo
-    dirs, wdir = _directions(n_dir_mu, n_dir_phi, upper_only=True)
-    pts, dt, _, _ = _march(shell, 0.0, dirs, n_steps)
-    hy = np.linalg.norm(pts, axis=-1) - shell.radius_km
-    step_tau = extinction_at_height(shell, hy) * dt[:, None]
-    scaled = 1.0 - omega * shell.forward_fraction
-    kept, g_diffuse = truncated_scattering(shell)
-    t_xy = np.exp(-scaled * (np.cumsum(step_tau, axis=1) - 0.5 * step_tau))
-    mu0s = np.linspace(MU_MIN, 1.0, n_mu0)
-    out = np.zeros(n_mu0)
-    for j, mu_s in enumerate(mu0s):
-        sun = np.array([math.sqrt(max(1.0 - mu_s * mu_s, 0.0)), 0.0, mu_s])
-        hh, ms = _local(shell, pts, sun)
-        phase = kept * henyey_greenstein(dirs @ sun, g_diffuse)[:, None] / (4 * np.pi)
-        # The light scattered at y towards the ground leaves along -w.
-        mv = -np.sum(pts * dirs[:, None, :], axis=-1) / (hh + shell.radius_km)
-        cos_phi = view_azimuth_cosine(ms, mv, -(dirs @ sun)[:, None])
-        source = transmittance(hh, ms) * phase + kept * multiple(hh, ms, mv, cos_phi)
-        radiance = np.sum(omega * step_tau * t_xy * source, axis=1)
-        out[j] = np.sum(wdir * radiance * dirs[:, 2])
-    return mu0s, out
+    sky = _SkyOperator(shell, transmittance, multiple, n_mu0, n_dir_mu, n_dir_phi, n_steps)
+    return sky.mu0, sky(multiple)
+
+
+class _SkyOperator:
+    """:func:`sky_irradiance_table` as ``E_sky = E_sun + K psi``: ``E_sun`` the Sun's light scattered once towards
+    the ground, ``K`` ``(n_mu0, n_h n_s n_v n_phi)`` the quadrature's weights on the values ``psi`` of a diffuse
+    source on ``grid``'s axes (the integral is linear in them), so that the tables' two skies (before and after the
+    ground-sky step, :func:`build_haze_tables`) cost one pass over the quadrature."""
+
+    def __init__(self, shell, transmittance, grid: DiffuseTable, n_mu0, n_dir_mu, n_dir_phi, n_steps):
+        omega = shell.single_scattering_albedo
+        dirs, wdir = _directions(n_dir_mu, n_dir_phi, upper_only=True)
+        pts, dt, _, _ = _march(shell, 0.0, dirs, n_steps)
+        r = np.linalg.norm(pts, axis=-1)
+        hy = r - shell.radius_km
+        step_tau = extinction_at_height(shell, hy) * dt[:, None]
+        scaled = 1.0 - omega * shell.forward_fraction
+        kept, g_diffuse = truncated_scattering(shell)
+        t_xy = np.exp(-scaled * (np.cumsum(step_tau, axis=1) - 0.5 * step_tau))
+        # Each point's weight in E_sky: omega sigma T(x, y) dt along w, times w's quadrature weight and cosine.
+        along = omega * step_tau * t_xy * (wdir * dirs[:, 2])[:, None]
+        self.mu0 = np.linspace(MU_MIN, 1.0, n_mu0)
+        suns = np.stack([np.sqrt(np.maximum(1.0 - self.mu0**2, 0.0)), np.zeros(n_mu0), self.mu0], axis=1)
+        # What does not depend on the Sun, located once: the height and, for the light scattered at y towards the
+        # ground (leaving along -w), the cosine of that direction.
+        mv = -np.sum(pts * dirs[:, None, :], axis=-1) / r
+        cell_t = _grid_cell(transmittance.h_km, hy)
+        cell_h, cell_v = _grid_cell(grid.h_km, hy), _grid_cell(grid.mu_v, mv)
+        shape = grid.values.shape
+        strides = np.cumprod((1,) + shape[:0:-1])[::-1]
+        self.shape = shape
+        self.e_sun = np.zeros(n_mu0)
+        self.k = np.zeros((n_mu0, int(np.prod(shape))))
+        for j, sun in enumerate(suns):  # one Sun at a time: (M, S) arrays that stay in the processor's cache
+            ms = (pts @ sun) / r
+            cos_sw = (dirs @ sun)[:, None]
+            sunlit = _bilinear_at(transmittance.values, cell_t, _grid_cell(transmittance.mu, ms))
+            self.e_sun[j] = np.sum(along * sunlit * (kept * henyey_greenstein(cos_sw, g_diffuse) / (4 * np.pi)))
+            # The diffuse source's multilinear weights (DiffuseTable.at), 0 deeper in the night than its grid.
+            cos_phi = view_azimuth_cosine(ms, mv, -cos_sw)
+            cell_p = _grid_cell(grid.phi_rad, np.arccos(np.clip(cos_phi, -1.0, 1.0)))
+            cells = [cell_h, _grid_cell(grid.mu_s, ms), cell_v, cell_p]
+            base = sum(i * int(st) for (i, _), st in zip(cells, strides))
+            scale = np.where(ms >= grid.mu_s[0], kept * along, 0.0)
+            index, weight = [], []
+            for corner in range(16):
+                bits = [(corner >> b) & 1 for b in range(4)]
+                w = scale
+                for bit, (_, a) in zip(bits, cells):
+                    w = w * (a if bit else 1.0 - a)
+                index.append(base + int(sum(bit * int(st) for bit, st in zip(bits, strides))))
+                weight.append(w)
+            self.k[j] = np.bincount(np.ravel(index), np.ravel(weight), minlength=self.k.shape[1])
+
+    def __call__(self, multiple: DiffuseTable) -> np.ndarray:
+        if multiple.values.shape != self.shape:
+            raise ValueError(f"diffuse table of shape {multiple.values.shape}: the sky was set up for {self.shape}")
+        return self.e_sun + self.k @ multiple.values.ravel()
 
 
 def band_ground_albedo(law, albedo_v: float, shape_on_grid, response_on_grid, n_nodes: int = 9) -> float:
@@ -513,15 +610,41 @@ def band_ground_albedo(law, albedo_v: float, shape_on_grid, response_on_grid, n_
     return round(float(np.sum(weight * np.interp(albedo, nodes, bonds)) / np.sum(weight)), 6)
 
 
-@functools.lru_cache(maxsize=8)
-def haze_tables(haze: DustHaze, radius_km: float, ground_albedo: float) -> HazeTables:
-    """All the tables of ``haze`` over a sphere of ``radius_km`` with a Lambert ground of ``ground_albedo``, delta
-    scaled with ``f = g^2`` (delta-Eddington; module docstring); cached: 2.6-2.9 s of NumPy at load 2, 3.4-5.3 s
-    at load 4-6 (``bench/haze.py``)."""
-    # A backscattering phase function (g < 0) has no forward peak to take out: f = 0 there (g' = g / (1 + g) would
-    # reach -1 at g = -0.5).
-    shell = shell_of(haze, radius_km, max(float(haze.asymmetry), 0.0) ** FORWARD_FRACTION_EXPONENT)
-    trans = transmittance_table(shell)
+#: The version of the tables' mathematics: part of the key of the on-disk cache
+#: (:mod:`marsopnav.scenes.haze_table_cache`). Bump it with every change that moves the tables' values (a formula, a
+#: quadrature, a default of :data:`TABLE_GRIDS`'s functions), so that no cached table of the old maths is read.
+TABLES_VERSION = 1
+
+#: The grids :func:`build_haze_tables` builds on, per function (keyword arguments): part of the cache key.
+TABLE_GRIDS = {
+    "transmittance_table": {"n_h": 241, "n_mu": 1201},
+    "diffuse_source_table": {
+        "n_h": 13,
+        "n_mu": 41,
+        "n_v": 25,
+        "n_phi": 7,
+        "n_dir_mu": 24,
+        "n_dir_phi": 36,
+        "n_steps": 40,
+    },
+    "sky_irradiance_table": {"n_mu0": 61, "n_dir_mu": 20, "n_dir_phi": 36, "n_steps": 48},
+}
+
+
+def tables_shell(haze: DustHaze, radius_km: float) -> Shell:
+    """The delta-scaled :class:`Shell` the tables of ``haze`` use: ``f = g^2`` (delta-Eddington; module docstring),
+    and ``f = 0`` for a backscattering phase function (``g < 0`` has no forward peak to take out, and
+    ``g' = g / (1 + g)`` would reach -1 at ``g = -0.5``)."""
+    return shell_of(haze, radius_km, max(float(haze.asymmetry), 0.0) ** FORWARD_FRACTION_EXPONENT)
+
+
+def build_haze_tables(haze: DustHaze, radius_km: float, ground_albedo: float) -> HazeTables:
+    """All the tables of ``haze`` over a sphere of ``radius_km`` with a Lambert ground of ``ground_albedo``, on
+    :data:`TABLE_GRIDS` (:func:`tables_shell`'s delta scaling). Pure and uncached: :func:`haze_tables` is the
+    cached entry point."""
+    shell = tables_shell(haze, radius_km)
+    trans = transmittance_table(shell, **TABLE_GRIDS["transmittance_table"])
+    grid, sky_grid = TABLE_GRIDS["diffuse_source_table"], TABLE_GRIDS["sky_irradiance_table"]
     # The ground in the diffuse source is lit by the Sun and by the sky, whose light depends on that source. Both are
     # linear in the ground's irradiance: a step of the fixed point gives the sky's return of the ground's light,
     # Delta E = A s E (A the ground's albedo, s the sky's spherical albedo from below), and the bounces after it
@@ -529,19 +652,31 @@ def haze_tables(haze: DustHaze, radius_km: float, ground_albedo: float) -> HazeT
     # section 72).
     # The step's table is the part of the source linear in the ground's sky light alone (no Sun terms: they are
     # ms0's), which costs half a full table.
-    ms0 = diffuse_source_table(shell, trans, ground_albedo)
-    mu0, sky0 = sky_irradiance_table(shell, trans, ms0)
+    ms0 = diffuse_source_table(shell, trans, ground_albedo, **grid)
+    sky_of = _SkyOperator(shell, trans, ms0, **sky_grid)  # sky_irradiance_table, set up once for both skies
+    mu0, sky0 = sky_of.mu0, sky_of(ms0)
     step = diffuse_source_table(
-        shell, trans, ground_albedo, sky_irradiance=lambda m: _sky_at(mu0, sky0, m), sun_terms=False
+        shell, trans, ground_albedo, sky_irradiance=lambda m: _sky_at(mu0, sky0, m), sun_terms=False, **grid
     ).values
     ms1 = DiffuseTable(ms0.h_km, ms0.mu_s, ms0.mu_v, ms0.phi_rad, ms0.values + step)
-    _, sky1 = sky_irradiance_table(shell, trans, ms1)
+    sky1 = sky_of(ms1)
     up = mu0 >= 0.0
     q = min(float(np.sum((sky1 - sky0)[up]) / max(float(np.sum(sky0[up])), 1e-30)), 0.9)
     rest = q / (1.0 - q)
     sky = sky1 + (sky1 - sky0) * rest
     ms = DiffuseTable(ms0.h_km, ms0.mu_s, ms0.mu_v, ms0.phi_rad, ms1.values + step * rest)
     return HazeTables(shell, trans, ms, mu0, sky, float(ground_albedo))
+
+
+@functools.lru_cache(maxsize=8)
+def haze_tables(haze: DustHaze, radius_km: float, ground_albedo: float) -> HazeTables:
+    """:func:`build_haze_tables`, cached in memory and on disk (:mod:`marsopnav.scenes.haze_table_cache`: render
+    workers and test processes share one build; a missing, stale or corrupt file is rebuilt). The cache's
+    key holds everything the tables depend on (:func:`marsopnav.scenes.haze_table_cache.table_key`), so the
+    haze's ``model`` (and any other field that leaves the shell alone) shares one entry."""
+    from .haze_table_cache import cached_haze_tables
+
+    return cached_haze_tables(haze, radius_km, ground_albedo)
 
 
 def ray_segments(shell: Shell, origins_km: np.ndarray, directions: np.ndarray):
