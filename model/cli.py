@@ -69,14 +69,29 @@ def register(app: typer.Typer) -> None:
             "--fixed-black",
             help="Normalise with the shards' fixed black level instead of each image's own (estimate_black = False).",
         ),
+        blocks_per_stage: Optional[str] = typer.Option(
+            None,
+            "--blocks-per-stage",
+            help="ResNet blocks of each stage, comma-separated (one per width), instead of the preset's; with --init "
+            "from a model with more blocks, its first blocks of each stage are kept.",
+        ),
         quiet: bool = typer.Option(False, "--quiet", "-q", help="No progress bar."),
     ):
         """Train MarsNet on shards (Adam, Huber + variance NLL, split by episode), calibrate its sigmas, export ONNX."""
         from marsopnav.cli import run_guarded
 
         def go():
+            from .errors import ModelConfigError
             from .train import TrainOptions, train
 
+            overrides = {"estimate_black": False} if fixed_black else {}
+            if blocks_per_stage is not None:
+                try:
+                    overrides["blocks_per_stage"] = tuple(int(v) for v in blocks_per_stage.split(","))
+                except ValueError:
+                    raise ModelConfigError(
+                        f"train --blocks-per-stage {blocks_per_stage!r}: expected integers separated by commas"
+                    ) from None
             opts = TrainOptions(
                 data_dirs=tuple(str(d) for d in data_dirs),
                 out_dir=str(out_dir),
@@ -92,7 +107,7 @@ def register(app: typer.Typer) -> None:
                 allow_incomplete=allow_incomplete,
                 progress=not quiet,
                 init=None if init is None else str(init),
-                model_overrides={"estimate_black": False} if fixed_black else {},
+                model_overrides=overrides,
             )
             result = train(opts)
             m = result.card["final_metrics"]["val_rmse_px"]

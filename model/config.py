@@ -25,7 +25,8 @@ class MarsNetConfig:
     input_shape_px: tuple[int, int] = (512, 512)
     downsample: int = 1
     widths: tuple[int, ...] = (16, 32, 64, 128, 256)
-    blocks_per_stage: int = 3
+    #: ResNet blocks after each down-convolution: one number for every stage, or one per width.
+    blocks_per_stage: int | tuple[int, ...] = 3
     dropout: float = 0.5
     leaky_slope: float = 0.01
     black_offset_dn: float = 0.0
@@ -65,6 +66,12 @@ class MarsNetConfig:
     extra: dict = field(default_factory=dict)
 
     @property
+    def stage_blocks(self) -> tuple[int, ...]:
+        """The ResNet blocks of each stage (one per width)."""
+        b = self.blocks_per_stage
+        return tuple(int(v) for v in b) if isinstance(b, (tuple, list)) else (int(b),) * len(self.widths)
+
+    @property
     def total_stride(self) -> int:
         return self.downsample * 2 ** len(self.widths)
 
@@ -75,8 +82,13 @@ class MarsNetConfig:
             raise ModelConfigError(f"downsample = {self.downsample}: must be >= 1")
         if not self.widths or any(c < 1 for c in self.widths):
             raise ModelConfigError(f"widths = {self.widths}: need at least one positive width")
-        if self.blocks_per_stage < 0:
-            raise ModelConfigError(f"blocks_per_stage = {self.blocks_per_stage}: must be >= 0")
+        b = self.blocks_per_stage
+        if isinstance(b, (tuple, list)) and len(b) != len(self.widths):
+            raise ModelConfigError(
+                f"blocks_per_stage = {tuple(b)}: give one number, or one per width ({len(self.widths)} widths)"
+            )
+        if any(v < 0 for v in self.stage_blocks):
+            raise ModelConfigError(f"blocks_per_stage = {b}: must be >= 0")
         if not 0.0 <= self.dropout < 1.0:
             raise ModelConfigError(f"dropout = {self.dropout}: must lie in [0, 1)")
         if not self.scale_dn > 0:
@@ -111,6 +123,8 @@ class MarsNetConfig:
         d = asdict(self)
         d["input_shape_px"] = list(self.input_shape_px)
         d["widths"] = list(self.widths)
+        if isinstance(self.blocks_per_stage, (tuple, list)):
+            d["blocks_per_stage"] = list(self.blocks_per_stage)
         d["calibration_log_var"] = list(self.calibration_log_var)
         d["refine_bands_px"] = list(self.refine_bands_px)
         d["refine_calibration_log_var"] = list(self.refine_calibration_log_var)
@@ -132,6 +146,8 @@ class MarsNetConfig:
         d = dict(d)
         d["input_shape_px"] = tuple(d["input_shape_px"])
         d["widths"] = tuple(d["widths"])
+        if isinstance(d.get("blocks_per_stage"), list):
+            d["blocks_per_stage"] = tuple(d["blocks_per_stage"])
         d["calibration_log_var"] = tuple(d.get("calibration_log_var", (0.0, 0.0, 0.0)))
         for k in (
             "refine_bands_px",
@@ -204,8 +220,8 @@ def multiply_adds(config: MarsNetConfig) -> int:
     h, w = config.input_shape_px
     h, w = h // config.downsample, w // config.downsample
     total, c_in = 0, 1
-    for c in config.widths:
+    for c, blocks in zip(config.widths, config.stage_blocks):
         h, w = math.ceil(h / 2), math.ceil(w / 2)
-        total += h * w * c_in * c * 9 + config.blocks_per_stage * 2 * h * w * c * c * 9
+        total += h * w * c_in * c * 9 + blocks * 2 * h * w * c * c * 9
         c_in = c
     return total + c_in * h * w * 6

@@ -7,8 +7,8 @@ function of the constructor arguments:
       -> fixed input normalisation  x = (DN - black_offset_dn) / scale_dn      (constants from the training shards)
       -> fixed average pooling by ``downsample`` (1 for the paper's full-resolution net)
       -> for each width c in ``widths``: a strided 3 x 3 down-convolution (stride 2) -> LeakyReLU -> BatchNorm,
-         then ``blocks_per_stage`` ResNet blocks, each twice (3 x 3 conv -> LeakyReLU -> BatchNorm -> Dropout)
-         plus the identity skip
+         then ``blocks_per_stage`` ResNet blocks (one number for all stages, or one per stage), each twice
+         (3 x 3 conv -> LeakyReLU -> BatchNorm -> Dropout) plus the identity skip
       -> flatten -> one linear layer -> 6 numbers: the coarse circle and its log-variances
       -> (``refine_iterations`` > 0) the limb refinement on the 2 x 2-pooled raw DN of the full-resolution image
          (:mod:`marsopnav.model.refine`: a gradient-weighted horizon fit, fixed arithmetic, no weights)
@@ -85,9 +85,9 @@ class MarsNet(nn.Module):
         self.register_buffer("inv_scale", torch.tensor(1.0 / float(config.scale_dn)))
         layers: list[nn.Module] = []
         c_in = 1
-        for c in config.widths:
+        for c, blocks in zip(config.widths, config.stage_blocks):
             layers += _conv_unit(c_in, c, 2, config.leaky_slope, 0.0)
-            layers += [ResBlock(c, config.leaky_slope, config.dropout) for _ in range(config.blocks_per_stage)]
+            layers += [ResBlock(c, config.leaky_slope, config.dropout) for _ in range(blocks)]
             c_in = c
         self.features = nn.Sequential(*layers)
         s = config.total_stride
@@ -241,6 +241,47 @@ class MarsNet(nn.Module):
         self.config = dataclasses.replace(self.config, calibration_log_var=cal)
         with torch.no_grad():
             self.log_var_offset.copy_(2.0 * torch.log(self.scale_px) + torch.tensor(cal))
+
+
+def _stage_starts(config: MarsNetConfig) -> list[int]:
+    """Index in ``MarsNet.features`` of each stage's down-convolution (3 modules: conv, LeakyReLU, BatchNorm; then
+    one module per ResNet block)."""
+    starts, i = [], 0
+    for blocks in config.stage_blocks:
+        starts.append(i)
+        i += 3 + blocks
+    return starts
+
+
+def prunable(source: MarsNetConfig, target: MarsNetConfig) -> bool:
+    """Whether ``target`` is ``source`` with fewer (or as many) ResNet blocks in some stages and nothing else changed
+    in the weights' shapes (:func:`prune_state_dict` maps the weights)."""
+    a, b = source.architecture(), target.architecture()
+    same = all(a[k] == b[k] for k in a if k != "blocks_per_stage")
+    return same and all(n <= m for n, m in zip(target.stage_blocks, source.stage_blocks))
+
+
+def prune_state_dict(state: dict, source: MarsNetConfig, target: MarsNetConfig) -> dict:
+    """A trained net's weights (``state``, of ``source``) for a net of ``target`` with fewer ResNet blocks per stage
+    (:func:`prunable`): each stage keeps its down-convolution and its first blocks, the head and the buffers stay.
+    Residual blocks are close to the identity, so a net without some of them starts near the trained one (Veit,
+    Wilber and Belongie 2016, "Residual networks behave like ensembles of relatively shallow networks"), for a
+    fine-tune."""
+    if not prunable(source, target):
+        raise ValueError(f"cannot prune {source.architecture()} to {target.architecture()}")
+    index = {}
+    for s_src, s_dst, n in zip(_stage_starts(source), _stage_starts(target), target.stage_blocks):
+        for k in range(3 + n):
+            index[s_src + k] = s_dst + k
+    out = {}
+    for key, value in state.items():
+        if not key.startswith("features."):
+            out[key] = value
+            continue
+        _, i, rest = key.split(".", 2)
+        if int(i) in index:
+            out[f"features.{index[int(i)]}.{rest}"] = value
+    return out
 
 
 def count_parameters(model: nn.Module) -> int:

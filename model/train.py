@@ -40,13 +40,13 @@ import numpy as np
 import torch
 from torch import nn
 
-from marsopnav import __version__
+from marsopnav import __version__, git_commit
 from marsopnav.renderer.imageio import atomic_path, write_json
 
 from .config import PRESETS, MarsNetConfig, model_config, multiply_adds
 from .data import LABELS, SampleSet, dihedral_count, dihedral_labels, dihedral_params, episode_split, load_samples
 from .errors import ModelConfigError, TrainingDataError
-from .network import MarsNet, count_parameters, read_checkpoint
+from .network import MarsNet, count_parameters, prunable, prune_state_dict, read_checkpoint
 
 CHECKPOINT = "checkpoints/last.pt"
 #: Training frames (evenly spread) on which the limb refinement's bias correction is fitted.
@@ -219,24 +219,6 @@ def _run_identity(opts: TrainOptions, cfg: MarsNetConfig, samples: SampleSet) ->
     }
 
 
-def _git_commit() -> str | None:
-    import subprocess
-
-    try:
-        r = subprocess.run(
-            ["git", "rev-parse", "HEAD"],
-            cwd=Path(__file__).resolve().parent,
-            capture_output=True,
-            text=True,
-            timeout=10,
-        )
-    except (OSError, subprocess.SubprocessError):
-        return None
-    if r.returncode != 0:
-        return None
-    return r.stdout.strip() or None
-
-
 class _Progress:
     """A rich progress bar per epoch (images/s), or nothing."""
 
@@ -338,11 +320,16 @@ def train(opts: TrainOptions, console=None) -> TrainResult:
     init_run = None
     if opts.init:
         init = load_checkpoint(Path(opts.init))
-        theirs = MarsNetConfig.from_json(init["config"]).architecture()
+        init_cfg = MarsNetConfig.from_json(init["config"])
+        theirs = init_cfg.architecture()
+        weights, pruned_from = init["model"], None
         if theirs != cfg.architecture():
-            diff = [k for k in theirs if theirs[k] != cfg.architecture().get(k)]
-            raise ModelConfigError(f"train --init {opts.init}: a model of another architecture ({', '.join(diff)})")
-        model.load_state_dict(init["model"])
+            if not prunable(init_cfg, cfg):
+                diff = [k for k in theirs if theirs[k] != cfg.architecture().get(k)]
+                raise ModelConfigError(f"train --init {opts.init}: a model of another architecture ({', '.join(diff)})")
+            weights, pruned_from = prune_state_dict(weights, init_cfg, cfg), list(init_cfg.stage_blocks)
+            say(f"pruned {opts.init}'s ResNet blocks per stage {pruned_from} -> {list(cfg.stage_blocks)}")
+        model.load_state_dict(weights)
         with torch.no_grad():  # the input normalisation is these shards', not the init run's (persistent buffers)
             model.black_offset_dn.fill_(float(cfg.black_offset_dn))
             model.inv_scale.fill_(1.0 / float(cfg.scale_dn))
@@ -356,6 +343,8 @@ def train(opts: TrainOptions, console=None) -> TrainResult:
                 f"{cfg.estimate_black} (another input normalisation; recorded in the card)"
             )
         init_run = dict(init_run or {}, estimate_black=init_black)
+        if pruned_from is not None:
+            init_run["pruned_from_blocks_per_stage"] = pruned_from
     prepared = prepare_images(model, samples.images)
     bias_idx = bias_frames(train_idx)
     # The parity and int8 calibration frames are spread over all episodes (the first ones come from 2-4 episodes);
@@ -560,7 +549,7 @@ def train(opts: TrainOptions, console=None) -> TrainResult:
             "best_epoch": best_state["best"]["epoch"],
             "loss": "Huber on the mean + Gaussian NLL with the mean detached",
         },
-        "code_version": {"marsopnav": __version__, "git_commit": _git_commit()},
+        "code_version": {"marsopnav": __version__, "git_commit": git_commit()},
         "final_metrics": (refinement or {}).get("metrics") or coarse_metrics,
         "coarse_metrics": coarse_metrics,
         "calibration": {

@@ -110,6 +110,38 @@ def test_the_paper_net_takes_full_frames_and_bad_sizes_are_refused():
         model_config("resnet", (64, 64))
 
 
+def test_blocks_per_stage_and_pruning_a_trained_net():
+    """Per-stage block counts build the net they name; pruning keeps each stage's first blocks, so a net whose dropped
+    block is the identity (its last BatchNorm zeroed: the body adds nothing) gives the same outputs once pruned."""
+    import dataclasses
+
+    from marsopnav.model.errors import ModelConfigError
+    from marsopnav.model.network import prunable, prune_state_dict
+
+    source = model_config("marsnet-lite", (64, 64), blocks_per_stage=(2, 1, 1))
+    target = dataclasses.replace(source, blocks_per_stage=(1, 1, 1))
+    torch.manual_seed(0)
+    net = MarsNet(source).eval()
+    assert len(net.features) == 3 * 3 + 4
+    with torch.no_grad():
+        for p in net.parameters():  # a non-trivial net: the head and every layer random
+            p.normal_(0.0, 0.3)
+        last_bn = [m for m in net.features[4].body if isinstance(m, torch.nn.BatchNorm2d)][-1]
+        last_bn.weight.zero_()  # stage 1's second block -> the identity
+        last_bn.bias.zero_()
+    assert prunable(source, target) and not prunable(target, source)
+    small = MarsNet(target).eval()
+    small.load_state_dict(prune_state_dict(net.state_dict(), source, target))
+    x = torch.rand(2, 1, 64, 64) * 200
+    with torch.no_grad():
+        a, b = net.forward_prepared(net.prepare(x)), small.forward_prepared(small.prepare(x))
+    assert torch.equal(a[0], b[0]) and torch.equal(a[1], b[1])
+    assert abs(float(a[0][0, 0]) - 31.5) > 1.0  # the head is not at its start, so the check compares something
+    for bad in ((1, 2), (1, -1, 1)):
+        with pytest.raises(ModelConfigError, match="blocks_per_stage"):
+            model_config("marsnet-lite", (64, 64), blocks_per_stage=bad)
+
+
 def test_flips_and_rotations_move_the_labels_with_the_disk(tiny):
     """On a rendered frame: each dihedral transform moves the disk's intensity centroid exactly where
     ``dihedral_labels`` moves a point (the pixel convention: x spans [-0.5, W - 0.5]), and the training path
@@ -370,6 +402,8 @@ def test_bad_inputs_exit_2_with_a_message(run, tiny, tmp_path):
         # The input normalisation is part of the run: a resume with the fixed black level is refused.
         (("train", tiny, "--out", run, "--resume", "--fixed-black"), "differs in estimate_black"),
         (("train", tiny, "--out", run), "already holds a run"),
+        (("train", tiny, "--out", tmp_path / "r6", "--blocks-per-stage", "1,x,3"), "expected integers"),
+        (("train", tiny, "--out", tmp_path / "r7", "--blocks-per-stage", "1,2"), "one per width (3 widths)"),
     ]
     invalid = rewrite_dataset(tiny, tmp_path / "invalid", lambda row: {**row, "valid": False})
     checks.append((("train", invalid, "--out", tmp_path / "r3"), "no valid samples (20 invalid"))
