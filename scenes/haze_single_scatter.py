@@ -704,9 +704,22 @@ def haze_radiance(
     midpoint rule with ``n_nodes`` nodes over each ray's segment in the shell); ``exact`` evaluates the slant
     columns with :func:`optical_depth_to_space` instead of the table; ``multiple = False`` keeps single scattering
     only. ``sun`` is the unit vector towards the Sun. Returns ``(N,)``."""
-    shell = tables.shell
     o, d = np.atleast_2d(np.asarray(origins_km, float)), np.atleast_2d(np.asarray(directions, float))
+    o, d = np.broadcast_arrays(o, d)
     sun = np.asarray(sun, float)
+    # Rays in batches of about 32,000 nodes: each ray's sum is the same, the arrays stay in the processor's cache.
+    batch = max(1, 32768 // n_nodes)
+    return np.concatenate(
+        [
+            _haze_radiance(tables, o[i : i + batch], d[i : i + batch], sun, n_nodes, exact, multiple)
+            for i in range(0, len(o), batch)
+        ]
+    )
+
+
+def _haze_radiance(tables: HazeTables, o, d, sun, n_nodes: int, exact: bool, multiple: bool):
+    """:func:`haze_radiance` of one batch of rays."""
+    shell = tables.shell
     t_in, t_out, _ = ray_segments(shell, o, d)
     dt = (t_out - t_in) / n_nodes
     t = t_in[:, None] + (np.arange(n_nodes) + 0.5)[None, :] * dt[:, None]
