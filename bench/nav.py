@@ -10,6 +10,7 @@ Datasets (render them first, under ``nice``, in the background):
     nice -n 10 .venv/bin/marsopnav render bench/nav-calib-seq-cmos-far.toml --out out/nav-calib-seq-cmos-far
 
     .venv/bin/python bench/nav.py [--runs 10] [--reference DIR] [--cmos DIR] [--limit N] [--peer PYTHON]
+        [--datasets paper-reference,cmos-space] [--calibration-cache out/nav-cache]
 
 For each dataset present, on the same frames, the per-image latency of each measured side by side in this one run:
 ``hough-paper`` (Basilisk's Hough settings through the paper's filter: Basilisk's relativeODuKF semantics,
@@ -32,17 +33,10 @@ out and the process noise it would imply (``unmodelled_acceleration``).
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 import time
 from dataclasses import replace
 from pathlib import Path
-
-# One BLAS/OpenMP thread: the filter's many 3 x 3 to 12 x 12 LAPACK calls spent most of their time handing work to
-# idle threads on a shared machine (100 limb filter steps: 7.0 s with the default threads, 2.3 s with one, at load
-# 8 on 2 cores, a one-off profile of nav.evaluate.run_filter); the per-image latencies are then one thread's.
-for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
-    os.environ.setdefault(_var, "1")
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -173,6 +167,48 @@ def unmodelled_acceleration(frames: list) -> dict:
     }
 
 
+def calibrate_cached(
+    calibration_dirs: list[Path], directory: Path, methods: list[str], options, predictor, cache: Path | None
+) -> tuple[dict, bool]:
+    """``nav.evaluate.calibrate`` on the pooled calibration sets, with the measurement pass (the limb's calibration
+    and every method's measurements of every frame) read from ``cache`` when it exists and holds every method, and
+    written to it otherwise: the same pickle as ``bench/nav_calibration_cv.py --measurements`` (frames without
+    their images), so the CV and the bench share one pass. Returns the calibration and whether it came from the
+    cache."""
+    import pickle
+
+    from marsopnav.nav.evaluate import calibration_tracks, fit_error_models
+    from marsopnav.nav.sequences import calibration_frames, check_calibration_setup
+
+    wanted = [m for m in methods if m != "hough-paper"]
+    names = [d.name for d in calibration_dirs]
+    if cache is not None and cache.exists():
+        check_calibration_setup(calibration_dirs, directory)
+        with open(cache, "rb") as fh:
+            cal = pickle.load(fh)
+        if cal.get("datasets", names) != names:
+            print(f"{cache}: measured on {cal['datasets']}, not {names}; remove it to remeasure", file=sys.stderr)
+            sys.exit(2)
+        missing = [m for m in wanted if m not in cal["tracks"]]
+        if missing:
+            print(f"{cache}: no cached measurements for {', '.join(missing)}; remove it to remeasure", file=sys.stderr)
+            sys.exit(2)
+        frames = cal["frames"]
+        from_cache = True
+    else:
+        frames = calibration_frames(calibration_dirs, directory)
+        cal = calibration_tracks(frames, wanted, options, predictor)
+        frames = [replace(f, image=None) for f in frames]
+        if cache is not None:
+            cache.parent.mkdir(parents=True, exist_ok=True)
+            with open(cache, "wb") as fh:
+                pickle.dump({"frames": frames, "datasets": names, **cal}, fh)
+        from_cache = False
+    tracks = {m: cal["tracks"][m] for m in wanted}
+    models = fit_error_models(tracks, frames)
+    return {"limb": cal["limb"], "limb_options": cal["limb_options"], "models": models}, from_cache
+
+
 def run_dataset(
     name: str,
     directory: Path,
@@ -180,11 +216,12 @@ def run_dataset(
     runs: int,
     limit: int | None,
     peer_python: str | None = None,
+    cache: Path | None = None,
 ) -> tuple[list[dict], dict]:
     from marsopnav.nav.cnn import cnn_for_dataset
-    from marsopnav.nav.evaluate import EvalOptions, calibrate, evaluate, parse_methods
+    from marsopnav.nav.evaluate import EvalOptions, evaluate, parse_methods
     from marsopnav.nav.report import write_report
-    from marsopnav.nav.sequences import calibration_frames, check_sequences, iter_frames
+    from marsopnav.nav.sequences import check_sequences, iter_frames
 
     job = check_sequences(directory)
     methods, predictor, cnn_status = cnn_for_dataset(parse_methods("all", cnn_available=True), directory)
@@ -193,10 +230,12 @@ def run_dataset(
     t0 = time.perf_counter()
     calibration_dirs = [d for d in calibration_dirs if _complete(d)]
     if calibration_dirs:
-        calibrated = calibrate(calibration_frames(calibration_dirs, directory), methods, options, predictor)
+        calibrated, cached = calibrate_cached(calibration_dirs, directory, methods, options, predictor, cache)
         options = replace(options, limb=calibrated["limb_options"], error_models=calibrated["models"])
         calibration = {
             "dataset": [str(d.relative_to(ROOT)) for d in calibration_dirs],
+            "measurements_cache": str(cache) if cache is not None else None,
+            "measurements_from_cache": cached,
             "limb": calibrated["limb"],
             "error_models": {m: e.to_dict() for m, e in calibrated["models"].items()},
             "seconds": time.perf_counter() - t0,
@@ -311,6 +350,14 @@ def main() -> None:
         default="paper-reference,cmos-space",
         help="which of paper-reference, cmos-space to run (a subset writes bench/results/nav_NAME.json)",
     )
+    ap.add_argument(
+        "--calibration-cache",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="read (or write) each sensor's calibration measurement pass as DIR/cv-SENSOR.pkl, the file "
+        "bench/nav_calibration_cv.py --measurements uses (e.g. out/nav-cache)",
+    )
     args = ap.parse_args()
     rows, checks = [], {}
     cases = (
@@ -329,7 +376,8 @@ def main() -> None:
         if not (directory / "manifest.json").exists():
             print(f"{name}: {directory} not rendered; skipped (see this file's docstring for the command)")
             continue
-        r, c = run_dataset(name, directory, calibration_dirs, args.runs, args.limit, args.peer)
+        cache = args.calibration_cache / f"cv-{sensor}.pkl" if args.calibration_cache is not None else None
+        r, c = run_dataset(name, directory, calibration_dirs, args.runs, args.limit, args.peer, cache)
         rows += r
         checks[name] = c
     if not rows:

@@ -11,7 +11,8 @@ never read: this is how nav/errormodel.py's fitting choices were compared. The l
 scale (``calibrate_limb``) are calibrated once on all arcs before the folds, the held-out arc included, so the
 limb's number is optimistic (refitting them per fold means measuring every frame 24 times). Variants:
 ``--confidence`` (the slow parts' upper bound; ``none``: the moment estimates), ``--max-lag``, ``--phase-degree``,
-``--no-systematic`` (no systematic part ``mu``), ``--process-noise q1,q2,...`` (the filter's ``q``, km^2/s^3: every
+``--no-systematic`` (no systematic part ``mu``), ``--geometry on|off`` (the geometry scales of the slow and white
+parts), ``--process-noise q1,q2,...`` (the filter's ``q``, km^2/s^3: every
 value on the same folds; how nav/ukf.py's default is chosen). ``--measurements FILE`` caches the one measurement pass
 (the limb's calibration and every method's measurements of every frame, a pickle without the images): written when
 absent, read when present, so variants need not remeasure the 3,600 frames (~30 min at load 8). Writes
@@ -21,19 +22,18 @@ absent, read when present, so variants need not remeasure the 3,600 frames (~30 
 from __future__ import annotations
 
 import argparse
-import os
 import pickle
 import sys
 from dataclasses import replace
 from pathlib import Path
 
-for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):  # one thread: bench/nav.py says why
-    os.environ.setdefault(_var, "1")
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import numpy as np  # noqa: E402
 from common import report  # noqa: E402
+
+# The filter runs with one BLAS thread (nav.evaluate.run_filter, nav/threads.py).
 
 
 def main() -> None:
@@ -56,6 +56,12 @@ def main() -> None:
     )
     ap.add_argument("--no-systematic", action="store_true", help="no systematic (mean) part in the error models")
     ap.add_argument(
+        "--geometry",
+        default=None,
+        choices=("on", "off"),
+        help="geometry scales of the slow and white parts (nav/errormodel.py; default: fit_error_model's)",
+    )
+    ap.add_argument(
         "--measurements",
         type=Path,
         default=None,
@@ -71,14 +77,19 @@ def main() -> None:
         with open(args.measurements, "rb") as fh:
             cal = pickle.load(fh)  # frames without their images, the limb options, every method's measurements
         frames = cal["frames"]
+        names = [d.name for d in dirs]
+        if cal.get("datasets", names) != names:
+            print(f"{args.measurements}: measured on {cal['datasets']}, not {names}; remove it", file=sys.stderr)
+            sys.exit(2)
     else:
         frames = calibration_frames(dirs)
         methods, predictor, _ = cnn_for_dataset(args.methods.split(","), dirs[0])
         cal = calibration_tracks(frames, methods, options, predictor)  # the limb calibrated once, on every arc
         frames = [replace(f, image=None) for f in frames]
         if args.measurements is not None:
+            args.measurements.parent.mkdir(parents=True, exist_ok=True)
             with open(args.measurements, "wb") as fh:
-                pickle.dump({"frames": frames, **cal}, fh)
+                pickle.dump({"frames": frames, "datasets": [d.name for d in dirs], **cal}, fh)
     options = replace(options, limb=cal["limb_options"])
     methods = [m for m in args.methods.split(",") if m in cal["tracks"]]
     tracks = {m: cal["tracks"][m] for m in methods}
@@ -86,6 +97,8 @@ def main() -> None:
     arcs = np.unique(episodes)[: args.limit_arcs]
     confidence = None if args.confidence == "none" else float(args.confidence)
     fit = {"confidence": confidence, "phase_degree": args.phase_degree, "systematic": not args.no_systematic}
+    if args.geometry is not None:
+        fit["geometry"] = args.geometry == "on"
     qs = [options.ukf.process_noise_km2_per_s3]
     if args.process_noise:
         qs = [float(q) for q in args.process_noise.split(",")]
@@ -123,6 +136,7 @@ def main() -> None:
             ("phase-degree", args.phase_degree, None),
             ("process-noise", args.process_noise, None),
             ("no-systematic", args.no_systematic, False),
+            ("geometry", args.geometry, None),
         )
         if v != d
     ]
@@ -136,6 +150,7 @@ def main() -> None:
             "max_lag": args.max_lag,
             "phase_degree": args.phase_degree,
             "systematic": not args.no_systematic,
+            "geometry": args.geometry,
             "datasets": [str(d.relative_to(ROOT)) for d in dirs],
         },
     )

@@ -30,6 +30,18 @@ calibration's range: no extrapolation of the quadratic), ``A`` ``(6, 3)`` by lea
 leave-one-arc-out predictions of ``mu`` (each arc's from the fit on the other arcs), so they carry the correction's
 own error on an orbit it was not fitted on.
 
+Geometry scales (``geometry=True``). One size of the slow error for every orbit made the filter conservative where an
+orbit is easier than the calibration's average (the reference's apoapsis half, last session's diagnosis) and
+overconfident on large disks (hough-tuned above 140 px), and the white part's size also follows the disk (a Hough
+circle's error grows with the radius, its own covariance does not). So the slow and the white parts get per-component
+scales ``h(alpha, rho)`` and ``v(alpha, rho)``, ``E[x^2] = exp(b_0 + b_1 p + b_2 s)`` (``p``, ``s`` as above, clipped
+alike), each within a factor ``GEOMETRY_SCALE_LIMIT`` of its calibration median: ``v`` from the steps between
+neighbouring frames (:func:`slow_and_white_samples`), ``h`` from the means over +-``SLOW_WINDOW`` frames, with the
+slopes from the variation within each arc (:func:`fit_log_variance`: a slow error holds about one sample per arc, too
+few across 24 arcs for a slope). The moments below are then those of ``e' / h`` (the slow parts) and ``e' / v`` (the
+white part), and the filter measures ``z = r + D_k L_k G_k (mu_k + H_k (c + b_k) + V_k w_k)``, ``H_k = diag(h)``,
+``V_k = diag(v)``. Off (ones) by default unless the cross-validation below prefers it.
+
 Process. ``e'_k = mu_k + c + b_k + w_k`` (Gelb, *Applied Optimal Estimation*, 1974, sections 3.8 and 4.6; Maybeck,
 *Stochastic Models, Estimation and Control* vol. 1, 1979, section 4.9): ``c`` a random constant over an
 arc (``Sigma_c``), ``b`` a first-order Gauss-Markov vector with ``E[b_k b_(k+j)^T] = Sigma_b exp(-|t_(k+j) - t_k| /
@@ -91,6 +103,7 @@ and a smooth quadratic phase scale (0.45 / 0.68 / 0.68 / 0.65) did not help.
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
+from functools import cached_property
 
 import numpy as np
 from scipy.stats import chi2
@@ -113,6 +126,8 @@ class ErrorModel:
     white: str = "calibrated"
     mean_coef_flat: tuple = ()
     mean_feature_bounds: tuple = ()
+    slow_scale_coef_flat: tuple = ()
+    white_scale_coef_flat: tuple = ()
     frames: int = 0
     pairs: int = 0
     outliers: int = 0
@@ -136,18 +151,44 @@ class ErrorModel:
     def white_cov(self) -> np.ndarray:
         return np.asarray(self.white_cov_flat, dtype=float).reshape(3, 3)
 
+    @cached_property
+    def _phase_table(self) -> tuple[np.ndarray, np.ndarray]:
+        return (
+            np.asarray(self.phase_centres_deg, dtype=float),
+            np.asarray(self.phase_scales_flat, dtype=float).reshape(-1, 3),
+        )
+
+    @cached_property
+    def _mean_coef(self) -> np.ndarray | None:
+        return np.asarray(self.mean_coef_flat, dtype=float).reshape(-1, 3) if self.mean_coef_flat else None
+
+    @cached_property
+    def _scale_coefs(self) -> tuple[np.ndarray | None, np.ndarray | None]:
+        def coef(flat):
+            return np.asarray(flat, dtype=float).reshape(-1, 3) if flat else None
+
+        return coef(self.slow_scale_coef_flat), coef(self.white_scale_coef_flat)
+
     def phase_scale(self, phase_deg: float) -> np.ndarray:
         """``g(alpha)`` ``(3,)`` (module docstring)."""
-        table = np.asarray(self.phase_scales_flat, dtype=float).reshape(-1, 3)
-        return interpolate_phase_scale(np.asarray(self.phase_centres_deg, dtype=float), table, phase_deg)
+        centres, table = self._phase_table
+        return interpolate_phase_scale(centres, table, phase_deg)
 
     def mean_error(self, phase_deg: float, radius_px: float) -> np.ndarray:
         """The systematic part ``mu(alpha, rho)`` ``(3,)`` of the normalized error (module docstring); zeros
         when the model has none."""
-        if not self.mean_coef_flat:
+        if self._mean_coef is None:
             return np.zeros(3)
-        coef = np.asarray(self.mean_coef_flat, dtype=float).reshape(-1, 3)
-        return mean_features([phase_deg], [radius_px], self.mean_feature_bounds)[0] @ coef
+        return mean_features([phase_deg], [radius_px], self.mean_feature_bounds)[0] @ self._mean_coef
+
+    def geometry_scales(self, phase_deg: float, radius_px: float) -> tuple[np.ndarray, np.ndarray]:
+        """``h(alpha, rho)`` and ``v(alpha, rho)`` ``(3,)``: the geometry scales of the slow and of the white part
+        (module docstring, "Geometry scales"); ones when the model has none."""
+        slow, white = self._scale_coefs
+        if slow is None:
+            return np.ones(3), np.ones(3)
+        f = scale_features([phase_deg], [radius_px], self.mean_feature_bounds)
+        return geometry_scale(f, slow)[0], geometry_scale(f, white)[0]
 
     def transition(self, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
         """Per-state factors ``(6,)`` (1 for ``c``, ``phi`` for ``b``) and the process noise ``(6, 6)``
@@ -228,6 +269,87 @@ def out_of_fold_mean(errors: np.ndarray, features: np.ndarray, episodes: np.ndar
     return out
 
 
+#: The geometry scales' window: the slow part's samples are means over +-SLOW_WINDOW frames of one arc.
+SLOW_WINDOW = 7
+#: The geometry scales' range: each of ``h``, ``v`` stays within this factor of its calibration median.
+GEOMETRY_SCALE_LIMIT = 3.0
+
+
+def scale_features(phase_deg, radius_px, bounds: tuple = ()) -> np.ndarray:
+    """The geometry scales' regressors ``(N, 3)``: ``1, p, s`` (:func:`mean_features`'s, clipped alike)."""
+    return mean_features(phase_deg, radius_px, bounds)[:, [0, 1, 3]]
+
+
+def geometry_scale(features: np.ndarray, coef: np.ndarray) -> np.ndarray:
+    """``exp(f b / 2)`` ``(N, 3)``, the scale of a log-linear variance model, within ``GEOMETRY_SCALE_LIMIT``."""
+    log_var = features @ coef
+    lim = 2.0 * np.log(GEOMETRY_SCALE_LIMIT)
+    return np.exp(0.5 * np.clip(log_var, -lim, lim))
+
+
+def fit_log_variance(samples: np.ndarray, features: np.ndarray, groups: np.ndarray | None = None) -> np.ndarray:
+    """Coefficients ``(3, 3)`` of ``E[x^2] = exp(f b)`` per component from samples ``x`` ``(N, 3)`` (NaN: none),
+    ``f``'s first column the constant, by the quasi-Poisson estimating equation ``sum f (x^2 - exp(f b)) = 0``
+    (McCullagh & Nelder, *Generalized Linear Models*, 2nd ed., 1989, sections 8.4 and 9.2: a variance model of
+    squared residuals with a log link; unlike a regression of ``log x^2``, a sample near zero has little weight
+    instead of a large negative one), Newton iterations. With ``groups`` (each sample's arc) every arc has its own
+    intercept, profiled out (the conditional Poisson form, ``exp(a_arc) = sum x^2 / sum exp(f b)`` over the arc), so
+    that the slopes come from the variation within the arcs: a slow error holds about one sample per arc, and 24
+    samples cannot resolve a slope across arcs. The intercept is then set so that the scale's median over the
+    samples' frames is 1 (the moments are then fitted in those units)."""
+    coef = np.zeros((features.shape[1], 3))
+    for j in range(3):
+        ok = np.isfinite(samples[:, j]) & np.all(np.isfinite(features), axis=1)
+        if ok.sum() < 10 * features.shape[1]:
+            continue
+        y = samples[ok, j] ** 2
+        x = features[ok, 1:]
+        g = np.asarray(groups)[ok] if groups is not None else np.zeros(ok.sum(), int)
+        _, inv = np.unique(g, return_inverse=True)
+        b = np.zeros(x.shape[1])
+        for _ in range(25):
+            eta = np.exp(x @ b)
+            scale = np.bincount(inv, y) / np.bincount(inv, eta)  # the profiled per-arc intercepts
+            mu = scale[inv] * eta
+            wsum = np.bincount(inv, mu)
+            xbar = np.column_stack([np.bincount(inv, mu * x[:, k]) for k in range(x.shape[1])]) / wsum[:, None]
+            xc = x - xbar[inv]
+            score = xc.T @ (y - mu)
+            hess = (xc * mu[:, None]).T @ xc + 1e-6 * np.sum(mu) * np.eye(x.shape[1])
+            step = np.linalg.solve(hess, score)
+            b = b + np.clip(step, -1.0, 1.0)
+            if np.max(np.abs(step)) < 1e-8:
+                break
+        full = np.concatenate([[0.0], b])
+        full[0] = -np.median(features[ok] @ full)
+        coef[:, j] = full
+    return coef
+
+
+def slow_and_white_samples(errors: np.ndarray, episodes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per frame ``(N, 3)`` samples of the slow part (the mean over the frames within +-``SLOW_WINDOW`` of one
+    arc, at least ``SLOW_WINDOW`` of them valid) and of the white part (the step to the next frame over sqrt(2));
+    NaN where there is none."""
+    e = np.asarray(errors, dtype=float)
+    ep = np.asarray(episodes)
+    slow, white = np.full(e.shape, np.nan), np.full(e.shape, np.nan)
+    valid = np.all(np.isfinite(e), axis=1)
+    for arc in np.unique(ep):
+        idx = np.where(ep == arc)[0]
+        ok = valid[idx]
+        vals = np.where(ok[:, None], e[idx], 0.0)
+        csum = np.vstack([np.zeros((1, 3)), np.cumsum(vals, axis=0)])
+        cnt = np.concatenate([[0], np.cumsum(ok)])
+        k = np.arange(len(idx))
+        lo, hi = np.maximum(k - SLOW_WINDOW, 0), np.minimum(k + SLOW_WINDOW + 1, len(idx))
+        n = cnt[hi] - cnt[lo]
+        keep = ok & (n >= SLOW_WINDOW)
+        slow[idx[keep]] = (csum[hi] - csum[lo])[keep] / n[keep, None]
+        step = ok[1:] & ok[:-1]
+        white[idx[1:][step]] = (e[idx[1:]] - e[idx[:-1]])[step] / np.sqrt(2.0)
+    return slow, white
+
+
 PHASE_BIN_DEG = 15.0
 PHASE_BIN_MIN_FRAMES = 20
 
@@ -293,11 +415,13 @@ def fit_error_model(
     phase_degree: int | None = None,
     confidence: float | None = 0.95,
     radius_px: np.ndarray | None = None,
+    geometry: bool = False,
 ) -> ErrorModel:
     """The phase scale and the Gauss-Markov + white model of one method's normalized Sun-aligned circle errors
     ``(N, 3)`` with each frame's phase angle ``phase_deg`` (module docstring; ``floor``: the smallest eigenvalue
     kept in either covariance; ``confidence``: the slow parts' covariances are taken at that one-sided upper
-    confidence bound, module docstring; None: the moment estimates as they are).
+    confidence bound, module docstring; None: the moment estimates as they are; ``geometry``: with the geometry
+    scales ``h``, ``v`` of the slow and white parts, module docstring, which need ``radius_px``).
 
     Raises :class:`marsopnav.nav.hough.NavOptionsError` when fewer than ``2 max_lag`` pairs exist at the longest
     lag (the calibration sequences are too short or hold too few valid frames)."""
@@ -318,7 +442,19 @@ def fit_error_model(
         feats = mean_features(np.nan_to_num(phase_deg), radius_px, bounds)
         mean_coef = tuple(fit_mean(e, feats).ravel().tolist())
         e = e - out_of_fold_mean(e, feats, episodes)
-    moments, counts = lag_moments(e, episodes, max_lag)
+    slow_coef = white_coef = ()
+    h = v = np.ones_like(e)
+    if geometry:
+        if radius_px is None:
+            raise NavOptionsError(f"{method} error model: the geometry scales need the radii (the systematic part)")
+        sfeat = scale_features(np.nan_to_num(phase_deg), radius_px, bounds)
+        slow_samples, white_samples = slow_and_white_samples(e, episodes)
+        sc_ = fit_log_variance(slow_samples, sfeat, episodes)
+        # white = "own": the method's covariance is the white part as it comes, no scale on it (v = 1)
+        wc_ = fit_log_variance(white_samples, sfeat) if white == "calibrated" else np.zeros_like(sc_)
+        h, v = geometry_scale(sfeat, sc_), geometry_scale(sfeat, wc_)
+        slow_coef, white_coef = tuple(sc_.ravel().tolist()), tuple(wc_.ravel().tolist())
+    moments, counts = lag_moments(e / h, episodes, max_lag)
     if counts[-1] < 2 * max_lag:
         raise NavOptionsError(
             f"{method} error model: {counts[-1]} frame pairs {max_lag} images apart in the calibration sequences, "
@@ -343,7 +479,11 @@ def fit_error_model(
         sigma_w = np.eye(3)
     else:  # from the step between neighbours (module docstring), not from the fit's extrapolation to lag 0
         rho1 = np.exp(-cadence_s / tau)
-        sigma_w = _psd(moments[0] - 0.5 * (moments[1] + moments[1].T) - (1.0 - rho1) * sigma_b, floor)
+        wm = lag_moments(e / v, episodes, 1)[0] if geometry else moments[:2]
+        ok = np.all(np.isfinite(e), axis=1)
+        ratio = (h / v)[ok]
+        slow_in_white = (ratio.T @ ratio / max(len(ratio), 1)) * sigma_b  # h_i h_j / (v_i v_j) Sigma_b, averaged
+        sigma_w = _psd(wm[0] - 0.5 * (wm[1] + wm[1].T) - (1.0 - rho1) * slow_in_white, floor)
     sigma_c, sigma_b = inflate * sigma_c, inflate * sigma_b
     return ErrorModel(
         method=method,
@@ -356,6 +496,8 @@ def fit_error_model(
         white=white,
         mean_coef_flat=mean_coef,
         mean_feature_bounds=bounds,
+        slow_scale_coef_flat=slow_coef,
+        white_scale_coef_flat=white_coef,
         frames=int(counts[0]),
         outliers=int(np.sum(np.isfinite(norm2)) - counts[0]),
         pairs=int(counts.sum() - counts[0]),

@@ -66,6 +66,7 @@ from .measurement import (
     to_inertial,
 )
 from .sequences import check_episode_start, median_cadence_s
+from .threads import single_blas_thread
 from .ukf import SquareRootUKF, UKFOptions
 
 METHODS = ("hough", "hough-paper", "hough-tuned", "limb", "cnn")
@@ -303,13 +304,16 @@ def _measurement_in_n(
     jac_sun, chol = circle_frame(meas, frame, dcm)
     phase = phase_angle_deg(meas.r_cam_km, dcm @ frame.sun_direction_inertial)
     d_cam = jac_sun @ chol * model.phase_scale(phase)
-    # In the model's normalised units the white part is Sigma_w (I for white = "own"), so in km it carries the
-    # phase scale like the bias states: D Sigma_w D^T (nav/errormodel.py, z = r + D L G (c + b + w)).
-    white = d_cam @ model.white_cov @ d_cam.T
+    h, v = model.geometry_scales(phase, meas.circle_px[2])
+    # In the model's normalised units the white part is V Sigma_w V (Sigma_w = I for white = "own"; V = diag(v),
+    # the geometry scale, ones without), so in km it carries the phase scale like the bias states: D V Sigma_w V D^T
+    # (nav/errormodel.py, z = r + D L G (mu + H (c + b) + V w)).
+    d_white = d_cam * v
+    white = d_white @ model.white_cov @ d_white.T
     # The systematic part mu is known: the position of the circle c - L G mu (first order in the Jacobian).
     r_cam = meas.r_cam_km - d_cam @ model.mean_error(phase, meas.circle_px[2])
     z, r_cov = to_inertial(r_cam, white, dcm, sigma_att)
-    d_n = -dcm.T @ d_cam
+    d_n = -dcm.T @ (d_cam * h)
     return z, r_cov, np.hstack([d_n, d_n])  # the constant and the Gauss-Markov parts add
 
 
@@ -319,7 +323,18 @@ def run_filter(
     options: EvalOptions,
     rejected_by_cross_check: np.ndarray,
 ) -> FilterResult:
-    """Filter every episode ``options.runs`` times with one method's measurements (module docstring)."""
+    """Filter every episode ``options.runs`` times with one method's measurements (module docstring), with one
+    BLAS thread (:func:`marsopnav.nav.threads.single_blas_thread`)."""
+    with single_blas_thread():
+        return _run_filter(track, frames, options, rejected_by_cross_check)
+
+
+def _run_filter(
+    track: MethodTrack,
+    frames: list,
+    options: EvalOptions,
+    rejected_by_cross_check: np.ndarray,
+) -> FilterResult:
     runs, n = options.runs, len(frames)
     paper = track.method == "hough-paper"
     ukf_options = PAPER_UKF if paper else options.ukf
@@ -424,13 +439,11 @@ def fit_error_models(
     max_lag: int = 60,
     fit_on: np.ndarray | None = None,
     systematic: bool = True,
-    own_white: tuple = (),
     **fit_options,
 ) -> dict[str, ErrorModel]:
     """Every method's :class:`marsopnav.nav.errormodel.ErrorModel` from its measurements of calibration frames
-    (the white part calibrated from neighbouring frames for every method; ``own_white``: methods whose white part
-    is their own covariance as it comes, the CNN's default before; its predicted sigmas exceed its frame-to-frame
-    scatter: ``white_sigma`` < 1 in summary.json's calibration); ``systematic``: with the
+    (the white part calibrated from neighbouring frames for every method, the CNN's included: its predicted sigmas
+    exceed its frame-to-frame scatter, ``white_sigma`` < 1 in summary.json's calibration); ``systematic``: with the
     systematic part ``mu`` (:mod:`marsopnav.nav.errormodel`); ``fit_on`` (``(N,)`` bool): only
     those frames (a cross-validation fold); ``fit_options``: :func:`marsopnav.nav.errormodel.fit_error_model`'s."""
     episodes = np.array([f.episode for f in frames])
@@ -453,7 +466,6 @@ def fit_error_models(
             cadence,
             np.where(keep, phase, np.nan),
             max_lag,
-            white="own" if m in own_white else "calibrated",
             radius_px=np.array([meas.circle_px[2] if meas else np.nan for meas in track.measurements])
             if systematic
             else None,
@@ -584,9 +596,12 @@ def summarize(track: MethodTrack, result: FilterResult, frames: list, cross_chec
 
 
 def evaluate(frames: list, methods: list[str], options: EvalOptions, cnn_predictor=None, progress=None) -> dict:
-    """Measure, cross-check, filter and summarize; returns ``{"tracks", "results", "summary"}`` per method."""
+    """Measure, cross-check, filter and summarize; returns ``{"tracks", "results", "summary"}`` per method. The
+    measurements too run with one BLAS thread (:mod:`marsopnav.nav.threads`): the per-image latencies are one
+    thread's."""
     options.check()
-    tracks = measure_all(frames, methods, options, cnn_predictor, progress)
+    with single_blas_thread():
+        tracks = measure_all(frames, methods, options, cnn_predictor, progress)
     gate = float(chi2.ppf(options.gate_probability, 3))
     flags = _cross_check(tracks, frames, gate)
     results, summary = {}, {}

@@ -443,3 +443,56 @@ def test_error_model_removes_a_systematic_error_of_phase_and_radius():
     true_slow = np.sum(0.3**2 / g**2)  # the Gauss-Markov variance in g's units
     assert abs(slow(with_mean) / true_slow - 1) < 0.35 and slow(without) > 1.5 * true_slow
     assert np.all(without.mean_error(60.0, 150.0) == 0.0)
+
+
+def test_error_model_geometry_scales_follow_a_slow_error_that_grows_with_the_disk():
+    """Synthetic errors whose slow part (a constant per arc) scales as rho / 100 px while the white part does not,
+    24 arcs of 150 images over 60-250 px whose phase drifts either way: the within-arc quasi-Poisson fit gives the
+    slow variance's slope 2 in ln(rho) within 0.3 and under 1 in p = phase / 180 deg (a 40-deg drift then changes
+    it by less than 25 %), the white variance's none in either; a model
+    fitted without the geometry scales has ones."""
+    from marsopnav.nav.errormodel import fit_error_model, fit_log_variance, scale_features, slow_and_white_samples
+
+    rng = np.random.default_rng(7)
+    errors, episodes, phases, radii = [], [], [], []
+    for ep in range(24):
+        b = rng.normal(0, 0.5, 3)
+        p0, r0, drift = rng.uniform(40, 140), rng.uniform(60, 150), rng.uniform(-40, 40)
+        for k in range(150):
+            p, r = p0 + drift * k / 150, r0 * (1 + 0.7 * k / 150)
+            errors.append(b * r / 100 + rng.normal(0, 0.3, 3))
+            episodes.append(ep)
+            phases.append(p)
+            radii.append(r)
+    errors, episodes = np.array(errors), np.array(episodes)
+    feats = scale_features(np.array(phases), np.array(radii))
+    slow, white = slow_and_white_samples(errors, episodes)
+    slow_coef, white_coef = fit_log_variance(slow, feats, episodes), fit_log_variance(white, feats)
+    assert np.all(np.abs(slow_coef[2] - 2.0) < 0.3) and np.all(np.abs(slow_coef[1]) < 1.0), slow_coef
+    assert np.all(np.abs(white_coef[1:]) < 0.3), white_coef
+    args = ("synthetic", errors, episodes, 60.0, np.array(phases))
+    plain = fit_error_model(*args, confidence=None, radius_px=np.array(radii))
+    assert all(np.all(s == 1.0) for s in plain.geometry_scales(70.0, 200.0))
+    with_scales = fit_error_model(*args, confidence=None, radius_px=np.array(radii), geometry=True)
+    assert with_scales.geometry_scales(70.0, 200.0)[0][2] > with_scales.geometry_scales(70.0, 80.0)[0][2]
+
+
+def test_single_blas_thread_sets_one_thread_and_restores_the_pool():
+    """nav.threads.single_blas_thread: one thread inside, the previous counts after (skipped where no OpenBLAS
+    entry point is found, another BLAS)."""
+    from marsopnav.nav.threads import _cached_pools, blas_thread_counts, single_blas_thread
+
+    original = blas_thread_counts()
+    if not original:
+        pytest.skip("no OpenBLAS entry point found in this process")
+    for _, put in _cached_pools():
+        put(2)  # two threads before, so that "one inside, restored after" is not the default state on one core
+    try:
+        before = blas_thread_counts()
+        assert before == [2] * len(original)
+        with single_blas_thread():
+            assert blas_thread_counts() == [1] * len(before)
+        assert blas_thread_counts() == before
+    finally:
+        for (_, put), n in zip(_cached_pools(), original):
+            put(n)
