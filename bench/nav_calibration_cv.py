@@ -4,19 +4,19 @@
 
 For each arc (episode) of the pooled calibration sets (``out/nav-calib-seq-SENSOR`` and ``-far``, rendered as
 ``bench/nav.py``'s docstring says), the error model of each method is fitted on the other arcs
-(``nav.errormodel.fit_error_model``, the options below), and the held-out arc is filtered from the Table 4 initial
-error (``nav.evaluate.run_filter``, one run); the table gives the fraction of NEES values inside the single-run
-95 % interval over all held-out arcs, and the fractions below and above it. The evaluated reference sequences are
-never read: this is how nav/errormodel.py's fitting choices were compared. The limb's edge offset and covariance
-scale (``calibrate_limb``) are calibrated once on all arcs before the folds, the held-out arc included, so the
-limb's number is optimistic (refitting them per fold means measuring every frame 24 times). Variants:
-``--confidence`` (the slow parts' upper bound; ``none``: the moment estimates), ``--max-lag``, ``--phase-degree``,
-``--no-systematic`` (no systematic part ``mu``), ``--geometry on|off`` (the geometry scales of the slow and white
-parts), ``--process-noise q1,q2,...`` (the filter's ``q``, km^2/s^3: every
-value on the same folds; how nav/ukf.py's default is chosen). ``--measurements FILE`` caches the one measurement pass
-(the limb's calibration and every method's measurements of every frame, a pickle without the images): written when
-absent, read when present, so variants need not remeasure the 3,600 frames (~30 min at load 8). Writes
-``bench/results/nav_calibration_cv_SENSOR[_VARIANT].json``.
+(``nav.errormodel.fit_error_model``, the options below), and the held-out arc is filtered from the Table 4 initial error
+(``nav.evaluate.run_filter``, one run); the table gives the fraction of NEES values inside the single-run 95 % interval
+over all held-out arcs, the fractions below and above it, and the RMS % position and velocity errors over the held-out
+arcs' valid frames (the first images' convergence from the Table 4 error included). The evaluated reference sequences
+are never read: this is how nav/errormodel.py's fitting choices were compared. The limb's edge offset and covariance
+scale (``calibrate_limb``) are calibrated once on all arcs before the folds, the held-out arc included, so the limb's
+number is optimistic (refitting them per fold means measuring every frame 24 times). Variants: ``--confidence`` (the
+slow parts' upper bound; ``none``: the moment estimates), ``--max-lag``, ``--phase-degree``, ``--no-systematic`` (no
+systematic part ``mu``), ``--geometry on|off`` (the geometry scales of the slow and white parts), ``--process-noise
+q1,q2,...`` (the filter's ``q``, km^2/s^3: every value on the same folds; how nav/ukf.py's default is chosen).
+``--measurements FILE`` caches the one measurement pass (the limb's calibration and every method's measurements of every
+frame, a pickle without the images): written when absent, read when present, so variants need not remeasure the 3,600
+frames (~30 min at load 8). Writes ``bench/results/nav_calibration_cv_SENSOR[_VARIANT].json``.
 """
 
 from __future__ import annotations
@@ -38,7 +38,7 @@ from common import report  # noqa: E402
 
 def main() -> None:
     from marsopnav.nav.cnn import cnn_for_dataset
-    from marsopnav.nav.consistency import fraction_inside, fractions_outside
+    from marsopnav.nav.consistency import fraction_inside, fractions_outside, percent_error, rms
     from marsopnav.nav.evaluate import EvalOptions, MethodTrack, calibration_tracks, fit_error_models, run_filter
     from marsopnav.nav.sequences import calibration_frames
 
@@ -103,6 +103,7 @@ def main() -> None:
     if args.process_noise:
         qs = [float(q) for q in args.process_noise.split(",")]
     nees = {(m, q): [] for m in tracks for q in qs}
+    pos_pct, vel_pct = {k: [] for k in nees}, {k: [] for k in nees}
     for arc in arcs:
         train = episodes != arc
         models = fit_error_models(tracks, frames, args.max_lag, fit_on=train, **fit)
@@ -111,7 +112,12 @@ def main() -> None:
         for m, q in nees:
             track = MethodTrack(m, [tracks[m].measurements[i] for i in idx], [0.0] * len(idx))
             fold = replace(options, error_models={m: models[m]}, ukf=replace(options.ukf, process_noise_km2_per_s3=q))
-            nees[m, q].append(run_filter(track, held, fold, np.zeros(len(idx), bool)).nees[0])
+            result = run_filter(track, held, fold, np.zeros(len(idx), bool))
+            nees[m, q].append(result.nees[0])
+            valid = np.array([f.valid for f in held])
+            r_true, v_true = np.array([f.r_true_km for f in held]), np.array([f.v_true_km_per_s for f in held])
+            pos_pct[m, q].append(percent_error(result.r_est_km[0], r_true)[valid])
+            vel_pct[m, q].append(percent_error(result.v_est_km_per_s[0], v_true)[valid])
     rows = []
     for (m, q), per_arc in nees.items():
         values = np.concatenate(per_arc)[None]
@@ -125,6 +131,8 @@ def main() -> None:
                 "nees_in_95": fraction_inside(values, 6)[0],
                 "nees_below": below,
                 "nees_above": above,
+                "pos_rms_pct": rms(np.concatenate(pos_pct[m, q])),
+                "vel_rms_pct": rms(np.concatenate(vel_pct[m, q])),
                 "per_arc_in_95": [fraction_inside(v[None], 6)[0] for v in per_arc],
             }
         )
@@ -143,7 +151,8 @@ def main() -> None:
     report(
         "_".join(["nav_calibration_cv", args.sensor, *variant]),
         f"Leave-one-arc-out NEES on the {args.sensor} calibration arcs",
-        ["sensor", "method", "q_km2_per_s3", "arcs", "nees_in_95", "nees_below", "nees_above"],
+        ["sensor", "method", "q_km2_per_s3", "arcs", "nees_in_95", "nees_below", "nees_above"]
+        + ["pos_rms_pct", "vel_rms_pct"],
         rows,
         {
             "confidence": args.confidence,
