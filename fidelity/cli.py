@@ -220,6 +220,12 @@ def register(app: typer.Typer) -> None:
             "", "--camera-free", help="Camera properties fitted with the law (e.g. response_gamma,halo_fraction)."
         ),
         evaluations: int = typer.Option(150, "--evaluations", help="Nelder-Mead evaluations."),
+        map_free: bool = typer.Option(
+            True,
+            "--map-free/--no-map-free",
+            help="Also hold the law's map-free NumPy phase curve within Mallama's aims (the rendered check's map "
+            "residual is one sub-observer longitude's).",
+        ),
         set_: list[str] = typer.Option(
             [], "--set", help="Override a render key (repeatable; default scene: validate's REAL_FRAME_SCENE)."
         ),
@@ -269,6 +275,7 @@ def register(app: typer.Typer) -> None:
                 cam,
                 evaluations,
                 log=out.print,
+                map_free=map_free,
             )
             fit.pop("_relit")
             out_file.parent.mkdir(parents=True, exist_ok=True)
@@ -278,7 +285,8 @@ def register(app: typer.Typer) -> None:
                 out.print(
                     f"{key}: {r['law']} {r['camera']}: cost {r['cost']:.3f} (+ {r['penalty']:.3f}), Sun line "
                     f"{r['sun_line_shape_rms']:.4f}, IoU {r['lit_iou']:.4f}, Mallama surrogate "
-                    f"{r['mallama_surrogate_rms_mag'][0]:.3f} / {r['mallama_surrogate_rms_mag'][1]:.3f} mag"
+                    f"{r['mallama_surrogate_rms_mag'][0]:.3f} / {r['mallama_surrogate_rms_mag'][1]:.3f} mag, "
+                    f"map-free NumPy {r['mallama_numpy_rms_mag'][0]:.3f} / {r['mallama_numpy_rms_mag'][1]:.3f} mag"
                 )
             out.print(f"  {out_file}")
 

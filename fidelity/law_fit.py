@@ -18,7 +18,13 @@ shape, lit-region IoU, halo rings, edge width, detail). The phase curve enters a
 *rendered* check ``phase_curve_real_frame_scene`` (the graded one, with the Viking map): the NumPy curve of the trial
 law at the check's phases plus the rendered-minus-NumPy residual of the render law at the same phases
 (:func:`rendered_minus_numpy`, from validate's rendered residuals), whose rms must stay below
-:data:`MALLAMA_SURROGATE_LIMITS_MAG`.
+:data:`MALLAMA_SURROGATE_LIMITS_MAG`. That residual is mostly the map's (the rendered check samples the Viking map
+at one fixed sub-observer longitude; without the map the rendered and NumPy curves of the start law agree to about
+0.007 mag): at the twin's scene it makes the rendered disk 0.04-0.07 mag brighter than the NumPy one from 40 deg
+phase on, so a law fitted to the surrogate alone can pass the graded check while its map-free curve, the one that
+stands for Mallama's longitude-averaged observations, misses (measured: 0.131 mag over 50-120 deg, README
+Sim-to-real). The map-free NumPy curve at the same phases is therefore held too, below
+:data:`MALLAMA_NUMPY_LIMITS_MAG` (``map_free=False`` drops that hinge).
 """
 
 from __future__ import annotations
@@ -51,6 +57,10 @@ CAMERA_FIT_STEPS = {"response_gamma": 0.15, "psf_sigma_px": 0.4, "halo_fraction"
 #: The surrogate's limits (rms, mag, 0-50 and 50-120 deg): issue 4's aims (0.05, 0.08) less a margin of 0.004 mag
 #: for the surrogate's own error (the map's share of the rendered residual is taken as law-independent).
 MALLAMA_SURROGATE_LIMITS_MAG = (0.046, 0.076)
+
+#: The limits (rms, mag, 0-50 and 50-120 deg) of the map-free NumPy curve at :data:`CHECK_PHASES_DEG`: issue 4's
+#: aims (the curve is the law's own, no surrogate error).
+MALLAMA_NUMPY_LIMITS_MAG = (0.05, 0.08)
 
 
 @dataclass(frozen=True)
@@ -146,14 +156,31 @@ def relit_check(relit: RelitTwin, law, w: float, rendered: np.ndarray, mask: np.
     }
 
 
-def mallama_surrogate(law, w: float, tables, rendered_minus_numpy: np.ndarray) -> tuple[float, float]:
-    """The rendered check's rms (0-50, 50-120 deg) predicted for ``law``: its NumPy curve through the haze
-    ``tables`` at :data:`CHECK_PHASES_DEG` plus ``rendered_minus_numpy`` (mag, per phase)."""
+def _rms_low_high(res: np.ndarray) -> tuple[float, float]:
+    """The rms (mag) of residuals at :data:`CHECK_PHASES_DEG` over 0-50 and 50-120 deg."""
+    a = np.asarray(CHECK_PHASES_DEG)
+    return float(np.sqrt(np.mean(res[a <= 50] ** 2))), float(np.sqrt(np.mean(res[a > 50] ** 2)))
+
+
+def mallama_numpy_and_surrogate(law, w: float, tables, rendered_minus_numpy: np.ndarray):
+    """``((low, high), (low, high))``: the rms (0-50, 50-120 deg) of ``law``'s map-free NumPy curve through the
+    haze ``tables`` at :data:`CHECK_PHASES_DEG` against Mallama's, and of the rendered check predicted for it (that
+    curve plus ``rendered_minus_numpy``, mag per phase)."""
     from marsopnav.scenes.phase_curve import disk_integrated_reflectance, mallama_v, v_magnitude
 
     a = np.asarray(CHECK_PHASES_DEG)
-    res = v_magnitude(disk_integrated_reflectance(law, a, w, 32, tables)) - mallama_v(a) + rendered_minus_numpy
-    return float(np.sqrt(np.mean(res[a <= 50] ** 2))), float(np.sqrt(np.mean(res[a > 50] ** 2)))
+    res = v_magnitude(disk_integrated_reflectance(law, a, w, 32, tables)) - mallama_v(a)
+    return _rms_low_high(res), _rms_low_high(res + rendered_minus_numpy)
+
+
+def mallama_surrogate(law, w: float, tables, rendered_minus_numpy: np.ndarray) -> tuple[float, float]:
+    """The rendered check's rms (0-50, 50-120 deg) predicted for ``law`` (:func:`mallama_numpy_and_surrogate`)."""
+    return mallama_numpy_and_surrogate(law, w, tables, rendered_minus_numpy)[1]
+
+
+def hinge_penalty(rms_mag, limits_mag) -> float:
+    """``100 (excess / 0.01 mag)^2`` summed over the two phase ranges' rms above their limits."""
+    return 100.0 * sum((max(0.0, r - lim) / 0.01) ** 2 for r, lim in zip(rms_mag, limits_mag))
 
 
 def rendered_minus_numpy(rendered_residual_mag, law, w: float, tables) -> np.ndarray:
@@ -178,14 +205,16 @@ def fit_law(
     max_evaluations: int = 150,
     spp: int = 16,
     log=None,
+    map_free: bool = True,
 ) -> dict:
     """Fit the Hapke parameters ``free`` (of :data:`LAW_FIT_PARAMETERS`) of the twin scene ``overrides`` (its
     ``scene.photometry`` the start, its haze held) to the real frame of a twin ``record``, the camera preset held
-    but for ``camera_free`` (of :data:`CAMERA_FIT_PARAMETERS`: the response curve trades with the law's shape),
+    but for ``camera_free`` (of :data:`CAMERA_FIT_BOUNDS`: the response curve trades with the law's shape),
     jointly with the phase-curve surrogate (module docstring; ``rendered_residual_mag``: validate's rendered
     residuals of the start law). Nelder-Mead on the frame cost plus ``100 (excess / 0.01)^2`` for each surrogate
-    rms above its limit. Returns the start's and the best law's rows (cost, terms, Sun-line rms, IoU, surrogate and
-    NumPy Mallama rms) and the scan of evaluations."""
+    rms above its limit and, with ``map_free``, for each rms of the map-free NumPy curve above
+    :data:`MALLAMA_NUMPY_LIMITS_MAG` (module docstring). Returns the start's and the best law's rows (cost, terms,
+    Sun-line rms, IoU, surrogate and NumPy Mallama rms) and the scan of evaluations."""
     from scipy.optimize import minimize
 
     from marsopnav.renderer.camera import Pose
@@ -246,9 +275,10 @@ def fit_law(
         props = dataclasses.replace(props0, **dict(zip(camera_free, map(float, camera_values))))
         props = cf.solve_white_balance(t, e, halos, psf, props)
         cost, terms, num = cf.evaluate(t, fake, props)
-        low, high = mallama_surrogate(law, w, tables, offset)
-        lim_low, lim_high = MALLAMA_SURROGATE_LIMITS_MAG
-        penalty = 100.0 * ((max(0.0, low - lim_low) / 0.01) ** 2 + (max(0.0, high - lim_high) / 0.01) ** 2)
+        numpy_rms, surrogate_rms = mallama_numpy_and_surrogate(law, w, tables, offset)
+        penalty = hinge_penalty(surrogate_rms, MALLAMA_SURROGATE_LIMITS_MAG)
+        if map_free:
+            penalty += hinge_penalty(numpy_rms, MALLAMA_NUMPY_LIMITS_MAG)
         return {
             "law": law.params(),
             "w_v": w,
@@ -257,7 +287,8 @@ def fit_law(
             "terms": terms,
             **cf.target_values(terms),
             "sun_ratio_0p9": num["sun_ratio_0p9"],
-            "mallama_surrogate_rms_mag": [low, high],
+            "mallama_surrogate_rms_mag": list(surrogate_rms),
+            "mallama_numpy_at_check_phases_rms_mag": list(numpy_rms),
             "white_balance_rgb": list(props.white_balance_rgb),
             "camera": {k: getattr(props, k) for k in camera_free},
         }
@@ -308,6 +339,7 @@ def fit_law(
         "free": list(free),
         "camera_free": list(camera_free),
         "optical_depth": tau,
+        "map_free": bool(map_free),
         "evaluations": len(scan),
         "seconds": time.perf_counter() - t0,
         "camera_held": dataclasses.asdict(props0),

@@ -87,3 +87,21 @@ def test_fit_law_rejects_bad_input_up_front(tmp_path):
     res = run("--report", str(report), "--camera-free", "exposure")
     assert res.exit_code == 2 and "exposure" in res.output, res.output
     assert not (tmp_path / "fit.json").exists()
+
+
+def test_surrogate_of_the_render_law_is_the_rendered_check_and_the_map_free_curve_is_held_apart():
+    """For the law the check rendered, the surrogate gives back the rendered rms exactly (the offset is its own
+    rendered-minus-NumPy residual), while the map-free NumPy curve stays the law's own; the hinge charges only the
+    excess over each limit."""
+    from marsopnav.fidelity.law_fit import hinge_penalty, mallama_numpy_and_surrogate
+
+    law, w = Hapke(), 0.66
+    rendered = np.linspace(-0.02, -0.15, len(CHECK_PHASES_DEG))  # a map that brightens the crescent
+    offset = rendered_minus_numpy(rendered, law, w, None)
+    numpy_rms, surrogate_rms = mallama_numpy_and_surrogate(law, w, None, offset)
+    a = np.asarray(CHECK_PHASES_DEG)
+    expected = (np.sqrt(np.mean(rendered[a <= 50] ** 2)), np.sqrt(np.mean(rendered[a > 50] ** 2)))
+    np.testing.assert_allclose(surrogate_rms, expected, rtol=1e-12)
+    assert abs(numpy_rms[1] - surrogate_rms[1]) > 0.01  # the offset is not in the map-free curve
+    assert hinge_penalty((0.04, 0.09), (0.05, 0.08)) == pytest.approx(100.0)
+    assert hinge_penalty((0.05, 0.08), (0.05, 0.08)) == 0.0
