@@ -12,11 +12,11 @@ are never read: this is how nav/errormodel.py's fitting choices were compared. T
 scale (``calibrate_limb``) are calibrated once on all arcs before the folds, the held-out arc included, so the limb's
 number is optimistic (refitting them per fold means measuring every frame 24 times). Variants: ``--confidence`` (the
 slow parts' upper bound; ``none``: the moment estimates), ``--max-lag``, ``--phase-degree``, ``--no-systematic`` (no
-systematic part ``mu``), ``--geometry on|off`` (the geometry scales of the slow and white parts), ``--process-noise
-q1,q2,...`` (the filter's ``q``, km^2/s^3: every value on the same folds; how nav/ukf.py's default is chosen).
-``--measurements FILE`` caches the one measurement pass (the limb's calibration and every method's measurements of every
-frame, a pickle without the images): written when absent, read when present, so variants need not remeasure the 3,600
-frames (~30 min at load 8). Writes ``bench/results/nav_calibration_cv_SENSOR[_VARIANT].json``.
+systematic part ``mu``), ``--geometry on|off|slow|white`` (the geometry scales of the slow and white parts, or of one),
+``--process-noise q1,q2,...`` (the filter's ``q``, km^2/s^3: every value on the same folds; how nav/ukf.py's default is
+chosen). ``--measurements FILE`` caches the one measurement pass (the limb's calibration and every method's measurements
+of every frame, a pickle without the images): written when absent, read when present, so variants need not remeasure the
+3,600 frames (~30 min at load 8). Writes ``bench/results/nav_calibration_cv_SENSOR[_VARIANT].json``.
 """
 
 from __future__ import annotations
@@ -58,8 +58,9 @@ def main() -> None:
     ap.add_argument(
         "--geometry",
         default=None,
-        choices=("on", "off"),
-        help="geometry scales of the slow and white parts (nav/errormodel.py; default: fit_error_model's)",
+        choices=("on", "off", "slow", "white"),
+        help="geometry scales of the slow and white parts, or of one of them (nav/errormodel.py; default: "
+        "fit_error_model's)",
     )
     ap.add_argument(
         "--measurements",
@@ -98,7 +99,7 @@ def main() -> None:
     confidence = None if args.confidence == "none" else float(args.confidence)
     fit = {"confidence": confidence, "phase_degree": args.phase_degree, "systematic": not args.no_systematic}
     if args.geometry is not None:
-        fit["geometry"] = args.geometry == "on"
+        fit["geometry"] = {"on": True, "off": False}.get(args.geometry, args.geometry)
     qs = [options.ukf.process_noise_km2_per_s3]
     if args.process_noise:
         qs = [float(q) for q in args.process_noise.split(",")]

@@ -415,18 +415,21 @@ def fit_error_model(
     phase_degree: int | None = None,
     confidence: float | None = 0.95,
     radius_px: np.ndarray | None = None,
-    geometry: bool = False,
+    geometry: bool | str = False,
 ) -> ErrorModel:
     """The phase scale and the Gauss-Markov + white model of one method's normalized Sun-aligned circle errors
     ``(N, 3)`` with each frame's phase angle ``phase_deg`` (module docstring; ``floor``: the smallest eigenvalue
     kept in either covariance; ``confidence``: the slow parts' covariances are taken at that one-sided upper
     confidence bound, module docstring; None: the moment estimates as they are; ``geometry``: with the geometry
-    scales ``h``, ``v`` of the slow and white parts, module docstring, which need ``radius_px``).
+    scales ``h``, ``v`` of the slow and white parts, module docstring, which need ``radius_px``; ``"slow"`` or
+    ``"white"``: only that part's, the other ones, a cross-validation variant).
 
     Raises :class:`marsopnav.nav.hough.NavOptionsError` when fewer than ``2 max_lag`` pairs exist at the longest
     lag (the calibration sequences are too short or hold too few valid frames)."""
     if white not in ("calibrated", "own"):
         raise NavOptionsError(f"ErrorModel.white = {white!r}: expected 'calibrated' or 'own'")
+    if geometry not in (False, True, "slow", "white"):
+        raise NavOptionsError(f"error model geometry = {geometry!r}: expected a bool, 'slow' or 'white'")
     centres, scales = phase_scale_table(errors, phase_deg, phase_degree)
     g = interpolate_phase_scale(centres, scales, np.nan_to_num(np.asarray(phase_deg, dtype=float)))
     e = np.asarray(errors, dtype=float) / g
@@ -449,9 +452,10 @@ def fit_error_model(
             raise NavOptionsError(f"{method} error model: the geometry scales need the radii (the systematic part)")
         sfeat = scale_features(np.nan_to_num(phase_deg), radius_px, bounds)
         slow_samples, white_samples = slow_and_white_samples(e, episodes)
-        sc_ = fit_log_variance(slow_samples, sfeat, episodes)
+        none = np.zeros((sfeat.shape[1], 3))  # log-variance coefficients of a scale of one
+        sc_ = fit_log_variance(slow_samples, sfeat, episodes) if geometry != "white" else none
         # white = "own": the method's covariance is the white part as it comes, no scale on it (v = 1)
-        wc_ = fit_log_variance(white_samples, sfeat) if white == "calibrated" else np.zeros_like(sc_)
+        wc_ = fit_log_variance(white_samples, sfeat) if white == "calibrated" and geometry != "slow" else none
         h, v = geometry_scale(sfeat, sc_), geometry_scale(sfeat, wc_)
         slow_coef, white_coef = tuple(sc_.ravel().tolist()), tuple(wc_.ravel().tolist())
     moments, counts = lag_moments(e / h, episodes, max_lag)

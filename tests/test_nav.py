@@ -475,6 +475,11 @@ def test_error_model_geometry_scales_follow_a_slow_error_that_grows_with_the_dis
     assert all(np.all(s == 1.0) for s in plain.geometry_scales(70.0, 200.0))
     with_scales = fit_error_model(*args, confidence=None, radius_px=np.array(radii), geometry=True)
     assert with_scales.geometry_scales(70.0, 200.0)[0][2] > with_scales.geometry_scales(70.0, 80.0)[0][2]
+    slow_only = fit_error_model(*args, confidence=None, radius_px=np.array(radii), geometry="slow")
+    h, v = slow_only.geometry_scales(70.0, 200.0)
+    assert np.allclose(h, with_scales.geometry_scales(70.0, 200.0)[0]) and np.all(v == 1.0)
+    with pytest.raises(NavOptionsError, match="geometry"):
+        fit_error_model(*args, radius_px=np.array(radii), geometry="both")
 
 
 def test_single_blas_thread_sets_one_thread_and_restores_the_pool():
