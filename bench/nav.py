@@ -10,7 +10,7 @@ Datasets (render them first, under ``nice``, in the background):
     nice -n 10 .venv/bin/marsopnav render bench/nav-calib-seq-cmos-far.toml --out out/nav-calib-seq-cmos-far
 
     .venv/bin/python bench/nav.py [--runs 10] [--reference DIR] [--cmos DIR] [--limit N] [--peer PYTHON]
-        [--datasets paper-reference,cmos-space] [--calibration-cache out/nav-cache]
+        [--datasets paper-reference,cmos-space] [--calibration-cache out/nav-cache] [--geometry on|off|slow|white]
 
 For each dataset present, on the same frames, the per-image latency of each measured side by side in this one run:
 ``hough-paper`` (Basilisk's Hough settings through the paper's filter: Basilisk's relativeODuKF semantics,
@@ -168,13 +168,20 @@ def unmodelled_acceleration(frames: list) -> dict:
 
 
 def calibrate_cached(
-    calibration_dirs: list[Path], directory: Path, methods: list[str], options, predictor, cache: Path | None
+    calibration_dirs: list[Path],
+    directory: Path,
+    methods: list[str],
+    options,
+    predictor,
+    cache: Path | None,
+    fit_options: dict | None = None,
 ) -> tuple[dict, bool]:
     """``nav.evaluate.calibrate`` on the pooled calibration sets, with the measurement pass (the limb's calibration
     and every method's measurements of every frame) read from ``cache`` when it exists and holds every method, and
     written to it otherwise: the same pickle as ``bench/nav_calibration_cv.py --measurements`` (frames without
-    their images), so the CV and the bench share one pass. Returns the calibration and whether it came from the
-    cache."""
+    their images), so the CV and the bench share one pass. ``fit_options``:
+    :func:`marsopnav.nav.evaluate.fit_error_models`' (``geometry``). Returns the calibration and whether it came
+    from the cache."""
     import pickle
 
     from marsopnav.nav.evaluate import calibration_tracks, fit_error_models
@@ -205,7 +212,7 @@ def calibrate_cached(
                 pickle.dump({"frames": frames, "datasets": names, **cal}, fh)
         from_cache = False
     tracks = {m: cal["tracks"][m] for m in wanted}
-    models = fit_error_models(tracks, frames)
+    models = fit_error_models(tracks, frames, **(fit_options or {}))
     return {"limb": cal["limb"], "limb_options": cal["limb_options"], "models": models}, from_cache
 
 
@@ -217,6 +224,7 @@ def run_dataset(
     limit: int | None,
     peer_python: str | None = None,
     cache: Path | None = None,
+    fit_options: dict | None = None,
 ) -> tuple[list[dict], dict]:
     from marsopnav.nav.cnn import cnn_for_dataset
     from marsopnav.nav.evaluate import EvalOptions, evaluate, parse_methods
@@ -230,12 +238,15 @@ def run_dataset(
     t0 = time.perf_counter()
     calibration_dirs = [d for d in calibration_dirs if _complete(d)]
     if calibration_dirs:
-        calibrated, cached = calibrate_cached(calibration_dirs, directory, methods, options, predictor, cache)
+        calibrated, cached = calibrate_cached(
+            calibration_dirs, directory, methods, options, predictor, cache, fit_options
+        )
         options = replace(options, limb=calibrated["limb_options"], error_models=calibrated["models"])
         calibration = {
             "dataset": [str(d.relative_to(ROOT)) for d in calibration_dirs],
             "measurements_cache": str(cache) if cache is not None else None,
             "measurements_from_cache": cached,
+            "fit_options": fit_options or {},
             "limb": calibrated["limb"],
             "error_models": {m: e.to_dict() for m, e in calibrated["models"].items()},
             "seconds": time.perf_counter() - t0,
@@ -358,7 +369,15 @@ def main() -> None:
         help="read (or write) each sensor's calibration measurement pass as DIR/cv-SENSOR.pkl, the file "
         "bench/nav_calibration_cv.py --measurements uses (e.g. out/nav-cache)",
     )
+    ap.add_argument(
+        "--geometry",
+        default=None,
+        choices=("on", "off", "slow", "white"),
+        help="the error models' geometry scales (nav/errormodel.py; default: fit_error_model's)",
+    )
     args = ap.parse_args()
+    geometry = {"on": True, "off": False}.get(args.geometry, args.geometry)
+    fit_options = {} if geometry is None else {"geometry": geometry}
     rows, checks = [], {}
     cases = (
         ("paper-reference", args.reference, "basilisk"),
@@ -377,7 +396,7 @@ def main() -> None:
             print(f"{name}: {directory} not rendered; skipped (see this file's docstring for the command)")
             continue
         cache = args.calibration_cache / f"cv-{sensor}.pkl" if args.calibration_cache is not None else None
-        r, c = run_dataset(name, directory, calibration_dirs, args.runs, args.limit, args.peer, cache)
+        r, c = run_dataset(name, directory, calibration_dirs, args.runs, args.limit, args.peer, cache, fit_options)
         rows += r
         checks[name] = c
     if not rows:
