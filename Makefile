@@ -4,6 +4,8 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.marsopnav-installed
 DEMO   ?= out/quick
+# Test processes (pytest-xdist; one file per process, so a file's module fixtures are built once): CI has 2 cores.
+TEST_WORKERS ?= 2
 
 .PHONY: demo test setup llvm bench clean
 
@@ -27,7 +29,7 @@ demo: setup
 test: setup
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
-	$(BIN)/pytest -q
+	$(BIN)/pytest -q -n $(TEST_WORKERS) --dist loadfile
 
 bench: setup
 	$(BIN)/python bench/render.py

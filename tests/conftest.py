@@ -1,12 +1,22 @@
-"""Shared fixtures: one Mitsuba variant per parameter, skipped cleanly where its back end is missing."""
+"""Shared fixtures: one Mitsuba variant per parameter, skipped cleanly where its back end is missing.
+
+One BLAS thread per test process (set before NumPy is first imported; a value already in the environment wins): the
+suite's linear algebra is small (3 x 3 to 12 x 12 filters, per-pixel fits), where OpenBLAS's thread pool only spins,
+and the suite runs in two processes on a 2-core machine (``make test``: pytest-xdist). The UKF linear-case test of
+tests/test_nav.py took 36 s of CPU with the default pool and 9.4 s with one thread (load 11, one run each).
+"""
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import pytest
 
-from marsopnav.renderer import variants
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+from marsopnav.renderer import variants  # noqa: E402  (after the thread counts: it imports NumPy)
 
 SHARED = Path(__file__).resolve().parents[2] / "shared"
 
