@@ -12,7 +12,7 @@ checks and where their targets come from:
   0-50 deg and 0.08 over 50-120 deg, and the geometric albedos (V only when quick) within 5 % of Mallama et al.
   (2017) (the phase-curve command's aims).
 * ``phase_curve_real_frame_scene``: the same with the real frame's twin scene (:data:`REAL_FRAME_SCENE`: its haze,
-  the surface law refitted under it, the map and its contrast): issue 14's "the same fitted scene parameters keep
+  the surface law fitted under it, the map and its contrast): issue 14's "the same fitted scene parameters keep
   the phase curve (Mallama) and UBVRI albedos within their current tolerances" (not in quick mode, like the twin);
   the same law and haze without the map (NumPy disk integral) is reported beside it, not graded.
 * ``emva_<preset>``: the EMVA 1288 characterisation of each physical sensor preset recovers its gain and read
@@ -391,17 +391,20 @@ def _toml_value(value) -> str:
 #: The scene of the real frame's twin: the default scene plus issue 14's fitted values: the Viking mosaic's contrast
 #: stretch undone (``scene.albedo_map_contrast`` :data:`marsopnav.fidelity.REAL_FRAME_MAP_CONTRAST`, fitted on the
 #: real frame jointly with the ``vmc`` preset's response curve, PSF, veil and white balance by ``marsopnav
-#: fit-camera``), the single-scatter haze of optical depth 0.01 and the surface refitted under it
-#: (:data:`marsopnav.scenes.phase_curve.MARS_SURFACE_UNDER_HAZE`) with its V albedo under the haze
-#: (:func:`marsopnav.fidelity.camera_fit.surface_under_haze`); the preset carries the camera's values, refitted
-#: under this scene. What chose 0.01: ``marsopnav fit-haze``'s frame cost falls over the whole grid (0, 0.01, 0.02,
-#: 0.05), and its ``best_keeping_mallama_numpy`` (the NumPy phase curve without the map) is 0.02; but 0.02 misses
-#: the rendered check with the map (``phase_curve_real_frame_scene``: 0.108 mag over 50-120 deg against 0.08), so
-#: the twin takes the thickest depth that passes that check, 0.01 (0.079 mag). A choice by hand from those two
-#: measurements, not one command's output. ``scene.albedo`` 0.63116 is the renderer's V node of the albedo
-#: spectrum under the haze (the solar-weighted band-mean convention of
-#: :func:`marsopnav.scenes.reflectance.law_band_albedos`), not the single-wavelength V ``w`` of
-#: :data:`marsopnav.scenes.phase_curve.MARS_HAPKE_UNDER_HAZE_W_BY_BAND` (0.6682).
+#: fit-camera``), the single-scatter haze of optical depth 0.01 and the Hapke surface under it fitted to the real
+#: frame's resolved photometry jointly with Mallama's curve (``marsopnav fit-law ... --camera-free
+#: response_gamma,psf_sigma_px,halo_fraction,veiling_glare``, :mod:`marsopnav.fidelity.law_fit`; the start was the
+#: surface refitted to Mallama's curve alone, :data:`marsopnav.scenes.phase_curve.MARS_SURFACE_UNDER_HAZE` at 0.01,
+#: with ``scene.albedo`` 0.63116) with its V albedo under the haze (the convention of
+#: :func:`marsopnav.fidelity.camera_fit.surface_under_haze`); the preset carries the camera's values, fitted with
+#: that law. What chose 0.01 (before the law's fit, with the surfaces refitted to Mallama's curve alone):
+#: ``marsopnav fit-haze``'s frame cost falls over the whole grid (0, 0.01, 0.02, 0.05), and its
+#: ``best_keeping_mallama_numpy`` (the NumPy phase curve without the map) is 0.02; but 0.02 misses the rendered
+#: check with the map (``phase_curve_real_frame_scene``: 0.108 mag over 50-120 deg against 0.08), so the twin takes
+#: the thickest depth that passed that check, 0.01 (0.079 mag). A choice by hand from those two measurements, not
+#: one command's output. ``scene.albedo`` is the renderer's V node of the albedo spectrum under
+#: the haze (the solar-weighted band-mean convention of :func:`marsopnav.scenes.reflectance.law_band_albedos`: 0.69002
+#: for the fitted law), not the single-wavelength V ``w`` that meets Mallama's p_V through the haze (0.7220).
 #: The values are written once, in the ``vmc-sim2real`` job preset's ``[scene]`` table
 #: (:data:`marsopnav.fidelity.REAL_FRAME_SCENE_TABLE`); these are its ``--set`` strings.
 REAL_FRAME_HAZE_DEPTH = float(REAL_FRAME_SCENE_TABLE["atmosphere"]["optical_depth"])
@@ -411,19 +414,31 @@ REAL_FRAME_SCENE = tuple(
 )
 
 
+def real_frame_law():
+    """The twin scene's surface law (:data:`marsopnav.fidelity.REAL_FRAME_SCENE_TABLE`'s ``photometry``), built."""
+    from marsopnav.renderer.config_schema import PhotometryConfig
+
+    return PhotometryConfig.model_validate(REAL_FRAME_SCENE_TABLE["photometry"]).build()
+
+
 def check_phase_curve_real_frame_scene(quick: bool, out_dir: Path) -> Check:
     """:func:`check_phase_curve` with :data:`REAL_FRAME_SCENE` (graded; skipped with ``quick``), plus the same law
-    and haze without the map (reported, not graded): the NumPy disk integral of
-    :func:`marsopnav.fidelity.camera_fit.surface_under_haze` at :data:`REAL_FRAME_HAZE_DEPTH` (its ``w`` solved for
-    Mallama's p_V, the fit's convention), so that the map's share of the rendered residual shows (the rendered
-    check samples the Viking map at one fixed sub-observer longitude)."""
+    (:func:`real_frame_law`) and haze without the map (reported, not graded): its NumPy disk integral through the
+    haze of :data:`REAL_FRAME_HAZE_DEPTH` (``w`` solved for Mallama's p_V, the fit's convention), so that the map's
+    share of the rendered residual shows (the rendered check samples the Viking map at one fixed sub-observer
+    longitude)."""
     name = "phase_curve_real_frame_scene"
     if quick:
         return Check(name, "the twin's scene", "not run with --quick", "skipped")
-    from .camera_fit import surface_under_haze
+    from marsopnav.scenes import phase_curve as pc
+    from marsopnav.scenes.atmosphere import DustHaze
 
     check = check_phase_curve(quick, out_dir, REAL_FRAME_SCENE, name)
-    _, _, low, high = surface_under_haze(REAL_FRAME_HAZE_DEPTH)
+    law = real_frame_law()
+    tables = pc.mars_haze_tables(DustHaze(optical_depth=REAL_FRAME_HAZE_DEPTH, model="single-scatter"))
+    w = pc.albedo_for_geometric(law, pc.MARS_GEOMETRIC_ALBEDO["V"], 32, haze=tables)
+    r = pc.phase_curve_residuals(law, w, n=32, haze=tables)
+    low, high = r.rms_0_50_mag, r.rms_50_120_mag
     check.details["numpy_without_map_rms_mag"] = [float(low), float(high)]
     check.value += f"; without the map (NumPy, reported): {low:.3f} / {high:.3f} mag"
     return check

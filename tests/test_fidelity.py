@@ -389,15 +389,18 @@ def test_methods_on_held_out_renders(tmp_path):
     assert s["limb"]["radius_error_px_median_abs"] < 1.5
 
 
-def test_real_frame_scene_is_the_fitted_haze_and_the_surface_refitted_under_it():
+def test_real_frame_scene_is_the_fitted_haze_and_the_surface_fitted_under_it():
+    """The twin's scene is the single-scatter haze and a Hapke law under it (fit-law's fit to the frame, started from
+    MARS_SURFACE_UNDER_HAZE's row at that depth and moved from it), with the V albedo that law needs under the haze."""
     from marsopnav.fidelity.camera_fit import haze_scene
     from marsopnav.fidelity.report import twin_tables
-    from marsopnav.fidelity.validate import REAL_FRAME_HAZE_DEPTH, REAL_FRAME_SCENE
+    from marsopnav.fidelity.validate import REAL_FRAME_HAZE_DEPTH, REAL_FRAME_SCENE, real_frame_law
     from marsopnav.renderer.config_schema import RenderImageConfig
     from marsopnav.scenes.phase_curve import MARS_SURFACE_UNDER_HAZE
     from marsopnav.scenes.reflectance import mars_albedo_v
 
-    law = MARS_SURFACE_UNDER_HAZE[(REAL_FRAME_HAZE_DEPTH, None)]
+    law = real_frame_law()
+    assert law.name == "hapke" and law != MARS_SURFACE_UNDER_HAZE[(REAL_FRAME_HAZE_DEPTH, None)]
     assert list(REAL_FRAME_SCENE[1:3]) == haze_scene(REAL_FRAME_HAZE_DEPTH, law)
     cfg = RenderImageConfig.model_validate(twin_tables("vmc", EPOCH, list(REAL_FRAME_SCENE)))
     assert cfg.scene.atmosphere.model == "single-scatter" and cfg.scene.photometry.build() == law
