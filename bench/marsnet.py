@@ -16,7 +16,9 @@ Targets: centre and radius RMSE <= 0.5 px each; 1-sigma coverage within 5 points
 points of 95.45 %; onnxruntime no slower than HoughCircles. The RMSE and coverage verdicts on ``--data`` come with 95 %
 intervals from an episode bootstrap (:func:`episode_bootstrap`: episodes resampled with replacement, since the frames
 of one orbit are not independent), and a verdict is called firm only when the whole interval is on one side. For the
-latency, the backbone alone (the graph cut at its coarse outputs, :func:`backbone_only`) is timed beside the rest.
+latency, the backbone alone (the graph cut at its coarse outputs, :func:`backbone_only`) is timed beside the rest, and
+the verdict pairs each call with HoughCircles' on the same frame (the median CPU difference with a bootstrap interval,
+:func:`paired_cpu`), since the load of a shared machine moves the medians of separate runs by more than the margin.
 Results go to ``bench/results/marsnet.json`` for the default ``--data``, else ``marsnet-<its name>.json``.
 
     .venv/bin/python bench/marsnet.py [--data out/heldout-t6] [--model MODEL.onnx] [--repeats 3] [--also DIR ...]
@@ -176,17 +178,24 @@ def no_limb_frames(predictor, directory) -> dict:
 
 def latencies(runners: dict, images: np.ndarray, repeats: int) -> dict:
     """Median and 90th percentile wall ms per frame of each runner and the median CPU ms of the calling thread,
-    frames interleaved across runners."""
+    frames interleaved across runners, the runners' order rotated from frame to frame: each runs first, second, ...
+    equally often (with a fixed order a runner's place in it biased its time: two copies of the same model timed one
+    after the other differed by 0.09 ms per frame, 95 % interval 0.05-0.13, at a load of 11 on the 2-core machine).
+    Also returns each runner's CPU ms per call, the calls in the same order for every runner (so call ``i`` of two
+    runners is the same frame at nearly the same moment: :func:`paired_cpu`)."""
     times = {k: [] for k in runners}
     cpu = {k: [] for k in runners}
-    for _ in range(repeats):
-        for im in images:
-            for name, fn in runners.items():
+    names = list(runners)
+    for r in range(repeats):
+        for j, im in enumerate(images):
+            k = (j + r) % len(names)
+            for name in names[k:] + names[:k]:
+                fn = runners[name]
                 t0, c0 = time.perf_counter(), time.thread_time()
                 fn(im)
                 cpu[name].append((time.thread_time() - c0) * 1e3)
                 times[name].append((time.perf_counter() - t0) * 1e3)
-    return {
+    summary = {
         k: {
             "median_ms": float(np.median(v)),
             "p90_ms": float(np.percentile(v, 90)),
@@ -194,6 +203,23 @@ def latencies(runners: dict, images: np.ndarray, repeats: int) -> dict:
             "calls": len(v),
         }
         for k, v in times.items()
+    }
+    return summary, {k: np.asarray(v) for k, v in cpu.items()}
+
+
+def paired_cpu(a_ms: np.ndarray, b_ms: np.ndarray, resamples: int = 2000, seed: int = 0) -> dict:
+    """The median over calls of ``a - b`` (CPU ms of two runners on the same frames, :func:`latencies`) with a 95 %
+    bootstrap interval (calls resampled with replacement, seeded), and the verdict on "a no slower than b": ``met``
+    when the whole interval is at or below 0, ``missed`` when above, else ``undecided``. Pairing each call with the
+    other runner's on the same frame takes out the load's drift, which moves both alike."""
+    d = np.asarray(a_ms) - np.asarray(b_ms)
+    idx = np.random.default_rng(seed).integers(0, len(d), size=(resamples, len(d)))
+    lo, hi = np.percentile(np.median(d[idx], axis=1), [2.5, 97.5])
+    return {
+        "median_diff_ms": float(np.median(d)),
+        "interval_95_ms": [float(lo), float(hi)],
+        "calls": int(len(d)),
+        "verdict": verdict(lo, hi, -np.inf, 0.0),
     }
 
 
@@ -291,7 +317,12 @@ def main() -> None:
         runners["onnxruntime fp32, backbone only"] = lambda im: backbone.predict(im)
     for p in predictors.values():  # first calls allocate
         p.predict(lat_frames[0])
-    lat = latencies(runners, lat_frames, args.repeats)
+    lat, lat_cpu = latencies(runners, lat_frames, args.repeats)
+    paired = {
+        name: paired_cpu(lat_cpu[name], lat_cpu["HoughCircles (basilisk)"], args.bootstrap)
+        for name in ("onnxruntime fp32", "onnxruntime fp32, backbone only")
+        if name in lat_cpu
+    }
     for r in rows:
         r.update(lat.get(r["method"], {}))
     if "onnxruntime fp32, backbone only" in lat:
@@ -335,6 +366,7 @@ def main() -> None:
         <= lat["HoughCircles (basilisk)"]["median_ms"],
         "onnxruntime_not_slower_than_hough_cpu_time": lat["onnxruntime fp32"]["cpu_median_ms"]
         <= lat["HoughCircles (basilisk)"]["cpu_median_ms"],
+        "onnxruntime_not_slower_than_hough_cpu_time_paired": paired["onnxruntime fp32"]["verdict"],
     }
     columns = [
         "method",
@@ -372,6 +404,7 @@ def main() -> None:
             "frames_phase_le_150": int((phase <= CRESCENT_DEG).sum()),
             "refinement": card.get("refinement"),
             "no_limb_frames": no_limb,
+            "cpu_minus_hough_paired": paired,
             "episode_bootstrap_95": boot,
         },
     )
@@ -396,6 +429,11 @@ def main() -> None:
             )
         )
     )
+    for name, p in paired.items():
+        print(
+            f"CPU ms per frame, {name} minus HoughCircles on the same frame: median {p['median_diff_ms']:+.3f} "
+            f"(95 % {p['interval_95_ms'][0]:+.3f} to {p['interval_95_ms'][1]:+.3f}, {p['calls']} calls): {p['verdict']}"
+        )
     print("targets:", json.dumps(targets))
     init_run = training.get("init_run") or {}
     if init_run.get("seconds") is not None:

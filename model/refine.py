@@ -67,15 +67,21 @@ than 128, 192 or 384) were chosen by comparisons in earlier sessions, partly on 
 MarsNet: the fresh held-out set ``out/heldout-t6b`` was rendered after those choices). Thin crescents (phase above
 150 deg) are what is left: a short, faint arc leaves the radius and the centre along its axis loosely determined.
 
-**Graph cost.** onnxruntime's cost here is about a microsecond per operator plus a little per element, so the graph is
-written for few operators: everything that does not depend on an iteration's circle (each picked pixel's offset
-``(u, v)`` from the rays' origin, ``u^2 + v^2``, the normalised coordinates, ``h - 1``, the gradient and ``g . (u, v)``)
-is computed once (:class:`Annulus`), so an iteration's gate distance and inward gradient are each one ``(B, 1, 3)``
-row times fixed planes (:meth:`LimbRefiner.weights`) and its residual one more (:meth:`LimbRefiner.fit`); the
-circle's terms are computed once per iteration (:meth:`LimbRefiner.geometry`); diagonals, diagonal matrices and the
-3 x 3 adjugate are single strided slices, products and one gather (:func:`diag3`, :func:`inverse3`). The same
-arithmetic in fewer operators: the shipped model's outputs agree with the previous graph's within 3.1e-5 px (mean) and
-1.2e-5 (log-variance) on 120 frames of out/heldout-t6b (float32 rounding; a one-off comparison).
+**Graph cost.** onnxruntime's cost here is about a microsecond per operator on a few numbers, and 3.5-9 us per operator
+on the ``K`` = 4,352 picked pixels (an elementwise product, an exp, a concatenation; measured on the 2-core machine), so
+the graph is written for few operators, and above all few of the K-sized ones: everything that does not depend on an
+iteration's circle (each picked pixel's offset ``(u, v)`` from the rays' origin and ``u^2 + v^2``, the gradient and
+``-g . (u, v)``, the normalised coordinates and ``h - 1``) is computed once, as three stacks of four planes
+(:class:`Annulus`), so an iteration's gate distance and inward gradient are each one ``(B, 1, 4)`` row times a stack
+(:meth:`LimbRefiner.weights`), and its design ``(xi, eta)`` and residual one ``(B, 3, 4)`` matrix times another
+(:meth:`LimbRefiner.fit`), with no add, slice or concatenation over the pixels after the product; the weights stay
+``(B, 1, K)`` and the means and moments are divided by the weights' sum after their products, not the weights before.
+The circle's terms are computed once per iteration (:meth:`LimbRefiner.geometry`); diagonals, diagonal matrices and
+the 3 x 3 adjugate are single strided slices, products and one gather (:func:`diag3`, :func:`inverse3`). The same
+arithmetic in other operators: the shipped model's outputs agree with the previous graph's within 9.2e-5 px (mean; the
+worst frame a crescent at 159 deg of phase, sigmas 1.4-5.1 px; 20 of 600 frames beyond 3e-5 px) and 3.9e-5 (log-
+variance) on all 600 frames of out/heldout-t6b (float32 rounding in another order; a one-off comparison), for about 2 %
+fewer instructions per frame (callgrind over 16 frames, the session's creation taken as equal).
 
 **A learned bias correction** (:func:`bias_features`, 9 x 3 coefficients fitted by least squares on training
 frames, ``marsopnav.model.calibration.fit_bias_correction``): the fit's systematic error depends on which part of
@@ -172,24 +178,48 @@ class Geometry(NamedTuple):
 
 
 class Annulus(NamedTuple):
-    """The picked pixels of :meth:`LimbRefiner.sample`, planes over the ``K`` pixels: ``xy`` ``(B, 2, K)`` px,
-    ``uv1`` ``(B, 3, K)`` (the offset from the rays' origin ``origin`` ``(B, 2)`` px, and ones), ``uu`` ``(B, K)``
-    its squared length, ``xyn`` ``(B, 2, K)`` the normalised coordinates ``(x', y')`` and ``xyn1`` with ones,
-    ``hm1`` ``(B, K)`` ``h - 1 = |q| - 1``, the Sobel gradient ``g`` ``(B, 2, K)`` (zero outside the frame) and
-    ``g1`` with ones, ``gu`` ``(B, K)`` ``g . (u, v)``, and ``inside`` ``(B, K)`` 1 where the sample fell inside
-    the frame."""
+    """The picked pixels of :meth:`LimbRefiner.sample`, planes over the ``K`` pixels: ``xy`` ``(B, 2, K)`` px, and
+    three stacks of four planes, each a pair of coordinates, ones and one more plane, so that an iteration's terms
+    are each one product of a row of four coefficients with a stack (no separate add, no slicing of a product):
+    ``uvu`` ``(B, 4, K)`` the offset ``(u, v)`` from the rays' origin ``origin`` ``(B, 2)`` px, ones and ``u^2 +
+    v^2``; ``ggu`` ``(B, 4, K)`` the Sobel gradient ``g`` (zero outside the frame), ones and ``-g . (u, v)``;
+    ``xynh`` ``(B, 4, K)`` the normalised coordinates ``(x', y')``, ones and ``h - 1 = |q| - 1``; and ``inside``
+    ``(B, K)`` 1 where the sample fell inside the frame; ``one`` ``(B, 1)`` ones (the coefficient of a stack's
+    fourth plane, made once rather than per iteration: under a dynamic batch each costs a Shape and an Expand, and
+    padding a row costs more). The single planes are properties (``uv1``, ``uu``,
+    ``g``, ``gu``, ``xyn``, ``hm1``)."""
 
     xy: torch.Tensor
-    uv1: torch.Tensor
-    uu: torch.Tensor
-    xyn: torch.Tensor
-    xyn1: torch.Tensor
-    hm1: torch.Tensor
-    g: torch.Tensor
-    g1: torch.Tensor
-    gu: torch.Tensor
+    uvu: torch.Tensor
+    ggu: torch.Tensor
+    xynh: torch.Tensor
     origin: torch.Tensor
     inside: torch.Tensor
+    one: torch.Tensor
+
+    @property
+    def uv1(self) -> torch.Tensor:
+        return self.uvu[:, :3]
+
+    @property
+    def uu(self) -> torch.Tensor:
+        return self.uvu[:, 3]
+
+    @property
+    def g(self) -> torch.Tensor:
+        return self.ggu[:, :2]
+
+    @property
+    def gu(self) -> torch.Tensor:
+        return -self.ggu[:, 3]
+
+    @property
+    def xyn(self) -> torch.Tensor:
+        return self.xynh[:, :2]
+
+    @property
+    def hm1(self) -> torch.Tensor:
+        return self.xynh[:, 3]
 
 
 class LimbRefiner(nn.Module):
@@ -226,6 +256,7 @@ class LimbRefiner(nn.Module):
         offsets = [dr * wp + dc for dr in (-1, 0, 1) for dc in (-1, 0, 1)]
         self.register_buffer("patch_offsets", torch.tensor(offsets), **buf)
         self.register_buffer("sobel", torch.stack([sobel.reshape(-1), sobel.T.reshape(-1)]), **buf)  # (2, 9)
+        self.register_buffer("eye2", torch.eye(2), **buf)
         #: The fit's error model (calibrated on the validation split): a factor on the residual variance per
         #: effective pixel, and the variance (px^2) of an edge error common to the whole arc.
         self.register_buffer("fit_noise_scale", torch.tensor(1.0), **buf)
@@ -314,21 +345,17 @@ class LimbRefiner(nn.Module):
         xy = ijc * p + (p - 1) / 2.0
         uv = xy - origin[:, :, None]  # from the rays' origin: whole multiples of the pool, exact in float32
         xyn = (xy - self.intrinsics[2:, None]) / self.intrinsics[:2, None]
-        s2 = _sum2(xyn * xyn)
-        ones = torch.ones_like(s2)[:, None]
+        s2 = _sum2(xyn * xyn)[:, None]
+        ones = torch.ones_like(s2)
         return Annulus(
             xy=xy,
-            uv1=torch.cat([uv, ones], 1),
-            uu=_sum2(uv * uv),
-            xyn=xyn,
-            xyn1=torch.cat([xyn, ones], 1),
+            uvu=torch.cat([uv, ones, _sum2(uv * uv)[:, None]], 1),
+            ggu=torch.cat([g, ones, _sum2(g * -uv)[:, None]], 1),
             # h - 1 = |q| - 1 as s / (1 + sqrt(1 + s)): sqrt(1 + s) - 1 loses digits in float32.
-            hm1=s2 / (1.0 + torch.sqrt(1.0 + s2)),
-            g=g,
-            g1=torch.cat([g, ones], 1),
-            gu=_sum2(g * uv),
+            xynh=torch.cat([xyn, ones, s2 / (1.0 + torch.sqrt(1.0 + s2))], 1),
             origin=origin,
             inside=inside,
+            one=ones[:, 0, :1],
         )
 
     def noise_level(self, pooled: torch.Tensor, dn_scale=None) -> torch.Tensor:
@@ -345,23 +372,23 @@ class LimbRefiner(nn.Module):
         return torch.sqrt(var + self.noise_floor * self.noise_floor)
 
     def weights(self, ann: Annulus, geo: Geometry, band_px: float, noise: torch.Tensor, evidence: bool = False):
-        """Edge weights ``(B, K)`` around the limb of the circle of ``geo`` (its :meth:`geometry`) with a gate of
+        """Edge weights ``(B, 1, K)`` around the limb of the circle of ``geo`` (its :meth:`geometry`) with a gate of
         ``band_px``, and (``evidence``; else None) the edge evidence ``(B, 1)`` (:data:`EVIDENCE_RAYS`), given the
         annulus (:meth:`sample`) and the pooled image's pixel noise ``(B, 1)`` (:meth:`noise_level`).
 
         With ``d`` the limb centre from the rays' origin and ``(u, v)`` a pixel's offset from it, ``|p - c_e|^2 -
         r_e^2 = u^2 + v^2 - 2 d . (u, v) + |d|^2 - r_e^2`` and ``-g . (p - c_e) = -g . (u, v) + g . d``: each one
-        product of a ``(B, 1, 3)`` row with the annulus' fixed planes."""
+        product of a ``(B, 1, 4)`` row with a stack of the annulus' fixed planes (:class:`Annulus`)."""
         re = geo.limb_radius
         d = geo.limb_centre - ann.origin
         r2 = re * re
-        coef_d = torch.cat([-2.0 * d, (d * d).sum(1, keepdim=True) - r2], 1)[:, None]  # (B, 1, 3)
-        dsq = (coef_d @ ann.uv1)[:, 0] + ann.uu  # |p - c_e|^2 - r_e^2
+        coef_d = torch.cat([-2.0 * d, (d * d).sum(1, keepdim=True) - r2, ann.one], 1)[:, None]  # (B, 1, 4)
+        dsq = coef_d @ ann.uvu  # |p - c_e|^2 - r_e^2, (B, 1, K)
         # The inward component above NOISE_SIGMAS times its noise (the projection on p - c_e carries |p - c_e| ~ r_e).
-        coef_g = torch.cat([d, (-NOISE_SIGMAS * SOBEL_NOISE_GAIN) * noise * re], 1)[:, None]
-        inward = torch.relu((coef_g @ ann.g1)[:, 0] - ann.gu)
+        coef_g = torch.cat([d, (-NOISE_SIGMAS * SOBEL_NOISE_GAIN) * noise * re, ann.one], 1)[:, None]
+        inward = torch.relu(coef_g @ ann.ggu)
         # The gate exp(-dist^2 / (2 b^2)) with dist = (|p - c_e|^2 - r_e^2) / (2 r_e).
-        w = inward * torch.exp(dsq * dsq * ((-0.125 / band_px**2) / r2))
+        w = inward * torch.exp(dsq * dsq * ((-0.125 / band_px**2) / r2)[:, :, None])
         strength = None
         if evidence:
             rays = self.ray_dirs.shape[2]
@@ -370,12 +397,12 @@ class LimbRefiner(nn.Module):
             strength = torch.clamp(per_ray, max=1.0).sum(1, keepdim=True) * dup
         # Squared, relative to the frame's strongest edge: a dim stretch of limb (towards the cusps, where Basilisk's
         # zeroing of faint values eats the edge's outer half) counts less than a bright one.
-        return w * w / (w.amax(1, keepdim=True) + EPS_WEIGHT), strength
+        return w * w / (w.amax(2, keepdim=True) + EPS_WEIGHT), strength
 
     # -- the fit --------------------------------------------------------------------------------------------------
 
     def fit(self, ann: Annulus, w, circle, geo: Geometry, step_limit_px: float, terms: bool = False, evidence=None):
-        """One horizon fit about ``circle`` ``(B, 3)`` (its :meth:`geometry` ``geo``) with weights ``w`` ``(B, K)``
+        """One horizon fit about ``circle`` ``(B, 3)`` (its :meth:`geometry` ``geo``) with weights ``w`` ``(B, 1, K)``
         on the annulus ``ann`` -> the new circle ``(B, 3)``.
 
         With ``terms``, also its statistical covariance ``(B, 3, 3)`` px^2 (before the error model; plus
@@ -385,19 +412,20 @@ class LimbRefiner(nn.Module):
         ``(B, 2)``.
         """
         a, t0, n_xy, mz = geo.a, geo.t, geo.n_xy, geo.mz
-        # Design (xi, eta) and residual e = h - n0 . q per pixel, their weighted means, then the central moments
-        # about those means (two passes: a short arc lies far from the circle's centre, where the moments about the
-        # centre cancel to the arc's small spread and lose three digits of float32).
+        # Design (xi, eta) = (x' - a) / t0 and residual e = h - n0 . q per pixel, as one product of a (B, 3, 4) matrix
+        # with the planes (x', y', 1, h - 1); their weighted means, then the central moments about those means (two
+        # passes: a short arc lies far from the circle's centre, where the moments about the centre cancel to the
+        # arc's small spread and lose three digits of float32).
         inv_t = 1.0 / t0
-        design = (ann.xyn - a[:, :, None]) * inv_t[:, :, None]  # (B, 2, K): xi, eta
-        e = (torch.cat([-n_xy, -mz], 1)[:, None] @ ann.xyn1)[:, 0] + ann.hm1
-        f = torch.cat([design, e[:, None]], 1)  # (B, 3, K)
-        sw = w.sum(1, keepdim=True)
-        s = torch.clamp(sw, min=EPS_WEIGHT)
-        wn = (w / s)[:, :, None]  # (B, K, 1)
-        mu = f @ wn  # (B, 3, 1)
+        top = torch.cat([inv_t[:, :, None] * self.eye2, (a * -inv_t)[:, :, None], (a * 0.0)[:, :, None]], 2)
+        coef = torch.cat([top, torch.cat([-n_xy, -mz, ann.one], 1)[:, None]], 1)  # (B, 3, 4)
+        f = coef @ ann.xynh  # (B, 3, K): xi, eta, e
+        sw = w.sum(2)  # (B, 1)
+        s = torch.clamp(sw, min=EPS_WEIGHT)[:, :, None]
+        # (A reshape, not a transpose: onnxruntime fuses a transpose into a slower matrix product.)
+        mu = (f @ w.reshape(w.shape[0], -1, 1)) / s  # (B, 3, 1)
         fc = f - mu
-        mom = (fc * wn.transpose(1, 2)) @ fc.transpose(1, 2)  # (B, 3, 3) weighted central moments
+        mom = ((fc * w) @ fc.transpose(1, 2)) / s  # (B, 3, 3) weighted central moments
         # The means and the six distinct moments as (B, 1) columns (one Split each rather than a Gather per element).
         xm, ym, em = mu.flatten(1).split(1, dim=1)
         m = mom.flatten(1).split(1, dim=1)
@@ -422,7 +450,7 @@ class LimbRefiner(nn.Module):
         # pooled pixels (radius below pool RAYS / 2 pi, 81 px here) neighbouring rays pick the same pixels, which
         # the weights would count as independent evidence. (The CAD radius stands in for the limb's: they differ by
         # under 0.2 % here.)
-        n_eff = sw * sw / ((w * w).sum(1, keepdim=True) + EPS_WEIGHT**2)
+        n_eff = sw * sw / ((w * w).sum(2) + EPS_WEIGHT**2)
         n_eff = n_eff * torch.clamp(circle[:, 2:] * (2.0 * math.pi / (self.pool * RAYS)), max=1.0)
         # Covariance of (u_x, u_y, u_0): (residual variance per effective pixel) times the inverse of the normal
         # matrix, in the centred form [[C^-1, -C^-1 m], [-m^T C^-1, 1 + m^T C^-1 m]] (m the means of xi, eta; C

@@ -81,8 +81,8 @@ def test_samples_outside_the_frame_get_no_gradient_and_no_weight():
     w, _ = ref.weights(ann, geo, 8.0, ref.noise_level(pooled))
     outside = ann.inside[0] == 0
     assert outside.any() and (~outside).any()
-    assert torch.all(ann.g[0][:, outside] == 0) and torch.all(w[0][outside] == 0)
-    assert float(w[0][~outside].max()) > 0.5  # relative to the strongest edge: the limb inside the frame counts
+    assert torch.all(ann.g[0][:, outside] == 0) and torch.all(w[0, 0][outside] == 0)
+    assert float(w[0, 0][~outside].max()) > 0.5  # relative to the strongest edge: the limb inside the frame counts
 
 
 @pytest.mark.parametrize("radius_px", [20.0, 45.0])
