@@ -373,7 +373,8 @@ def main() -> None:
         "--geometry",
         default=None,
         choices=("on", "off", "slow", "white"),
-        help="the error models' geometry scales (nav/errormodel.py; default: fit_error_model's)",
+        help="the error models' geometry scales for every method (nav/errormodel.py; default: per method, "
+        "nav.errormodel.GEOMETRY_METHODS)",
     )
     args = ap.parse_args()
     geometry = {"on": True, "off": False}.get(args.geometry, args.geometry)

@@ -60,7 +60,7 @@ def main() -> None:
         default=None,
         choices=("on", "off", "slow", "white"),
         help="geometry scales of the slow and white parts, or of one of them (nav/errormodel.py; default: "
-        "fit_error_model's)",
+        "fit_error_models' per-method default, nav.errormodel.GEOMETRY_METHODS)",
     )
     ap.add_argument(
         "--measurements",

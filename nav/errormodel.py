@@ -40,7 +40,16 @@ neighbouring frames (:func:`slow_and_white_samples`), ``h`` from the means over 
 slopes from the variation within each arc (:func:`fit_log_variance`: a slow error holds about one sample per arc, too
 few across 24 arcs for a slope). The moments below are then those of ``e' / h`` (the slow parts) and ``e' / v`` (the
 white part), and the filter measures ``z = r + D_k L_k G_k (mu_k + H_k (c + b_k) + V_k w_k)``, ``H_k = diag(h)``,
-``V_k = diag(v)``. Off (ones) by default unless the cross-validation below prefers it.
+``V_k = diag(v)``. Chosen per method by the leave-one-arc-out cross-validation below (`nice -n 10 .venv/bin/python
+bench/nav_calibration_cv.py --measurements out/nav-cache/cv-basilisk.pkl --geometry off|on|slow|white`, the 24
+Basilisk-sensor arcs, 2026-12-22 09:48-10:52, load 5-10, commit 597750b): NEES in 95 % limb / hough-tuned / hough / cnn
+0.74 / 0.68 / 0.72 / 0.74 off, 0.76 / 0.74 / 0.77 / 0.76 on (per arc, on minus off, mean +- standard error: +0.024 +-
+0.029, +0.057 +- 0.029, +0.055 +- 0.045, +0.014 +- 0.019), 0.76 / 0.71 / 0.75 / 0.74 with ``h`` only, 0.75 / 0.71 /
+0.76 / 0.76 with ``v`` only; RMS % position / velocity over the held-out arcs (their convergence from the Table 4 error
+included) 0.136 / 1.47 / 1.55 / 7.11 and 1.38 / 5.29 / 5.24 / 11.0 off, 0.140 / 0.79 / 1.82 / 7.53 and 1.46 / 3.47 /
+6.14 / 11.3 on. So the scales are on for hough-tuned (:data:`GEOMETRY_METHODS`: better in both) and off for the others:
+their NEES gains are within about one standard error and their RMS errors grow (hough by 17 %). ``geometry="slow"`` or
+``"white"`` fits only one of the two scales (a cross-validation variant).
 
 Process. ``e'_k = mu_k + c + b_k + w_k`` (Gelb, *Applied Optimal Estimation*, 1974, sections 3.8 and 4.6; Maybeck,
 *Stochastic Models, Estimation and Control* vol. 1, 1979, section 4.9): ``c`` a random constant over an
@@ -269,6 +278,9 @@ def out_of_fold_mean(errors: np.ndarray, features: np.ndarray, episodes: np.ndar
     return out
 
 
+#: The methods whose error models get the geometry scales by default (:func:`marsopnav.nav.evaluate.fit_error_models`):
+#: those for which the cross-validation (module docstring, "Geometry scales") found them better in both NEES and RMS.
+GEOMETRY_METHODS = ("hough-tuned",)
 #: The geometry scales' window: the slow part's samples are means over +-SLOW_WINDOW frames of one arc.
 SLOW_WINDOW = 7
 #: The geometry scales' range: each of ``h``, ``v`` stays within this factor of its calibration median.

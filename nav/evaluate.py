@@ -55,7 +55,7 @@ from .consistency import (
     percent_error,
     rms,
 )
-from .errormodel import ErrorModel, fit_error_model, phase_angle_deg, sun_basis
+from .errormodel import GEOMETRY_METHODS, ErrorModel, fit_error_model, phase_angle_deg, sun_basis
 from .hough import HOUGH_SETS, HoughOptions, NavOptionsError, hough_circle, hough_votes
 from .limb import LimbFailure, LimbOptions, limb_measurement, limb_offsets_px, lit_limb_points
 from .measurement import (
@@ -439,13 +439,16 @@ def fit_error_models(
     max_lag: int = 60,
     fit_on: np.ndarray | None = None,
     systematic: bool = True,
+    geometry: bool | str | None = None,
     **fit_options,
 ) -> dict[str, ErrorModel]:
     """Every method's :class:`marsopnav.nav.errormodel.ErrorModel` from its measurements of calibration frames
     (the white part calibrated from neighbouring frames for every method, the CNN's included: its predicted sigmas
     exceed its frame-to-frame scatter, ``white_sigma`` < 1 in summary.json's calibration); ``systematic``: with the
-    systematic part ``mu`` (:mod:`marsopnav.nav.errormodel`); ``fit_on`` (``(N,)`` bool): only
-    those frames (a cross-validation fold); ``fit_options``: :func:`marsopnav.nav.errormodel.fit_error_model`'s."""
+    systematic part ``mu`` (:mod:`marsopnav.nav.errormodel`); ``geometry``: the geometry scales for every method
+    (:func:`marsopnav.nav.errormodel.fit_error_model`'s argument; None: for the methods in
+    :data:`marsopnav.nav.errormodel.GEOMETRY_METHODS` only, with the systematic part); ``fit_on`` (``(N,)`` bool):
+    only those frames (a cross-validation fold); ``fit_options``: :func:`marsopnav.nav.errormodel.fit_error_model`'s."""
     episodes = np.array([f.episode for f in frames])
     cadence = median_cadence_s(episodes, [f.time_s for f in frames])
     if cadence is None:
@@ -469,6 +472,7 @@ def fit_error_models(
             radius_px=np.array([meas.circle_px[2] if meas else np.nan for meas in track.measurements])
             if systematic
             else None,
+            geometry=(systematic and m in GEOMETRY_METHODS) if geometry is None else geometry,
             **fit_options,
         )
     return models
