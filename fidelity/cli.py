@@ -262,6 +262,20 @@ def register(app: typer.Typer) -> None:
                     f"--report {report}: no phase_curve_real_frame_scene residuals (run marsopnav validate without "
                     "--quick)"
                 )
+            from .law_fit import CHECK_PHASES_DEG, report_scene_sets, require_same_scene
+
+            start_sets = [*REAL_FRAME_SCENE, *set_]
+            require_same_scene(report_scene_sets(found[0]), start_sets, f"--report {report}")
+            phases = found[0]["details"].get("phase_deg")
+            if phases is not None and (
+                not isinstance(phases, list)
+                or len(phases) != len(CHECK_PHASES_DEG)
+                or any(not isinstance(a, (int, float)) or abs(a - b) > 1e-6 for a, b in zip(phases, CHECK_PHASES_DEG))
+            ):
+                raise UserInputError(
+                    f"--report {report}: phase_curve_real_frame_scene details.phase_deg {phases!r}: expected "
+                    f"{list(CHECK_PHASES_DEG)}"
+                )
             if evaluations < 10:
                 raise UserInputError(f"--evaluations {evaluations}: expected at least 10")
             names = tuple(x.strip() for x in free.split(",") if x.strip())
@@ -270,7 +284,7 @@ def register(app: typer.Typer) -> None:
                 record,
                 found[0]["details"]["residual_mag"],
                 camera,
-                [*REAL_FRAME_SCENE, *set_],
+                start_sets,
                 names,
                 cam,
                 evaluations,

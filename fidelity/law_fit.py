@@ -30,6 +30,7 @@ Sim-to-real). The map-free NumPy curve at the same phases is therefore held too,
 from __future__ import annotations
 
 import dataclasses
+import re
 import time
 from dataclasses import dataclass
 
@@ -193,6 +194,43 @@ def rendered_minus_numpy(rendered_residual_mag, law, w: float, tables) -> np.nda
     if r.shape != a.shape:
         raise UserInputError(f"rendered residual: expected {len(a)} values at {CHECK_PHASES_DEG} deg, got {r.shape}")
     return r - (v_magnitude(disk_integrated_reflectance(law, a, w, 32, tables)) - mallama_v(a))
+
+
+def report_scene_sets(check: dict) -> list[str] | None:
+    """The ``--set`` strings a validate ``phase_curve_real_frame_scene`` check (its report.json entry) rendered:
+    ``details["scene_sets"]`` (recorded since fit-law's scene guard), else the ``; scene: ...`` tail of its
+    ``target`` (older reports); None when neither is there."""
+    details = check.get("details")
+    sets = details.get("scene_sets") if isinstance(details, dict) else None
+    if isinstance(sets, list) and all(isinstance(x, str) for x in sets):
+        return list(sets)
+    target = check.get("target")
+    if not isinstance(target, str) or "; scene: " not in target:
+        return None
+    return re.split(r", (?=scene\.)", target.split("; scene: ", 1)[1])
+
+
+def require_same_scene(report_sets, fit_sets, what: str) -> None:
+    """Raise :class:`UserInputError` naming ``what`` (the report) unless the ``scene`` the ``--set`` strings
+    ``report_sets`` give (the report's rendered check) is the one ``fit_sets`` give (the scene fit-law starts from):
+    the surrogate's offset is the report's rendered residual minus the *start* law's NumPy residual (module
+    docstring), which is that law's only if the report rendered it."""
+    from marsopnav.renderer.config_load import apply_overrides
+
+    if report_sets is None:
+        raise UserInputError(
+            f"{what}: its phase_curve_real_frame_scene check does not record the scene it rendered (no "
+            "details.scene_sets, no '; scene: ' in its target)"
+        )
+    got = apply_overrides({}, list(report_sets)).get("scene", {})
+    want = apply_overrides({}, list(fit_sets)).get("scene", {})
+    if got != want:
+        keys = sorted(k for k in set(got) | set(want) if got.get(k) != want.get(k))
+        diff = "; ".join(f"scene.{k}: report {got.get(k)!r}, fit-law's start {want.get(k)!r}" for k in keys)
+        raise UserInputError(
+            f"{what}: rendered with another scene than the one fit-law starts from ({diff}); run marsopnav validate "
+            "with the start scene, or pass --set to start from the report's"
+        )
 
 
 def fit_law(

@@ -182,7 +182,12 @@ def check_phase_curve(quick: bool, out_dir: Path, scene_sets=(), name: str = "ph
         + (f"; scene: {', '.join(scene_sets)}" if scene_sets else ""),
         f"{rms1:.3f} / {rms2:.3f} mag; albedo errors " + ", ".join(f"{b} {v:+.1f} %" for b, v in geo.items()),
         "pass" if ok else "fail",
-        details={"phase_deg": alpha.tolist(), "residual_mag": resid.tolist(), "albedo_error_pct": geo},
+        details={
+            "phase_deg": alpha.tolist(),
+            "residual_mag": resid.tolist(),
+            "albedo_error_pct": geo,
+            "scene_sets": list(scene_sets),
+        },
         figure=fig,
     )
 

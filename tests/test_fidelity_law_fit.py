@@ -80,7 +80,13 @@ def test_fit_law_rejects_bad_input_up_front(tmp_path):
     report.write_text(json.dumps({"checks": [{"name": "phase_curve", "details": {}}]}))
     res = run("--report", str(report))
     assert res.exit_code == 2 and "phase_curve_real_frame_scene" in res.output, res.output
-    check = {"name": "phase_curve_real_frame_scene", "details": {"residual_mag": [0.0] * len(CHECK_PHASES_DEG)}}
+    from marsopnav.fidelity.validate import REAL_FRAME_SCENE
+
+    zeros = [0.0] * len(CHECK_PHASES_DEG)
+    check = {
+        "name": "phase_curve_real_frame_scene",
+        "details": {"residual_mag": zeros, "scene_sets": list(REAL_FRAME_SCENE)},
+    }
     report.write_text(json.dumps({"checks": [check]}))
     res = run("--report", str(report), "--free", "b,w")
     assert res.exit_code == 2 and "'w'" in res.output, res.output
@@ -105,3 +111,49 @@ def test_surrogate_of_the_render_law_is_the_rendered_check_and_the_map_free_curv
     assert abs(numpy_rms[1] - surrogate_rms[1]) > 0.01  # the offset is not in the map-free curve
     assert hinge_penalty((0.04, 0.09), (0.05, 0.08)) == pytest.approx(100.0)
     assert hinge_penalty((0.05, 0.08), (0.05, 0.08)) == 0.0
+
+
+def test_fit_law_refuses_a_report_rendered_with_another_scene(tmp_path):
+    """A report whose rendered check used another law than the scene fit-law starts from (e.g. the pre-6281c54
+    law, recorded only in the check's target) exits 2 naming --report and both laws, before any render; --set to
+    the report's law makes the scenes agree."""
+    import json
+
+    from test_twin_camera_fit import _twin_json
+    from typer.testing import CliRunner
+
+    from marsopnav.cli import app
+    from marsopnav.fidelity.law_fit import report_scene_sets
+    from marsopnav.fidelity.validate import REAL_FRAME_SCENE
+
+    old_law = 'scene.photometry={law="hapke", b=0.2, c=0.1, roughness_deg=32.0, b0=0.8, h=0.06}'
+    old_sets = [REAL_FRAME_SCENE[0], REAL_FRAME_SCENE[1], old_law, "scene.albedo=0.63116"]
+    target = "rms <= 0.05 mag (0-50 deg), <= 0.08 (50-120); albedos within 5 %; scene: " + ", ".join(old_sets)
+    check = {"name": "phase_curve_real_frame_scene", "target": target, "details": {}}
+    assert report_scene_sets(check) == old_sets  # the target's tail, split at each scene. key
+    check["details"] = {"residual_mag": [0.0] * len(CHECK_PHASES_DEG), "phase_deg": list(CHECK_PHASES_DEG)}
+    twin, report = _twin_json(tmp_path), tmp_path / "report.json"
+    report.write_text(json.dumps({"checks": [check]}))
+
+    def run(*extra):
+        args = ["fit-law", str(twin), "--report", str(report), "--out", str(tmp_path / "fit.json"), *extra]
+        return CliRunner().invoke(app, args)
+
+    res = run()
+    out = " ".join(res.output.split())
+    assert res.exit_code == 2 and "--report" in out and "another scene" in out, res.output
+    assert "scene.photometry" in out and "0.1859" in out and "'b': 0.2" in out, res.output  # both laws
+    assert "scene.albedo" in out and "0.63116" in out and "0.69002" in out, res.output
+    # Phases other than the check's are refused too (the offset would be misaligned).
+    check["target"] = "; scene: " + ", ".join(REAL_FRAME_SCENE)
+    check["details"]["phase_deg"] = [float(a) + 1 for a in CHECK_PHASES_DEG]
+    report.write_text(json.dumps({"checks": [check]}))
+    res = run()
+    assert res.exit_code == 2 and "phase_deg" in res.output, res.output
+    # The report's own scene, through --set, passes the guard (and the parameter check fails next, still up front).
+    check["target"] = "; scene: " + ", ".join(old_sets)
+    check["details"]["phase_deg"] = list(CHECK_PHASES_DEG)
+    report.write_text(json.dumps({"checks": [check]}))
+    res = run("--set", old_law, "--set", "scene.albedo=0.63116", "--free", "w")
+    assert res.exit_code == 2 and "'w'" in res.output and "another scene" not in res.output, res.output
+    assert not (tmp_path / "fit.json").exists()
