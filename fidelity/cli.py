@@ -241,7 +241,7 @@ def register(app: typer.Typer) -> None:
             from marsopnav.scenes.errors import UserInputError
 
             from .camera_fit import check_twin_record
-            from .law_fit import fit_law
+            from .law_fit import fit_law, rendered_check_of_report, report_scene_sets, require_same_scene
             from .validate import REAL_FRAME_SCENE
 
             def read(path, what):
@@ -255,34 +255,16 @@ def register(app: typer.Typer) -> None:
             record = read(twin_json, "TWIN_JSON")
             check_twin_record(record, f"TWIN_JSON {twin_json}")
             data = read(report, "--report")
-            checks = data.get("checks", []) if isinstance(data, dict) else []
-            found = [c for c in checks if isinstance(c, dict) and c.get("name") == "phase_curve_real_frame_scene"]
-            if not found or "residual_mag" not in found[0].get("details", {}):
-                raise UserInputError(
-                    f"--report {report}: no phase_curve_real_frame_scene residuals (run marsopnav validate without "
-                    "--quick)"
-                )
-            from .law_fit import CHECK_PHASES_DEG, report_scene_sets, require_same_scene
-
+            check = rendered_check_of_report(data, f"--report {report}")
             start_sets = [*REAL_FRAME_SCENE, *set_]
-            require_same_scene(report_scene_sets(found[0]), start_sets, f"--report {report}")
-            phases = found[0]["details"].get("phase_deg")
-            if phases is not None and (
-                not isinstance(phases, list)
-                or len(phases) != len(CHECK_PHASES_DEG)
-                or any(not isinstance(a, (int, float)) or abs(a - b) > 1e-6 for a, b in zip(phases, CHECK_PHASES_DEG))
-            ):
-                raise UserInputError(
-                    f"--report {report}: phase_curve_real_frame_scene details.phase_deg {phases!r}: expected "
-                    f"{list(CHECK_PHASES_DEG)}"
-                )
+            require_same_scene(report_scene_sets(check), start_sets, f"--report {report}")
             if evaluations < 10:
                 raise UserInputError(f"--evaluations {evaluations}: expected at least 10")
             names = tuple(x.strip() for x in free.split(",") if x.strip())
             cam = tuple(x.strip() for x in camera_free.split(",") if x.strip())
             fit = fit_law(
                 record,
-                found[0]["details"]["residual_mag"],
+                check["details"]["residual_mag"],
                 camera,
                 start_sets,
                 names,

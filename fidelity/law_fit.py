@@ -196,6 +196,39 @@ def rendered_minus_numpy(rendered_residual_mag, law, w: float, tables) -> np.nda
     return r - (v_magnitude(disk_integrated_reflectance(law, a, w, 32, tables)) - mallama_v(a))
 
 
+def rendered_check_of_report(data, what: str) -> dict:
+    """The ``phase_curve_real_frame_scene`` check of a validate report.json ``data``, its contents checked before
+    any render: ``details`` a table, ``residual_mag`` :data:`CHECK_PHASES_DEG`'s count of finite numbers,
+    ``phase_deg`` (where recorded) those phases; else :class:`UserInputError` naming ``what`` and the key."""
+    checks = data.get("checks") if isinstance(data, dict) else None
+    checks = checks if isinstance(checks, list) else []
+    found = [c for c in checks if isinstance(c, dict) and c.get("name") == "phase_curve_real_frame_scene"]
+    if not found:
+        raise UserInputError(f"{what}: no phase_curve_real_frame_scene check (run marsopnav validate without --quick)")
+    check, key = found[0], f"{what}: phase_curve_real_frame_scene"
+    details = check.get("details")
+    if not isinstance(details, dict):
+        raise UserInputError(f"{key} details: expected a table, got {details!r}")
+
+    def numbers(name):
+        v = details.get(name)
+        ok = isinstance(v, list) and len(v) == len(CHECK_PHASES_DEG)
+        ok = ok and all(isinstance(x, (int, float)) and not isinstance(x, bool) and np.isfinite(x) for x in v)
+        if not ok:
+            raise UserInputError(
+                f"{key} details.{name}: expected {len(CHECK_PHASES_DEG)} finite numbers (one per phase of "
+                f"{list(CHECK_PHASES_DEG)} deg), got {v!r}"
+            )
+        return v
+
+    if "residual_mag" not in details:
+        raise UserInputError(f"{key}: no residual_mag in its details (run marsopnav validate without --quick)")
+    numbers("residual_mag")
+    if "phase_deg" in details and any(abs(a - b) > 1e-6 for a, b in zip(numbers("phase_deg"), CHECK_PHASES_DEG)):
+        raise UserInputError(f"{key} details.phase_deg {details['phase_deg']!r}: expected {list(CHECK_PHASES_DEG)}")
+    return check
+
+
 def report_scene_sets(check: dict) -> list[str] | None:
     """The ``--set`` strings a validate ``phase_curve_real_frame_scene`` check (its report.json entry) rendered:
     ``details["scene_sets"]`` (recorded since fit-law's scene guard), else the ``; scene: ...`` tail of its
@@ -267,6 +300,9 @@ def fit_law(
 
     say = log or (lambda *_: None)
     unknown = [k for k in free if k not in LAW_FIT_PARAMETERS] + [k for k in camera_free if k not in CAMERA_FIT_BOUNDS]
+    dup = sorted({k for k in (*free, *camera_free) if (*free, *camera_free).count(k) > 1})
+    if dup:
+        raise UserInputError(f"fit_law: {', '.join(dup)} named twice in the free parameters {free!r}, {camera_free!r}")
     if unknown or not free:
         raise UserInputError(
             f"fit_law: free parameters from {LAW_FIT_PARAMETERS} and {tuple(CAMERA_FIT_BOUNDS)}, got {free!r}, "

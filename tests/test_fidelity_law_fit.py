@@ -87,7 +87,25 @@ def test_fit_law_rejects_bad_input_up_front(tmp_path):
         "name": "phase_curve_real_frame_scene",
         "details": {"residual_mag": zeros, "scene_sets": list(REAL_FRAME_SCENE)},
     }
+    # Malformed contents: exit 2 naming the key, before any render (no traceback, no NaN fit).
+    # Malformed contents (NaN as json.dumps writes it): exit 2 naming the key, before any render.
+    bad = [
+        (None, "details: expected a table"),
+        ({"scene_sets": list(REAL_FRAME_SCENE)}, "no residual_mag"),
+        ({"residual_mag": zeros[:-1]}, "details.residual_mag"),
+        ({"residual_mag": [*zeros[:-1], None]}, "details.residual_mag"),
+        ({"residual_mag": [*zeros[:-1], "0.1"]}, "details.residual_mag"),
+        ({"residual_mag": [*zeros[:-1], float("nan")]}, "details.residual_mag"),
+        ({"residual_mag": zeros, "phase_deg": [*CHECK_PHASES_DEG[:-1], None]}, "details.phase_deg"),
+    ]
+    for details, named in bad:
+        report.write_text(json.dumps({"checks": [{**check, "details": details}]}))
+        res = run("--report", str(report))
+        assert res.exit_code == 2 and named in res.output and "Traceback" not in res.output, (details, res.output)
     report.write_text(json.dumps({"checks": [check]}))
+    for free in (("--free", "b,b"), ("--camera-free", "halo_fraction,halo_fraction")):
+        res = run("--report", str(report), *free)
+        assert res.exit_code == 2 and "named twice" in res.output, res.output
     res = run("--report", str(report), "--free", "b,w")
     assert res.exit_code == 2 and "'w'" in res.output, res.output
     res = run("--report", str(report), "--camera-free", "exposure")
