@@ -158,12 +158,14 @@ def _adopt(path: Path, spec: JobSpec) -> dict | None:
         return None
     except OSError as exc:
         raise RunFailed(f"cannot read {path}: {exc}; fix the storage and resume again") from None
+    commit = meta.get("marsopnav.code_commit", "unknown")  # the shard's own, as write_shard recorded it
     return {
         "file": path.name,
         "index": index,
         "rows": expected,
         "sha256": sha256_file(path),
         "bytes": path.stat().st_size,
+        "code_commit": None if commit == "unknown" else commit,
         "stats": dict(shard_stats(rows), render_s=0.0),
     }
 

@@ -13,6 +13,7 @@ holds the configuration, the command line and the Python API (:mod:`marsopnav.ap
 """
 
 import functools
+import hashlib
 import importlib
 import subprocess
 from pathlib import Path
@@ -22,19 +23,30 @@ __version__ = "0.1.0"
 
 @functools.lru_cache(maxsize=1)
 def git_commit() -> str | None:
-    """The git commit of this checkout (``git rev-parse HEAD``, with ``+dirty`` when tracked files are modified),
-    or None outside a git checkout (an installed wheel) or without git. Recorded beside ``__version__`` in shards,
-    manifests and model cards, so two datasets can be traced to the code that made them."""
+    """The git commit of the checkout this package runs from (``git rev-parse HEAD``), with ``+dirty-<12 hex>`` when
+    tracked files are modified (the first 12 hex digits of the sha256 of ``git diff HEAD``, so two dirty trees can be
+    told apart), or None when this file is not tracked by a git checkout (an installed wheel, also one inside
+    another repository) or without git. Recorded beside ``__version__`` in shards, manifests and model cards, so
+    two datasets can be traced to the code that made them. ``--no-optional-locks``: never takes the index lock (many
+    render workers call it at once in a checkout where someone may be committing)."""
     here = Path(__file__).resolve().parent
+
+    def git(*args: str) -> subprocess.CompletedProcess:
+        return subprocess.run(["git", "--no-optional-locks", *args], cwd=here, capture_output=True, timeout=10)
+
     try:
-        head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=here, capture_output=True, text=True, timeout=10)
+        if git("ls-files", "--error-unmatch", Path(__file__).name).returncode != 0:
+            return None  # not this package's own checkout
+        head = git("rev-parse", "HEAD")
         if head.returncode != 0 or not head.stdout.strip():
             return None
-        status = ["git", "status", "--porcelain", "--untracked-files=no"]
-        dirty = subprocess.run(status, cwd=here, capture_output=True, text=True, timeout=10)
+        diff = git("diff", "HEAD", "--binary")
     except (OSError, subprocess.SubprocessError):
         return None
-    return head.stdout.strip() + ("+dirty" if dirty.returncode == 0 and dirty.stdout.strip() else "")
+    commit = head.stdout.decode().strip()
+    if diff.returncode == 0 and diff.stdout.strip():
+        commit += "+dirty-" + hashlib.sha256(diff.stdout).hexdigest()[:12]
+    return commit
 
 
 #: Public names and the module each comes from, imported on first access. A stage adds its API the same way:

@@ -129,6 +129,10 @@ def test_resume_rebuilds_a_deleted_manifest_from_the_shards(reference, copy):
     assert "rebuilding it from the 3 shards" in r.stdout and "not written by marsopnav" not in r.stdout + r.stderr
     assert "rendered 0 samples" in r.stdout and "complete=True" in r.stdout
     assert hashes(copy) == hashes(reference)
+    rebuilt = json.loads((copy / "manifest.json").read_text())["shards"]
+    for name, entry in rebuilt.items():  # the rebuilt entries keep each shard's own commit, as written
+        written = pq.read_schema(copy / name).metadata[b"marsopnav.code_commit"].decode()
+        assert "code_commit" in entry and entry["code_commit"] == (None if written == "unknown" else written), name
     r = cli("render", "quick", "--out", str(copy), "--resume", "--quiet", *SETS, "--set", "job.seed=5")
     assert r.returncode == 2 and "holds another job" in r.stderr
 
