@@ -23,8 +23,9 @@ at one fixed sub-observer longitude; without the map the rendered and NumPy curv
 0.007 mag): at the twin's scene it makes the rendered disk 0.04-0.07 mag brighter than the NumPy one from 40 deg
 phase on, so a law fitted to the surrogate alone can pass the graded check while its map-free curve, the one that
 stands for Mallama's longitude-averaged observations, misses (measured: 0.131 mag over 50-120 deg, README
-Sim-to-real). The map-free NumPy curve at the same phases is therefore held too, below
-:data:`MALLAMA_NUMPY_LIMITS_MAG` (``map_free=False`` drops that hinge).
+Sim-to-real). The map-free NumPy curve is therefore held too, below :data:`MALLAMA_NUMPY_LIMITS_MAG`, on the 2-deg
+grid :data:`MAP_FREE_PHASES_DEG` on which validate reports it (not at the 11 check phases, where the adopted law's
+50-120 deg rms is 0.0798 against 0.0810 on the grid); ``map_free=False`` drops that hinge (:func:`row_penalty`).
 """
 
 from __future__ import annotations
@@ -59,8 +60,9 @@ CAMERA_FIT_STEPS = {"response_gamma": 0.15, "psf_sigma_px": 0.4, "halo_fraction"
 #: for the surrogate's own error (the map's share of the rendered residual is taken as law-independent).
 MALLAMA_SURROGATE_LIMITS_MAG = (0.046, 0.076)
 
-#: The limits (rms, mag, 0-50 and 50-120 deg) of the map-free NumPy curve at :data:`CHECK_PHASES_DEG`: issue 4's
-#: aims (the curve is the law's own, no surrogate error).
+#: The limits (rms, mag, 0-50 and 50-120 deg) of the map-free NumPy curve on :data:`MAP_FREE_PHASES_DEG` (the
+#: grid of validate's reported "without the map" number): issue 4's aims (the curve is the law's own, no surrogate
+#: error).
 MALLAMA_NUMPY_LIMITS_MAG = (0.05, 0.08)
 
 
@@ -163,20 +165,36 @@ def _rms_low_high(res: np.ndarray) -> tuple[float, float]:
     return float(np.sqrt(np.mean(res[a <= 50] ** 2))), float(np.sqrt(np.mean(res[a > 50] ** 2)))
 
 
+#: The phases (deg) of the map-free NumPy curve's rms, 0-120 by 2: the default grid of
+#: :func:`marsopnav.scenes.phase_curve.phase_curve_residuals`, on which validate reports
+#: ``phase_curve_real_frame_scene``'s "without the map" number.
+MAP_FREE_PHASES_DEG = tuple(float(a) for a in np.arange(0.0, 120.1, 2.0))
+
+
 def mallama_numpy_and_surrogate(law, w: float, tables, rendered_minus_numpy: np.ndarray):
     """``((low, high), (low, high))``: the rms (0-50, 50-120 deg) of ``law``'s map-free NumPy curve through the
-    haze ``tables`` at :data:`CHECK_PHASES_DEG` against Mallama's, and of the rendered check predicted for it (that
-    curve plus ``rendered_minus_numpy``, mag per phase)."""
+    haze ``tables`` against Mallama's on :data:`MAP_FREE_PHASES_DEG` (validate's reported "without the map"
+    statistic, :func:`marsopnav.scenes.phase_curve.phase_curve_residuals` at ``n`` 32), and of the rendered check
+    predicted for it at :data:`CHECK_PHASES_DEG` (that curve there plus ``rendered_minus_numpy``, mag per phase).
+    One disk integral over the union of the two phase sets."""
     from marsopnav.scenes.phase_curve import disk_integrated_reflectance, mallama_v, v_magnitude
 
-    a = np.asarray(CHECK_PHASES_DEG)
+    a = np.union1d(MAP_FREE_PHASES_DEG, CHECK_PHASES_DEG)
     res = v_magnitude(disk_integrated_reflectance(law, a, w, 32, tables)) - mallama_v(a)
-    return _rms_low_high(res), _rms_low_high(res + rendered_minus_numpy)
+    grid = res[np.searchsorted(a, MAP_FREE_PHASES_DEG)]
+    g = np.asarray(MAP_FREE_PHASES_DEG)
+    numpy_rms = float(np.sqrt(np.mean(grid[g <= 50] ** 2))), float(np.sqrt(np.mean(grid[g > 50] ** 2)))
+    return numpy_rms, _rms_low_high(res[np.searchsorted(a, CHECK_PHASES_DEG)] + rendered_minus_numpy)
 
 
-def mallama_surrogate(law, w: float, tables, rendered_minus_numpy: np.ndarray) -> tuple[float, float]:
-    """The rendered check's rms (0-50, 50-120 deg) predicted for ``law`` (:func:`mallama_numpy_and_surrogate`)."""
-    return mallama_numpy_and_surrogate(law, w, tables, rendered_minus_numpy)[1]
+def row_penalty(numpy_rms, surrogate_rms, map_free: bool) -> float:
+    """The phase-curve penalty of one trial law: the surrogate's hinge at :data:`MALLAMA_SURROGATE_LIMITS_MAG`
+    plus, with ``map_free``, the map-free NumPy curve's at :data:`MALLAMA_NUMPY_LIMITS_MAG`
+    (:func:`mallama_numpy_and_surrogate`'s two pairs)."""
+    penalty = hinge_penalty(surrogate_rms, MALLAMA_SURROGATE_LIMITS_MAG)
+    if map_free:
+        penalty += hinge_penalty(numpy_rms, MALLAMA_NUMPY_LIMITS_MAG)
+    return penalty
 
 
 def hinge_penalty(rms_mag, limits_mag) -> float:
@@ -350,9 +368,7 @@ def fit_law(
         props = cf.solve_white_balance(t, e, halos, psf, props)
         cost, terms, num = cf.evaluate(t, fake, props)
         numpy_rms, surrogate_rms = mallama_numpy_and_surrogate(law, w, tables, offset)
-        penalty = hinge_penalty(surrogate_rms, MALLAMA_SURROGATE_LIMITS_MAG)
-        if map_free:
-            penalty += hinge_penalty(numpy_rms, MALLAMA_NUMPY_LIMITS_MAG)
+        penalty = row_penalty(numpy_rms, surrogate_rms, map_free)
         return {
             "law": law.params(),
             "w_v": w,
@@ -362,7 +378,7 @@ def fit_law(
             **cf.target_values(terms),
             "sun_ratio_0p9": num["sun_ratio_0p9"],
             "mallama_surrogate_rms_mag": list(surrogate_rms),
-            "mallama_numpy_at_check_phases_rms_mag": list(numpy_rms),
+            "mallama_numpy_rms_mag": list(numpy_rms),
             "white_balance_rgb": list(props.white_balance_rgb),
             "camera": {k: getattr(props, k) for k in camera_free},
         }
@@ -403,10 +419,6 @@ def fit_law(
         options={"initial_simplex": simplex, "maxfev": int(max_evaluations), "xatol": 1e-3, "fatol": 1e-3},
     )
     best = row(law_of(sol.x), sol.x[len(free) :])
-    r = pc.phase_curve_residuals(law_of(sol.x), best["w_v"], n=32, haze=tables)
-    best["mallama_numpy_rms_mag"] = [r.rms_0_50_mag, r.rms_50_120_mag]
-    r0 = pc.phase_curve_residuals(law0, w0, n=32, haze=tables)
-    start["mallama_numpy_rms_mag"] = [r0.rms_0_50_mag, r0.rms_50_120_mag]
     return {
         "start": start,
         "best": best,

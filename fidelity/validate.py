@@ -431,7 +431,10 @@ def check_phase_curve_real_frame_scene(quick: bool, out_dir: Path) -> Check:
     (:func:`real_frame_law`) and haze without the map (reported, not graded): its NumPy disk integral through the
     haze of :data:`REAL_FRAME_HAZE_DEPTH` (``w`` solved for Mallama's p_V, the fit's convention), so that the map's
     share of the rendered residual shows (the rendered check samples the Viking map at one fixed sub-observer
-    longitude)."""
+    longitude). The map-free rms is on :func:`marsopnav.scenes.phase_curve.phase_curve_residuals`' 0-120 deg grid by
+    2 deg, the phases ``marsopnav fit-law``'s map-free hinge holds
+    (:data:`marsopnav.fidelity.law_fit.MAP_FREE_PHASES_DEG`); the rendered rms is at the check's 11 phases, those of
+    fit-law's surrogate."""
     name = "phase_curve_real_frame_scene"
     if quick:
         return Check(name, "the twin's scene", "not run with --quick", "skipped")

@@ -175,3 +175,29 @@ def test_fit_law_refuses_a_report_rendered_with_another_scene(tmp_path):
     res = run("--set", old_law, "--set", "scene.albedo=0.63116", "--free", "w")
     assert res.exit_code == 2 and "'w'" in res.output and "another scene" not in res.output, res.output
     assert not (tmp_path / "fit.json").exists()
+
+
+def test_map_free_hinge_is_validates_statistic_and_map_free_switches_it():
+    """The hinged map-free rms is the one validate reports (phase_curve_residuals on the 2-deg grid, not the 11
+    check phases), and ``map_free`` adds exactly its hinge to the penalty (dropping it changes the objective)."""
+    from marsopnav.fidelity.law_fit import (
+        MALLAMA_NUMPY_LIMITS_MAG,
+        MALLAMA_SURROGATE_LIMITS_MAG,
+        hinge_penalty,
+        mallama_numpy_and_surrogate,
+        row_penalty,
+    )
+    from marsopnav.scenes.phase_curve import phase_curve_residuals
+
+    law, w = Hapke(), 0.66
+    numpy_rms, _ = mallama_numpy_and_surrogate(law, w, None, np.zeros(len(CHECK_PHASES_DEG)))
+    r = phase_curve_residuals(law, w, n=32)
+    np.testing.assert_allclose(numpy_rms, (r.rms_0_50_mag, r.rms_50_120_mag), rtol=1e-9)
+    at_check = phase_curve_residuals(law, w, CHECK_PHASES_DEG, n=32)
+    assert abs(numpy_rms[1] - at_check.rms_50_120_mag) > 1e-4  # the grids differ, so the test can tell them apart
+    numpy_over, surrogate_over = (0.06, 0.08), (0.046, 0.086)
+    with_map_free = row_penalty(numpy_over, surrogate_over, True)
+    without = row_penalty(numpy_over, surrogate_over, False)
+    assert without == pytest.approx(hinge_penalty(surrogate_over, MALLAMA_SURROGATE_LIMITS_MAG)) == pytest.approx(100)
+    assert with_map_free - without == pytest.approx(hinge_penalty(numpy_over, MALLAMA_NUMPY_LIMITS_MAG))
+    assert with_map_free - without == pytest.approx(100)
