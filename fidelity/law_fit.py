@@ -9,8 +9,8 @@ mu0 f(mu0, mu, g; w)`` at each sub-pixel's exact geometry on the IAU ellipsoid (
 phase ``g`` spans about 49-75 deg over the real frame's disk). The map's modulation is law-independent to first
 order (the renderer inverts the law per texel, issue 14 part 1), so it cancels in the ratio; the haze's own light
 (the limb's path radiance, the twilight past the terminator, where ``R_0 = 0`` and ``e_0`` is kept) is carried at
-the render law's value, a second-order error at the twin's optical depth 0.01. :func:`relit_check` measures the
-model against a second render of another law.
+the render law's value, a second-order error at the twin's optical depth 0.01. The model's error shows where a
+fitted law is rendered in full (the README's Sim-to-real compares fit-law's Sun-line and IoU with the full twin's).
 
 The camera is held (the ``vmc`` preset: response curve, PSF, veil; white balance re-solved per law), and the frame
 is scored by :func:`marsopnav.fidelity.camera_fit.cost_terms` (issue 14's targets over their tolerances: Sun-line
@@ -142,21 +142,6 @@ class RelitTwin:
     def frame(self, law, w: float) -> np.ndarray:
         """The relit electron rate ``(H, W, 3)``."""
         return self.e0 * self.ratio(law, w)[:, :, None]
-
-
-def relit_check(relit: RelitTwin, law, w: float, rendered: np.ndarray, mask: np.ndarray) -> dict:
-    """The relit model of ``law`` against a Mitsuba render ``rendered`` ``(H, W, 3)`` of it (same pose, scene and
-    scale): the median and the 5-95 % range of the channel-mean ratio rendered / relit over ``mask``, and the
-    ratio's rms about its median."""
-    model = relit.frame(law, w).mean(axis=2)
-    q = rendered.mean(axis=2)[mask] / np.maximum(model[mask], 1e-30)
-    med = float(np.median(q))
-    return {
-        "median": med,
-        "p5": float(np.percentile(q, 5)),
-        "p95": float(np.percentile(q, 95)),
-        "rms_about_median": float(np.sqrt(np.mean((q / med - 1.0) ** 2))),
-    }
 
 
 def _rms_low_high(res: np.ndarray) -> tuple[float, float]:
@@ -351,7 +336,7 @@ def fit_law(
     )
     renders = cf.TwinRenders(record, camera, overrides, spp, psf)
     e0, _ = renders.get(contrast)
-    w_of = functools_cache(lambda law: pc.albedo_for_geometric(law, pc.MARS_GEOMETRIC_ALBEDO["V"], 32, haze=tables))
+    w_of = _memo_by_params(lambda law: pc.albedo_for_geometric(law, pc.MARS_GEOMETRIC_ALBEDO["V"], 32, haze=tables))
     w0 = w_of(law0)
     relit = RelitTwin(e0, pixel_geometry(setup.intrinsics, pose, surface_of(setup)), law0, w0)
     offset = rendered_minus_numpy(rendered_residual_mag, law0, w0, tables)
@@ -444,7 +429,7 @@ class _Renders:
         return self.e, self.halos
 
 
-def functools_cache(fn):
+def _memo_by_params(fn):
     """``fn(law)`` memoised on the law's parameters."""
     memo = {}
 
