@@ -164,9 +164,26 @@ class Surface:
     sun_inertial: np.ndarray
 
 
-def reflectance_image(intr: Intrinsics, pose: Pose, surface: Surface, supersample: int = 2) -> np.ndarray:
-    """Reflectance ``r = mu0 f`` times the pixel etendue normalised on axis, ``(H, W)`` (0 off the disk), averaged
-    over ``supersample^2`` sub-pixels per pixel (antialiased limb)."""
+@dataclass(frozen=True)
+class SubpixelHits:
+    """The ``supersample^2`` sub-pixels per pixel of a frame traced to the ellipsoid (:func:`subpixel_hits`):
+    sub-pixel centres ``gx``, ``gy`` ``(H n, W n)``, the ``hit`` mask, and for the hit ones (in ``hit``'s order) the
+    surface point ``p_b`` (km, frame B), the outward normal ``normal_b``, the unit vector to the camera ``view_b``;
+    the unit vector to the Sun ``sun_b``; the natural fall-off ``cos4`` (pixel etendue on axis 1) ``(H n, W n)``."""
+
+    gx: np.ndarray
+    gy: np.ndarray
+    hit: np.ndarray
+    p_b: np.ndarray
+    normal_b: np.ndarray
+    view_b: np.ndarray
+    sun_b: np.ndarray
+    cos4: np.ndarray
+
+
+def subpixel_hits(intr: Intrinsics, pose: Pose, surface: Surface, supersample: int = 2) -> SubpixelHits:
+    """Trace ``supersample^2`` sub-pixel rays per pixel of ``intr`` from ``pose`` to ``surface``'s ellipsoid (the
+    ray trace of :func:`reflectance_image` and :func:`marsopnav.fidelity.law_fit.pixel_geometry`)."""
     n = supersample
     sub = (np.arange(n) + 0.5) / n - 0.5
     xs = (np.arange(intr.width_px)[:, None] + sub[None, :]).ravel()
@@ -178,12 +195,21 @@ def reflectance_image(intr: Intrinsics, pose: Pose, surface: Surface, supersampl
     o_b = surface.dcm_bn @ np.asarray(pose.position_km, dtype=float)
     t = ray_ellipsoid(o_b, d_b, surface.radii_km)
     hit = np.isfinite(t)
-    out = np.zeros(gx.shape)
-    if hit.any():
-        p = o_b + t[hit][:, None] * d_b[hit]
-        nrm = ellipsoid_normals(p, surface.radii_km)
-        s_b = surface.dcm_bn @ (np.asarray(surface.sun_inertial, dtype=float) / np.linalg.norm(surface.sun_inertial))
-        v = -d_b[hit]
+    p = o_b + t[hit][:, None] * d_b[hit]
+    nrm = ellipsoid_normals(p, surface.radii_km) if hit.any() else np.zeros((0, 3))
+    s_b = surface.dcm_bn @ (np.asarray(surface.sun_inertial, dtype=float) / np.linalg.norm(surface.sun_inertial))
+    cos_t = 1.0 / np.sqrt(1.0 + ((gx - intr.cx_px) / intr.fx_px) ** 2 + ((gy - intr.cy_px) / intr.fy_px) ** 2)
+    return SubpixelHits(gx, gy, hit, p, nrm, -d_b[hit], s_b, cos_t**4)
+
+
+def reflectance_image(intr: Intrinsics, pose: Pose, surface: Surface, supersample: int = 2) -> np.ndarray:
+    """Reflectance ``r = mu0 f`` times the pixel etendue normalised on axis, ``(H, W)`` (0 off the disk), averaged
+    over ``supersample^2`` sub-pixels per pixel (antialiased limb; :func:`subpixel_hits`)."""
+    n = supersample
+    h = subpixel_hits(intr, pose, surface, n)
+    out = np.zeros(h.gx.shape)
+    if h.hit.any():
+        p, nrm, v, s_b = h.p_b, h.normal_b, h.view_b, h.sun_b
         mu0 = nrm @ s_b
         mu = np.sum(nrm * v, axis=1)
         cos_g = v @ s_b
@@ -194,9 +220,8 @@ def reflectance_image(intr: Intrinsics, pose: Pose, surface: Surface, supersampl
         lit = mu0 > 0
         r = np.zeros(len(p))
         r[lit] = mu0[lit] * np.asarray(surface.law.brdf(mu0[lit], mu[lit], cos_g[lit], a[lit]), dtype=float)
-        out[hit] = r
-    cos_t = 1.0 / np.sqrt(1.0 + ((gx - intr.cx_px) / intr.fx_px) ** 2 + ((gy - intr.cy_px) / intr.fy_px) ** 2)
-    out *= cos_t**4
+        out[h.hit] = r
+    out *= h.cos4
     return out.reshape(intr.height_px, n, intr.width_px, n).mean(axis=(1, 3))
 
 

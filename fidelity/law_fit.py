@@ -87,36 +87,24 @@ class PixelGeometry:
 
 def pixel_geometry(intr, pose, surface, supersample: int = 2) -> PixelGeometry:
     """The lit sub-pixels (``supersample^2`` per pixel) of the ellipsoid seen from ``pose`` through ``intr``
-    (:class:`marsopnav.fidelity.forward.Surface` for the shape, frames and Sun), as
-    :func:`marsopnav.fidelity.forward.reflectance_image` traces them."""
-    from marsopnav.scenes.shape import ellipsoid_normals, ray_ellipsoid
+    (:class:`marsopnav.fidelity.forward.Surface` for the shape, frames and Sun), traced by
+    :func:`marsopnav.fidelity.forward.subpixel_hits` as :func:`marsopnav.fidelity.forward.reflectance_image` is."""
+    from .forward import subpixel_hits
 
     n = int(supersample)
     if n < 1:
         raise UserInputError(f"pixel_geometry: supersample must be >= 1, got {supersample!r}")
     h, w = intr.height_px, intr.width_px
-    sub = (np.arange(n) + 0.5) / n - 0.5
-    xs = (np.arange(w)[:, None] + sub[None, :]).ravel()
-    ys = (np.arange(h)[:, None] + sub[None, :]).ravel()
-    gx, gy = np.meshgrid(xs, ys)
+    t = subpixel_hits(intr, pose, surface, n)
     flat = (np.arange(h * n)[:, None] // n) * w + (np.arange(w * n)[None, :] // n)
-    d_b = intr.rays(gx, gy) @ (surface.dcm_bn @ pose.dcm_cn.T).T
-    o_b = surface.dcm_bn @ np.asarray(pose.position_km, dtype=float)
-    t = ray_ellipsoid(o_b, d_b, surface.radii_km)
-    hit = np.isfinite(t)
-    p = o_b + t[hit][:, None] * d_b[hit]
-    nrm = ellipsoid_normals(p, surface.radii_km)
-    s_b = surface.dcm_bn @ (np.asarray(surface.sun_inertial, dtype=float) / np.linalg.norm(surface.sun_inertial))
-    v = -d_b[hit]
-    mu0 = nrm @ s_b
+    mu0 = t.normal_b @ t.sun_b
     lit = mu0 > 0
-    cos_t = 1.0 / np.sqrt(1.0 + ((gx - intr.cx_px) / intr.fx_px) ** 2 + ((gy - intr.cy_px) / intr.fy_px) ** 2)
     return PixelGeometry(
-        flat[hit][lit],
+        flat[t.hit][lit],
         mu0[lit],
-        np.sum(nrm * v, axis=1)[lit],
-        (v @ s_b)[lit],
-        (cos_t[hit][lit] ** 4) / (n * n),
+        np.sum(t.normal_b * t.view_b, axis=1)[lit],
+        (t.view_b @ t.sun_b)[lit],
+        (t.cos4[t.hit][lit]) / (n * n),
         (h, w),
     )
 
