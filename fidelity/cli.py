@@ -8,8 +8,6 @@ from typing import Optional
 
 import typer
 
-from . import REAL_FRAME_MAP_CONTRAST
-
 
 def register(app: typer.Typer) -> None:
     """Add this stage's commands to the top-level ``marsopnav`` app."""
@@ -151,8 +149,10 @@ def register(app: typer.Typer) -> None:
         roughness: str = typer.Option(
             "", "--roughness", help="Surface roughnesses to hold, deg (comma-separated; default: fitted with the rest)."
         ),
-        contrast: float = typer.Option(
-            REAL_FRAME_MAP_CONTRAST, "--contrast", help="Map contrast held (the camera fit's)."
+        contrast: Optional[float] = typer.Option(
+            None,
+            "--contrast",
+            help="Map contrast held (default: the camera fit's, vmc-sim2real.toml [scene].albedo_map_contrast).",
         ),
         evaluations: int = typer.Option(120, "--evaluations", help="Nelder-Mead evaluations per camera fit."),
         set_: list[str] = typer.Option([], "--set", help="Override a render key of the preset (repeatable)."),
@@ -187,11 +187,14 @@ def register(app: typer.Typer) -> None:
                 raise UserInputError(f"--roughness {roughness!r}: expected comma-separated numbers") from None
             if any(h is not None and not (math.isfinite(h) and 0.0 <= h <= 45.0) for h in held):
                 raise UserInputError(f"--roughness {roughness!r}: each must be finite and within 0-45 deg")
-            if not (math.isfinite(contrast) and contrast > 0):
-                raise UserInputError(f"--contrast {contrast!r}: expected a finite number > 0")
+            from . import REAL_FRAME_MAP_CONTRAST
+
+            map_contrast = REAL_FRAME_MAP_CONTRAST if contrast is None else contrast
+            if not (math.isfinite(map_contrast) and map_contrast > 0):
+                raise UserInputError(f"--contrast {map_contrast!r}: expected a finite number > 0")
             if evaluations < 1:
                 raise UserInputError(f"--evaluations {evaluations}: expected at least 1")
-            options = CameraFitOptions(contrast_grid=(contrast,), max_evaluations=evaluations)
+            options = CameraFitOptions(contrast_grid=(map_contrast,), max_evaluations=evaluations)
             fit = fit_haze(record, taus, camera, set_, options, out.print, held)
             out_file.parent.mkdir(parents=True, exist_ok=True)
             out_file.write_text(json.dumps(fit, indent=1, default=float))

@@ -43,6 +43,7 @@ import numpy as np
 
 from marsopnav.renderer.config_schema import RenderImageConfig
 from marsopnav.renderer.setup import build_setup
+from marsopnav.scenes.errors import UserInputError
 
 from . import REAL_FRAME_SCENE_TABLE
 
@@ -378,18 +379,20 @@ def real_frame_path() -> Path | None:
     return found[0] if found else None
 
 
-#: The real frame's capture time (its file name: 15-102 = 2015 day 102 = 12 April, 03:53:54 UTC).
-REAL_FRAME_EPOCH_UTC = "2015-04-12T03:53:54"
+#: The real frame's capture time (its file name: 15-102 = 2015 day 102 = 12 April, 03:53:54 UTC), the twin scene's
+#: ``epoch_utc`` (:data:`marsopnav.fidelity.REAL_FRAME_SCENE_TABLE`, the one place it is written).
+REAL_FRAME_EPOCH_UTC = REAL_FRAME_SCENE_TABLE["epoch_utc"]
 
 
-def _toml_value(value) -> str:
-    """A TOML value (number, string, inline table of those) as the ``--set`` syntax writes it."""
+def _toml_value(value, key: str = "value") -> str:
+    """A TOML value (number, string, inline table of those) as the ``--set`` syntax writes it;
+    :class:`UserInputError` naming ``key`` (the preset's) for anything else."""
     if isinstance(value, dict):
-        return "{" + ", ".join(f"{k}={_toml_value(v)}" for k, v in value.items()) + "}"
+        return "{" + ", ".join(f"{k}={_toml_value(v, f'{key}.{k}')}" for k, v in value.items()) + "}"
     if isinstance(value, str):
         return json.dumps(value)
     if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise TypeError(f"_toml_value: {value!r} is not a number, string or table")
+        raise UserInputError(f"{key}: {value!r} is not a number, string or table")
     return repr(value)
 
 
@@ -414,7 +417,7 @@ def _toml_value(value) -> str:
 #: (:data:`marsopnav.fidelity.REAL_FRAME_SCENE_TABLE`); these are its ``--set`` strings.
 REAL_FRAME_HAZE_DEPTH = float(REAL_FRAME_SCENE_TABLE["atmosphere"]["optical_depth"])
 REAL_FRAME_SCENE = tuple(
-    f"scene.{key}={_toml_value(REAL_FRAME_SCENE_TABLE[key])}"
+    f"scene.{key}={_toml_value(REAL_FRAME_SCENE_TABLE[key], f'vmc-sim2real.toml [scene].{key}')}"
     for key in ("albedo_map_contrast", "atmosphere", "photometry", "albedo")
 )
 

@@ -7,6 +7,7 @@ it and compares the recovered pose with the truth.
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import numpy as np
@@ -432,3 +433,42 @@ def test_validate_quick_skips_the_twin_scene_phase_curve(tmp_path):
     check = check_phase_curve_real_frame_scene(True, tmp_path)
     assert check.status == "skipped" and "--quick" in check.value
     assert not list(tmp_path.iterdir())  # nothing rendered
+
+
+def test_twin_scene_preset_is_read_on_first_use_and_a_bad_one_exits_2(tmp_path, monkeypatch):
+    """Importing the CLI does not read vmc-sim2real.toml (a broken preset cannot crash every command); a broken
+    preset fails the command that needs it with exit 2 naming the file and key."""
+    import subprocess
+    import sys
+
+    import marsopnav.fidelity as fid
+    from marsopnav.scenes.errors import UserInputError
+
+    code = "import marsopnav.cli, marsopnav.fidelity as f; assert f.twin_scene_table.cache_info().currsize == 0"
+    subprocess.run([sys.executable, "-c", code], check=True)
+    good = fid.twin_scene_preset_path().read_text(encoding="utf-8")
+    preset = tmp_path / "vmc-sim2real.toml"
+    cases = [
+        ("[scene\n", "not valid TOML"),
+        ("[job]\n", "[scene]: missing"),
+        (good.replace("albedo_map_contrast", "albedo_map_kontrast"), "[scene].albedo_map_contrast"),
+        (good.replace("\nalbedo = ", "\nalbedo = true # "), "[scene].albedo"),
+        (good.replace("optical_depth", "optical_dept"), "[scene].atmosphere.optical_depth"),
+    ]
+    for text, named in cases:
+        preset.write_text(text)
+        with pytest.raises(UserInputError, match=re.escape(named)) as e:
+            fid.read_twin_scene_table(preset)
+        assert str(preset) in str(e.value)
+    from test_twin_camera_fit import _twin_json
+
+    monkeypatch.setattr(fid, "twin_scene_preset_path", lambda: preset)
+    fid.twin_scene_table.cache_clear()
+    try:
+        args = ["fit-haze", str(_twin_json(tmp_path)), "--out", str(tmp_path / "fit.json")]
+        res = CliRunner().invoke(app, args)
+    finally:
+        monkeypatch.undo()
+        fid.twin_scene_table.cache_clear()
+    assert res.exit_code == 2 and "optical_depth" in res.output and "Traceback" not in res.output, res.output
+    assert fid.REAL_FRAME_SCENE_TABLE["epoch_utc"] == "2015-04-12T03:53:54"  # the real preset again
