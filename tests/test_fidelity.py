@@ -408,6 +408,15 @@ def test_real_frame_scene_is_the_fitted_haze_and_the_surface_fitted_under_it():
     # The haze dims the surface (about exp(-2 tau) at opposition), so the V albedo under it is above the clear one.
     clear = mars_albedo_v(law)
     assert clear < cfg.scene.albedo < clear * (1 + 2 * REAL_FRAME_HAZE_DEPTH)
+    # And it is the one that law needs (surface_under_haze's convention), to the preset's 5 decimals: a law changed in
+    # the preset without its albedo fails here (the haze_scene line above compares two formattings of one table).
+    from marsopnav.scenes import phase_curve as pc
+    from marsopnav.scenes.atmosphere import DustHaze
+
+    tables = pc.mars_haze_tables(DustHaze(optical_depth=REAL_FRAME_HAZE_DEPTH, model="single-scatter"))
+    w = pc.albedo_for_geometric(law, pc.MARS_GEOMETRIC_ALBEDO["V"], 32, haze=tables)
+    clear_w = pc.albedo_for_geometric(law, pc.MARS_GEOMETRIC_ALBEDO["V"], 32)
+    assert cfg.scene.albedo == pytest.approx(clear * w / clear_w, abs=1e-5)
 
 
 def test_a_dumped_twin_scene_config_validates_again():
