@@ -74,20 +74,21 @@ def test_manifest_counts_and_shards(reference):
 
 
 def test_ray_engine_gives_identical_shards(reference, tmp_path):
-    """A real local Ray cluster, joined by its GCS address as a cluster would be (so the runner's gRPC probe of the
-    address and its connect path run), renders the same shards as the local pool."""
+    """A real local Ray cluster, joined by its GCS address from another process as a cluster would be (the CLI in
+    a subprocess: the runner's gRPC probe of the address and its ``ray.init(address=...)`` run, not a reuse of this
+    process's connection), renders the same shards as the local pool."""
     ray = pytest.importorskip("ray")
-    spec = load_job("quick", TINY)
     ray.init(num_cpus=2, include_dashboard=False)
     try:
         address = ray.get_runtime_context().gcs_address
-        summary = run_job(
-            spec, tmp_path / "ray", workers=2, engine="ray", ray_address=address, progress=False, on_note=lambda m: None
-        )
+        sets = [x for s in TINY for x in ("--set", s)]
+        out = tmp_path / "ray"
+        r = cli("render", "quick", "--out", str(out), "--engine", "ray", "--ray-address", address, "--quiet", *sets)
     finally:
         ray.shutdown()
-    assert summary.complete
-    assert shard_hashes(tmp_path / "ray") == shard_hashes(reference)
+    assert r.returncode == 0, r.stderr + r.stdout
+    assert json.loads((out / "manifest.json").read_text())["complete"]
+    assert shard_hashes(out) == shard_hashes(reference)
 
 
 def test_one_worker_gives_identical_shards(reference, tmp_path):
