@@ -48,7 +48,9 @@ Basilisk-sensor arcs, 2026-12-22 09:48-10:52, load 5-10, commit 597750b): NEES i
 0.76 / 0.76 with ``v`` only; RMS % position / velocity over the held-out arcs (their convergence from the Table 4 error
 included) 0.136 / 1.47 / 1.55 / 7.11 and 1.38 / 5.29 / 5.24 / 11.0 off, 0.140 / 0.79 / 1.82 / 7.53 and 1.46 / 3.47 /
 6.14 / 11.3 on. So the scales are on for hough-tuned (:data:`GEOMETRY_METHODS`: better in both) and off for the others:
-their NEES gains are within about one standard error and their RMS errors grow (hough by 17 %). ``geometry="slow"`` or
+their NEES gains are within about one standard error and their RMS errors grow (hough by 17 %). On the cmos arcs (a
+later check, ``--sensor cmos``, 11:01-11:07, commit 7c2af98) the scales do not carry over: limb 0.78 -> 0.74,
+hough-tuned 0.70 -> 0.66, hough 0.73 -> 0.78, each within about one standard error. ``geometry="slow"`` or
 ``"white"`` fits only one of the two scales (a cross-validation variant).
 
 Process. ``e'_k = mu_k + c + b_k + w_k`` (Gelb, *Applied Optimal Estimation*, 1974, sections 3.8 and 4.6; Maybeck,
