@@ -17,8 +17,9 @@ points of 95.45 %; onnxruntime no slower than HoughCircles. The RMSE and coverag
 intervals from an episode bootstrap (:func:`episode_bootstrap`: episodes resampled with replacement, since the frames
 of one orbit are not independent), and a verdict is called firm only when the whole interval is on one side. For the
 latency, the backbone alone (the graph cut at its coarse outputs, :func:`backbone_only`) is timed beside the rest, and
-the verdict pairs each call with HoughCircles' on the same frame (the median CPU difference with a bootstrap interval,
-:func:`paired_cpu`), since the load of a shared machine moves the medians of separate runs by more than the margin.
+the verdict pairs each call with HoughCircles' on the same frame (the median over frames of each frame's median
+CPU difference over its repeats, with an episode-bootstrap interval, :func:`paired_cpu`), since the load of a shared
+machine moves the medians of separate runs by more than the margin.
 Results go to ``bench/results/marsnet.json`` for the default ``--data``, else ``marsnet-<its name>.json``.
 
     .venv/bin/python bench/marsnet.py [--data out/heldout-t6] [--model MODEL.onnx] [--repeats 3] [--also DIR ...]
@@ -110,18 +111,26 @@ def accuracy_row(method: str, acc: dict) -> dict:
     return row
 
 
+def episode_resamples(episodes, resamples: int = 2000, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """The episode bootstrap's draws: each frame's episode index ``(N,)`` (``episodes`` ``(N,)`` or ``(N, k)`` keys)
+    and, per resample, how often each episode is drawn (``(resamples, episodes)`` floats, a multinomial over the
+    episodes with replacement, seeded)."""
+    keys, inverse = np.unique(np.asarray(episodes), axis=0, return_inverse=True)
+    n_ep = len(keys)
+    counts = np.random.default_rng(seed).multinomial(n_ep, np.full(n_ep, 1.0 / n_ep), size=resamples).astype(float)
+    return inverse.reshape(-1), counts
+
+
 def episode_bootstrap(err: np.ndarray, sigma: np.ndarray, episodes, resamples: int = 2000, seed: int = 0) -> dict:
     """95 % intervals (2.5th and 97.5th percentiles) of the RMSE and of the 1- and 2-sigma coverages per output
     (``err``, ``sigma`` ``(N, 3)`` px), resampling whole episodes (``episodes`` ``(N,)`` keys) with replacement
     ``resamples`` times (seeded): each resample is a multinomial count per episode applied to the episodes' sums."""
-    keys, inverse = np.unique(np.asarray(episodes), axis=0, return_inverse=True)
-    inverse = inverse.reshape(-1)
-    n_ep = len(keys)
+    inverse, counts = episode_resamples(episodes, resamples, seed)
+    n_ep = counts.shape[1]
     z = np.abs(err) / sigma
     per_ep = lambda v: np.stack([np.bincount(inverse, weights=v[:, k], minlength=n_ep) for k in range(3)], 1)  # noqa: E731
     sq, in1, in2 = per_ep(err**2), per_ep((z <= 1.0).astype(float)), per_ep((z <= 2.0).astype(float))
     frames = np.bincount(inverse, minlength=n_ep).astype(float)
-    counts = np.random.default_rng(seed).multinomial(n_ep, np.full(n_ep, 1.0 / n_ep), size=resamples).astype(float)
     total = counts @ frames
     stats = {
         "rmse_px": np.sqrt((counts @ sq) / total[:, None]),
@@ -207,18 +216,28 @@ def latencies(runners: dict, images: np.ndarray, repeats: int) -> dict:
     return summary, {k: np.asarray(v) for k, v in cpu.items()}
 
 
-def paired_cpu(a_ms: np.ndarray, b_ms: np.ndarray, resamples: int = 2000, seed: int = 0) -> dict:
-    """The median over calls of ``a - b`` (CPU ms of two runners on the same frames, :func:`latencies`) with a 95 %
-    bootstrap interval (calls resampled with replacement, seeded), and the verdict on "a no slower than b": ``met``
-    when the whole interval is at or below 0, ``missed`` when above, else ``undecided``. Pairing each call with the
-    other runner's on the same frame takes out the load's drift, which moves both alike."""
+def paired_cpu(a_ms, b_ms, episodes, resamples: int = 2000, seed: int = 0) -> dict:
+    """The median over frames of each frame's median over its repeats of ``a - b`` (CPU ms of two runners on the same
+    call, :func:`latencies`: ``repeats`` passes over the frames, so ``(repeats * frames,)`` in pass order; each call
+    paired with the other runner's on the same frame at nearly the same moment, which takes out the load's drift),
+    with a 95 % episode-bootstrap interval (:func:`episode_resamples` over the frames' ``episodes`` keys: the repeats
+    of one frame, and the frames of one orbit, share their content-dependent cost, so they are not resampled apart),
+    and the verdict on "a no slower than b": ``met`` when the whole interval is at or below 0, ``missed`` when above,
+    else ``undecided``."""
+    inverse, counts = episode_resamples(episodes, resamples, seed)
     d = np.asarray(a_ms) - np.asarray(b_ms)
-    idx = np.random.default_rng(seed).integers(0, len(d), size=(resamples, len(d)))
-    lo, hi = np.percentile(np.median(d[idx], axis=1), [2.5, 97.5])
+    if d.size % len(inverse):
+        raise ValueError(f"paired_cpu: {d.size} calls are not a whole number of passes over {len(inverse)} frames")
+    per_frame = np.median(d.reshape(-1, len(inverse)), axis=0)
+    weights = counts[:, inverse].astype(int)  # each frame drawn as often as its episode
+    lo, hi = np.percentile([np.median(np.repeat(per_frame, w)) for w in weights], [2.5, 97.5])
     return {
-        "median_diff_ms": float(np.median(d)),
+        "median_diff_ms": float(np.median(per_frame)),
         "interval_95_ms": [float(lo), float(hi)],
-        "calls": int(len(d)),
+        "statistic": "median over frames of the per-frame median over repeats of the paired CPU difference",
+        "calls": int(d.size),
+        "frames": int(len(inverse)),
+        "episodes": int(counts.shape[1]),
         "verdict": verdict(lo, hi, -np.inf, 0.0),
     }
 
@@ -289,7 +308,9 @@ def main() -> None:
         rows.append(accuracy_row(f"onnxruntime fp32 on {Path(directory).name} ({len(other.labels)} frames)", acc))
 
     cv2.setNumThreads(1)
-    lat_frames = images[: args.latency_frames]
+    # Spread over the dataset (the first frames are a few episodes), so the episode bootstrap has episodes to draw.
+    lat_idx = np.unique(np.linspace(0, len(images) - 1, min(args.latency_frames, len(images))).round().astype(int))
+    lat_frames = images[lat_idx]
     runners = {name: (lambda im, p=p: p.predict(im)) for name, p in predictors.items()}
     runners["HoughCircles (basilisk)"] = lambda im: hough_circle(im, HOUGH_SETS["basilisk"])
     if predictors["onnxruntime fp32"].refines:
@@ -319,7 +340,7 @@ def main() -> None:
         p.predict(lat_frames[0])
     lat, lat_cpu = latencies(runners, lat_frames, args.repeats)
     paired = {
-        name: paired_cpu(lat_cpu[name], lat_cpu["HoughCircles (basilisk)"], args.bootstrap)
+        name: paired_cpu(lat_cpu[name], lat_cpu["HoughCircles (basilisk)"], episodes[lat_idx], args.bootstrap)
         for name in ("onnxruntime fp32", "onnxruntime fp32, backbone only")
         if name in lat_cpu
     }
@@ -432,7 +453,9 @@ def main() -> None:
     for name, p in paired.items():
         print(
             f"CPU ms per frame, {name} minus HoughCircles on the same frame: median {p['median_diff_ms']:+.3f} "
-            f"(95 % {p['interval_95_ms'][0]:+.3f} to {p['interval_95_ms'][1]:+.3f}, {p['calls']} calls): {p['verdict']}"
+            f"(95 % {p['interval_95_ms'][0]:+.3f} to {p['interval_95_ms'][1]:+.3f}, episode bootstrap; "
+            f"{p['calls']} calls = {p['frames']} frames "
+            f"x repeats, {p['episodes']} episodes): {p['verdict']}"
         )
     print("targets:", json.dumps(targets))
     init_run = training.get("init_run") or {}
