@@ -68,14 +68,7 @@ def main(argv=None) -> None:
     setup = build_setup(cfg)
     psf = twin_psf(cfg.optics, setup.optics.psf_kernel)
     sensor = setup.sensor
-    preset = cf.CameraProperties(
-        float(sensor.response_gamma),
-        float(cfg.optics.psf_sigma_px),
-        float(cfg.optics.halo_fraction),
-        float(cfg.optics.veiling_glare),
-        CONTRAST,
-        tuple(sensor.white_balance_rgb),
-    )
+    preset = cf.CameraProperties.of_setup(cfg, sensor, CONTRAST)
     t = cf.frame_targets(record, float(sensor.black_offset_dn))
     rows = [
         {

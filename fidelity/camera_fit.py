@@ -85,6 +85,19 @@ class CameraProperties:
     albedo_map_contrast: float
     white_balance_rgb: tuple = (1.0, 1.0, 1.0)
 
+    @classmethod
+    def of_setup(cls, cfg, sensor, albedo_map_contrast: float) -> CameraProperties:
+        """The properties a render configuration ``cfg`` (its ``[optics]``) and its built ``sensor`` hold, with the
+        map contrast given (the start of a fit, or a preset's values)."""
+        return cls(
+            float(sensor.response_gamma),
+            float(cfg.optics.psf_sigma_px),
+            float(cfg.optics.halo_fraction),
+            float(cfg.optics.veiling_glare),
+            float(albedo_map_contrast),
+            tuple(sensor.white_balance_rgb),
+        )
+
     def overrides(self) -> list[str]:
         """The ``--set`` strings that put these values into a render configuration."""
         wb = ", ".join(f"{g:.4g}" for g in self.white_balance_rgb)

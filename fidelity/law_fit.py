@@ -314,14 +314,7 @@ def fit_law(
     sensor = setup.sensor
     t = cf.frame_targets(record, float(getattr(sensor, "black_offset_dn", 0)))
     contrast = float(cfg.scene.albedo_map_contrast)
-    props0 = cf.CameraProperties(
-        float(sensor.response_gamma),
-        float(cfg.optics.psf_sigma_px),
-        float(cfg.optics.halo_fraction),
-        float(cfg.optics.veiling_glare),
-        contrast,
-        tuple(sensor.white_balance_rgb),
-    )
+    props0 = cf.CameraProperties.of_setup(cfg, sensor, contrast)
     renders = cf.TwinRenders(record, camera, overrides, spp, psf)
     e0, _ = renders.get(contrast)
     w_of = _memo_by_params(lambda law: pc.albedo_for_geometric(law, pc.MARS_GEOMETRIC_ALBEDO["V"], 32, haze=tables))
