@@ -42,7 +42,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import numpy as np  # noqa: E402
-from common import report  # noqa: E402
+from common import calibration_measurements, report  # noqa: E402
 
 PAPER_HOUGH = (1.60, 3.8)
 PAPER_CNN = (0.72, 1.73)
@@ -177,40 +177,17 @@ def calibrate_cached(
     fit_options: dict | None = None,
 ) -> tuple[dict, bool]:
     """``nav.evaluate.calibrate`` on the pooled calibration sets, with the measurement pass (the limb's calibration
-    and every method's measurements of every frame) read from ``cache`` when it exists and holds every method, and
-    written to it otherwise: the same pickle as ``bench/nav_calibration_cv.py --measurements`` (frames without
-    their images), so the CV and the bench share one pass. ``fit_options``:
-    :func:`marsopnav.nav.evaluate.fit_error_models`' (``geometry``). Returns the calibration and whether it came
-    from the cache."""
-    import pickle
-
-    from marsopnav.nav.evaluate import calibration_tracks, fit_error_models
-    from marsopnav.nav.sequences import calibration_frames, check_calibration_setup
+    and every method's measurements of every frame) read from ``cache`` when it exists, measured and written to it
+    when it does not (``common.calibration_measurements``: the same pickle as ``bench/nav_calibration_cv.py
+    --measurements``, frames without their images, so the CV and the bench share one pass). A cache that lacks one
+    of the methods, was measured on other calibration sets (manifest sha256, frame count), with other limb or Hough
+    options or another CNN model file, or cannot be read exits 2 naming it (remove it to remeasure); it is never
+    remeasured or rewritten in place. ``fit_options``: :func:`marsopnav.nav.evaluate.fit_error_models`'
+    (``geometry``). Returns the calibration and whether it came from the cache."""
+    from marsopnav.nav.evaluate import fit_error_models
 
     wanted = [m for m in methods if m != "hough-paper"]
-    names = [d.name for d in calibration_dirs]
-    if cache is not None and cache.exists():
-        check_calibration_setup(calibration_dirs, directory)
-        with open(cache, "rb") as fh:
-            cal = pickle.load(fh)
-        if cal.get("datasets", names) != names:
-            print(f"{cache}: measured on {cal['datasets']}, not {names}; remove it to remeasure", file=sys.stderr)
-            sys.exit(2)
-        missing = [m for m in wanted if m not in cal["tracks"]]
-        if missing:
-            print(f"{cache}: no cached measurements for {', '.join(missing)}; remove it to remeasure", file=sys.stderr)
-            sys.exit(2)
-        frames = cal["frames"]
-        from_cache = True
-    else:
-        frames = calibration_frames(calibration_dirs, directory)
-        cal = calibration_tracks(frames, wanted, options, predictor)
-        frames = [replace(f, image=None) for f in frames]
-        if cache is not None:
-            cache.parent.mkdir(parents=True, exist_ok=True)
-            with open(cache, "wb") as fh:
-                pickle.dump({"frames": frames, "datasets": names, **cal}, fh)
-        from_cache = False
+    frames, cal, from_cache = calibration_measurements(calibration_dirs, wanted, options, predictor, cache, directory)
     tracks = {m: cal["tracks"][m] for m in wanted}
     models = fit_error_models(tracks, frames, **(fit_options or {}))
     return {"limb": cal["limb"], "limb_options": cal["limb_options"], "models": models}, from_cache

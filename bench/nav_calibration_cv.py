@@ -15,14 +15,15 @@ slow parts' upper bound; ``none``: the moment estimates), ``--max-lag``, ``--pha
 systematic part ``mu``), ``--geometry on|off|slow|white`` (the geometry scales of the slow and white parts, or of one),
 ``--process-noise q1,q2,...`` (the filter's ``q``, km^2/s^3: every value on the same folds; how nav/ukf.py's default is
 chosen). ``--measurements FILE`` caches the one measurement pass (the limb's calibration and every method's measurements
-of every frame, a pickle without the images): written when absent, read when present, so variants need not remeasure the
-3,600 frames (~30 min at load 8). Writes ``bench/results/nav_calibration_cv_SENSOR[_VARIANT].json``.
+of every frame, a pickle without the images; ``common.calibration_measurements``, shared with ``bench/nav.py``): written
+when absent, read when present, so variants need not remeasure the 3,600 frames (~30 min at load 8); one measured on
+other calibration sets, options or CNN model, lacking a requested method, or unreadable exits 2 (remove it).
+Writes ``bench/results/nav_calibration_cv_SENSOR[_VARIANT].json``.
 """
 
 from __future__ import annotations
 
 import argparse
-import pickle
 import sys
 from dataclasses import replace
 from pathlib import Path
@@ -31,7 +32,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import numpy as np  # noqa: E402
-from common import report  # noqa: E402
+from common import calibration_measurements, report  # noqa: E402
 
 # The filter runs with one BLAS thread (nav.evaluate.run_filter, nav/threads.py).
 
@@ -39,8 +40,7 @@ from common import report  # noqa: E402
 def main() -> None:
     from marsopnav.nav.cnn import cnn_for_dataset
     from marsopnav.nav.consistency import fraction_inside, fractions_outside, percent_error, rms
-    from marsopnav.nav.evaluate import EvalOptions, MethodTrack, calibration_tracks, fit_error_models, run_filter
-    from marsopnav.nav.sequences import calibration_frames
+    from marsopnav.nav.evaluate import EvalOptions, MethodTrack, fit_error_models, run_filter
 
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--sensor", default="basilisk", choices=("basilisk", "cmos"))
@@ -69,30 +69,19 @@ def main() -> None:
         help="a pickle of the calibration measurements: written when absent, read (not remeasured) when present",
     )
     args = ap.parse_args()
+    if args.no_systematic and args.geometry not in (None, "off"):
+        ap.error(f"--geometry {args.geometry} with --no-systematic: the geometry scales need the systematic part")
     dirs = [ROOT / "out" / f"nav-calib-seq-{args.sensor}{part}" for part in ("", "-far")]
     dirs = [d for d in dirs if (d / "manifest.json").exists()]
     if not dirs:
         sys.exit(f"no calibration set for {args.sensor} rendered (see bench/nav.py's docstring)")
     options = EvalOptions(runs=1, star_tracker_sigma_deg=1.0 / 3600.0)
-    if args.measurements is not None and args.measurements.exists():
-        with open(args.measurements, "rb") as fh:
-            cal = pickle.load(fh)  # frames without their images, the limb options, every method's measurements
-        frames = cal["frames"]
-        names = [d.name for d in dirs]
-        if cal.get("datasets", names) != names:
-            print(f"{args.measurements}: measured on {cal['datasets']}, not {names}; remove it", file=sys.stderr)
-            sys.exit(2)
-    else:
-        frames = calibration_frames(dirs)
-        methods, predictor, _ = cnn_for_dataset(args.methods.split(","), dirs[0])
-        cal = calibration_tracks(frames, methods, options, predictor)  # the limb calibrated once, on every arc
-        frames = [replace(f, image=None) for f in frames]
-        if args.measurements is not None:
-            args.measurements.parent.mkdir(parents=True, exist_ok=True)
-            with open(args.measurements, "wb") as fh:
-                pickle.dump({"frames": frames, "datasets": [d.name for d in dirs], **cal}, fh)
+    methods, predictor, cnn_status = cnn_for_dataset(args.methods.split(","), dirs[0])
+    if cnn_status.startswith("skipped"):
+        print(f"cnn {cnn_status}", file=sys.stderr)
+    # the limb calibrated once, on every arc; a cache lacking a method, stale or unreadable exits 2 naming it
+    frames, cal, _ = calibration_measurements(dirs, methods, options, predictor, args.measurements)
     options = replace(options, limb=cal["limb_options"])
-    methods = [m for m in args.methods.split(",") if m in cal["tracks"]]
     tracks = {m: cal["tracks"][m] for m in methods}
     episodes = np.array([f.episode for f in frames])
     arcs = np.unique(episodes)[: args.limit_arcs]

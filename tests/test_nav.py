@@ -501,3 +501,82 @@ def test_single_blas_thread_sets_one_thread_and_restores_the_pool():
     finally:
         for (_, put), n in zip(_cached_pools(), original):
             put(n)
+
+
+def _bench_module(name):
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "bench" / f"{name}.py"
+    spec = importlib.util.spec_from_file_location(f"bench_{name}", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_calibration_cache_is_refused_when_stale_unreadable_or_incomplete(tmp_path, capsys):
+    """bench/common.load_calibration_cache: the pickle shared by bench/nav.py and bench/nav_calibration_cv.py is
+    read only when its calibration sets (manifest sha256, frame count), measurement options and CNN model file
+    are the current ones and it holds every method; otherwise exit 2 naming the file and what differs."""
+    import json
+    import pickle
+    from dataclasses import replace
+
+    from marsopnav.nav.evaluate import EvalOptions
+
+    common = _bench_module("common")
+    dirs = []
+    for name in ("calib-a", "calib-b"):
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "manifest.json").write_text(json.dumps({"complete": True, "n_samples": 4}))
+        dirs.append(tmp_path / name)
+    model = tmp_path / "model.onnx"
+    model.write_bytes(b"model one")
+    options = EvalOptions()
+    methods = ["limb", "cnn"]
+    fp = common.calibration_fingerprint(dirs, methods, options, model)
+    cache = tmp_path / "cv.pkl"
+    good = {
+        "frames": [],
+        "fingerprint": fp,
+        "limb": {},
+        "limb_options": options.limb,
+        "tracks": {m: 0 for m in methods},
+    }
+    cache.write_bytes(pickle.dumps(good))
+    assert common.load_calibration_cache(cache, fp, methods)["tracks"] == good["tracks"]
+
+    def refused(fingerprint, wanted=methods) -> str:
+        with pytest.raises(SystemExit) as exc:
+            common.load_calibration_cache(cache, fingerprint, wanted)
+        assert exc.value.code == 2
+        err = capsys.readouterr().err
+        assert str(cache) in err and "remove it to remeasure" in err
+        return err
+
+    (dirs[1] / "manifest.json").write_text(json.dumps({"complete": True, "n_samples": 5}))  # re-rendered, same name
+    assert "datasets" in refused(common.calibration_fingerprint(dirs, methods, options, model))
+    other_limb = replace(options, limb=replace(options.limb, edge_offset_px=options.limb.edge_offset_px + 0.5))
+    assert "options" in refused(
+        common.calibration_fingerprint(dirs, methods, other_limb, model) | {"datasets": fp["datasets"]}
+    )
+    model.write_bytes(b"model two")
+    assert "cnn" in refused(
+        common.calibration_fingerprint(dirs, methods, options, model) | {"datasets": fp["datasets"]}
+    )
+    assert "no cached measurements for hough" in refused(fp, ["limb", "hough"])
+    cache.write_bytes(pickle.dumps({k: v for k, v in good.items() if k != "fingerprint"}))  # a pre-fingerprint pickle
+    assert "fingerprint" in refused(fp)
+    cache.write_bytes(b"\x80\x05not a pickle")
+    assert "not a readable calibration pickle" in refused(fp)
+
+
+def test_calibration_cv_refuses_geometry_without_the_systematic_part(monkeypatch, capsys):
+    """bench/nav_calibration_cv.py --no-systematic --geometry on: exit 2 with a message, not fit_error_model's
+    traceback (the geometry scales need the radii, passed only with the systematic part)."""
+    cv = _bench_module("nav_calibration_cv")
+    monkeypatch.setattr("sys.argv", ["nav_calibration_cv.py", "--no-systematic", "--geometry", "on"])
+    with pytest.raises(SystemExit) as exc:
+        cv.main()
+    assert exc.value.code == 2
+    assert "--no-systematic" in capsys.readouterr().err
