@@ -425,11 +425,13 @@ def normalized_circle_errors(track: MethodTrack, frames: list) -> np.ndarray:
 def calibration_tracks(frames: list, methods: list[str], options: EvalOptions, cnn_predictor=None) -> dict:
     """The limb detector's edge offset and covariance scale on calibration frames (:func:`calibrate_limb`), then
     every method's measurements of them with that limb (``hough-paper`` left out: the paper's filter has no error
-    model). Returns ``{"limb": ..., "limb_options": LimbOptions, "tracks": {method: MethodTrack}}``."""
-    limb_cal = calibrate_limb(frames, options.limb)
-    limb = replace(options.limb, edge_offset_px=limb_cal["offset_px"], correlation_px=limb_cal["correlation_px"])
-    fit_methods = [m for m in methods if m != "hough-paper"]
-    tracks = measure_all(frames, fit_methods, replace(options, limb=limb), cnn_predictor)
+    model). Both run with one BLAS thread, as :func:`evaluate`'s measurements do (:mod:`marsopnav.nav.threads`).
+    Returns ``{"limb": ..., "limb_options": LimbOptions, "tracks": {method: MethodTrack}}``."""
+    with single_blas_thread():
+        limb_cal = calibrate_limb(frames, options.limb)
+        limb = replace(options.limb, edge_offset_px=limb_cal["offset_px"], correlation_px=limb_cal["correlation_px"])
+        fit_methods = [m for m in methods if m != "hough-paper"]
+        tracks = measure_all(frames, fit_methods, replace(options, limb=limb), cnn_predictor)
     return {"limb": limb_cal, "limb_options": limb, "tracks": tracks}
 
 
@@ -601,8 +603,9 @@ def summarize(track: MethodTrack, result: FilterResult, frames: list, cross_chec
 
 def evaluate(frames: list, methods: list[str], options: EvalOptions, cnn_predictor=None, progress=None) -> dict:
     """Measure, cross-check, filter and summarize; returns ``{"tracks", "results", "summary"}`` per method. The
-    measurements too run with one BLAS thread (:mod:`marsopnav.nav.threads`): the per-image latencies are one
-    thread's."""
+    measurements too run with one BLAS thread (:mod:`marsopnav.nav.threads`: NumPy's linear algebra, e.g. the
+    limb's fits); onnxruntime (the CNN, its default intra-op pool) and OpenCV (HoughCircles, cv2's default pool) keep
+    their own thread pools, so the cnn and Hough per-image latencies are multi-threaded wall times."""
     options.check()
     with single_blas_thread():
         tracks = measure_all(frames, methods, options, cnn_predictor, progress)

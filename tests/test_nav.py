@@ -503,6 +503,38 @@ def test_single_blas_thread_sets_one_thread_and_restores_the_pool():
             put(n)
 
 
+def test_calibration_tracks_measure_with_one_blas_thread(monkeypatch):
+    """nav.evaluate.calibration_tracks runs the limb's calibration and the measurements with one BLAS thread, as
+    evaluate() does (review-b finding 3; the pools set to 2 first so that 1 is not the default state)."""
+    from marsopnav.nav import evaluate as ev
+    from marsopnav.nav.threads import _cached_pools, blas_thread_counts
+
+    original = blas_thread_counts()
+    if not original:
+        pytest.skip("no OpenBLAS entry point found in this process")
+    seen = {}
+
+    def fake_limb(frames, options):
+        seen["limb"] = blas_thread_counts()
+        return {"offset_px": 0.1, "correlation_px": 2.0}
+
+    def fake_measure_all(frames, methods, options, predictor=None, progress=None):
+        seen["measure"] = blas_thread_counts()
+        return {}
+
+    monkeypatch.setattr(ev, "calibrate_limb", fake_limb)
+    monkeypatch.setattr(ev, "measure_all", fake_measure_all)
+    for _, put in _cached_pools():
+        put(2)
+    try:
+        ev.calibration_tracks([], ["limb"], ev.EvalOptions())
+        assert seen == {"limb": [1] * len(original), "measure": [1] * len(original)}
+        assert blas_thread_counts() == [2] * len(original)
+    finally:
+        for (_, put), n in zip(_cached_pools(), original):
+            put(n)
+
+
 def _bench_module(name):
     import importlib.util
     from pathlib import Path
