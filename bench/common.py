@@ -38,16 +38,6 @@ def report(name: str, title: str, columns: list[str], rows: list[dict], extra: d
     return path
 
 
-def file_sha256(path: Path) -> str:
-    import hashlib
-
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
-
-
 def calibration_fingerprint(directories: list[Path], methods: list[str], options, model_path: Path | None) -> dict:
     """What the calibration measurement pass depends on, stored with its pickle and compared on load: per calibration
     dataset its name, the sha256 of its ``manifest.json`` and its frame count (``n_samples``); the options the
@@ -57,13 +47,15 @@ def calibration_fingerprint(directories: list[Path], methods: list[str], options
     the pickle after a measurement-code change)."""
     from dataclasses import asdict
 
+    from marsopnav.datasets.shards import sha256_file
+
     datasets = []
     for d in directories:
         manifest = Path(d) / "manifest.json"
         datasets.append(
             {
                 "name": Path(d).name,
-                "manifest_sha256": file_sha256(manifest),
+                "manifest_sha256": sha256_file(manifest),
                 "frames": int(json.loads(manifest.read_text()).get("n_samples", -1)),
             }
         )
@@ -72,7 +64,7 @@ def calibration_fingerprint(directories: list[Path], methods: list[str], options
         "options": {k: asdict(getattr(options, k)) for k in ("limb", "hough", "hough_tuned")},
     }
     if "cnn" in methods:
-        fingerprint["cnn_model_sha256"] = file_sha256(Path(model_path)) if model_path is not None else None
+        fingerprint["cnn_model_sha256"] = sha256_file(Path(model_path)) if model_path is not None else None
     return fingerprint
 
 
