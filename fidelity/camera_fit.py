@@ -501,6 +501,16 @@ def haze_scene(optical_depth: float, law=None, albedo_v: float | None = None) ->
     return sets
 
 
+def mallama_under_haze(law, tables, n: int = 32):
+    """``(w, residuals)``: the single-scattering albedo that gives ``law`` Mallama's p_V seen through the haze
+    ``tables`` (None: clear) and its phase-curve residuals there (``albedo_for_geometric`` and
+    ``phase_curve_residuals`` of :mod:`marsopnav.scenes.phase_curve`; ``n`` the disk integral's resolution)."""
+    from marsopnav.scenes import phase_curve as pc
+
+    w = pc.albedo_for_geometric(law, pc.MARS_GEOMETRIC_ALBEDO["V"], n, haze=tables)
+    return w, pc.phase_curve_residuals(law, w, n=n, haze=tables)
+
+
 def surface_under_haze(optical_depth: float, roughness_deg: float | None = None, n: int = 32):
     """``(law, albedo_v, rms_0_50_mag, rms_50_120_mag)``: the Hapke surface that keeps Mallama's curve seen through
     the haze of ``optical_depth`` (0: clear), its roughness held at ``roughness_deg`` when given
@@ -522,8 +532,7 @@ def surface_under_haze(optical_depth: float, roughness_deg: float | None = None,
     tables = pc.mars_haze_tables(DustHaze(optical_depth=tau, model="single-scatter")) if tau > 0 else None
     if (tau, held) in pc.MARS_SURFACE_UNDER_HAZE:
         law = pc.MARS_SURFACE_UNDER_HAZE[(tau, held)]
-        w = pc.albedo_for_geometric(law, pc.MARS_GEOMETRIC_ALBEDO["V"], n, haze=tables)
-        r = pc.phase_curve_residuals(law, w, n=n, haze=tables)
+        w, r = mallama_under_haze(law, tables, n)
     else:
         fixed = {} if held is None else {"roughness_deg": held}
         fit = pc.fit_hapke(start=pc.MARS_HAPKE_UNDER_HAZE, n=n, fixed=fixed, haze=tables)

@@ -444,11 +444,11 @@ def check_phase_curve_real_frame_scene(quick: bool, out_dir: Path) -> Check:
     from marsopnav.scenes import phase_curve as pc
     from marsopnav.scenes.atmosphere import DustHaze
 
+    from .camera_fit import mallama_under_haze
+
     check = check_phase_curve(quick, out_dir, REAL_FRAME_SCENE, name)
-    law = real_frame_law()
     tables = pc.mars_haze_tables(DustHaze(optical_depth=REAL_FRAME_HAZE_DEPTH, model="single-scatter"))
-    w = pc.albedo_for_geometric(law, pc.MARS_GEOMETRIC_ALBEDO["V"], 32, haze=tables)
-    r = pc.phase_curve_residuals(law, w, n=32, haze=tables)
+    _, r = mallama_under_haze(real_frame_law(), tables, n=32)
     low, high = r.rms_0_50_mag, r.rms_50_120_mag
     check.details["numpy_without_map_rms_mag"] = [float(low), float(high)]
     check.value += f"; without the map (NumPy, reported): {low:.3f} / {high:.3f} mag"
