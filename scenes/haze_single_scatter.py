@@ -281,12 +281,6 @@ def _march(shell: Shell, h_km: float, dirs: np.ndarray, n_steps: int):
     return pts, dt, ground, start + t_end[:, None] * dirs
 
 
-def _sun_cosines(pts: np.ndarray, r_km: np.ndarray, suns: np.ndarray) -> np.ndarray:
-    """The cosine of each Sun (unit ``(J, 3)``) to the local vertical at points ``(..., 3)`` of radius ``r_km``
-    ``(...)``: ``(J, ...)``."""
-    return np.moveaxis(pts @ suns.T, -1, 0) / r_km
-
-
 @dataclass(frozen=True)
 class HazeTables:
     """What the estimator evaluates: the shell, its transmittance ``T(h, mu)``, the multiple-scattering term
@@ -709,12 +703,11 @@ def haze_radiance(
     sun = np.asarray(sun, float)
     # Rays in batches of about 32,000 nodes: each ray's sum is the same, the arrays stay in the processor's cache.
     batch = max(1, 32768 // n_nodes)
-    return np.concatenate(
-        [
-            _haze_radiance(tables, o[i : i + batch], d[i : i + batch], sun, n_nodes, exact, multiple)
-            for i in range(0, len(o), batch)
-        ]
-    )
+    parts = [
+        _haze_radiance(tables, o[i : i + batch], d[i : i + batch], sun, n_nodes, exact, multiple)
+        for i in range(0, len(o), batch)
+    ]
+    return np.concatenate(parts) if parts else np.zeros(0)  # no rays: no radiances
 
 
 def _haze_radiance(tables: HazeTables, o, d, sun, n_nodes: int, exact: bool, multiple: bool):

@@ -4,15 +4,16 @@ A cold build of the tables takes seconds of NumPy; every process that renders or
 haze needs them (render workers, test processes), so each build is stored once and read by the others.
 
 * Where: ``$MARSOPNAV_CACHE_DIR`` if set (``off``, ``none``, ``0`` or empty: no disk cache), else
-  ``$XDG_CACHE_HOME/marsopnav``, else ``~/.cache/marsopnav``; the files are ``haze-tables/<key digest>.npz``
-  (about 3 MB each, uncompressed).
+  ``$XDG_CACHE_HOME/marsopnav``, else ``~/.cache/marsopnav`` (no home folder: no disk cache); the files are
+  ``haze-tables/<key digest>.npz`` (about 3 MB each, uncompressed).
 * The key (:func:`table_key`): everything the tables depend on. The shell itself (its layer boundaries and
   extinctions, which carry the optical depth, scale height, top and layers of the haze, the single-scattering albedo,
   the asymmetry and the delta scaling's forward fraction), the sphere's radius, the ground's albedo, the grids
   (:data:`~marsopnav.scenes.haze_single_scatter.TABLE_GRIDS`), the cosine range
   (:data:`~marsopnav.scenes.haze_single_scatter.MU_MIN`) and
-  :data:`~marsopnav.scenes.haze_single_scatter.TABLES_VERSION`, bumped with every change of the maths. The tables
-  are grey (per unit solar irradiance): the band enters only through the ground's albedo
+  :data:`~marsopnav.scenes.haze_single_scatter.TABLES_VERSION`, bumped with every change of the maths, and the
+  SHA-256 of that module's source (so an edit that forgot the bump still misses; any edit costs one rebuild). The
+  tables are grey (per unit solar irradiance): the band enters only through the ground's albedo
   (``band_ground_albedo``), so no wavelength is part of the key. A ``DustHaze`` field that does not change the
   shell (``model``, the path tracer's ``max_depth``) does not change the key.
 * Trust: a file is used only if it loads, holds the whole key (compared in full, not only its digest), and its
@@ -24,6 +25,7 @@ haze needs them (render workers, test processes), so each build is stored once a
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import os
@@ -46,8 +48,20 @@ def cache_dir() -> Path | None:
     value = os.environ.get(CACHE_DIR_ENV)
     if value is not None:
         return None if value.strip().lower() in _OFF else Path(value).expanduser()
-    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    base = os.environ.get("XDG_CACHE_HOME")
+    if not base:
+        try:
+            base = str(Path.home() / ".cache")
+        except RuntimeError:  # no HOME and no passwd entry (some containers): no disk cache
+            return None
     return Path(base) / "marsopnav"
+
+
+@functools.cache
+def _builder_digest() -> str:
+    """SHA-256 of the source of :mod:`marsopnav.scenes.haze_single_scatter`, which builds the tables: an edit of
+    the maths that forgot to bump ``TABLES_VERSION`` still misses the cache."""
+    return hashlib.sha256(Path(hs.__file__).read_bytes()).hexdigest()
 
 
 def table_key(haze: DustHaze, radius_km: float, ground_albedo: float) -> dict:
@@ -56,6 +70,7 @@ def table_key(haze: DustHaze, radius_km: float, ground_albedo: float) -> dict:
     shell = hs.tables_shell(haze, radius_km)
     return {
         "version": hs.TABLES_VERSION,
+        "source_sha256": _builder_digest(),
         "radius_km": float(shell.radius_km),
         "boundaries_km": [float(x) for x in shell.boundaries_km],
         "extinction_per_km": [float(x) for x in shell.extinction_per_km],

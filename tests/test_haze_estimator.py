@@ -98,6 +98,12 @@ def test_table_and_exact_columns_give_the_same_haze(tables):
     np.testing.assert_allclose(tab, exact, rtol=0.01)
 
 
+def test_no_rays_give_no_radiances(tables):
+    """haze_radiance batches its rays: an empty set is an empty result, not a failed concatenation."""
+    none = np.zeros((0, 3))
+    assert hs.haze_radiance(tables, none, none, np.array([0.0, 0.0, 1.0])).shape == (0,)
+
+
 def test_multiple_scattering_and_sky_light_are_physical(tables):
     # The diffuse sky irradiance at an overhead Sun lies between 0 and the light the haze removes from the beam,
     # 1 - exp(-tau), and grows with the Sun's height; higher orders are positive and vanish far into the night.
