@@ -26,7 +26,6 @@ only the estimator's NumPy disk integral against the Monte Carlo at phases 0 / 6
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 import time
@@ -269,20 +268,15 @@ def tables_build_seconds() -> dict:
 
     haze = DustHaze(optical_depth=0.5, model="single-scatter")
     w0, c0 = time.perf_counter(), time.process_time()
-    hs.build_haze_tables(haze, R_KM, 0.15)
+    tables = hs.build_haze_tables(haze, R_KM, 0.15)
     out = {"cold_wall_s": time.perf_counter() - w0, "cold_cpu_s": time.process_time() - c0, "load": os.getloadavg()}
-    with tempfile.TemporaryDirectory() as tmp:
-        os.environ[hc.CACHE_DIR_ENV], saved = tmp, os.environ.get(hc.CACHE_DIR_ENV)
-        try:
-            hc.cached_haze_tables(haze, R_KM, 0.15)
-            w0 = time.perf_counter()
-            hc.cached_haze_tables(haze, R_KM, 0.15)
-            out["cache_hit_wall_s"] = time.perf_counter() - w0
-        finally:
-            if saved is None:
-                del os.environ[hc.CACHE_DIR_ENV]
-            else:
-                os.environ[hc.CACHE_DIR_ENV] = saved
+    with tempfile.TemporaryDirectory() as tmp:  # the tables just built, stored, then read back as a hit
+        key = hc.table_key(haze, R_KM, 0.15)
+        path = hc.cache_path(Path(tmp), key)
+        hc.store_tables(path, key, tables)
+        w0 = time.perf_counter()
+        assert hc.load_tables(path, key, haze, R_KM) is not None
+        out["cache_hit_wall_s"] = time.perf_counter() - w0
     print("tables:", out, flush=True)
     return out
 
@@ -366,6 +360,8 @@ def diagnostic_rows(tau: float, shell_name: str, n_rays: int, seed: int = 5) -> 
 
 
 def main(argv=None) -> None:
+    from marsopnav.renderer.imageio import write_json
+
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="fewer reference samples (for a try, not a result)")
     ap.add_argument("--tau", type=float, nargs="+", default=[0.3, 0.9])
@@ -402,7 +398,7 @@ def main(argv=None) -> None:
         RESULTS.mkdir(exist_ok=True)
         partial = {"benchmark": "haze", "machine": machine(), "rows": rows, **extra, "complete": False}
         partial["cases_left"] = [f"{s} tau {t}" for s, t in cases[len(rows) :]]
-        (RESULTS / "haze.partial.json").write_text(json.dumps(partial, indent=2))
+        write_json(RESULTS / "haze.partial.json", partial)  # atomic; NaN as null
     if not args.skip_cost:
         extra["cost"] = cost_rows(3 if args.quick else 6)
         report(
